@@ -1,0 +1,30 @@
+"""ngf-calib: Bayesian inverse calibration of the nonlocal granular fluidity (NGF) model.
+
+The solvers need float64. Turn it on once, in your entry point, before any JAX
+array is made::
+
+    import jax
+    jax.config.update("jax_enable_x64", True)
+
+The package never changes JAX's configuration on import; every public solver
+raises a `RuntimeError` that says the above when float64 is off.
+"""
+
+import importlib.metadata
+
+from ._models import Inertial as Inertial
+from ._models import QuasiStatic as QuasiStatic
+from ._models import Steady as Steady
+from ._params import Material as Material
+from ._scenes import Channel as Channel
+from ._scenes import Shear as Shear
+from ._solution import Solution as Solution
+from ._solve import choose_model as choose_model
+from ._solve import simulate as simulate
+from ._solve import solve as solve
+from ._status import Status as Status
+
+try:
+    __version__ = importlib.metadata.version("ngf-calib")
+except importlib.metadata.PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0"

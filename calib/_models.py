@@ -1,0 +1,201 @@
+"""The three NGF models of MODEL.md ("Which model a scene needs") as solver objects.
+
+Each is an immutable `eqx.Module` whose `solve(scene, material, y, t)` returns a
+`Solution`; `"steady"`, `"quasistatic"` and `"inertial"` name their defaults.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import _physics as phys
+from . import _transient as tr
+from ._newton import root
+from ._scenes import Shear
+from ._solution import Solution
+from ._status import Status
+from ._steady import ChannelSteady, ShearSteady
+
+_RIGID = 1e-10  # g below this fraction of sqrt(Pw / (rho_s d^2)) everywhere is "no flow"
+_RINGING = 1e-3  # min g may dip this far below zero (relative to max g) from ringing
+
+
+def _flow_status(g_nodes, growth_rate, rigid):
+    """WRONG_BRANCH, NO_FLOW or COLLAPSED where they apply, else SUCCESS."""
+    g_max = jnp.max(g_nodes)
+    wrong = jnp.min(g_nodes) < -_RINGING * jnp.abs(g_max)
+    return jnp.where(
+        rigid,
+        jnp.where(growth_rate > 1e-8, Status.COLLAPSED, Status.NO_FLOW),
+        jnp.where(wrong, Status.WRONG_BRANCH, Status.SUCCESS),
+    )
+
+
+def _finish(status, *arrays):
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
+    return jnp.where(finite, status, Status.NONFINITE).astype(jnp.int32)
+
+
+def _growth_rate(scene, material, tau0):
+    """Growth rate of small g about the rigid state (channel only; shear cannot be rigid)."""
+    if isinstance(scene, Shear):
+        return jnp.asarray(1.0)
+    return ChannelSteady(n=24).growth_rate(scene, material, tau0)
+
+
+def _derived(scene, u_y_or_g_tau, P):
+    return phys.inertial_number(u_y_or_g_tau, P, scene)
+
+
+class Steady(eqx.Module):
+    """Steady state by Chebyshev collocation and pseudo-transient Newton (see `_steady`).
+
+    Args:
+        n: Chebyshev degree (shear: one domain, default 32; channel: each of the two
+            pieces split at the kink of |tau|, default 24).
+        max_iter: iteration budget.
+    """
+
+    n: int | None = eqx.field(default=None, static=True)
+    max_iter: int = eqx.field(default=200, static=True)
+    name = "steady"
+
+    def problem(self, scene):
+        if isinstance(scene, Shear):
+            return ShearSteady(n=self.n or 32, max_iter=self.max_iter)
+        return ChannelSteady(n=self.n or 24, max_iter=self.max_iter)
+
+    def solve(self, scene, material, y, t=None, g_init=None, reason=""):
+        problem = self.problem(scene)
+        theta = (scene, material)
+        z, info = root(problem, theta)
+        u, g, tau, P = problem.fields(z, theta, y)
+        g_nodes = problem.nodal_fluidity(z, theta)
+        rigid = problem.is_rigid(z, theta)
+        converged = rigid | ((info.last_step < 1e-9) & (info.dt >= 1e4))
+        status = jnp.where(
+            converged,
+            _flow_status(g_nodes, _growth_rate(scene, material, problem.stress(z, theta)), rigid),
+            Status.NOT_CONVERGED,
+        )
+        mu = phys.stress_ratio(tau, P)
+        return Solution(
+            y=y, t=None, u=u, g=g, tau=tau, P=P, mu=mu,
+            inertial_number=_derived(scene, phys.shear_rate(g, tau, P), P),
+            status=_finish(status, z), iterations=info.steps.astype(jnp.int32),
+            model=self.name, reason=reason,
+        )
+
+
+class _Transient(eqx.Module):
+    """Shared options of the transient models (abstract)."""
+
+    n: int | None = eqx.field(default=None, static=True)
+    rtol: float = eqx.field(default=1e-8, static=True)
+    atol: float = eqx.field(default=1e-10, static=True)
+    max_steps: int = eqx.field(default=16384, static=True)
+    adjoint: diffrax.AbstractAdjoint = eqx.field(
+        default_factory=diffrax.RecursiveCheckpointAdjoint, static=True)
+
+    def degree(self, scene):
+        # One Chebyshev domain: the channel's kink in |tau| moves in time, so it gets
+        # more nodes instead of a split (its convergence is algebraic; see the tests).
+        return self.n or (32 if isinstance(scene, Shear) else 64)
+
+    def _solution(self, scene, material, y, t, res, reason):
+        n = self.degree(scene)
+        u, g, tau = (tr.interpolate(a, scene, n, y) for a in (res.u, res.g, res.tau))
+        P = scene.pressure(y)
+        mu = phys.stress_ratio(tau, P)
+        g_last = res.g[-1]
+        rigid = jnp.max(jnp.abs(g_last)) < _RIGID * scene.g_scale()
+        tau0 = res.tau[-1, 0]
+        status = jnp.where(
+            res.ok, _flow_status(g_last, _growth_rate(scene, material, tau0), rigid),
+            Status.NOT_CONVERGED)
+        return Solution(
+            y=y, t=t, u=u, g=g, tau=tau, P=P, mu=mu,
+            inertial_number=_derived(scene, phys.shear_rate(g, tau, P), P),
+            status=_finish(status, res.u, res.g), iterations=jnp.asarray(res.steps, jnp.int32),
+            model=self.name, reason=reason,
+        )
+
+
+class QuasiStatic(_Transient):
+    """Transient fluidity with algebraic stress (momentum equilibrates instantly).
+
+    Args:
+        n: Chebyshev degree (shear 32, channel 64).
+        rtol, atol: diffrax PID step-size tolerances (the state is scaled to O(1)).
+        max_steps: step budget.
+        adjoint: diffrax adjoint; `diffrax.ForwardMode()` makes `jax.jacfwd` over the few
+            material parameters cheaper than reverse mode.
+    """
+
+    name = "quasistatic"
+
+    def solve(self, scene, material, y, t, g_init, reason=""):
+        n = self.degree(scene)
+        res = tr.solve_quasistatic(scene, material, t, g_init, n=n, rtol=self.rtol,
+                                   atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint)
+        return self._solution(scene, material, y, t, res, reason)
+
+
+class Inertial(_Transient):
+    """Transient velocity and fluidity with inertia, rho du/dt = d tau/dy + G.
+
+    The infinite viscosity P / g where g -> 0 is regularised by a fluidity floor,
+    g_eff = (g + sqrt(g^2 + 4 g_floor^2)) / 2 (module `_transient`).
+
+    Args:
+        g_floor: the floor as a fraction of sqrt(Pw / (rho_s d^2)) (1e-9).
+        others: as for `QuasiStatic`.
+    """
+
+    g_floor: float = eqx.field(default=1e-9, static=True)
+    rtol: float = eqx.field(default=1e-6, static=True)
+    atol: float = eqx.field(default=1e-8, static=True)
+    name = "inertial"
+
+    def solve(self, scene, material, y, t, g_init, reason=""):
+        n = self.degree(scene)
+        res = tr.solve_inertial(scene, material, t, g_init, n=n, rtol=self.rtol,
+                                atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint,
+                                g_floor=self.g_floor)
+        return self._solution(scene, material, y, t, res, reason)
+
+
+MODELS = {"steady": Steady, "quasistatic": QuasiStatic, "inertial": Inertial}
+
+
+def inertia_ratio(scene, steady: Solution, material):
+    """Momentum-relaxation time over the fluidity-relaxation time, from a steady state.
+
+    The NGF viscosity is P / g; layers of it in series relax a start-up in
+    t_m = rho H int_0^H g / P dy (exact for one dominant layer), while the fluidity
+    relaxes in t_f = t0 / mu_s. When t_m << t_f the stress equilibrates long before
+    the fluidity changes and the quasi-static model is exact to O(t_m / t_f).
+    """
+    y = steady.y
+    integrand = steady.g / steady.P
+    int_g = jnp.sum(0.5 * (integrand[1:] + integrand[:-1]) * jnp.diff(y))
+    return scene.rho * scene.H * int_g * material.mu_s / material.t0
+
+
+def choose(scene, material, t, *, tolerance: float = 0.1):
+    """The least model the scene needs, and why (concrete parameters only)."""
+    if t is None:
+        return Steady(), "t is None: a steady profile needs only the steady model"
+    y = jnp.linspace(0.0, scene.H, 65)
+    steady = jax.jit(Steady().solve)(scene, material, y)
+    ratio = float(inertia_ratio(scene, steady, material))
+    i_max = float(jnp.max(steady.inertial_number))
+
+    facts = (f"momentum relaxes {ratio:.2g} times as slowly as the fluidity in the steady "
+             f"flow (t_m / t_f, max inertial number {i_max:.2g})")
+    if int(steady.status) == Status.NO_FLOW or ratio < tolerance:
+        return QuasiStatic(), f"quasistatic: {facts}, below the threshold {tolerance:g}"
+    return Inertial(), f"inertial: {facts}, above the threshold {tolerance:g}"

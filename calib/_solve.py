@@ -1,0 +1,133 @@
+"""Public forward-solve entry points: `solve`, `simulate`, `choose_model`."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._models import MODELS, Inertial, QuasiStatic, Steady, choose
+from ._params import as_material
+from ._scenes import Channel, Shear
+from ._solution import Solution
+from ._status import raise_if_failed
+from ._validate import finite_vector, is_concrete
+
+Model = Steady | QuasiStatic | Inertial
+
+
+def _check_scene(where, scene):
+    if not isinstance(scene, Shear | Channel):
+        raise ValueError(f"{where}: `scene` must be calib.Shear or calib.Channel, "
+                         f"got {type(scene).__name__}")
+
+
+def _check_heights(where, scene, y):
+    y = finite_vector(where, "y", y)
+    if is_concrete(y) and is_concrete(scene.H):
+        H = float(scene.H)
+        if np.min(y) < 0.0 or np.max(y) > H * (1 + 1e-12):
+            raise ValueError(f"{where}: `y` must lie in [0, H] = [0, {H:g}] m, got values in "
+                             f"[{np.min(y):g}, {np.max(y):g}]")
+    return jnp.asarray(y, dtype=float)
+
+
+def _check_times(where, t):
+    t = finite_vector(where, "t", t)
+    if is_concrete(t):
+        if np.min(t) < 0.0:
+            raise ValueError(f"{where}: `t` must be non-negative, got min {np.min(t):g}")
+        if np.any(np.diff(t) <= 0.0):
+            raise ValueError(f"{where}: `t` must be strictly increasing")
+        if t[-1] <= 0.0:
+            raise ValueError(f"{where}: `t` must end after 0")
+    return jnp.asarray(t, dtype=float)
+
+
+def choose_model(scene, params, t=None) -> tuple[Model, str]:
+    """The least model a scene needs (MODEL.md, "Which model a scene needs"), and why.
+
+    Steady when `t` is None. For a transient, a steady solve measures how fast
+    momentum relaxes across the layer (t_m = rho H int g / P dy)
+    against the fluidity time t0: the quasi-static model when t_m < 0.1 t_f (t_f = t0 / mu_s),
+    else the inertial one. Needs concrete (not traced) parameters.
+
+    Returns:
+        (model object, a sentence with the numbers behind the choice).
+    """
+    _check_scene("calib.choose_model", scene)
+    material = as_material(params)
+    if t is not None:
+        t = _check_times("calib.choose_model", t)
+    if any(not is_concrete(x) for x in jax.tree.leaves((scene, material))):
+        raise ValueError("calib.choose_model: `model='auto'` needs concrete parameters; "
+                         "inside jit/vmap pass `model='steady'`, 'quasistatic' or 'inertial'")
+    return choose(scene, material, t)
+
+
+def _as_model(where, model, scene, material, t):
+    if isinstance(model, str):
+        if model == "auto":
+            if t is None:
+                return Steady(), "auto: t is None, so the steady model"
+            m, reason = choose(scene, material, t)
+            return m, "auto: " + reason
+        if model not in MODELS:
+            raise ValueError(f"{where}: `model` must be 'auto', 'steady', 'quasistatic' or "
+                             f"'inertial', got {model!r}")
+        return MODELS[model](), f"requested: {model}"
+    if not isinstance(model, Steady | QuasiStatic | Inertial):
+        raise ValueError(f"{where}: `model` must be a string or calib.Steady/QuasiStatic/"
+                         f"Inertial, got {type(model).__name__}")
+    return model, f"requested: {model.name}"
+
+
+def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) -> Solution:
+    """Solve the NGF model in a planar scene and return every field.
+
+    Args:
+        scene: `calib.Shear` or `calib.Channel`.
+        params: mapping with keys "A", "mu_s", "b" and optionally "t0" (default 1e-3 s).
+        y: heights in [0, H] [m] where the fields are returned.
+        t: None for the steady state, or strictly increasing times >= 0 [s] of a transient
+            that starts at t = 0 from g = g_init (and, inertial model, u = 0).
+        model: "auto" (the least model the scene needs, see `choose_model`), "steady",
+            "quasistatic", "inertial", or a configured `calib.Steady`/`QuasiStatic`/`Inertial`.
+        g_init: uniform initial fluidity [1/s] of a transient (default
+            1e-2 sqrt(Pw / (rho_s d^2)), MODEL.md).
+        throw: raise (also inside jit) when the solve did not succeed — no convergence,
+            collapse onto g = 0, no flowing state, a wrong branch, NaN. With `throw=False`
+            inspect `Solution.status` instead.
+
+    Returns:
+        `calib.Solution`; `.model` and `.reason` say which model ran and why.
+
+    Raises:
+        ValueError: bad scene, parameters, heights or times (the message names which).
+    """
+    where = "calib.solve"
+    _check_scene(where, scene)
+    material = as_material(params)
+    y = _check_heights(where, scene, y)
+    if t is not None:
+        t = _check_times(where, t)
+    m, reason = _as_model(where, model, scene, material, t)
+    if t is not None and isinstance(m, Steady):
+        raise ValueError(f"{where}: the steady model takes no `t`; pass t=None")
+    if t is None and not isinstance(m, Steady):
+        raise ValueError(f"{where}: the {m.name} model needs times `t`")
+    if g_init is None:
+        g_init = 1e-2 * scene.g_scale()
+    sol = m.solve(scene, material, y, t, g_init, reason)
+    if throw:
+        sol = eqx.tree_at(lambda s: s.u, sol, raise_if_failed(sol.u, sol.status, where))
+    return sol
+
+
+def simulate(scene, params, y, t=None, *, model="auto", g_init=None, throw=True):
+    """Velocity u [m/s] of the NGF model: shape (len(y),) steady, (len(t), len(y)) transient.
+
+    Same arguments as `calib.solve`, which returns every field and the status.
+    """
+    return solve(scene, params, y, t, model=model, g_init=g_init, throw=throw).u

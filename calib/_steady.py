@@ -1,0 +1,299 @@
+"""Steady NGF states by Chebyshev collocation and Newton's method.
+
+Unknowns are the fluidity at the collocation nodes and one stress scalar (the
+wall stress tau_w of the shear scene, tau0 = tau(0) of the channel):
+
+    0 = A^2 d^2 g'' - (mu_s - mu) g - b sqrt(rho_s d^2 / P) mu g^2,   g'(0) = g'(H) = 0,
+    du/dy = g tau / P,   with u(H) = U (shear) or u(H) = 0 (channel).
+
+Branch selection (MODEL.md, "Four things"): Newton starts from the positive
+ground state of the fluidity operator linearised about g = 0, found by inverse
+iteration, scaled to the right amplitude. In the shear scene the ground state
+fixes the wall stress (the eigenvalue) and the amplitude follows from U; in
+the channel the ground state's growth rate lambda decides whether a flowing
+state exists at all (lambda <= 0: only g = 0, reported as NO_FLOW) and a
+one-mode balance lambda g = b sqrt(rho_s d^2/P) mu g^2 gives the amplitude.
+
+The channel's |tau| has a kink at y* = tau0 / G. The domain is split there into
+two Chebyshev pieces whose nodes move with the unknown tau0, so each piece sees
+a smooth problem and spectral accuracy is kept; g and g' are continuous across.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from . import _physics as phys
+from ._chebyshev import basis, interpolation_matrix
+
+_INVERSE_ITERATIONS = 12
+_RAYLEIGH_ITERATIONS = 4
+
+
+def _ground_state(K, M, n_inv=_INVERSE_ITERATIONS, n_rq=_RAYLEIGH_ITERATIONS, shift=0.0):
+    """Eigenpair of K v = s M v with s nearest `shift`, and v > 0 on the whole.
+
+    Inverse iteration with the fixed shift, then Rayleigh-quotient iteration to
+    sharpen it. M may have zero rows (boundary conditions carry no eigenvalue).
+    """
+    lu = jsl.lu_factor(K - shift * M)
+    v0 = jnp.ones(K.shape[0])
+
+    def inverse(_, v):
+        w = jsl.lu_solve(lu, M @ v)
+        return w / jnp.max(jnp.abs(w))
+
+    v = jax.lax.fori_loop(0, n_inv, inverse, v0)
+
+    def estimate(v):
+        Mv = M @ v
+        return jnp.dot(Mv, K @ v) / jnp.dot(Mv, Mv)
+
+    def rayleigh(_, v):
+        s = estimate(v)
+        w = jnp.linalg.solve(K - s * M, M @ v)
+        return w / jnp.max(jnp.abs(w))
+
+    v = jax.lax.fori_loop(0, n_rq, rayleigh, v)
+    v = v * jnp.sign(jnp.sum(v))
+    return estimate(v), v
+
+
+@dataclasses.dataclass(frozen=True)
+class ShearSteady:
+    """Steady wall-driven shear: unknowns z = (g / g_s at n + 1 nodes, tau_w / tau_s)."""
+
+    n: int = 32
+    max_iter: int = 60
+    tol: float = 1e-13
+
+    def _grid(self, scene):
+        cb = basis(self.n)
+        y = 0.5 * scene.H * (cb.x + 1.0)
+        return cb, y, scene.pressure(y), 2.0 / scene.H
+
+    @staticmethod
+    def _scales(scene, material):
+        tau_s = material.mu_s * scene.Pw
+        g_s = scene.U / (scene.H * material.mu_s)
+        return g_s, tau_s
+
+    def residual(self, z, theta):
+        scene, material = theta
+        cb, y, P, jac = self._grid(scene)
+        g_s, tau_s = self._scales(scene, material)
+        g, tau = g_s * z[:-1], tau_s * z[-1]
+        mu = phys.stress_ratio(tau, P)
+        rate = phys.fluidity_rate(g, jac**2 * (cb.D2 @ g), mu, P, material, scene) / g_s
+        dg = (cb.D[[0, -1]] @ z[:-1]) / self.n**2
+        u_top = (scene.H / 2) * jnp.dot(cb.weights, phys.shear_rate(g, tau, P))
+        # Rows line up with the unknowns (see `mass`): wall, interior, wall, constraint.
+        return jnp.concatenate([dg[:1], rate[1:-1], dg[1:], (u_top / scene.U - 1.0)[None]])
+
+    def guess(self, theta):
+        scene, material = theta
+        cb, y, P, jac = self._grid(scene)
+        g_s, tau_s = self._scales(scene, material)
+        # Linearised about g = 0 the fluidity equation reads
+        # (-A^2 d^2 D^2 + mu_s) g = tau (1/P) g: tau is the eigenvalue, the smallest
+        # one belongs to the positive ground state.
+        K = -((material.A * scene.d * jac) ** 2) * cb.D2 + material.mu_s * jnp.eye(self.n + 1)
+        K = K.at[0].set(cb.D[0]).at[-1].set(cb.D[-1])
+        M = jnp.diag(1.0 / P).at[0, 0].set(0.0).at[-1, -1].set(0.0)
+        tau1, phi = _ground_state(K, M)
+        # Amplitude from the wall velocity: U = c int phi tau1 / P dy.
+        c = scene.U / (tau1 * (scene.H / 2) * jnp.dot(cb.weights, phi / P))
+        return jnp.concatenate([c * phi / g_s, (tau1 / tau_s)[None]]), jnp.inf
+
+    def mass(self):
+        return jnp.zeros(self.n + 2).at[1:self.n].set(1.0)
+
+    def is_rigid(self, z, theta):
+        # The wall velocity keeps the shear scene flowing: g = 0 violates u(H) = U.
+        return jnp.asarray(False)
+
+    def stress(self, z, theta):
+        scene, material = theta
+        return self._scales(scene, material)[1] * z[-1]
+
+    def nodal_fluidity(self, z, theta):
+        scene, material = theta
+        return self._scales(scene, material)[0] * z[:-1]
+
+    def fields(self, z, theta, y):
+        """u, g, tau, P at heights y."""
+        scene, material = theta
+        cb, yn, Pn, _ = self._grid(scene)
+        g = self.nodal_fluidity(z, theta)
+        tau = self.stress(z, theta)
+        un = (scene.H / 2) * (cb.cumulative @ phys.shear_rate(g, tau, Pn))
+        E = interpolation_matrix(2.0 * y / scene.H - 1.0, self.n)
+        return E @ un, E @ g, jnp.full_like(y, tau), scene.pressure(y)
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelSteady:
+    """Steady channel split at the kink y* = tau0 / G: z = (g_lo, g_hi) / g_s and tau0 / tau_s.
+
+    Each piece has n + 1 nodes; g_lo[-1] and g_hi[0] both sit at y*.
+    """
+
+    n: int = 24
+    max_iter: int = 200
+    tol: float = 1e-13
+
+    @staticmethod
+    def _scales(scene, material):
+        return scene.g_scale(), 0.5 * scene.G * scene.H
+
+    def _pieces(self, scene, y_star):
+        cb = basis(self.n)
+        lo = 0.5 * y_star * (cb.x + 1.0)
+        hi = y_star + 0.5 * (scene.H - y_star) * (cb.x + 1.0)
+        return cb, (lo, hi), (2.0 / y_star, 2.0 / (scene.H - y_star))
+
+    def _operator(self, scene, material, tau0):
+        """Linearised fluidity operator (rows: interiors, walls, interface) and mass matrix."""
+        n = self.n
+        cb, ys, jacs = self._pieces(scene, tau0 / scene.G)
+        N = n + 1
+        blocks, masses = [], []
+        for y, jac in zip(ys, jacs, strict=True):
+            P = scene.pressure(y)
+            mu = phys.stress_ratio(tau0 - scene.G * y, P)
+            blocks.append((material.A * scene.d * jac) ** 2 * cb.D2 + jnp.diag(mu - material.mu_s))
+            masses.append(jnp.ones(N))
+        L = jax.scipy.linalg.block_diag(*blocks)
+        B = jnp.concatenate(masses)
+        Dlo, Dhi = cb.D * jacs[0], cb.D * jacs[1]
+        z = jnp.zeros(N)
+        # Boundary and interface rows replace the first and last row of each piece.
+        L = L.at[0].set(jnp.concatenate([Dlo[0], z]))
+        L = L.at[N - 1].set(jnp.concatenate([z.at[-1].set(1.0), -jnp.eye(N)[0]]))
+        L = L.at[N].set(jnp.concatenate([Dlo[-1], -Dhi[0]]))
+        L = L.at[2 * N - 1].set(jnp.concatenate([z, Dhi[-1]]))
+        B = B.at[jnp.array([0, N - 1, N, 2 * N - 1])].set(0.0)
+        return L, jnp.diag(B)
+
+    def _tau0_from(self, g, scene, tau0):
+        """tau0 that makes u(H) = 0 for the fluidity g on the current nodes (linear in tau0)."""
+        cb, ys, _ = self._pieces(scene, tau0 / scene.G)
+        N = self.n + 1
+        halves = (0.5 * tau0 / scene.G, 0.5 * (scene.H - tau0 / scene.G))
+        num = den = 0.0
+        for part, y, h in zip((g[:N], g[N:]), ys, halves, strict=True):
+            P = scene.pressure(y)
+            num = num + h * jnp.dot(cb.weights, part * y / P)
+            den = den + h * jnp.dot(cb.weights, part / P)
+        return scene.G * num / den
+
+    def growth_rate(self, scene, material, tau0):
+        """Largest eigenvalue lambda of the fluidity operator linearised about g = 0 at tau0.
+
+        t0 dg/dt = L g for small g: lambda > 0 means the rigid state is unstable.
+        """
+        L, B = self._operator(scene, material, tau0)
+        # No eigenvalue of L v = lambda B v exceeds max(mu - mu_s): shift above it and
+        # inverse iteration finds the largest.
+        mu_max = (jnp.abs(tau0) + jnp.abs(tau0 - scene.G * scene.H)) / scene.Pw
+        s, _ = _ground_state(-L, B, shift=material.mu_s - mu_max - 1.0)
+        return -s
+
+    def _local_state(self, scene, material, tau0):
+        """Local-rheology fluidity on the nodes split at tau0 / G, floored at g_init."""
+        _, ys, _ = self._pieces(scene, tau0 / scene.G)
+        floor = 1e-2 * scene.g_scale()
+        parts = []
+        for y in ys:
+            P = scene.pressure(y)
+            mu = phys.stress_ratio(tau0 - scene.G * y, P)
+            parts.append(jnp.maximum(phys.local_fluidity(mu, P, material, scene), floor))
+        return jnp.concatenate(parts)
+
+    def guess(self, theta):
+        """Local rheology, with tau0 balanced by bisection; PTC starts with a short step."""
+        scene, material = theta
+        g_s, tau_s = self._scales(scene, material)
+
+        def bisect(_, bracket):
+            lo, hi = bracket
+            mid = 0.5 * (lo + hi)
+            g = self._local_state(scene, material, mid)
+            too_high = mid > self._tau0_from(g, scene, mid)
+            return jnp.where(too_high, lo, mid), jnp.where(too_high, mid, hi)
+
+        GH = scene.G * scene.H
+        lo, hi = jax.lax.fori_loop(0, 40, bisect, (0.02 * GH, 0.98 * GH))
+        tau0 = 0.5 * (lo + hi)
+        g = self._local_state(scene, material, tau0)
+        return jnp.concatenate([g / g_s, (tau0 / tau_s)[None]]), jnp.asarray(1.0)
+
+    def mass(self):
+        n = self.n
+        m = jnp.zeros(2 * n + 3)
+        return m.at[1:n].set(1.0).at[n + 2:2 * n + 1].set(1.0)
+
+    def is_rigid(self, z, theta):
+        return jnp.max(jnp.abs(z[:-1])) < 1e-10
+
+    def residual(self, z, theta):
+        scene, material = theta
+        g_s, tau_s = self._scales(scene, material)
+        n, N = self.n, self.n + 1
+        tau0 = tau_s * z[-1]
+        cb, ys, jacs = self._pieces(scene, tau0 / scene.G)
+        parts = (z[:N], z[N:-1])
+        rates, slopes, u_top = [], [], 0.0
+        for zp, y, jac in zip(parts, ys, jacs, strict=True):
+            g = g_s * zp
+            P = scene.pressure(y)
+            tau = tau0 - scene.G * y
+            mu = phys.stress_ratio(tau, P)
+            rate = phys.fluidity_rate(g, jac**2 * (cb.D2 @ g), mu, P, material, scene)
+            rates.append(rate[1:-1] / g_s)
+            slopes.append(jac * (cb.D @ zp) / (n**2 * 2.0 / scene.H))
+            u_top = u_top + jnp.dot(cb.weights, phys.shear_rate(g, tau, P)) / jac
+        mu_w = 0.5 * scene.G * scene.H / scene.Pw
+        u_scale = g_s * mu_w * scene.H
+        # Rows line up with the unknowns (see `mass`): wall, interior, interface (value and
+        # slope), interior, wall, constraint.
+        return jnp.concatenate([
+            slopes[0][:1], rates[0], (parts[0][-1] - parts[1][0])[None],
+            (slopes[0][-1] - slopes[1][0])[None], rates[1], slopes[1][-1:],
+            (u_top / u_scale)[None],
+        ])
+
+    def stress(self, z, theta):
+        scene, material = theta
+        return self._scales(scene, material)[1] * z[-1]
+
+    def nodal_fluidity(self, z, theta):
+        scene, material = theta
+        return self._scales(scene, material)[0] * z[:-1]
+
+    def fields(self, z, theta, y):
+        """u, g, tau, P at heights y: each point is interpolated on its own piece."""
+        scene, material = theta
+        N = self.n + 1
+        tau0 = self.stress(z, theta)
+        y_star = tau0 / scene.G
+        cb, ys, jacs = self._pieces(scene, y_star)
+        g_all = self.nodal_fluidity(z, theta)
+        out_u, out_g = [], []
+        u_base = 0.0
+        for k, (gp, yn, jac) in enumerate(zip((g_all[:N], g_all[N:]), ys, jacs, strict=True)):
+            Pn = scene.pressure(yn)
+            un = u_base + (cb.cumulative @ phys.shear_rate(gp, tau0 - scene.G * yn, Pn)) / jac
+            u_base = un[-1]
+            x = jac * (y - yn[0]) - 1.0
+            E = interpolation_matrix(jnp.clip(x, -1.0, 1.0), self.n)
+            out_u.append(E @ un)
+            out_g.append(E @ gp)
+        lower = y <= y_star
+        u = jnp.where(lower, out_u[0], out_u[1])
+        g = jnp.where(lower, out_g[0], out_g[1])
+        return u, g, tau0 - scene.G * y, scene.pressure(y)
