@@ -36,7 +36,7 @@ def _flow_status(g_nodes, growth_rate, rigid):
 
 def _finish(status, *arrays):
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
-    return jnp.where(finite, status, Status.NONFINITE).astype(jnp.int32)
+    return jnp.where(finite | (status != Status.SUCCESS), status, Status.NONFINITE).astype(jnp.int32)
 
 
 def _growth_rate(scene, material, tau0):
@@ -75,7 +75,7 @@ class Steady(eqx.Module):
         u, g, tau, P = problem.fields(z, theta, y)
         g_nodes = problem.nodal_fluidity(z, theta)
         rigid = problem.is_rigid(z, theta)
-        converged = rigid | ((info.last_step < 1e-9) & (info.dt >= 1e4))
+        converged = rigid | (info.converged > 0)
         status = jnp.where(
             converged,
             _flow_status(g_nodes, _growth_rate(scene, material, problem.stress(z, theta)), rigid),

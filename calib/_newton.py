@@ -50,6 +50,7 @@ class Iteration(eqx.Module):
     steps: jax.Array  # float, so that every output has a float tangent
     last_step: jax.Array  # relative size of the last update
     dt: jax.Array  # last pseudo-time step; inf means it ended as Newton
+    converged: jax.Array  # 1.0 when the iterate is a steady state to round-off, else 0.0
 
 
 _DT_NEWTON = 1e12  # a pseudo-time step this long is Newton's method to round-off
@@ -57,6 +58,9 @@ _DT_RETRY = 1.0
 # Once dt exceeds this many relaxation times, B dz / dt is far below round-off of R
 # at a step of relative size `tol`: the iterate is the steady state.
 _DT_CONVERGED = 1e4
+# The residual rows are scaled to O(1): below this they are round-off, and a step that
+# leaves them there is accepted whatever it does to the norm.
+_ROUND_OFF = 1e-11
 
 
 def _norm(r):
@@ -75,7 +79,7 @@ def pseudo_transient(residual, mass, z0, dt0, *, max_iter: int, tol: float, is_r
         dz = jnp.linalg.solve(jnp.diag(mass / dt) - J, r)
         z_new = z + dz
         r_new = _norm(residual(z_new))
-        ok = jnp.isfinite(r_new) & (r_new < 2.0 * r_norm + 1e-300)
+        ok = jnp.isfinite(r_new) & ((r_new < 2.0 * r_norm) | (r_new < _ROUND_OFF))
         # Switched evolution relaxation: dt grows as the residual falls.
         dt_new = jnp.where(
             ok,
@@ -87,14 +91,19 @@ def pseudo_transient(residual, mass, z0, dt0, *, max_iter: int, tol: float, is_r
         rel = jnp.where(ok & jnp.isfinite(rel), rel, 1.0)
         return (jnp.where(ok, z_new, z), dt_new, jnp.where(ok, r_new, r_norm), it + 1, rel)
 
+    def converged(state):
+        _, dt, r_norm, _, rel = state
+        return (rel < tol) & ((dt >= _DT_CONVERGED) | (r_norm < _ROUND_OFF))
+
     def keep_going(state):
-        z, dt, _, it, rel = state
-        converged = (rel < tol) & (dt >= _DT_CONVERGED)
-        return (it < max_iter) & ~converged & ~is_rigid(z) & (dt > 1e-12)
+        z, dt, _, it, _ = state
+        return (it < max_iter) & ~converged(state) & ~is_rigid(z) & (dt > 1e-12)
 
     init = (z0, jnp.asarray(dt0, dtype=float), r0, jnp.asarray(0.0), jnp.asarray(1.0))
-    z, dt, _, it, rel = jax.lax.while_loop(keep_going, step, init)
-    return z, Iteration(steps=it, last_step=rel, dt=dt)
+    final = jax.lax.while_loop(keep_going, step, init)
+    z, dt, _, it, rel = final
+    done = converged(final).astype(float)
+    return z, Iteration(steps=it, last_step=rel, dt=dt, converged=done)
 
 
 def _solve(problem: RootProblem, theta):
