@@ -72,9 +72,11 @@ class Steady(eqx.Module):
         problem = self.problem(scene)
         theta = (scene, material)
         z, info = root(problem, theta)
+        rigid = problem.is_rigid(z, theta)
+        # The rigid state is g = 0 exactly, not the round-off PTC stopped at.
+        z = z.at[:-1].set(jnp.where(rigid, 0.0, z[:-1]))
         u, g, tau, P = problem.fields(z, theta, y)
         g_nodes = problem.nodal_fluidity(z, theta)
-        rigid = problem.is_rigid(z, theta)
         converged = rigid | (info.converged > 0)
         status = jnp.where(
             converged,

@@ -20,11 +20,12 @@ _GRAV = 9.81
 
 
 def _check_common(name: str, scene) -> None:
-    for field in ("d", "rho_s", "grav", "H", "Pw"):
-        finite_scalar(name, field, getattr(scene, field))
+    # The given fields first: H and Pw default to expressions in them.
     finite_scalar(name, "phi", scene.phi)
     if not 0.0 < float(scene.phi) < 1.0:
         raise ValueError(f"{name}: `phi` must lie in (0, 1), got {float(scene.phi)}")
+    for field in ("d", "rho_s", "grav", "H", "Pw"):
+        finite_scalar(name, field, getattr(scene, field))
 
 
 class _Scene(eqx.Module):

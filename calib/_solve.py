@@ -17,6 +17,14 @@ from ._validate import finite_vector, is_concrete
 Model = Steady | QuasiStatic | Inertial
 
 
+def require_float64(where):
+    """The spectral solvers need float64: refuse to run silently in float32."""
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            f"{where} needs float64. Call jax.config.update('jax_enable_x64', True) in your "
+            "entry point before creating any JAX array.")
+
+
 def _check_scene(where, scene):
     if not isinstance(scene, Shear | Channel):
         raise ValueError(f"{where}: `scene` must be calib.Shear or calib.Channel, "
@@ -56,6 +64,7 @@ def choose_model(scene, params, t=None) -> tuple[Model, str]:
     Returns:
         (model object, a sentence with the numbers behind the choice).
     """
+    require_float64("calib.choose_model")
     _check_scene("calib.choose_model", scene)
     material = as_material(params)
     if t is not None:
@@ -107,6 +116,7 @@ def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) ->
         ValueError: bad scene, parameters, heights or times (the message names which).
     """
     where = "calib.solve"
+    require_float64(where)
     _check_scene(where, scene)
     material = as_material(params)
     y = _check_heights(where, scene, y)
@@ -119,10 +129,18 @@ def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) ->
         raise ValueError(f"{where}: the {m.name} model needs times `t`")
     if g_init is None:
         g_init = 1e-2 * scene.g_scale()
-    sol = m.solve(scene, material, y, t, g_init, reason)
+    # One compiled program per model, scene type and array shapes; floats become arrays so
+    # that new values reuse it.
+    scene = jax.tree.map(lambda v: jnp.asarray(v, dtype=float), scene)
+    sol = _solve_compiled(m, scene, material, y, t, jnp.asarray(g_init, dtype=float), reason)
     if throw:
         sol = eqx.tree_at(lambda s: s.u, sol, raise_if_failed(sol.u, sol.status, where))
     return sol
+
+
+@eqx.filter_jit
+def _solve_compiled(model, scene, material, y, t, g_init, reason):
+    return model.solve(scene, material, y, t, g_init, reason)
 
 
 def simulate(scene, params, y, t=None, *, model="auto", g_init=None, throw=True):

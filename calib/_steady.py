@@ -56,7 +56,9 @@ def _ground_state(K, M, n_inv=_INVERSE_ITERATIONS, n_rq=_RAYLEIGH_ITERATIONS, sh
     def rayleigh(_, v):
         s = estimate(v)
         w = jnp.linalg.solve(K - s * M, M @ v)
-        return w / jnp.max(jnp.abs(w))
+        w = w / jnp.max(jnp.abs(w))
+        # Once s is an eigenvalue to round-off the shifted matrix is singular: keep v.
+        return jnp.where(jnp.all(jnp.isfinite(w)), w, v)
 
     v = jax.lax.fori_loop(0, n_rq, rayleigh, v)
     v = v * jnp.sign(jnp.sum(v))

@@ -1,0 +1,100 @@
+"""Bad input raises ValueError naming the argument (MODEL.md, issue 2)."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import calib
+from conftest import SHEAR_CASE
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("d", 0.0), ("d", -1e-3), ("rho_s", math.nan), ("phi", 1.2), ("phi", 0.0), ("H", -0.1),
+     ("Pw", math.inf), ("U", -1.0), ("grav", 0.0)],
+)
+def test_shear_fields_are_checked(field, value):
+    with pytest.raises(ValueError, match=f"`{field}`"):
+        calib.Shear(**{field: value})
+
+
+@pytest.mark.parametrize("field, value", [("G", math.nan), ("G", -5.0), ("H", 0.0)])
+def test_channel_fields_are_checked(field, value):
+    with pytest.raises(ValueError, match=f"`{field}`"):
+        calib.Channel(**{field: value})
+
+
+def test_defaults_follow_the_model_contract():
+    s, c = calib.Shear(), calib.Channel()
+    assert s.H == pytest.approx(20 * 0.8e-3) and c.H == pytest.approx(20 * 0.8e-3)
+    assert s.Pw == pytest.approx(6.67 * 0.6 * 2450 * 9.81 * 0.8e-3)
+    assert c.Pw == pytest.approx(100 * 0.6 * 2450 * 9.81 * 0.8e-3)
+    assert s.U == pytest.approx(1e-3 * math.sqrt(9.81 * 0.8e-3)) and c.G == 8.0e4
+    # Scenes are immutable.
+    with pytest.raises(AttributeError):
+        s.U = 1.0
+
+
+@pytest.mark.parametrize(
+    "params, name",
+    [
+        (dict(A=math.nan, mu_s=0.2, b=1.0), "A"),
+        (dict(A=-0.5, mu_s=0.2, b=1.0), "A"),
+        (dict(A=0.8, mu_s=0.0, b=1.0), "mu_s"),
+        (dict(A=0.8, mu_s=0.2, b=math.inf), "b"),
+        (dict(A=0.8, mu_s=0.2, b=1.0, t0=-1.0), "t0"),
+    ],
+)
+def test_bad_parameter_values(shear, params, name):
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        calib.simulate(shear, params, np.linspace(0, shear.H, 5))
+
+
+def test_missing_and_unknown_parameter_keys(shear):
+    y = np.linspace(0, shear.H, 5)
+    with pytest.raises(ValueError, match="missing b"):
+        calib.simulate(shear, dict(A=0.8, mu_s=0.2), y)
+    with pytest.raises(ValueError, match="unknown keys"):
+        calib.simulate(shear, dict(A=0.8, mu_s=0.2, b=1.0, mu_2=0.5), y)
+    with pytest.raises(ValueError, match="`params` must be a mapping"):
+        calib.simulate(shear, [0.8, 0.2, 1.0], y)
+
+
+def test_heights_outside_the_layer(shear):
+    with pytest.raises(ValueError, match=r"`y` must lie in \[0, H\]"):
+        calib.simulate(shear, SHEAR_CASE, np.array([0.0, 2 * shear.H]))
+    with pytest.raises(ValueError, match=r"`y` must lie in \[0, H\]"):
+        calib.simulate(shear, SHEAR_CASE, np.array([-1e-4, 0.0]))
+    with pytest.raises(ValueError, match="`y` contains NaN"):
+        calib.simulate(shear, SHEAR_CASE, np.array([0.0, math.nan]))
+    with pytest.raises(ValueError, match="`y` must be a non-empty 1-D array"):
+        calib.simulate(shear, SHEAR_CASE, np.zeros((2, 2)))
+
+
+def test_bad_times(shear):
+    y = np.linspace(0, shear.H, 5)
+    with pytest.raises(ValueError, match="`t` must be non-negative"):
+        calib.simulate(shear, SHEAR_CASE, y, np.array([-0.1, 0.1]), model="quasistatic")
+    with pytest.raises(ValueError, match="`t` must be strictly increasing"):
+        calib.simulate(shear, SHEAR_CASE, y, np.array([0.2, 0.1]), model="quasistatic")
+    with pytest.raises(ValueError, match="`t` contains NaN"):
+        calib.simulate(shear, SHEAR_CASE, y, np.array([0.1, math.nan]), model="quasistatic")
+
+
+def test_bad_model_and_scene(shear):
+    y = np.linspace(0, shear.H, 5)
+    with pytest.raises(ValueError, match="`model` must be"):
+        calib.simulate(shear, SHEAR_CASE, y, model="implicit")
+    with pytest.raises(ValueError, match="takes no `t`"):
+        calib.simulate(shear, SHEAR_CASE, y, np.array([0.1]), model="steady")
+    with pytest.raises(ValueError, match="needs times `t`"):
+        calib.simulate(shear, SHEAR_CASE, y, model="quasistatic")
+    with pytest.raises(ValueError, match="`scene` must be"):
+        calib.simulate("shear", SHEAR_CASE, y)
+
+
+def test_float32_is_refused(shear):
+    with jax.enable_x64(False), pytest.raises(RuntimeError, match="jax_enable_x64"):
+        calib.simulate(shear, SHEAR_CASE, np.linspace(0, shear.H, 5))
