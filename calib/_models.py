@@ -102,19 +102,13 @@ class _Transient(eqx.Module):
     adjoint: diffrax.AbstractAdjoint = eqx.field(
         default_factory=diffrax.RecursiveCheckpointAdjoint, static=True)
 
-    def degree(self, scene):
-        # One Chebyshev domain: the channel's kink in |tau| moves in time, so it gets
-        # more nodes instead of a split (its convergence is algebraic; see the tests).
-        return self.n or (32 if isinstance(scene, Shear) else 64)
-
     def _solution(self, scene, material, y, t, res, reason):
-        n = self.degree(scene)
-        u, g, tau = (tr.interpolate(a, scene, n, y) for a in (res.u, res.g, res.tau))
-        P = scene.pressure(y)
+        u, g, tau = res.u, res.g, res.tau
+        P = jnp.broadcast_to(scene.pressure(y)[None, :], u.shape)
         mu = phys.stress_ratio(tau, P)
-        g_last = res.g[-1]
+        g_last = res.g_last_nodes
         rigid = jnp.max(jnp.abs(g_last)) < _RIGID * scene.g_scale()
-        tau0 = res.tau[-1, 0]
+        tau0 = res.tau0_last
         status = jnp.where(
             res.ok, _flow_status(g_last, _growth_rate(scene, material, tau0), rigid),
             Status.NOT_CONVERGED)
@@ -129,8 +123,11 @@ class _Transient(eqx.Module):
 class QuasiStatic(_Transient):
     """Transient fluidity with algebraic stress (momentum equilibrates instantly).
 
+    The channel is split at the kink of |tau| as in the steady solver; the split moves
+    with tau0(t) (see `_transient.solve_quasistatic_channel`).
+
     Args:
-        n: Chebyshev degree (shear 32, channel 64).
+        n: Chebyshev degree (shear: 32; channel: 24 on each piece).
         rtol, atol: diffrax PID step-size tolerances (the state is scaled to O(1)).
         max_steps: step budget.
         adjoint: diffrax adjoint; `diffrax.ForwardMode()` makes `jax.jacfwd` over the few
@@ -140,9 +137,11 @@ class QuasiStatic(_Transient):
     name = "quasistatic"
 
     def solve(self, scene, material, y, t, g_init, reason=""):
-        n = self.degree(scene)
-        res = tr.solve_quasistatic(scene, material, t, g_init, n=n, rtol=self.rtol,
-                                   atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint)
+        shear = isinstance(scene, Shear)
+        solver = tr.solve_quasistatic if shear else tr.solve_quasistatic_channel
+        res = solver(scene, material, t, y, g_init, n=self.n or (32 if shear else 24),
+                     rtol=self.rtol, atol=self.atol, max_steps=self.max_steps,
+                     adjoint=self.adjoint)
         return self._solution(scene, material, y, t, res, reason)
 
 
@@ -152,7 +151,12 @@ class Inertial(_Transient):
     The infinite viscosity P / g where g -> 0 is regularised by a fluidity floor,
     g_eff = (g + sqrt(g^2 + 4 g_floor^2)) / 2 (module `_transient`).
 
+    One Chebyshev domain: the kink of |tau| in the channel sits where du/dy = 0, which
+    the state does not give algebraically, so it is not split and its convergence in n
+    is algebraic there.
+
     Args:
+        n: Chebyshev degree (shear 32, channel 64).
         g_floor: the floor as a fraction of sqrt(Pw / (rho_s d^2)) (1e-9).
         others: as for `QuasiStatic`.
     """
@@ -163,8 +167,8 @@ class Inertial(_Transient):
     name = "inertial"
 
     def solve(self, scene, material, y, t, g_init, reason=""):
-        n = self.degree(scene)
-        res = tr.solve_inertial(scene, material, t, g_init, n=n, rtol=self.rtol,
+        n = self.n or (32 if isinstance(scene, Shear) else 64)
+        res = tr.solve_inertial(scene, material, t, y, g_init, n=n, rtol=self.rtol,
                                 atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint,
                                 g_floor=self.g_floor)
         return self._solution(scene, material, y, t, res, reason)

@@ -30,6 +30,7 @@ import numpy as np
 
 from . import _physics as phys
 from ._chebyshev import basis, interpolation_matrix
+from ._steady import ChannelSteady
 
 
 def _neumann_extension(n: int) -> np.ndarray:
@@ -83,16 +84,24 @@ def _scales(scene, material):
 
 
 class TransientResult:
-    """Nodal fields at the save times (plain container, built inside jit)."""
+    """Fields at the requested heights and save times, with what the status needs:
+    the nodal fluidity and tau(0) at the last time (plain container, built inside jit)."""
 
-    def __init__(self, u, g, tau, P, y_nodes, sol):
-        self.u, self.g, self.tau, self.P, self.y_nodes = u, g, tau, P, y_nodes
+    def __init__(self, u, g, tau, g_last_nodes, tau0_last, sol):
+        self.u, self.g, self.tau = u, g, tau
+        self.g_last_nodes, self.tau0_last = g_last_nodes, tau0_last
         self.ok = sol.result == diffrax.RESULTS.successful
         self.steps = sol.stats["num_accepted_steps"]
 
 
-def solve_quasistatic(scene, material, ts, g_init, *, n, rtol, atol, max_steps, adjoint):
-    """Nodal u, g, tau at the times `ts` (quasi-static model) and diffrax's result code."""
+def _at_heights(u, g, tau, scene, n, y_out, sol):
+    """Interpolate single-domain nodal fields (times x nodes) to the heights y_out."""
+    E = interpolation_matrix(2.0 * y_out / scene.H - 1.0, n)
+    return TransientResult(u @ E.T, g @ E.T, tau @ E.T, g[-1], tau[-1, 0], sol)
+
+
+def solve_quasistatic(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_steps, adjoint):
+    """u, g, tau at times `ts` and heights `y_out` (quasi-static model, one domain)."""
     cb, y, P, jac = _grid(scene, n)
     X = jnp.asarray(_neumann_extension(n))
     D2 = jnp.asarray(cb.D2) * jac**2
@@ -116,11 +125,12 @@ def solve_quasistatic(scene, material, ts, g_init, *, n, rtol, atol, max_steps, 
         return u, g, tau
 
     u, g, tau = jax.vmap(nodal)(sol.ys, ts)
-    return TransientResult(u, g, tau, P, y, sol)
+    return _at_heights(u, g, tau, scene, n, y_out, sol)
 
 
-def solve_inertial(scene, material, ts, g_init, *, n, rtol, atol, max_steps, adjoint, g_floor):
-    """Nodal u, g, tau at the times `ts` (inertial model) and diffrax's result code."""
+def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_steps, adjoint,
+                   g_floor):
+    """u, g, tau at times `ts` and heights `y_out` (inertial model, one domain)."""
     cb, y, P, jac = _grid(scene, n)
     X = jnp.asarray(_neumann_extension(n))
     D = jnp.asarray(cb.D) * jac
@@ -146,7 +156,7 @@ def solve_inertial(scene, material, ts, g_init, *, n, rtol, atol, max_steps, adj
     z0 = jnp.concatenate([jnp.zeros(m), jnp.broadcast_to(g_init / g_s, (m,))])
     sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
     u, g, tau, _ = jax.vmap(fields)(sol.ys, ts)
-    return TransientResult(u, g, tau, P, y, sol)
+    return _at_heights(u, g, tau, scene, n, y_out, sol)
 
 
 def _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material):
@@ -166,7 +176,88 @@ def _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material):
     )
 
 
-def interpolate(nodal, scene, n, y):
-    """Values at heights y of nodal fields on the single-domain grid (last axis: nodes)."""
-    E = interpolation_matrix(2.0 * y / scene.H - 1.0, n)
-    return nodal @ E.T
+def solve_quasistatic_channel(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_steps,
+                              adjoint):
+    """Quasi-static channel on two Chebyshev pieces split at the moving kink y* = tau0 / G.
+
+    Each piece maps [-1, 1] onto [0, s(t)] or [s(t), H]; the ODE state is the fluidity at
+    the interior nodes of both pieces and s. Values on moving nodes change by
+    d g~/dt = dg/dt + (dy/ds) ds/dt dg/dy (arbitrary Lagrangian-Eulerian form), with
+    dy/ds = y / s below and (H - y) / (H - s) above. s follows tau0 = G N / D,
+    N = int g y / P dy and D = int g / P dy: ds/dt = (N' D - N D') / D^2 with N', D' the
+    same integrals of dg/dt, plus a relaxation (tau0[g] / G - s) / t0 that removes drift
+    (zero on the exact solution). The wall and interface values follow from
+    g'(0) = g'(H) = 0 and continuity of g and g' at s.
+    """
+    cb = basis(n)
+    D, D2, w, x = (jnp.asarray(a) for a in (cb.D, cb.D2, cb.weights, cb.x))
+    g_s = scene.g_scale()
+    m = n - 1
+    H, G = scene.H, scene.G
+
+    def pieces(s):
+        lo = 0.5 * s * (x + 1.0)
+        hi = s + 0.5 * (H - s) * (x + 1.0)
+        return (lo, hi), (2.0 / s, 2.0 / (H - s))
+
+    def nodal_fluidity(z):
+        """Full nodal g of both pieces from the interiors (wall and interface eliminated)."""
+        lo_in, hi_in, s = z[:m], z[m:2 * m], z[-1] * H
+        _, (jl, jh) = pieces(s)
+        # Unknowns b = (g_lo[0], g_interface, g_hi[n]); three linear conditions.
+        A = jnp.array([
+            [D[0, 0], D[0, n], 0.0],
+            [jl * D[n, 0], jl * D[n, n] - jh * D[0, 0], -jh * D[0, n]],
+            [0.0, D[n, 0], D[n, n]],
+        ])
+        rhs = -jnp.stack([
+            D[0, 1:n] @ lo_in,
+            jl * (D[n, 1:n] @ lo_in) - jh * (D[0, 1:n] @ hi_in),
+            D[n, 1:n] @ hi_in,
+        ])
+        b = jnp.linalg.solve(A, rhs)
+        lo = jnp.concatenate([b[:1], lo_in, b[1:2]])
+        hi = jnp.concatenate([b[1:2], hi_in, b[2:]])
+        return g_s * lo, g_s * hi, s
+
+    def integrals(parts, ys, jacs, weight):
+        return sum(jnp.dot(w, f * weight(y) / scene.pressure(y)) / j
+                   for f, y, j in zip(parts, ys, jacs, strict=True))
+
+    def vector_field(t, z, args):
+        lo, hi, s = nodal_fluidity(z)
+        ys, jacs = pieces(s)
+        rates, slopes = [], []
+        for g, y, j in zip((lo, hi), ys, jacs, strict=True):
+            P = scene.pressure(y)
+            mu = phys.stress_ratio(G * (s - y), P)
+            rates.append(phys.fluidity_rate(g, j**2 * (D2 @ g), mu, P, material, scene)
+                         / material.t0)
+            slopes.append(j * (D @ g))
+        N = integrals((lo, hi), ys, jacs, lambda y: y)
+        Dn = integrals((lo, hi), ys, jacs, lambda y: 1.0)
+        N_dot = integrals(rates, ys, jacs, lambda y: y)
+        D_dot = integrals(rates, ys, jacs, lambda y: 1.0)
+        s_dot = (N_dot * Dn - N * D_dot) / Dn**2 + (N / Dn - s) / material.t0
+        moving = (ys[0] / s, (H - ys[1]) / (H - s))
+        d_lo, d_hi = (r + v * s_dot * sl for r, v, sl in zip(rates, moving, slopes, strict=True))
+        return jnp.concatenate([d_lo[1:-1] / g_s, d_hi[1:-1] / g_s, (s_dot / H)[None]])
+
+    # Uniform g: tau0 / G is the 1/P-weighted mean height, smooth on any split.
+    ones = (jnp.ones(n + 1), jnp.ones(n + 1))
+    ys0, jacs0 = pieces(0.5 * H)
+    s0 = integrals(ones, ys0, jacs0, lambda y: y) / integrals(ones, ys0, jacs0, lambda y: 1.0)
+    z0 = jnp.concatenate([jnp.broadcast_to(g_init / g_s, (2 * m,)), (s0 / H)[None]])
+    sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
+
+    steady = ChannelSteady(n=n)
+    theta = (scene, material)
+
+    def at_heights(z):
+        lo, hi, s = nodal_fluidity(z)
+        state = jnp.concatenate([lo / g_s, hi / g_s, (G * s / steady._scales(*theta)[1])[None]])
+        u, g, tau, _ = steady.fields(state, theta, y_out)
+        return u, g, tau, jnp.concatenate([lo, hi]), G * s
+
+    u, g, tau, g_nodes, tau0 = jax.vmap(at_heights)(sol.ys)
+    return TransientResult(u, g, tau, g_nodes[-1], tau0[-1], sol)

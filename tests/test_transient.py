@@ -1,0 +1,95 @@
+"""Transient solvers: an independent finite-difference discretisation, the approach to the
+steady state, the inertial -> quasi-static limit and forward-mode gradients."""
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import calib
+from conftest import CHANNEL_CASE, SHEAR_CASE
+from scipy_reference import quasistatic_fd
+
+START_UP = np.array([0.002, 0.01, 0.05, 0.2])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene_name, params", [("shear", SHEAR_CASE), ("channel", CHANNEL_CASE)])
+def test_quasistatic_agrees_with_finite_differences(scene_name, params):
+    """Both scenes, over the start-up; the channel's split follows the moving kink."""
+    scene = calib.Shear() if scene_name == "shear" else calib.Channel()
+    y = np.linspace(0, scene.H, 11)  # nodes of the finite-difference grids
+    ref = quasistatic_fd(scene, params, START_UP, y, m=200)
+    sol = calib.solve(scene, params, jnp.asarray(y), jnp.asarray(START_UP), model="quasistatic")
+    assert sol.model == "quasistatic" and sol.u.shape == (len(START_UP), len(y))
+    assert np.abs(np.asarray(sol.u) - ref).max() < 1e-6 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("scene_name, params, t_end", [("shear", SHEAR_CASE, 0.5),
+                                                        ("channel", CHANNEL_CASE, 3.0)])
+def test_transient_tends_to_the_steady_state(scene_name, params, t_end):
+    scene = calib.Shear() if scene_name == "shear" else calib.Channel()
+    y = jnp.linspace(0, scene.H, 41)
+    steady = calib.simulate(scene, params, y)
+    u = calib.simulate(scene, params, y, jnp.array([0.01, t_end]), model="quasistatic")
+    scale = float(jnp.abs(steady).max())
+    early, late = (float(jnp.abs(u[i] - steady).max()) / scale for i in (0, 1))
+    assert early > 1e-2  # a real transient ...
+    assert late < 1e-6  # ... that ends on the steady profile
+
+
+def test_inertial_tends_to_quasistatic_when_inertia_is_negligible(shear):
+    """Default shear: momentum relaxes ~50x faster than the fluidity (choose_model's
+    ratio 0.019). The inertial run, with its wall ramp of 1 ms, differs from the
+    quasi-static one early on and not once the ramp and the momentum transient are over."""
+    y = jnp.linspace(0, shear.H, 17)
+    t = jnp.array([0.001, 0.05, 0.2])
+    qs = calib.simulate(shear, SHEAR_CASE, y, t, model="quasistatic")
+    inertial = calib.solve(shear, SHEAR_CASE, y, t, model="inertial")
+    assert inertial.model == "inertial"
+    diff = np.abs(np.asarray(inertial.u - qs)).max(axis=1) / shear.U
+    assert diff[0] > 0.1  # the wall is still ramping up
+    assert diff[1] < 1e-4 and diff[2] < 1e-6
+    # The stress it carries is the quasi-static one: tau = P u_y / g is uniform.
+    tau = np.asarray(inertial.tau[-1])
+    assert np.ptp(tau) < 1e-4 * np.abs(tau).mean()
+
+
+def test_inertial_channel_start_up_lags_the_quasistatic_one(channel):
+    """The channel's flow needs ~ rho u / G = 1.6 ms to accelerate: inertia matters here and
+    `choose_model` says so."""
+    y = jnp.linspace(0, channel.H, 17)
+    t = jnp.array([0.002, 0.5])
+    model, reason = calib.choose_model(channel, CHANNEL_CASE, t)
+    assert isinstance(model, calib.Inertial) and "above the threshold" in reason
+    sol = calib.solve(channel, CHANNEL_CASE, y, t)
+    assert sol.model == "inertial" and sol.reason.startswith("auto: inertial")
+    qs = calib.simulate(channel, CHANNEL_CASE, y, t, model="quasistatic")
+    peak = float(jnp.abs(qs[-1]).max())
+    assert float(jnp.abs(sol.u[0] - qs[0]).max()) > 0.05 * float(jnp.abs(qs[0]).max())
+    assert float(jnp.abs(sol.u[1] - qs[1]).max()) < 1e-3 * peak
+
+
+def test_auto_picks_quasistatic_for_the_default_shear(shear):
+    model, reason = calib.choose_model(shear, SHEAR_CASE, START_UP)
+    assert isinstance(model, calib.QuasiStatic) and "below the threshold" in reason
+    assert isinstance(calib.choose_model(shear, SHEAR_CASE)[0], calib.Steady)
+
+
+def test_forward_mode_gradient_of_a_transient(shear):
+    y = jnp.linspace(0, shear.H, 9)
+    t = jnp.array([0.01, 0.05])
+    model = calib.QuasiStatic(adjoint=diffrax.ForwardMode())
+
+    def f(theta):
+        params = dict(A=theta[0], mu_s=theta[1], b=theta[2])
+        return jnp.sum(calib.simulate(shear, params, y, t, model=model) / shear.U)
+
+    theta = jnp.array([SHEAR_CASE["A"], SHEAR_CASE["mu_s"], SHEAR_CASE["b"]])
+    jac = jax.jit(jax.jacfwd(f))(theta)
+    for i in range(3):
+        h = 1e-4 * float(theta[i])
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (f(theta + e) - f(theta - e)) / (2 * h)
+        assert float(jac[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6)
