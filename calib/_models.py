@@ -54,7 +54,7 @@ class Steady(eqx.Module):
     """Steady state by Chebyshev collocation and pseudo-transient Newton (see `_steady`).
 
     Args:
-        n: Chebyshev degree (shear: one domain, default 32; channel: each of the two
+        n: Chebyshev degree (shear: one domain, default 24; channel: each of the two
             pieces split at the kink of |tau|, default 24).
         max_iter: iteration budget.
     """
@@ -65,7 +65,7 @@ class Steady(eqx.Module):
 
     def problem(self, scene):
         if isinstance(scene, Shear):
-            return ShearSteady(n=self.n or 32, max_iter=self.max_iter)
+            return ShearSteady(n=self.n or 24, max_iter=self.max_iter)
         return ChannelSteady(n=self.n or 24, max_iter=self.max_iter)
 
     def solve(self, scene, material, y, t=None, g_init=None, reason=""):
@@ -96,8 +96,8 @@ class _Transient(eqx.Module):
     """Shared options of the transient models (abstract)."""
 
     n: int | None = eqx.field(default=None, static=True)
-    rtol: float = eqx.field(default=1e-8, static=True)
-    atol: float = eqx.field(default=1e-10, static=True)
+    rtol: float = eqx.field(default=1e-6, static=True)
+    atol: float = eqx.field(default=1e-8, static=True)
     max_steps: int = eqx.field(default=16384, static=True)
     adjoint: diffrax.AbstractAdjoint = eqx.field(
         default_factory=diffrax.RecursiveCheckpointAdjoint, static=True)
@@ -127,7 +127,7 @@ class QuasiStatic(_Transient):
     with tau0(t) (see `_transient.solve_quasistatic_channel`).
 
     Args:
-        n: Chebyshev degree (shear: 32; channel: 24 on each piece).
+        n: Chebyshev degree (shear: 24; channel: 24 on each piece).
         rtol, atol: diffrax PID step-size tolerances (the state is scaled to O(1)).
         max_steps: step budget.
         adjoint: diffrax adjoint; `diffrax.ForwardMode()` makes `jax.jacfwd` over the few
@@ -139,7 +139,7 @@ class QuasiStatic(_Transient):
     def solve(self, scene, material, y, t, g_init, reason=""):
         shear = isinstance(scene, Shear)
         solver = tr.solve_quasistatic if shear else tr.solve_quasistatic_channel
-        res = solver(scene, material, t, y, g_init, n=self.n or (32 if shear else 24),
+        res = solver(scene, material, t, y, g_init, n=self.n or 24,
                      rtol=self.rtol, atol=self.atol, max_steps=self.max_steps,
                      adjoint=self.adjoint)
         return self._solution(scene, material, y, t, res, reason)
@@ -162,8 +162,6 @@ class Inertial(_Transient):
     """
 
     g_floor: float = eqx.field(default=1e-9, static=True)
-    rtol: float = eqx.field(default=1e-6, static=True)
-    atol: float = eqx.field(default=1e-8, static=True)
     name = "inertial"
 
     def solve(self, scene, material, y, t, g_init, reason=""):

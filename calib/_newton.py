@@ -69,11 +69,15 @@ def _norm(r):
 
 
 def pseudo_transient(residual, mass, z0, dt0, *, max_iter: int, tol: float, is_rigid):
-    """Solve residual(z) = 0 by PTC from z0 with first step dt0 (see module docstring)."""
+    """Solve residual(z) = 0 by PTC from z0 with first step dt0 (see module docstring).
+
+    Returns the root, an `Iteration` and the Jacobian at the last iterate but one (which
+    differs from the Jacobian at the root by the last, round-off sized, step).
+    """
     r0 = _norm(residual(z0))
 
     def step(state):
-        z, dt, r_norm, it, _ = state
+        z, dt, r_norm, it, _, _ = state
         r = residual(z)
         J = jax.jacfwd(residual)(z)
         dz = jnp.linalg.solve(jnp.diag(mass / dt) - J, r)
@@ -89,21 +93,22 @@ def pseudo_transient(residual, mass, z0, dt0, *, max_iter: int, tol: float, is_r
         dt_new = jnp.where(ok & (dt_new > _DT_NEWTON), jnp.inf, dt_new)
         rel = jnp.max(jnp.abs(dz)) / jnp.maximum(jnp.max(jnp.abs(z)), 1e-300)
         rel = jnp.where(ok & jnp.isfinite(rel), rel, 1.0)
-        return (jnp.where(ok, z_new, z), dt_new, jnp.where(ok, r_new, r_norm), it + 1, rel)
+        return (jnp.where(ok, z_new, z), dt_new, jnp.where(ok, r_new, r_norm), it + 1, rel, J)
 
     def converged(state):
-        _, dt, r_norm, _, rel = state
+        _, dt, r_norm, _, rel, _ = state
         return (rel < tol) & ((dt >= _DT_CONVERGED) | (r_norm < _ROUND_OFF))
 
     def keep_going(state):
-        z, dt, _, it, _ = state
+        z, dt, _, it, _, _ = state
         return (it < max_iter) & ~converged(state) & ~is_rigid(z) & (dt > 1e-12)
 
-    init = (z0, jnp.asarray(dt0, dtype=float), r0, jnp.asarray(0.0), jnp.asarray(1.0))
+    J0 = jnp.zeros((z0.size, z0.size))
+    init = (z0, jnp.asarray(dt0, dtype=float), r0, jnp.asarray(0.0), jnp.asarray(1.0), J0)
     final = jax.lax.while_loop(keep_going, step, init)
-    z, dt, _, it, rel = final
+    z, dt, _, it, rel, J = final
     done = converged(final).astype(float)
-    return z, Iteration(steps=it, last_step=rel, dt=dt, converged=done)
+    return z, Iteration(steps=it, last_step=rel, dt=dt, converged=done), J
 
 
 def _solve(problem: RootProblem, theta):
@@ -118,16 +123,17 @@ def _solve(problem: RootProblem, theta):
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def root(problem: RootProblem, theta):
     """The steady state z*(theta) and how the iteration ended."""
-    return _solve(problem, theta)
+    z, info, _ = _solve(problem, theta)
+    return z, info
 
 
 @root.defjvp
 def _root_jvp(problem, primals, tangents):
     (theta,), (dtheta,) = primals, tangents
-    z, info = root(problem, theta)
-    J = jax.jacfwd(problem.residual)(z, theta)
-    # On the rigid branch the Jacobian is singular (tau0 is free when g = 0) and the
-    # velocity does not depend on theta: solve a harmless system there instead.
+    z, info, J = _solve(problem, theta)
+    # Newton's last Jacobian serves the tangent solve. On the rigid branch it is singular
+    # (tau0 is free when g = 0) and the velocity does not depend on theta: solve a
+    # harmless system there instead.
     rigid = problem.is_rigid(z, theta)
     J = jnp.where(rigid, jnp.eye(J.shape[0]), J)
     _, dr = jax.jvp(lambda th: problem.residual(z, th), (theta,), (dtheta,))

@@ -30,37 +30,37 @@ import jax.scipy.linalg as jsl
 from . import _physics as phys
 from ._chebyshev import basis, interpolation_matrix
 
-_INVERSE_ITERATIONS = 12
-_RAYLEIGH_ITERATIONS = 4
+_INVERSE_ITERATIONS = 4
+_SHIFTED_ITERATIONS = 6
 
 
-def _ground_state(K, M, n_inv=_INVERSE_ITERATIONS, n_rq=_RAYLEIGH_ITERATIONS, shift=0.0):
+def _ground_state(K, M, shift=0.0):
     """Eigenpair of K v = s M v with s nearest `shift`, and v > 0 on the whole.
 
-    Inverse iteration with the fixed shift, then Rayleigh-quotient iteration to
-    sharpen it. M may have zero rows (boundary conditions carry no eigenvalue).
+    A few steps of inverse iteration with the fixed shift find the right eigenvector
+    roughly; its Rayleigh quotient then becomes the shift of a second factorisation,
+    whose inverse iteration converges in a few more steps (the ratio of the distances
+    of the nearest and next eigenvalues to the shift is then tiny). M may have zero
+    rows (boundary conditions carry no eigenvalue).
     """
-    lu = jsl.lu_factor(K - shift * M)
-    v0 = jnp.ones(K.shape[0])
-
-    def inverse(_, v):
-        w = jsl.lu_solve(lu, M @ v)
-        return w / jnp.max(jnp.abs(w))
-
-    v = jax.lax.fori_loop(0, n_inv, inverse, v0)
 
     def estimate(v):
         Mv = M @ v
         return jnp.dot(Mv, K @ v) / jnp.dot(Mv, Mv)
 
-    def rayleigh(_, v):
-        s = estimate(v)
-        w = jnp.linalg.solve(K - s * M, M @ v)
-        w = w / jnp.max(jnp.abs(w))
-        # Once s is an eigenvalue to round-off the shifted matrix is singular: keep v.
-        return jnp.where(jnp.all(jnp.isfinite(w)), w, v)
+    def iterate(shift, v, steps):
+        lu = jsl.lu_factor(K - shift * M)
 
-    v = jax.lax.fori_loop(0, n_rq, rayleigh, v)
+        def step(_, v):
+            w = jsl.lu_solve(lu, M @ v)
+            w = w / jnp.max(jnp.abs(w))
+            # A shift that is an eigenvalue to round-off makes the matrix singular: keep v.
+            return jnp.where(jnp.all(jnp.isfinite(w)), w, v)
+
+        return jax.lax.fori_loop(0, steps, step, v)
+
+    v = iterate(shift, jnp.ones(K.shape[0]), _INVERSE_ITERATIONS)
+    v = iterate(estimate(v), v, _SHIFTED_ITERATIONS)
     v = v * jnp.sign(jnp.sum(v))
     return estimate(v), v
 

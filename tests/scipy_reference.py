@@ -129,11 +129,15 @@ def _fd_transient(scene, params, t_out, y_out, m, g_init, rtol, nodal=False):
     return np.array(out)
 
 
-def quasistatic_fd(scene, params, t_out, y_out, *, m=400, g_init=None, rtol=1e-10):
-    """Quasi-static transient velocity (len(t), len(y)), Richardson-extrapolated FD."""
+def quasistatic_fd(scene, params, t_out, y_out, *, m=400, g_init=None, rtol=1e-10,
+                   richardson=True):
+    """Quasi-static transient velocity (len(t), len(y)) by FD on m cells (second order);
+    with `richardson`, extrapolated from m and 2m cells (fourth order)."""
     if g_init is None:
         g_init = 1e-2 * np.sqrt(float(scene.Pw) / (float(scene.rho_s) * float(scene.d) ** 2))
     t_out = np.asarray(t_out, dtype=float)
     coarse = _fd_transient(scene, params, t_out, y_out, m, g_init, rtol)
+    if not richardson:
+        return coarse
     fine = _fd_transient(scene, params, t_out, y_out, 2 * m, g_init, rtol)
     return (4 * fine - coarse) / 3
