@@ -36,7 +36,9 @@ def _flow_status(g_nodes, growth_rate, rigid):
 
 def _finish(status, *arrays):
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
-    return jnp.where(finite | (status != Status.SUCCESS), status, Status.NONFINITE).astype(jnp.int32)
+    # A failure code says more than the NaN it left behind.
+    status = jnp.where(finite | (status != Status.SUCCESS), status, Status.NONFINITE)
+    return status.astype(jnp.int32)
 
 
 def _growth_rate(scene, material, tau0):
@@ -44,10 +46,6 @@ def _growth_rate(scene, material, tau0):
     if isinstance(scene, Shear):
         return jnp.asarray(1.0)
     return ChannelSteady(n=24).growth_rate(scene, material, tau0)
-
-
-def _derived(scene, u_y_or_g_tau, P):
-    return phys.inertial_number(u_y_or_g_tau, P, scene)
 
 
 class Steady(eqx.Module):
@@ -86,7 +84,7 @@ class Steady(eqx.Module):
         mu = phys.stress_ratio(tau, P)
         return Solution(
             y=y, t=None, u=u, g=g, tau=tau, P=P, mu=mu,
-            inertial_number=_derived(scene, phys.shear_rate(g, tau, P), P),
+            inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
             status=_finish(status, z), iterations=info.steps.astype(jnp.int32),
             model=self.name, reason=reason,
         )
@@ -114,7 +112,7 @@ class _Transient(eqx.Module):
             Status.NOT_CONVERGED)
         return Solution(
             y=y, t=t, u=u, g=g, tau=tau, P=P, mu=mu,
-            inertial_number=_derived(scene, phys.shear_rate(g, tau, P), P),
+            inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
             status=_finish(status, res.u, res.g), iterations=jnp.asarray(res.steps, jnp.int32),
             model=self.name, reason=reason,
         )
@@ -198,8 +196,8 @@ def choose(scene, material, t, *, tolerance: float = 0.1):
     ratio = float(inertia_ratio(scene, steady, material))
     i_max = float(jnp.max(steady.inertial_number))
 
-    facts = (f"momentum relaxes {ratio:.2g} times as slowly as the fluidity in the steady "
-             f"flow (t_m / t_f, max inertial number {i_max:.2g})")
+    facts = (f"in the steady flow momentum relaxes in {ratio:.2g} of the fluidity time "
+             f"(t_m / t_f; max inertial number {i_max:.2g})")
     if int(steady.status) == Status.NO_FLOW or ratio < tolerance:
         return QuasiStatic(), f"quasistatic: {facts}, below the threshold {tolerance:g}"
     return Inertial(), f"inertial: {facts}, above the threshold {tolerance:g}"

@@ -35,7 +35,8 @@ def fluidity_rate(g, g_yy, mu, P, material, scene):
 def local_fluidity(mu, P, material, scene):
     """Local rheology g_loc = sqrt(P / (rho_s d^2)) (mu - mu_s) / (b mu) for mu > mu_s, else 0."""
     excess = jnp.maximum(mu - material.mu_s, 0.0)
-    return jnp.sqrt(P / (scene.rho_s * scene.d**2)) * excess / (material.b * jnp.maximum(mu, 1e-300))
+    scale = jnp.sqrt(P / (scene.rho_s * scene.d**2))
+    return scale * excess / (material.b * jnp.maximum(mu, 1e-300))
 
 
 def inertial_number(gamma_dot, P, scene):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import calib
+
 from conftest import SHEAR_CASE
 
 

@@ -9,6 +9,7 @@ from scipy.optimize import brentq
 from scipy.stats import linregress
 
 import calib
+
 from conftest import CHANNEL_CASE, PAPER_SHEAR_CASES, SHEAR_CASE
 from scipy_reference import steady_bvp
 
@@ -182,14 +183,13 @@ def test_jit_and_vmap_over_parameter_sets(shear):
 def test_wrong_branch_is_reported(shear):
     """Newton from the second mode of the linearised operator converges to a sign-changing
     solution; the status check flags it (MODEL.md, "Wrong branches")."""
+    from scipy.linalg import eig
+
+    from calib._chebyshev import basis
     from calib._models import _flow_status
     from calib._newton import root
     from calib._params import as_material
     from calib._steady import ShearSteady
-
-    from scipy.linalg import eig
-
-    from calib._chebyshev import basis
 
     class SecondMode(ShearSteady):
         """Starts from the second eigenpair of the linearised operator (one sign change)."""

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import calib
+
 from conftest import CHANNEL_CASE, SHEAR_CASE
 from scipy_reference import quasistatic_fd
 

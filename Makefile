@@ -1,0 +1,32 @@
+# Two entry points, each sets up its own virtual environment (.venv) first:
+#   make demo   the main job: solve the default scene and plot it (out/demo/)
+#   make test   the test suite
+PYTHON ?= $(shell tools/find-python)
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test bench lint clean
+
+$(BIN)/activate:
+	@test -n "$(PYTHON)" || { echo "need Python >= 3.12"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+
+$(VENV)/.installed: pyproject.toml $(BIN)/activate
+	$(BIN)/pip install --quiet -e ".[dev]"
+	touch $@
+
+demo: $(VENV)/.installed
+	$(BIN)/calib demo --out out/demo
+
+test: $(VENV)/.installed
+	$(BIN)/python -m pytest -q tests
+
+bench: $(VENV)/.installed
+	$(BIN)/python benchmarks/forward.py --out benchmarks/results
+
+lint: $(VENV)/.installed
+	$(BIN)/ruff check calib pinn tests benchmarks
+
+clean:
+	rm -rf $(VENV) out .pytest_cache
