@@ -173,6 +173,17 @@ class Inertial(_Transient):
 MODELS = {"steady": Steady, "quasistatic": QuasiStatic, "inertial": Inertial}
 
 
+def as_arrays(scene):
+    """The scene with float64 array fields, so that new values reuse compiled programs."""
+    return jax.tree.map(lambda v: jnp.asarray(v, dtype=float), scene)
+
+
+@eqx.filter_jit
+def solve_compiled(model, scene, material, y, t, g_init, reason):
+    """`model.solve`, compiled once per model, scene type and array shapes."""
+    return model.solve(scene, material, y, t, g_init, reason)
+
+
 def inertia_ratio(scene, steady: Solution, material):
     """Momentum-relaxation time over the fluidity-relaxation time, from a steady state.
 
@@ -192,7 +203,7 @@ def choose(scene, material, t, *, tolerance: float = 0.1):
     if t is None:
         return Steady(), "t is None: a steady profile needs only the steady model"
     y = jnp.linspace(0.0, scene.H, 65)
-    steady = jax.jit(Steady().solve)(scene, material, y)
+    steady = solve_compiled(Steady(), as_arrays(scene), material, y, None, None, "")
     ratio = float(inertia_ratio(scene, steady, material))
     i_max = float(jnp.max(steady.inertial_number))
 

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._models import MODELS, Inertial, QuasiStatic, Steady, choose
+from ._models import MODELS, Inertial, QuasiStatic, Steady, as_arrays, choose, solve_compiled
 from ._params import as_material
 from ._scenes import Channel, Shear
 from ._solution import Solution
@@ -56,10 +56,11 @@ def _check_times(where, t):
 def choose_model(scene, params, t=None) -> tuple[Model, str]:
     """The least model a scene needs (MODEL.md, "Which model a scene needs"), and why.
 
-    Steady when `t` is None. For a transient, a steady solve measures how fast
-    momentum relaxes across the layer (t_m = rho H int g / P dy)
-    against the fluidity time t0: the quasi-static model when t_m < 0.1 t_f (t_f = t0 / mu_s),
-    else the inertial one. Needs concrete (not traced) parameters.
+    Steady when `t` is None. For a transient, a steady solve measures how fast momentum
+    relaxes across the layer, t_m = rho H int_0^H g / P dy (the NGF viscosity P / g in
+    series), against the fluidity time t_f = t0 / mu_s: the quasi-static model when
+    t_m < 0.1 t_f, else the inertial one. Steady velocities do not depend on inertia at
+    all (planar flow has no convective term). Needs concrete (not traced) parameters.
 
     Returns:
         (model object, a sentence with the numbers behind the choice).
@@ -129,18 +130,11 @@ def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) ->
         raise ValueError(f"{where}: the {m.name} model needs times `t`")
     if g_init is None:
         g_init = 1e-2 * scene.g_scale()
-    # One compiled program per model, scene type and array shapes; floats become arrays so
-    # that new values reuse it.
-    scene = jax.tree.map(lambda v: jnp.asarray(v, dtype=float), scene)
-    sol = _solve_compiled(m, scene, material, y, t, jnp.asarray(g_init, dtype=float), reason)
+    g_init = jnp.asarray(g_init, dtype=float)
+    sol = solve_compiled(m, as_arrays(scene), material, y, t, g_init, reason)
     if throw:
         sol = eqx.tree_at(lambda s: s.u, sol, raise_if_failed(sol.u, sol.status, where))
     return sol
-
-
-@eqx.filter_jit
-def _solve_compiled(model, scene, material, y, t, g_init, reason):
-    return model.solve(scene, material, y, t, g_init, reason)
 
 
 def simulate(scene, params, y, t=None, *, model="auto", g_init=None, throw=True):

@@ -18,7 +18,9 @@ is far below any fluidity a flowing state reaches (checked in the tests by the
 inertial -> quasi-static limit).
 
 Neumann conditions on g and Dirichlet conditions on u are imposed by
-eliminating the wall values, so the ODE state holds interior nodes only.
+eliminating the wall values, so the ODE state holds interior nodes only. The
+quasi-static channel keeps the steady solver's split at the kink of |tau| while the
+kink moves (`solve_quasistatic_channel`); the other transients use one domain.
 """
 
 from __future__ import annotations
