@@ -12,10 +12,14 @@ raises a `RuntimeError` that says the above when float64 is off.
 
 import importlib.metadata
 
+from ._data import Data as Data
+from ._fit import NotIdentifiableError as NotIdentifiableError
+from ._fit import fit as fit
 from ._models import Inertial as Inertial
 from ._models import QuasiStatic as QuasiStatic
 from ._models import Steady as Steady
 from ._params import Material as Material
+from ._results import Fit as Fit
 from ._scenes import Channel as Channel
 from ._scenes import Shear as Shear
 from ._solution import Solution as Solution

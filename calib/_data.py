@@ -1,0 +1,206 @@
+"""Observations: velocity readings in one experiment (one scene), and their files.
+
+Only the velocity is observed, u_i = u(y_i [, t_i]) + noise, with Gaussian noise of
+known standard deviation `sigma` (one value, or one per point) or, with
+`sigma=None`, of one unknown level that `calib.fit` infers. Optionally the wall shear
+stress is measured too (what a rheometer records as torque or force), which is what
+separates A from mu_s in a velocity-driven scene (MODEL.md, "Identifiability").
+
+Files: a CSV with columns y, u and optionally t, sigma (SI units), and the scene in a
+small TOML file beside it (same name, `.toml`)::
+
+    [scene]
+    kind = "shear"        # or "channel"
+    d = 0.0008
+    H = 0.016
+    U = 8.86e-05          # any field of calib.Shear / calib.Channel; the rest default
+
+    [wall_stress]         # optional: the measured shear stress at the top wall [Pa]
+    value = 22.5
+    sigma = 0.2
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import pathlib
+import tomllib
+
+import numpy as np
+
+from ._scenes import Channel, Shear
+
+_SCENE_FIELDS = {
+    "shear": ("d", "rho_s", "phi", "grav", "H", "Pw", "U", "ramp"),
+    "channel": ("d", "rho_s", "phi", "grav", "H", "Pw", "G"),
+}
+
+
+def _vector(name, value, n=None):
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.ndim != 1:
+        raise ValueError(f"calib.Data: `{name}` must be 1-D, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        raise ValueError(f"calib.Data: `{name}` has NaN or infinite values at index "
+                         f"{bad[:5].tolist()}")
+    if n is not None and arr.size != n:
+        raise ValueError(f"calib.Data: `{name}` has {arr.size} values but `y` has {n}")
+    return arr
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Data:
+    """Velocity observations of one experiment.
+
+    Args:
+        scene: the `calib.Shear` or `calib.Channel` of the experiment.
+        y: heights of the readings [m], in [0, H].
+        u: velocities [m/s], one per height.
+        t: times [s] of a transient, one per reading (None: a steady profile).
+        sigma: noise standard deviation [m/s], a scalar or one per reading (None: unknown,
+            inferred by `calib.fit`).
+        wall_stress: measured shear stress at the top wall [Pa] (optional).
+        wall_stress_sigma: its standard deviation [Pa] (required with `wall_stress`).
+
+    Raises:
+        ValueError: no points, NaN or infinite values, heights outside the layer,
+            negative times, non-positive sigma, or lengths that do not match.
+    """
+
+    scene: Shear | Channel
+    y: np.ndarray
+    u: np.ndarray
+    t: np.ndarray | None = None
+    sigma: np.ndarray | None = None
+    wall_stress: float | None = None
+    wall_stress_sigma: float | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.scene, Shear | Channel):
+            raise ValueError("calib.Data: `scene` must be calib.Shear or calib.Channel, got "
+                             f"{type(self.scene).__name__}")
+        y = _vector("y", self.y)
+        if y.size == 0:
+            raise ValueError("calib.Data: no points (`y` is empty)")
+        H = float(self.scene.H)
+        if y.min() < 0 or y.max() > H * (1 + 1e-12):
+            raise ValueError(f"calib.Data: `y` must lie in [0, H] = [0, {H:g}] m, got values "
+                             f"in [{y.min():g}, {y.max():g}]")
+        u = _vector("u", self.u, y.size)
+        t = None if self.t is None else _vector("t", self.t, y.size)
+        if t is not None and t.min() < 0:
+            raise ValueError("calib.Data: `t` must be non-negative")
+        sigma = self.sigma
+        if sigma is not None:
+            sigma = _vector("sigma", sigma)
+            sigma = np.full(y.shape, sigma[0]) if sigma.size == 1 else _vector(
+                "sigma", sigma, y.size)
+            if np.any(sigma <= 0):
+                raise ValueError("calib.Data: `sigma` must be positive (a zero or negative "
+                                 "noise level has no likelihood)")
+        if (self.wall_stress is None) != (self.wall_stress_sigma is None):
+            raise ValueError("calib.Data: give `wall_stress` and `wall_stress_sigma` together")
+        if self.wall_stress is not None:
+            for name in ("wall_stress", "wall_stress_sigma"):
+                if not math.isfinite(float(getattr(self, name))):
+                    raise ValueError(f"calib.Data: `{name}` must be finite")
+            if float(self.wall_stress_sigma) <= 0:
+                raise ValueError("calib.Data: `wall_stress_sigma` must be positive")
+        object.__setattr__(self, "y", y)
+        object.__setattr__(self, "u", u)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "sigma", sigma)
+
+    @property
+    def steady(self) -> bool:
+        return self.t is None
+
+    def __len__(self) -> int:
+        return self.y.size
+
+    def to_csv(self, path) -> pathlib.Path:
+        """Write the readings to `path` (CSV) and the scene to the `.toml` beside it."""
+        path = pathlib.Path(path)
+        columns = {"y": self.y, "u": self.u}
+        if self.t is not None:
+            columns["t"] = self.t
+        if self.sigma is not None:
+            columns["sigma"] = self.sigma
+        with path.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(columns)
+            for row in zip(*columns.values(), strict=True):
+                writer.writerow([repr(float(v)) for v in row])
+        write_scene(self.scene, path.with_suffix(".toml"), self.wall_stress,
+                    self.wall_stress_sigma)
+        return path
+
+    @classmethod
+    def read(cls, path, scene=None) -> Data:
+        """Read a CSV written by `to_csv` (or by hand); the scene comes from `scene`
+        (a TOML path or a scene object), by default the `.toml` beside the CSV."""
+        path = pathlib.Path(path)
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        if not rows:
+            raise ValueError(f"calib.Data.read: {path} has no data rows")
+        missing = {"y", "u"} - set(rows[0])
+        if missing:
+            raise ValueError(f"calib.Data.read: {path} lacks the column(s) {sorted(missing)}")
+        unknown = set(rows[0]) - {"y", "u", "t", "sigma"}
+        if unknown:
+            raise ValueError(f"calib.Data.read: {path} has unknown columns {sorted(unknown)}; "
+                             "expected y, u, t, sigma")
+
+        def column(name):
+            try:
+                return np.array([float(r[name]) for r in rows])
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"calib.Data.read: column `{name}` of {path}: {err}") from None
+
+        wall = (None, None)
+        if scene is None or isinstance(scene, str | pathlib.Path):
+            scene, wall = read_scene(path.with_suffix(".toml") if scene is None else scene)
+        return cls(scene, column("y"), column("u"),
+                   t=column("t") if "t" in rows[0] else None,
+                   sigma=column("sigma") if "sigma" in rows[0] else None,
+                   wall_stress=wall[0], wall_stress_sigma=wall[1])
+
+
+def write_scene(scene, path, wall_stress=None, wall_stress_sigma=None) -> None:
+    """Write a scene (and an optional wall-stress measurement) as TOML."""
+    kind = "shear" if isinstance(scene, Shear) else "channel"
+    lines = ["[scene]", f'kind = "{kind}"']
+    lines += [f"{name} = {float(getattr(scene, name))!r}" for name in _SCENE_FIELDS[kind]]
+    if wall_stress is not None:
+        lines += ["", "[wall_stress]", f"value = {float(wall_stress)!r}",
+                  f"sigma = {float(wall_stress_sigma)!r}"]
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+
+
+def read_scene(path):
+    """Read a scene TOML: returns (scene, (wall_stress, wall_stress_sigma) or (None, None))."""
+    path = pathlib.Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"calib: scene file {path} not found") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"calib: scene file {path} is not valid TOML: {err}") from None
+    table = dict(doc.get("scene", {}))
+    kind = table.pop("kind", None)
+    if kind not in _SCENE_FIELDS:
+        raise ValueError(f'calib: {path}: [scene] needs kind = "shear" or "channel", got {kind!r}')
+    unknown = set(table) - set(_SCENE_FIELDS[kind])
+    if unknown:
+        raise ValueError(f"calib: {path}: unknown {kind} fields {sorted(unknown)}")
+    scene = (Shear if kind == "shear" else Channel)(**{k: float(v) for k, v in table.items()})
+    wall = doc.get("wall_stress")
+    if wall is None:
+        return scene, (None, None)
+    if set(wall) != {"value", "sigma"}:
+        raise ValueError(f"calib: {path}: [wall_stress] needs exactly `value` and `sigma`")
+    return scene, (float(wall["value"]), float(wall["sigma"]))

@@ -1,0 +1,69 @@
+"""The forward model of one experiment: material parameters -> predicted observations.
+
+Each `Data` becomes an `Experiment` that knows which solver it needs (steady for a
+steady profile, the model `calib.choose_model` picks for a transient) and how to
+pick the observed points out of the solution. Solver failures are not raised here:
+the status travels with the prediction so that the likelihood can reject the proposal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+
+from ._data import Data
+from ._models import QuasiStatic, Steady, as_arrays, choose, solve_compiled
+from ._status import Status
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Experiment:
+    """A `Data` prepared for repeated solves."""
+
+    data: Data
+    model: object
+    reason: str
+    y_eval: jnp.ndarray  # heights solved for; the last one is the top wall
+    t_eval: jnp.ndarray | None
+    point_index: tuple  # (time index, height index) of every observation
+
+    @classmethod
+    def build(cls, data: Data, material_guess) -> Experiment:
+        H = float(data.scene.H)
+        if data.steady:
+            y_eval = jnp.asarray(np.append(data.y, H))
+            return cls(data, Steady(), "steady data: the steady model", y_eval, None,
+                       (None, np.arange(len(data))))
+        y_unique, y_idx = np.unique(data.y, return_inverse=True)
+        t_unique, t_idx = np.unique(data.t, return_inverse=True)
+        if t_unique[-1] <= 0:
+            raise ValueError("calib.fit: transient data need a time after t = 0")
+        model, reason = choose(as_arrays(data.scene), material_guess, jnp.asarray(t_unique))
+        if isinstance(model, QuasiStatic):
+            # Forward mode: a handful of material parameters, long time integrations.
+            model = QuasiStatic(adjoint=diffrax.ForwardMode())
+        return cls(data, model, reason, jnp.asarray(np.append(y_unique, H)),
+                   jnp.asarray(t_unique), (t_idx, y_idx))
+
+    @property
+    def transient(self) -> bool:
+        return self.t_eval is not None
+
+    def predict(self, material):
+        """(velocity at the observed points, shear stress at the top wall, ok flag)."""
+        g_init = 1e-2 * self.data.scene.g_scale()
+        sol = solve_compiled(self.model, as_arrays(self.data.scene), material, self.y_eval,
+                             self.t_eval, jnp.asarray(g_init), "")
+        if self.transient:
+            t_idx, y_idx = self.point_index
+            u = sol.u[jnp.asarray(t_idx), jnp.asarray(y_idx)]
+            tau_top = sol.tau[-1, -1]
+        else:
+            u = sol.u[:-1]
+            tau_top = sol.tau[-1]
+        # The rigid state is a valid prediction (no flow beyond the channel's critical A).
+        ok = (sol.status == Status.SUCCESS) | (sol.status == Status.NO_FLOW)
+        return u, tau_top, ok, sol.status

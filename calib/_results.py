@@ -1,0 +1,225 @@
+"""`calib.Fit`: the posterior as an ArviZ DataTree, with estimates, diagnostics and plots."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import arviz as az
+import numpy as np
+
+_RHAT_OK = 1.01
+_ESS_OK = 400
+
+
+@dataclasses.dataclass
+class Fit:
+    """The result of `calib.fit`.
+
+    Attributes:
+        posterior: ArviZ DataTree with groups posterior, sample_stats, observed_data,
+            posterior_predictive, log_likelihood.
+        estimate: posterior means of the inferred parameters (the mode for "map" is in
+            `.mode`).
+        mode: the point estimate the sampler started from.
+        infer, known: what was inferred and what was held fixed.
+        method: "nuts" or "map".
+        timings: seconds per stage (setup, point_estimate, sampling,
+            posterior_predictive, total), compilation included.
+        models: which forward model served each experiment, and why.
+    """
+
+    posterior: object
+    estimate: dict
+    mode: dict
+    infer: tuple
+    known: dict
+    method: str
+    timings: dict
+    models: list
+    experiments: list = dataclasses.field(repr=False)
+
+    @classmethod
+    def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
+              method, mode, timings, num_chains, num_samples):
+        shape = (num_chains, num_samples)
+        posterior = {k: v for k, v in samples.items() if not k.startswith(("status", "u_mean"))}
+        observed, ppc, ll, constant = {}, {}, {}, {}
+        for k, exp in enumerate(experiments):
+            observed[f"u_{k}"] = exp.data.u
+            constant[f"y_{k}"] = exp.data.y
+            if exp.data.t is not None:
+                constant[f"t_{k}"] = exp.data.t
+            for name in (f"u_{k}", f"u_mean_{k}", f"wall_stress_{k}"):
+                if name in predictive:
+                    ppc[name] = np.asarray(predictive[name]).reshape(*shape, -1)
+            ll[f"u_{k}"] = np.asarray(loglik[f"u_{k}"]).reshape(*shape, -1)
+            if exp.data.wall_stress is not None:
+                observed[f"wall_stress_{k}"] = np.atleast_1d(exp.data.wall_stress)
+                ll[f"wall_stress_{k}"] = np.asarray(loglik[f"wall_stress_{k}"]).reshape(
+                    *shape, -1)
+        stats = dict(sample_stats) if sample_stats else {
+            "diverging": np.zeros(shape, dtype=bool)}
+        failures = sum(np.asarray(samples[k]) for k in samples if k.startswith("status"))
+        stats["solver_failures"] = np.asarray(failures != 0) if len(
+            [k for k in samples if k.startswith("status")]) else np.zeros(shape, dtype=bool)
+        dims = {}
+        for k, exp in enumerate(experiments):
+            for name in (f"u_{k}", f"u_mean_{k}"):
+                dims[name] = [f"point_{k}"]
+            dims[f"y_{k}"] = [f"point_{k}"]
+            dims[f"t_{k}"] = [f"point_{k}"]
+            dims[f"wall_stress_{k}"] = [f"wall_{k}"]
+        tree = az.from_dict({
+            "posterior": posterior,
+            "sample_stats": stats,
+            "posterior_predictive": ppc,
+            "log_likelihood": ll,
+            "observed_data": observed,
+            "constant_data": constant,
+        }, dims=dims)
+        estimate = {p: float(np.mean(posterior[p])) for p in posterior}
+        models = [f"experiment {k}: {exp.model.name} ({exp.reason})"
+                  for k, exp in enumerate(experiments)]
+        return cls(posterior=tree, estimate=estimate, mode=mode, infer=tuple(infer),
+                   known=dict(known), method=method, timings=dict(timings), models=models,
+                   experiments=list(experiments))
+
+    def summary(self):
+        """ArviZ's summary table (mean, sd, HDI, MCSE, ESS, R-hat) of the parameters."""
+        return az.summary(self.posterior, var_names=list(self.estimate))
+
+    @property
+    def diagnostics(self) -> dict:
+        """R-hat, bulk and tail ESS, divergences and solver failures, with a verdict."""
+        post = self.posterior["posterior"].to_dataset()
+        names = list(self.estimate)
+        rhat = {n: float(az.rhat(post[n])) for n in names}
+        ess_bulk = {n: float(az.ess(post[n], method="bulk")) for n in names}
+        ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
+        stats = self.posterior["sample_stats"].to_dataset()
+        divergences = int(np.asarray(stats["diverging"]).sum())
+        failures = int(np.asarray(stats["solver_failures"]).sum())
+        advice = []
+        if self.method == "map":
+            advice.append("Laplace approximation: no chain diagnostics; check with "
+                          "method='nuts' when the posterior may be skewed")
+        else:
+            for n in names:
+                if not rhat[n] < _RHAT_OK:
+                    advice.append(f"R-hat of {n} is {rhat[n]:.3f} >= {_RHAT_OK}: chains "
+                                  "disagree; run more warm-up and draws (num_warmup=, "
+                                  "num_samples=)")
+                if not min(ess_bulk[n], ess_tail[n]) >= _ESS_OK:
+                    advice.append(f"ESS of {n} is {min(ess_bulk[n], ess_tail[n]):.0f} < "
+                                  f"{_ESS_OK}: draw more samples")
+            if divergences:
+                advice.append(f"{divergences} divergent transitions (rejected proposals, "
+                              "including failed solves): raise target_accept (e.g. 0.95) "
+                              "or give a tighter prior")
+        if failures:
+            advice.append(f"{failures} posterior draws hold a failed solve")
+        ok = not advice or (self.method == "map" and len(advice) == 1)
+        return {"rhat": rhat, "ess_bulk": ess_bulk, "ess_tail": ess_tail,
+                "divergences": divergences, "solver_failures": failures,
+                "ok": ok, "verdict": "all checks passed" if not advice else "; ".join(advice)}
+
+    def interval(self, name, prob=0.94):
+        """Highest-density interval of a parameter."""
+        hdi = az.hdi(self.posterior, prob=prob, var_names=[name])
+        return tuple(float(v) for v in np.asarray(hdi["posterior"][name] if "posterior" in
+                                                   hdi else hdi[name]).ravel())
+
+    def plot(self, out_dir, *, prob=0.94):
+        """Save the data with the posterior-predictive band, the marginal posteriors (and
+        pair plot) and the traces as PNG files in `out_dir`; return their paths."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        os.makedirs(out_dir, exist_ok=True)
+        paths = []
+        ppc = self.posterior["posterior_predictive"].to_dataset()
+        n = len(self.experiments)
+        fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False,
+                                 constrained_layout=True)
+        lo_q, hi_q = 0.5 - prob / 2, 0.5 + prob / 2
+        for k, exp in enumerate(self.experiments):
+            ax = axes[0, k]
+            mean = np.asarray(ppc[f"u_mean_{k}"]).reshape(-1, len(exp.data))
+            noisy = np.asarray(ppc[f"u_{k}"]).reshape(-1, len(exp.data))
+            d = float(exp.data.scene.d)
+            groups = [(None, np.arange(len(exp.data)))] if exp.data.t is None else [
+                (tv, np.flatnonzero(exp.data.t == tv)) for tv in np.unique(exp.data.t)]
+            for tv, idx in groups:
+                idx = idx[np.argsort(exp.data.y[idx])]
+                yd = exp.data.y[idx] / d
+                ax.fill_betweenx(yd, *np.quantile(noisy[:, idx], [lo_q, hi_q], axis=0),
+                                 alpha=0.2, color="C0")
+                ax.fill_betweenx(yd, *np.quantile(mean[:, idx], [lo_q, hi_q], axis=0),
+                                 alpha=0.5, color="C0")
+                ax.plot(exp.data.u[idx], yd, "k.", ms=4)
+            ax.set(xlabel="u [m/s]", ylabel="y / d",
+                   title=f"experiment {k}: {type(exp.data.scene).__name__}")
+        axes[0, 0].legend(["data"], fontsize=7)
+        fig.suptitle(f"posterior predictive ({prob:.0%}: model mean, and with noise)")
+        paths.append(os.path.join(out_dir, "posterior_predictive.png"))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
+        post = self.posterior["posterior"].to_dataset()
+        names = list(self.estimate)
+        m = len(names)
+        fig, axes = plt.subplots(m, m, figsize=(3 * m, 3 * m), squeeze=False,
+                                 constrained_layout=True)
+        for i, a in enumerate(names):
+            for j, b in enumerate(names):
+                ax = axes[i, j]
+                if i == j:
+                    ax.hist(np.asarray(post[a]).ravel(), bins=40, color="C0")
+                    ax.set(xlabel=a)
+                elif i > j:
+                    ax.plot(np.asarray(post[b]).ravel(), np.asarray(post[a]).ravel(), ",",
+                            alpha=0.3)
+                    ax.set(xlabel=b, ylabel=a)
+                else:
+                    ax.axis("off")
+        fig.suptitle("marginal posteriors" + (" and pairs" if m > 1 else ""))
+        paths.append(os.path.join(out_dir, "posterior.png"))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
+        fig, axes = plt.subplots(m, 1, figsize=(8, 2.2 * m), squeeze=False,
+                                 constrained_layout=True)
+        for i, a in enumerate(names):
+            values = np.asarray(post[a])
+            for c in range(values.shape[0]):
+                axes[i, 0].plot(values[c], lw=0.5)
+            axes[i, 0].set(ylabel=a)
+        axes[-1, 0].set(xlabel="draw")
+        fig.suptitle("traces (one line per chain)")
+        paths.append(os.path.join(out_dir, "trace.png"))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+        return paths
+
+    def save(self, out_dir):
+        """Write the posterior (NetCDF) and summary.json into `out_dir`; return the paths."""
+        import json
+
+        os.makedirs(out_dir, exist_ok=True)
+        nc = os.path.join(out_dir, "posterior.nc")
+        self.posterior.to_netcdf(nc)
+        summary = self.summary()
+        diag = self.diagnostics
+        doc = {"estimate": self.estimate, "mode": self.mode, "known": self.known,
+               "infer": list(self.infer), "method": self.method, "timings": self.timings,
+               "models": self.models,
+               "intervals_94": {n: self.interval(n) for n in self.estimate},
+               "diagnostics": diag,
+               "summary": json.loads(summary.to_json())}
+        js = os.path.join(out_dir, "summary.json")
+        with open(js, "w") as f:
+            json.dump(doc, f, indent=2, default=float)
+        return nc, js
