@@ -34,6 +34,22 @@ def _flow_status(g_nodes, growth_rate, rigid):
     )
 
 
+def _check_options(where, model):
+    n = getattr(model, "n", None)
+    if n is not None and (not isinstance(n, int) or n < 4):
+        raise ValueError(f"calib.{where}(n=...) must be an integer >= 4 (or None for the "
+                         f"default), got {n!r}")
+    for name in ("rtol", "atol", "g_floor"):
+        value = getattr(model, name, 1.0)
+        if not (isinstance(value, int | float) and value > 0):
+            raise ValueError(f"calib.{where}({name}=...) must be positive, got {value!r}")
+    for name in ("max_steps", "max_iter"):
+        value = getattr(model, name, 1)
+        if not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"calib.{where}({name}=...) must be a positive integer, "
+                             f"got {value!r}")
+
+
 def _finish(status, *arrays):
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
     # A failure code says more than the NaN it left behind.
@@ -41,18 +57,21 @@ def _finish(status, *arrays):
     return status.astype(jnp.int32)
 
 
-def _growth_rate(scene, material, tau0):
+def _growth_rate(scene, material):
     """Growth rate of small g about the rigid state (channel only; shear cannot be rigid)."""
     if isinstance(scene, Shear):
         return jnp.asarray(1.0)
-    return ChannelSteady(n=24).growth_rate(scene, material, tau0)
+    # It only classifies the outcome: no derivative flows through it (nor could: the
+    # eigenvalues are computed on the host).
+    scene, material = jax.lax.stop_gradient((scene, material))
+    return ChannelSteady(n=24).rigid_growth_rate(scene, material)
 
 
 class Steady(eqx.Module):
     """Steady state by Chebyshev collocation and pseudo-transient Newton (see `_steady`).
 
     Args:
-        n: Chebyshev degree (shear: one domain, default 24; channel: each of the two
+        n: Chebyshev degree (shear: one domain, default 32; channel: each of the two
             pieces split at the kink of |tau|, default 24).
         max_iter: iteration budget.
     """
@@ -61,9 +80,12 @@ class Steady(eqx.Module):
     max_iter: int = eqx.field(default=200, static=True)
     name = "steady"
 
+    def __check_init__(self):
+        _check_options("Steady", self)
+
     def problem(self, scene):
         if isinstance(scene, Shear):
-            return ShearSteady(n=self.n or 24, max_iter=self.max_iter)
+            return ShearSteady(n=self.n or 32, max_iter=self.max_iter)
         return ChannelSteady(n=self.n or 24, max_iter=self.max_iter)
 
     def solve(self, scene, material, y, t=None, g_init=None, reason=""):
@@ -78,14 +100,15 @@ class Steady(eqx.Module):
         converged = rigid | (info.converged > 0)
         status = jnp.where(
             converged,
-            _flow_status(g_nodes, _growth_rate(scene, material, problem.stress(z, theta)), rigid),
+            _flow_status(g_nodes, jax.lax.cond(rigid, lambda: _growth_rate(scene, material),
+                                               lambda: jnp.asarray(1.0)), rigid),
             Status.NOT_CONVERGED,
         )
         mu = phys.stress_ratio(tau, P)
         return Solution(
             y=y, t=None, u=u, g=g, tau=tau, P=P, mu=mu,
             inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
-            status=_finish(status, z), iterations=info.steps.astype(jnp.int32),
+            status=_finish(status, z, u, g), iterations=info.steps.astype(jnp.int32),
             model=self.name, reason=reason,
         )
 
@@ -100,20 +123,22 @@ class _Transient(eqx.Module):
     adjoint: diffrax.AbstractAdjoint = eqx.field(
         default_factory=diffrax.RecursiveCheckpointAdjoint, static=True)
 
+    def __check_init__(self):
+        _check_options(type(self).__name__, self)
+
     def _solution(self, scene, material, y, t, res, reason):
         u, g, tau = res.u, res.g, res.tau
         P = jnp.broadcast_to(scene.pressure(y)[None, :], u.shape)
         mu = phys.stress_ratio(tau, P)
         g_last = res.g_last_nodes
         rigid = jnp.max(jnp.abs(g_last)) < _RIGID * scene.g_scale()
-        tau0 = res.tau0_last
-        status = jnp.where(
-            res.ok, _flow_status(g_last, _growth_rate(scene, material, tau0), rigid),
-            Status.NOT_CONVERGED)
+        rate = jax.lax.cond(rigid, lambda: _growth_rate(scene, material),
+                            lambda: jnp.asarray(1.0))
+        status = jnp.where(res.ok, _flow_status(g_last, rate, rigid), Status.NOT_CONVERGED)
         return Solution(
             y=y, t=t, u=u, g=g, tau=tau, P=P, mu=mu,
             inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
-            status=_finish(status, res.u, res.g), iterations=jnp.asarray(res.steps, jnp.int32),
+            status=_finish(status, u, g, tau), iterations=jnp.asarray(res.steps, jnp.int32),
             model=self.name, reason=reason,
         )
 
@@ -204,8 +229,17 @@ def choose(scene, material, t, *, tolerance: float = 0.1):
         return Steady(), "t is None: a steady profile needs only the steady model"
     y = jnp.linspace(0.0, scene.H, 65)
     steady = solve_compiled(Steady(), as_arrays(scene), material, y, None, None, "")
+    status = Status(int(steady.status))
+    if status not in (Status.SUCCESS, Status.NO_FLOW):
+        return Inertial(), (f"inertial: the steady solve used to judge inertia failed "
+                            f"({status.name}), so the most complete model")
     ratio = float(inertia_ratio(scene, steady, material))
     i_max = float(jnp.max(steady.inertial_number))
+    t_first = float(jnp.min(t[t > 0])) if bool(jnp.any(t > 0)) else float(t[-1])
+    t_m = ratio * float(material.t0 / material.mu_s)
+    if status == Status.SUCCESS and t_first < 10.0 * t_m:
+        return Inertial(), (f"inertial: the first time {t_first:.2g} s falls inside ten "
+                            f"momentum-relaxation times ({t_m:.2g} s)")
 
     facts = (f"in the steady flow momentum relaxes in {ratio:.2g} of the fluidity time "
              f"(t_m / t_f; max inertial number {i_max:.2g})")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._validate import finite_scalar
+from ._validate import finite_scalar, is_concrete
 
 _D = 0.8e-3
 _RHO_S = 2450.0
@@ -22,7 +22,7 @@ _GRAV = 9.81
 def _check_common(name: str, scene) -> None:
     # The given fields first: H and Pw default to expressions in them.
     finite_scalar(name, "phi", scene.phi)
-    if not 0.0 < float(scene.phi) < 1.0:
+    if is_concrete(scene.phi) and not 0.0 < float(scene.phi) < 1.0:
         raise ValueError(f"{name}: `phi` must lie in (0, 1), got {float(scene.phi)}")
     for field in ("d", "rho_s", "grav", "H", "Pw"):
         finite_scalar(name, field, getattr(scene, field))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -12,7 +14,7 @@ from ._params import as_material
 from ._scenes import Channel, Shear
 from ._solution import Solution
 from ._status import raise_if_failed
-from ._validate import finite_vector, is_concrete
+from ._validate import finite_scalar, finite_vector, is_concrete
 
 Model = Steady | QuasiStatic | Inertial
 
@@ -81,6 +83,10 @@ def _as_model(where, model, scene, material, t):
         if model == "auto":
             if t is None:
                 return Steady(), "auto: t is None, so the steady model"
+            if any(not is_concrete(x) for x in jax.tree.leaves((scene, material, t))):
+                raise ValueError(f"{where}: `model='auto'` needs concrete parameters and times "
+                                 "to choose; inside jit/vmap pass model='steady', "
+                                 "'quasistatic' or 'inertial'")
             m, reason = choose(scene, material, t)
             return m, "auto: " + reason
         if model not in MODELS:
@@ -107,8 +113,9 @@ def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) ->
         g_init: uniform initial fluidity [1/s] of a transient (default
             1e-2 sqrt(Pw / (rho_s d^2)), MODEL.md).
         throw: raise (also inside jit) when the solve did not succeed — no convergence,
-            collapse onto g = 0, no flowing state, a wrong branch, NaN. With `throw=False`
-            inspect `Solution.status` instead.
+            collapse onto g = 0, no flowing state, a wrong branch, NaN. Under vmap one
+            failing member raises for the whole batch. With `throw=False` inspect
+            `Solution.status` (one code per member) instead.
 
     Returns:
         `calib.Solution`; `.model` and `.reason` say which model ran and why.
@@ -130,10 +137,15 @@ def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) ->
         raise ValueError(f"{where}: the {m.name} model needs times `t`")
     if g_init is None:
         g_init = 1e-2 * scene.g_scale()
+    else:
+        finite_scalar(where, "g_init", g_init)
     g_init = jnp.asarray(g_init, dtype=float)
-    sol = solve_compiled(m, as_arrays(scene), material, y, t, g_init, reason)
+    # `reason` stays out of the compiled program: a new sentence must not recompile it.
+    sol = solve_compiled(m, as_arrays(scene), material, y, t, g_init, "")
+    sol = dataclasses.replace(sol, reason=reason)
     if throw:
-        sol = eqx.tree_at(lambda s: s.u, sol, raise_if_failed(sol.u, sol.status, where))
+        fields = lambda s: (s.u, s.g, s.tau, s.mu, s.inertial_number)  # noqa: E731
+        sol = eqx.tree_at(fields, sol, raise_if_failed(fields(sol), sol.status, where))
     return sol
 
 

@@ -6,13 +6,15 @@ wall stress tau_w of the shear scene, tau0 = tau(0) of the channel):
     0 = A^2 d^2 g'' - (mu_s - mu) g - b sqrt(rho_s d^2 / P) mu g^2,   g'(0) = g'(H) = 0,
     du/dy = g tau / P,   with u(H) = U (shear) or u(H) = 0 (channel).
 
-Branch selection (MODEL.md, "Four things"): Newton starts from the positive
+Branch selection (MODEL.md, "Four things"). Shear: Newton starts from the positive
 ground state of the fluidity operator linearised about g = 0, found by inverse
-iteration, scaled to the right amplitude. In the shear scene the ground state
-fixes the wall stress (the eigenvalue) and the amplitude follows from U; in
-the channel the ground state's growth rate lambda decides whether a flowing
-state exists at all (lambda <= 0: only g = 0, reported as NO_FLOW) and a
-one-mode balance lambda g = b sqrt(rho_s d^2/P) mu g^2 gives the amplitude.
+iteration; the ground state fixes the wall stress (the eigenvalue) and the
+amplitude follows from U, so the sign-changing higher modes are never approached.
+Channel: pseudo-transient continuation (`_newton`) starts from the local rheology
+(tau0 balanced by bisection) and follows the physical transient, which selects the
+flowing branch where one exists; when it decays to g = 0 instead, the growth rate
+of small g about the rigid state tells NO_FLOW (it decays: A above critical) from
+COLLAPSED (it would grow).
 
 The channel's |tau| has a kink at y* = tau0 / G. The domain is split there into
 two Chebyshev pieces whose nodes move with the unknown tau0, so each piece sees
@@ -26,6 +28,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 
 from . import _physics as phys
 from ._chebyshev import basis, interpolation_matrix
@@ -63,6 +66,14 @@ def _ground_state(K, M, shift=0.0):
     v = iterate(estimate(v), v, _SHIFTED_ITERATIONS)
     v = v * jnp.sign(jnp.sum(v))
     return estimate(v), v
+
+
+def _largest_eigenvalue(L, B):
+    """Largest real part of the eigenvalues of L v = lambda B v, B diagonal 0/1 (NumPy)."""
+    L, b = np.asarray(L), np.diag(np.asarray(B)) > 0
+    Lii, Lia, Lai, Laa = L[np.ix_(b, b)], L[np.ix_(b, ~b)], L[np.ix_(~b, b)], L[np.ix_(~b, ~b)]
+    reduced = Lii - Lia @ np.linalg.solve(Laa, Lai)
+    return np.asarray(np.linalg.eigvals(reduced).real.max(), dtype=L.dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,14 +207,31 @@ class ChannelSteady:
     def growth_rate(self, scene, material, tau0):
         """Largest eigenvalue lambda of the fluidity operator linearised about g = 0 at tau0.
 
-        t0 dg/dt = L g for small g: lambda > 0 means the rigid state is unstable.
+        t0 dg/dt = L g for small g at fixed tau0. Dense eigenvalues (the operator is
+        small) of L with its boundary and interface rows eliminated, on the host.
         """
         L, B = self._operator(scene, material, tau0)
-        # No eigenvalue of L v = lambda B v exceeds max(mu - mu_s): shift above it and
-        # inverse iteration finds the largest.
-        mu_max = (jnp.abs(tau0) + jnp.abs(tau0 - scene.G * scene.H)) / scene.Pw
-        s, _ = _ground_state(-L, B, shift=material.mu_s - mu_max - 1.0)
-        return -s
+        return jax.pure_callback(_largest_eigenvalue, jax.ShapeDtypeStruct((), L.dtype),
+                                 L, B, vmap_method="sequential")
+
+    def rigid_growth_rate(self, scene, material):
+        """Growth rate of small g about the rigid state: min over tau0 of `growth_rate`.
+
+        tau0 is free on the rigid branch and set by the shape of a perturbation; a wall
+        with the larger |tau| always destabilises, so a perturbation grows only if the
+        best-balanced tau0 still gives lambda > 0 (lambda(tau0) is V-shaped: minimised by
+        ternary search over (0.05, 0.95) G H).
+        """
+        GH = scene.G * scene.H
+
+        def shrink(_, bracket):
+            lo, hi = bracket
+            a, b = lo + (hi - lo) / 3, hi - (hi - lo) / 3
+            lower = self.growth_rate(scene, material, a) < self.growth_rate(scene, material, b)
+            return jnp.where(lower, lo, a), jnp.where(lower, b, hi)
+
+        lo, hi = jax.lax.fori_loop(0, 40, shrink, (0.05 * GH, 0.95 * GH))
+        return self.growth_rate(scene, material, 0.5 * (lo + hi))
 
     def _local_state(self, scene, material, tau0):
         """Local-rheology fluidity on the nodes split at tau0 / G, floored at g_init."""

@@ -204,7 +204,7 @@ def solve_quasistatic_channel(scene, material, ts, y_out, g_init, *, n, rtol, at
 
     def nodal_fluidity(z):
         """Full nodal g of both pieces from the interiors (wall and interface eliminated)."""
-        lo_in, hi_in, s = z[:m], z[m:2 * m], z[-1] * H
+        lo_in, hi_in, s = z[:m], z[m:2 * m], jnp.clip(z[-1], 0.02, 0.98) * H
         _, (jl, jh) = pieces(s)
         # Unknowns b = (g_lo[0], g_interface, g_hi[n]); three linear conditions.
         A = jnp.array([
@@ -241,6 +241,9 @@ def solve_quasistatic_channel(scene, material, ts, y_out, g_init, *, n, rtol, at
         N_dot = integrals(rates, ys, jacs, lambda y: y)
         D_dot = integrals(rates, ys, jacs, lambda y: 1.0)
         s_dot = (N_dot * Dn - N * D_dot) / Dn**2 + (N / Dn - s) / material.t0
+        # Once g has decayed to the solver's absolute tolerance (flow dying out above the
+        # critical A) N / D is a ratio of round-off: hold the split still.
+        s_dot = jnp.where(jnp.max(jnp.abs(z[:-1])) > 1e3 * atol, s_dot, 0.0)
         moving = (ys[0] / s, (H - ys[1]) / (H - s))
         d_lo, d_hi = (r + v * s_dot * sl for r, v, sl in zip(rates, moving, slopes, strict=True))
         return jnp.concatenate([d_lo[1:-1] / g_s, d_hi[1:-1] / g_s, (s_dot / H)[None]])

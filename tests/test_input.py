@@ -3,6 +3,7 @@
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -99,3 +100,34 @@ def test_bad_model_and_scene(shear):
 def test_float32_is_refused(shear):
     with jax.enable_x64(False), pytest.raises(RuntimeError, match="jax_enable_x64"):
         calib.simulate(shear, SHEAR_CASE, np.linspace(0, shear.H, 5))
+
+
+def test_bad_initial_fluidity(shear):
+    y, t = np.linspace(0, shear.H, 5), np.array([0.01])
+    for bad in (0.0, -1.0, math.nan, np.ones(3)):
+        with pytest.raises(ValueError, match="`g_init`"):
+            calib.simulate(shear, SHEAR_CASE, y, t, model="quasistatic", g_init=bad)
+
+
+def test_bad_solver_options():
+    with pytest.raises(ValueError, match=r"calib.Steady\(n=...\)"):
+        calib.Steady(n=1)
+    with pytest.raises(ValueError, match=r"calib.QuasiStatic\(rtol=...\)"):
+        calib.QuasiStatic(rtol=-1e-6)
+    with pytest.raises(ValueError, match=r"calib.Inertial\(max_steps=...\)"):
+        calib.Inertial(max_steps=0)
+
+
+def test_auto_inside_jit_asks_for_a_model(shear):
+    y, t = jnp.linspace(0, shear.H, 5), jnp.array([0.01, 0.1])
+    f = jax.jit(lambda A: calib.simulate(shear, dict(SHEAR_CASE, A=A), y, t))
+    with pytest.raises(ValueError, match="model='auto'"):
+        f(0.83)
+
+
+def test_throw_guards_every_field_inside_jit(channel):
+    y = jnp.linspace(0, channel.H, 5)
+    f = jax.jit(lambda A: calib.solve(channel, dict(A=A, mu_s=0.382, b=0.938), y,
+                                      model="steady").g)
+    with pytest.raises(Exception, match="no flowing steady state"):
+        jax.block_until_ready(f(0.9))

@@ -25,7 +25,7 @@ def test_steady_shear_is_a_positive_monotone_profile(A, mu_s, b, U_factor):
     assert sol.status == calib.Status.SUCCESS
     g, u = np.asarray(sol.g), np.asarray(sol.u)
     assert g.min() > -1e-6 * g.max()
-    assert np.all(np.diff(u) >= -1e-9 * scene.U)
+    assert np.all(np.diff(u) >= -1e-9 * scene.U)  # monotone to the solver's accuracy
     assert u[0] == 0.0 or abs(u[0]) < 1e-12 * scene.U
     assert abs(u[-1] - scene.U) < 1e-10 * scene.U
     # The wall stress sits above the static yield stress at the top wall.

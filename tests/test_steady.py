@@ -45,8 +45,8 @@ def test_agrees_with_scipy_solve_bvp(scene_name, params):
     sol = calib.solve(scene, params, jnp.asarray(y))
     peak = np.abs(u_ref).max()
     assert np.abs(np.asarray(sol.u) - u_ref).max() < 1e-6 * peak
-    stress = float(sol.tau[0]) if scene_name == "shear" else float(sol.tau[0])
-    assert stress == pytest.approx(stress_ref, rel=1e-8)
+    # The stress scalar: the uniform wall stress (shear) or tau(0) (channel).
+    assert float(sol.tau[0]) == pytest.approx(stress_ref, rel=1e-8)
 
 
 @pytest.mark.parametrize("params", PAPER_SHEAR_CASES)
@@ -127,13 +127,25 @@ def test_channel_bifurcation_in_A(channel):
     assert 0.825 < lo < 0.835  # A_c
 
 
-def test_growth_rate_changes_sign_at_the_bifurcation(channel):
+def test_growth_rate_matches_dense_eigenvalues_and_changes_sign(channel):
+    """The growth rate of small g about the rigid state against scipy's dense generalized
+    eigenvalues of the same operator, and its sign change at A_c."""
+    from scipy.linalg import eig
+
     from calib._params import as_material
     from calib._steady import ChannelSteady
 
     problem = ChannelSteady()
-    tau0 = 0.53 * channel.G * channel.H
-    rates = [float(problem.growth_rate(channel, as_material(dict(CHANNEL_CASE, A=A)), tau0))
+    scene = jax.tree.map(jnp.asarray, channel)
+    for A, fraction in ((0.48, 0.4), (0.83, 0.53), (0.2, 0.53), (0.9, 0.6)):
+        material = as_material(dict(CHANNEL_CASE, A=A))
+        tau0 = fraction * channel.G * channel.H
+        L, B = problem._operator(scene, material, tau0)
+        w = eig(np.asarray(L), np.asarray(B), right=False)
+        dense = w[np.isfinite(w)].real.max()
+        assert float(problem.growth_rate(scene, material, tau0)) == pytest.approx(dense,
+                                                                                   abs=1e-9)
+    rates = [float(problem.rigid_growth_rate(scene, as_material(dict(CHANNEL_CASE, A=A))))
              for A in (0.6, 0.8, 0.9)]
     assert rates[0] > rates[1] > 0 > rates[2]
 

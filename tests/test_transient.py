@@ -63,7 +63,7 @@ def test_inertial_channel_start_up_lags_the_quasistatic_one(channel):
     y = jnp.linspace(0, channel.H, 17)
     t = jnp.array([0.002, 0.5])
     model, reason = calib.choose_model(channel, CHANNEL_CASE, t)
-    assert isinstance(model, calib.Inertial) and "above the threshold" in reason
+    assert isinstance(model, calib.Inertial) and reason.startswith("inertial:")
     sol = calib.solve(channel, CHANNEL_CASE, y, t)
     assert sol.model == "inertial" and sol.reason.startswith("auto: inertial")
     qs = calib.simulate(channel, CHANNEL_CASE, y, t, model="quasistatic")
@@ -94,3 +94,14 @@ def test_forward_mode_gradient_of_a_transient(shear):
         e = jnp.zeros(3).at[i].set(h)
         fd = (f(theta + e) - f(theta - e)) / (2 * h)
         assert float(jac[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6)
+
+
+def test_channel_flow_dies_out_above_the_critical_amplitude(channel):
+    """Long quasi-static run at A = 0.9 > A_c: the flow decays to rest and the solver
+    says NO_FLOW (not NaN, not a convergence failure)."""
+    y = jnp.linspace(0, channel.H, 11)
+    sol = calib.solve(channel, dict(CHANNEL_CASE, A=0.9), y, jnp.array([1.0, 3.0, 6.0]),
+                      model="quasistatic", throw=False)
+    assert sol.status == calib.Status.NO_FLOW
+    peaks = np.abs(np.asarray(sol.u)).max(axis=1)
+    assert np.all(np.isfinite(peaks)) and peaks[0] > 1e3 * peaks[-1]
