@@ -1,8 +1,16 @@
-"""Command line: `calib demo` — the forward model on built-in defaults.
+"""Command line of ngf-calib.
 
-Until calibration lands, the main job solves the default scene (the paper's first
-shear case, A = 0.83, mu_s = 0.205, b = 1.35), prints the profile and the model that
-was chosen, and writes a figure of the steady state and the start-up transient.
+* `calib demo`: the main job. On the built-in default (the shear scene with the
+  paper's first case, A = 0.83, mu_s = 0.205, b = 1.35) it simulates 30 velocity
+  readings with 1 % noise, calibrates A (mu_s and b known), prints the summary beside
+  the truth and writes the plots and the posterior to a folder.
+* `calib forward`: solve a built-in scene and plot the profile and its start-up.
+* `calib simulate`: write synthetic data (CSV + scene TOML).
+* `calib fit DATA.csv --scene SCENE.toml --out DIR`: calibrate and write
+  summary.json, posterior.nc and the plots.
+
+JAX's persistent compilation cache is on (in ~/.cache/ngf-calib/jax, or
+$NGF_CALIB_CACHE), so repeated runs skip most of the compilation.
 """
 
 from __future__ import annotations
@@ -17,10 +25,24 @@ def _progress(msg: str) -> None:
     print(f"[calib] {msg}", file=sys.stderr, flush=True)
 
 
-def demo(args) -> int:
+def _setup_jax():
+    """float64, the CPU's cores as devices (parallel chains), and the compilation cache."""
+    ncpu = os.cpu_count() or 1
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={ncpu}"
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    cache = os.environ.get("NGF_CALIB_CACHE",
+                           os.path.join(os.path.expanduser("~"), ".cache", "ngf-calib", "jax"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return jax
+
+
+def forward(args) -> int:
+    _setup_jax()
     import jax.numpy as jnp
     import matplotlib
 
@@ -84,15 +106,138 @@ def demo(args) -> int:
     return 0
 
 
+_DEFAULT = dict(A=0.83, mu_s=0.205, b=1.35)
+
+
+def _synthetic(calib, scene, params, n, noise, seed, t=None):
+    """n readings at evenly spaced heights (and times), Gaussian noise of `noise` x peak."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    y = np.linspace(0.0, float(scene.H), n + 2)[1:-1]
+    if t is None:
+        u = np.asarray(calib.simulate(scene, params, jnp.asarray(y)))
+        times = None
+    else:
+        times = np.resize(np.asarray(t, dtype=float), n)
+        grid = np.asarray(calib.simulate(scene, params, jnp.asarray(y),
+                                         jnp.asarray(np.unique(times)), model="quasistatic"))
+        u = grid[np.searchsorted(np.unique(times), times), np.arange(n)]
+    sigma = noise * np.abs(u).max()
+    return calib.Data(scene, y, u + sigma * rng.standard_normal(n), t=times, sigma=sigma)
+
+
+def _report(calib, fit, out, truth=None):
+    summary = fit.summary()
+    print(summary.to_string())
+    if truth:
+        for name in fit.estimate:
+            lo, hi = fit.interval(name)
+            inside = "inside" if lo <= truth[name] <= hi else "OUTSIDE"
+            print(f"{name}: truth {truth[name]:.6g}, posterior mean {fit.estimate[name]:.6g}, "
+                  f"94% HDI [{lo:.6g}, {hi:.6g}] ({inside})")
+    diag = fit.diagnostics
+    print(f"diagnostics: {diag['verdict']}")
+    print("timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in fit.timings.items()))
+    for line in fit.models:
+        print(line)
+    nc, js = fit.save(out)
+    paths = fit.plot(out)
+    _progress(f"wrote {js}, {nc} and {', '.join(os.path.basename(p) for p in paths)}")
+
+
+def demo(args) -> int:
+    _setup_jax()
+    import calib
+
+    scene = calib.Shear()
+    _progress(f"simulating {args.points} readings of the default shear scene {_DEFAULT}, "
+              f"{args.noise:.0%} noise")
+    data = _synthetic(calib, scene, _DEFAULT, args.points, args.noise, args.seed)
+    fit = calib.fit(data, infer=("A",), known=dict(mu_s=_DEFAULT["mu_s"], b=_DEFAULT["b"]),
+                    method=args.method, seed=args.seed)
+    _report(calib, fit, args.out, truth=_DEFAULT)
+    return 0
+
+
+def simulate(args) -> int:
+    _setup_jax()
+    import calib
+
+    scene = calib.Shear() if args.scene == "shear" else calib.Channel()
+    params = dict(A=args.A, mu_s=args.mu_s, b=args.b)
+    data = _synthetic(calib, scene, params, args.points, args.noise, args.seed, t=args.t)
+    path = data.to_csv(args.out)
+    _progress(f"wrote {path} and {path.with_suffix('.toml')}")
+    return 0
+
+
+def fit_command(args) -> int:
+    _setup_jax()
+    import calib
+
+    known = {}
+    for item in args.known:
+        name, _, value = item.partition("=")
+        try:
+            known[name] = float(value)
+        except ValueError:
+            raise SystemExit(f"calib fit: --known wants NAME=VALUE, got {item!r}") from None
+    data = calib.Data.read(args.data, scene=args.scene)
+    fit = calib.fit(data, infer=tuple(args.infer), known=known, method=args.method,
+                    seed=args.seed, num_samples=args.samples, num_chains=args.chains)
+    _report(calib, fit, args.out)
+    return 0
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="calib", description="ngf-calib command line")
+    parser = argparse.ArgumentParser(prog="calib", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="solve the default scene and plot it",
-                       description=__doc__)
+
+    p = sub.add_parser("demo", help="simulate noisy shear data and calibrate A (main job)")
+    p.add_argument("--points", type=int, default=30, help="number of readings (30)")
+    p.add_argument("--noise", type=float, default=0.01, help="noise sd / peak speed (0.01)")
+    p.add_argument("--method", choices=["nuts", "map"], default="nuts", help="inference (nuts)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--out", default="out/demo", help="output folder (out/demo)")
+    p.set_defaults(func=demo)
+
+    p = sub.add_parser("forward", help="solve a built-in scene and plot it")
     p.add_argument("--scene", choices=["shear", "channel"], default="shear",
                    help="which built-in scene (default: shear, the paper's first case)")
-    p.add_argument("--out", default="out/demo", help="folder for the figure (default out/demo)")
-    p.set_defaults(func=demo)
+    p.add_argument("--out", default="out/forward", help="output folder (out/forward)")
+    p.set_defaults(func=forward)
+
+    p = sub.add_parser("simulate", help="write synthetic data (CSV + scene TOML)")
+    p.add_argument("--scene", choices=["shear", "channel"], default="shear",
+                   help="built-in scene with MODEL.md defaults (shear)")
+    p.add_argument("--A", type=float, default=_DEFAULT["A"], help="nonlocal amplitude (0.83)")
+    p.add_argument("--mu-s", dest="mu_s", type=float, default=_DEFAULT["mu_s"],
+                   help="static friction (0.205)")
+    p.add_argument("--b", type=float, default=_DEFAULT["b"], help="rate sensitivity (1.35)")
+    p.add_argument("--points", type=int, default=30, help="number of readings (30)")
+    p.add_argument("--noise", type=float, default=0.01, help="noise sd / peak speed (0.01)")
+    p.add_argument("--t", type=float, nargs="+", default=None,
+                   help="times [s] for transient data, cycled over the readings (steady)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--out", default="data.csv", help="CSV path; the TOML goes beside it")
+    p.set_defaults(func=simulate)
+
+    p = sub.add_parser("fit", help="calibrate to a data file")
+    p.add_argument("data", help="CSV with columns y, u (and t, sigma)")
+    p.add_argument("--scene", default=None, help="scene TOML (default: beside the CSV)")
+    p.add_argument("--infer", nargs="+", default=["A"], help="parameters to infer (A)")
+    p.add_argument("--known", nargs="*", default=["mu_s=0.205", "b=1.35"],
+                   help="NAME=VALUE for the others (mu_s=0.205 b=1.35)")
+    p.add_argument("--method", choices=["nuts", "map"], default="nuts", help="inference (nuts)")
+    p.add_argument("--samples", type=int, default=1000, help="draws per chain (1000)")
+    p.add_argument("--chains", type=int, default=4, help="chains (4)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--out", default="out/fit", help="output folder (out/fit)")
+    p.set_defaults(func=fit_command)
+
     args = parser.parse_args(argv)
     return args.func(args)
 

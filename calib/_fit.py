@@ -128,7 +128,7 @@ def _material(values, infer, known):
     return Material(**{p: jnp.asarray(merged[p], dtype=float) for p in PARAMETERS})
 
 
-def check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
+def _check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
     """Raise `NotIdentifiableError` when the data's Fisher information in log-parameters
     has a direction that is (numerically) invisible.
 
@@ -162,7 +162,7 @@ def check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
         return
     direction = eigvec[:, 0] / d
     direction = direction / direction[np.argmax(np.abs(direction))]
-    moves = ", ".join(f"{n} ^ {c:+.2f}" for n, c in zip(names, direction, strict=True))
+    moves = ", ".join(f"lambda^{c:.2f} {n}" for n, c in zip(names, direction, strict=True))
     kinds = {type(e.data.scene).__name__ for e in experiments}
     hint = []
     if "Channel" not in kinds:
@@ -174,8 +174,8 @@ def check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
     hint.append("or fixing some of them in `known`")
     raise NotIdentifiableError(
         f"calib.fit: the data cannot separate {names}: the predictions do not change (to "
-        f"{eigval[0]:.1e} of the best-determined direction) along lambda -> ({moves}) in "
-        f"log space. Add " + ", ".join(hint) + " (MODEL.md, 'Identifiability'). Pass "
+        f"{eigval[0]:.1e} of the best-determined direction) under ({', '.join(names)}) -> "
+        f"({moves}). Add " + ", ".join(hint) + " (MODEL.md, 'Identifiability'). Pass "
         "check_identifiability=False to sample the ridge anyway.")
 
 
@@ -263,7 +263,7 @@ def _predictive_groups(experiments, samples, predictions, rng):
 
 def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         num_warmup=500, num_samples=1000, num_chains=4, target_accept=0.8,
-        check_identifiability_first=True, progress=True) -> Fit:
+        check_identifiability=True, max_predictive=1000, progress=True) -> Fit:
     """Calibrate NGF material parameters to velocity data.
 
     Args:
@@ -279,8 +279,10 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         num_warmup, num_samples, num_chains: NUTS budgets (num_samples * num_chains
             draws; "map" draws as many from its Gaussian).
         target_accept: NUTS target acceptance probability.
-        check_identifiability_first: refuse (NotIdentifiableError) parameter sets the
-            data cannot separate.
+        check_identifiability: refuse (NotIdentifiableError), before sampling, parameter
+            sets the data cannot separate.
+        max_predictive: at most this many draws (evenly thinned) get a posterior-predictive
+            solve and a pointwise log-likelihood.
         progress: print the stages and NUTS's progress bar.
 
     Returns:
@@ -306,8 +308,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     experiments = [Experiment.build(d, guess) for d in datasets]
     forward_mode = any(e.transient for e in experiments)
     model = make_model(experiments, infer, known, priors)
-    if check_identifiability_first:
-        check_identifiability(experiments, infer, known, medians)
+    if check_identifiability:
+        _check_identifiability(experiments, infer, known, medians)
     timings["setup"] = time.perf_counter() - start
 
     rng = jax.random.PRNGKey(seed)
@@ -350,7 +352,12 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     timings["sampling"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    flat_samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in samples.items()}
+    # The predictive needs a solve per draw: thin the draws of each chain to at most
+    # `max_predictive` in all (ArviZ keeps the groups' draw axes apart).
+    thin = max(1, -(-num_chains * num_samples // max_predictive))
+    ppc_samples = {k: v[:, ::thin] for k, v in samples.items()}
+    ppc_draws = ppc_samples[infer[0]].shape[1]
+    flat_samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in ppc_samples.items()}
     _progress(progress, f"posterior predictive of {flat_samples[infer[0]].shape[0]} draws")
     predictions = _predictions(experiments, infer, known, flat_samples)
     predictive, loglik = _predictive_groups(experiments, flat_samples, predictions,
@@ -360,4 +367,4 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     return Fit.build(
         samples=samples, sample_stats=sample_stats, predictive=predictive, loglik=loglik,
         experiments=experiments, infer=infer, known=known, method=method, mode=mode,
-        timings=timings, num_chains=num_chains, num_samples=num_samples)
+        timings=timings, num_chains=num_chains, num_samples=num_samples, ppc_draws=ppc_draws)

@@ -57,14 +57,16 @@ def _finish(status, *arrays):
     return status.astype(jnp.int32)
 
 
-def _growth_rate(scene, material):
-    """Growth rate of small g about the rigid state (channel only; shear cannot be rigid)."""
+def _growth_rate(scene, material, tau0, rigid):
+    """Growth rate of small g about the rigid state where the solve ended rigid, at the
+    tau0 it ended with (the balance of the decaying shape); 1.0 elsewhere. Channel only:
+    the shear scene cannot be rigid."""
     if isinstance(scene, Shear):
         return jnp.asarray(1.0)
     # It only classifies the outcome: no derivative flows through it (nor could: the
     # eigenvalues are computed on the host).
-    scene, material = jax.lax.stop_gradient((scene, material))
-    return ChannelSteady(n=24).rigid_growth_rate(scene, material)
+    scene, material, tau0 = jax.lax.stop_gradient((scene, material, tau0))
+    return ChannelSteady(n=24).growth_rate_if(scene, material, tau0, rigid)
 
 
 class Steady(eqx.Module):
@@ -100,8 +102,8 @@ class Steady(eqx.Module):
         converged = rigid | (info.converged > 0)
         status = jnp.where(
             converged,
-            _flow_status(g_nodes, jax.lax.cond(rigid, lambda: _growth_rate(scene, material),
-                                               lambda: jnp.asarray(1.0)), rigid),
+            _flow_status(g_nodes, _growth_rate(scene, material, problem.stress(z, theta), rigid),
+                         rigid),
             Status.NOT_CONVERGED,
         )
         mu = phys.stress_ratio(tau, P)
@@ -132,8 +134,7 @@ class _Transient(eqx.Module):
         mu = phys.stress_ratio(tau, P)
         g_last = res.g_last_nodes
         rigid = jnp.max(jnp.abs(g_last)) < _RIGID * scene.g_scale()
-        rate = jax.lax.cond(rigid, lambda: _growth_rate(scene, material),
-                            lambda: jnp.asarray(1.0))
+        rate = _growth_rate(scene, material, res.tau0_last, rigid)
         status = jnp.where(res.ok, _flow_status(g_last, rate, rigid), Status.NOT_CONVERGED)
         return Solution(
             y=y, t=t, u=u, g=g, tau=tau, P=P, mu=mu,

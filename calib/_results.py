@@ -41,8 +41,8 @@ class Fit:
 
     @classmethod
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
-              method, mode, timings, num_chains, num_samples):
-        shape = (num_chains, num_samples)
+              method, mode, timings, num_chains, num_samples, ppc_draws):
+        shape = (num_chains, ppc_draws)
         posterior = {k: v for k, v in samples.items() if not k.startswith(("status", "u_mean"))}
         observed, ppc, ll, constant = {}, {}, {}, {}
         for k, exp in enumerate(experiments):
@@ -58,11 +58,12 @@ class Fit:
                 observed[f"wall_stress_{k}"] = np.atleast_1d(exp.data.wall_stress)
                 ll[f"wall_stress_{k}"] = np.asarray(loglik[f"wall_stress_{k}"]).reshape(
                     *shape, -1)
+        full = (num_chains, num_samples)
         stats = dict(sample_stats) if sample_stats else {
-            "diverging": np.zeros(shape, dtype=bool)}
+            "diverging": np.zeros(full, dtype=bool)}
         failures = sum(np.asarray(samples[k]) for k in samples if k.startswith("status"))
         stats["solver_failures"] = np.asarray(failures != 0) if len(
-            [k for k in samples if k.startswith("status")]) else np.zeros(shape, dtype=bool)
+            [k for k in samples if k.startswith("status")]) else np.zeros(full, dtype=bool)
         dims = {}
         for k, exp in enumerate(experiments):
             for name in (f"u_{k}", f"u_mean_{k}"):

@@ -70,10 +70,23 @@ def _ground_state(K, M, shift=0.0):
 
 def _largest_eigenvalue(L, B):
     """Largest real part of the eigenvalues of L v = lambda B v, B diagonal 0/1 (NumPy)."""
-    L, b = np.asarray(L), np.diag(np.asarray(B)) > 0
+    b = np.diag(B) > 0
     Lii, Lia, Lai, Laa = L[np.ix_(b, b)], L[np.ix_(b, ~b)], L[np.ix_(~b, b)], L[np.ix_(~b, ~b)]
+    # The boundary and interface rows are algebraic: eliminate them.
     reduced = Lii - Lia @ np.linalg.solve(Laa, Lai)
-    return np.asarray(np.linalg.eigvals(reduced).real.max(), dtype=L.dtype)
+    return np.linalg.eigvals(reduced).real.max()
+
+
+def _largest_eigenvalues(L, B, wanted):
+    """`_largest_eigenvalue` over a batch (any leading axes), 1.0 where not wanted."""
+    L, B, wanted = np.asarray(L), np.asarray(B), np.asarray(wanted)
+    batch = np.broadcast_shapes(L.shape[:-2], B.shape[:-2], wanted.shape)
+    L = np.broadcast_to(L, batch + L.shape[-2:]).reshape(-1, *L.shape[-2:])
+    B = np.broadcast_to(B, batch + B.shape[-2:]).reshape(-1, *B.shape[-2:])
+    out = np.ones(L.shape[0], dtype=L.dtype)
+    for i in np.flatnonzero(np.broadcast_to(wanted, batch).ravel()):
+        out[i] = _largest_eigenvalue(L[i], B[i])
+    return out.reshape(batch)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,9 +223,14 @@ class ChannelSteady:
         t0 dg/dt = L g for small g at fixed tau0. Dense eigenvalues (the operator is
         small) of L with its boundary and interface rows eliminated, on the host.
         """
+        return self.growth_rate_if(scene, material, tau0, jnp.asarray(True))
+
+    def growth_rate_if(self, scene, material, tau0, wanted):
+        """`growth_rate` where `wanted`, else 1.0: one host call for a whole batch, which
+        skips the members that do not need it (the eigenvalues cost, the call not)."""
         L, B = self._operator(scene, material, tau0)
-        return jax.pure_callback(_largest_eigenvalue, jax.ShapeDtypeStruct((), L.dtype),
-                                 L, B, vmap_method="sequential")
+        return jax.pure_callback(_largest_eigenvalues, jax.ShapeDtypeStruct((), L.dtype),
+                                 L, B, wanted, vmap_method="broadcast_all")
 
     def rigid_growth_rate(self, scene, material):
         """Growth rate of small g about the rigid state: min over tau0 of `growth_rate`.
