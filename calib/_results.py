@@ -61,9 +61,10 @@ class Fit:
         full = (num_chains, num_samples)
         stats = dict(sample_stats) if sample_stats else {
             "diverging": np.zeros(full, dtype=bool)}
-        failures = sum(np.asarray(samples[k]) for k in samples if k.startswith("status"))
-        stats["solver_failures"] = np.asarray(failures != 0) if len(
-            [k for k in samples if k.startswith("status")]) else np.zeros(full, dtype=bool)
+        codes = [np.asarray(samples[k]) for k in samples if k.startswith("status")]
+        # SUCCESS (0) and NO_FLOW (3) are predictions; any other code is a failed solve.
+        failed = [~np.isin(c, (0, 3)) for c in codes]
+        stats["solver_failures"] = np.any(failed, axis=0) if failed else np.zeros(full, bool)
         dims = {}
         for k, exp in enumerate(experiments):
             for name in (f"u_{k}", f"u_mean_{k}"):
@@ -86,6 +87,11 @@ class Fit:
                    known=dict(known), method=method, timings=dict(timings), models=models,
                    experiments=list(experiments))
 
+    def _rigid_share(self):
+        ppc = self.posterior["posterior_predictive"].to_dataset()
+        return [float(np.mean(np.all(np.asarray(ppc[f"u_mean_{k}"]) == 0.0, axis=-1)))
+                for k in range(len(self.experiments))]
+
     def summary(self):
         """ArviZ's summary table (mean, sd, HDI, MCSE, ESS, R-hat) of the parameters."""
         return az.summary(self.posterior, var_names=list(self.estimate))
@@ -101,6 +107,7 @@ class Fit:
         stats = self.posterior["sample_stats"].to_dataset()
         divergences = int(np.asarray(stats["diverging"]).sum())
         failures = int(np.asarray(stats["solver_failures"]).sum())
+        # A physical no-flow prediction is information, not a failure of the fit.
         advice = []
         if self.method == "map":
             advice.append("Laplace approximation: no chain diagnostics; check with "
@@ -120,7 +127,12 @@ class Fit:
                               "or give a tighter prior")
         if failures:
             advice.append(f"{failures} posterior draws hold a failed solve")
-        ok = not advice or (self.method == "map" and len(advice) == 1)
+        for k, share in enumerate(self._rigid_share()):
+            if share > 0:
+                advice.append(f"experiment {k}: {share:.0%} of the draws predict no flow "
+                              "(the rigid state: A above the critical value of the scene)")
+        problems = [a for a in advice if "predict no flow" not in a]
+        ok = not problems or (self.method == "map" and len(problems) == 1)
         return {"rhat": rhat, "ess_bulk": ess_bulk, "ess_tail": ess_tail,
                 "divergences": divergences, "solver_failures": failures,
                 "ok": ok, "verdict": "all checks passed" if not advice else "; ".join(advice)}

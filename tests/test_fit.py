@@ -1,0 +1,137 @@
+"""calib.fit: accuracy on the paper's cases, honest intervals, identifiability, no flow."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import calib
+
+from conftest import CHANNEL_CASE, PAPER_SHEAR_CASES, SHEAR_CASE
+
+TABLE1 = PAPER_SHEAR_CASES[:5]
+
+
+def synthetic(scene, truth, n=30, noise=0.01, seed=0, wall=False, clean=False):
+    """n readings between the walls, Gaussian noise `noise` x peak (none when clean)."""
+    rng = np.random.default_rng(seed)
+    y = np.linspace(0.0, float(scene.H), n + 2)[1:-1]
+    sol = calib.solve(scene, truth, jnp.asarray(np.append(y, scene.H)), throw=False)
+    u = np.asarray(sol.u[:-1])
+    sigma = noise * max(np.abs(u).max(), 1e-30) if noise else 1e-4 * float(scene.U)
+    observed = u if clean else u + sigma * rng.standard_normal(n)
+    kw = {}
+    if wall:
+        tau = float(sol.tau[-1])
+        kw = dict(wall_stress=tau * (1 + 0.01 * rng.standard_normal()),
+                  wall_stress_sigma=0.01 * abs(tau))
+    return calib.Data(scene, y, observed, sigma=sigma, **kw)
+
+
+def known_of(case):
+    return dict(mu_s=case["mu_s"], b=case["b"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", TABLE1)
+def test_clean_dense_data_recover_A_to_half_a_permille(shear, case):
+    data = synthetic(shear, case, n=100, noise=0.0, clean=True)
+    fit = calib.fit(data, known=known_of(case), num_chains=1, num_warmup=150,
+                    num_samples=150, progress=False)
+    assert fit.estimate["A"] == pytest.approx(case["A"], rel=5e-4)
+
+
+@pytest.fixture(scope="module")
+def noisy_fits():
+    shear = calib.Shear()
+    fits = []
+    for k, case in enumerate(TABLE1):
+        data = synthetic(shear, case, n=30, noise=0.01, seed=k)
+        # The default budget: 4 chains x 1000 draws after 500 warm-up steps.
+        fits.append((case, data, calib.fit(data, known=known_of(case), seed=k,
+                                           progress=False)))
+    return fits
+
+
+@pytest.mark.slow
+def test_noisy_sparse_data_cover_the_truth(noisy_fits):
+    """30 points, 1 % noise: the truth inside the 94 % interval and R-hat < 1.01."""
+    for case, _, fit in noisy_fits:
+        lo, hi = fit.interval("A", 0.94)
+        assert lo <= case["A"] <= hi, (case, lo, hi)
+        diag = fit.diagnostics
+        assert diag["rhat"]["A"] < 1.01 and diag["divergences"] == 0
+        assert set(fit.posterior.children) >= {"posterior", "sample_stats", "observed_data",
+                                               "posterior_predictive", "log_likelihood"}
+
+
+@pytest.mark.slow
+def test_posterior_width_matches_the_cramer_rao_bound(noisy_fits):
+    """The posterior sd of A against 1 / sqrt(Fisher information) from the solver's
+    Jacobian at the truth (a prior much wider than the data makes them comparable)."""
+    for case, data, fit in noisy_fits:
+        y = jnp.asarray(data.y)
+
+        def u(A, case=case):
+            return calib.simulate(data.scene, dict(case, A=A), y, model="steady")
+
+        J = np.asarray(jax.jacfwd(u)(case["A"]))
+        crb = 1.0 / np.sqrt(np.sum((J / data.sigma) ** 2))
+        sd = float(np.std(np.asarray(fit.posterior["posterior"]["A"])))
+        assert sd == pytest.approx(crb, rel=0.2)
+
+
+def test_one_steady_shear_profile_cannot_separate_A_from_mu_s(shear):
+    data = synthetic(shear, SHEAR_CASE)
+    with pytest.raises(calib.NotIdentifiableError, match="channel"):
+        calib.fit(data, infer=("A", "mu_s", "b"), method="map", progress=False)
+    with pytest.raises(calib.NotIdentifiableError, match=r"lambda\^0.50 A"):
+        calib.fit(data, infer=("A", "mu_s"), known=dict(b=SHEAR_CASE["b"]), method="map",
+                  progress=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("second", ["channel", "wall stress"])
+def test_a_second_kind_of_experiment_identifies_all_three(shear, second):
+    truth = dict(A=0.83, mu_s=0.3, b=1.35)
+    first = synthetic(shear, truth, seed=1)
+    if second == "channel":
+        other = synthetic(calib.Channel(), truth, seed=2)
+    else:
+        other = synthetic(calib.Shear(U=30 * float(shear.U)), truth, seed=2, wall=True)
+    fit = calib.fit([first, other], infer=("A", "mu_s", "b"), method="map", progress=False)
+    post = fit.posterior["posterior"]
+    for name in ("A", "mu_s", "b"):
+        mean, sd = float(post[name].mean()), float(post[name].std())
+        assert abs(mean - truth[name]) < 3 * sd, (name, mean, sd)
+        assert sd < 0.1 * truth[name]  # identified, not a ridge
+
+
+@pytest.mark.slow
+def test_no_flow_data_put_A_above_the_critical_value(channel):
+    """Channel readings that show no flow (A = 0.9 > A_c): the posterior lies above A_c
+    instead of failing."""
+    data = synthetic(channel, dict(CHANNEL_CASE, A=0.9), noise=0.0)
+    data = calib.Data(channel, data.y, data.u, sigma=1e-4)
+    fit = calib.fit(data, known=dict(mu_s=CHANNEL_CASE["mu_s"], b=CHANNEL_CASE["b"]),
+                    num_chains=2, num_warmup=200, num_samples=300, progress=False)
+    A = np.asarray(fit.posterior["posterior"]["A"]).ravel()
+    assert np.mean(A > 0.825) > 0.99
+    assert fit.diagnostics["solver_failures"] == 0
+    assert "no flow" in fit.diagnostics["verdict"]
+
+
+def test_bad_requests(shear):
+    data = synthetic(shear, SHEAR_CASE, n=5)
+    with pytest.raises(ValueError, match="give \\['mu_s'\\]"):
+        calib.fit(data, known=dict(b=1.35), method="map")
+    with pytest.raises(ValueError, match="unknown names"):
+        calib.fit(data, infer=("A", "phi"), method="map")
+    with pytest.raises(ValueError, match="both inferred and `known`"):
+        calib.fit(data, known=dict(A=0.8, mu_s=0.2, b=1.3), method="map")
+    with pytest.raises(ValueError, match="steady data carry no information on t0"):
+        calib.fit(data, infer=("A", "t0"), known=dict(mu_s=0.2, b=1.3), method="map")
+    with pytest.raises(ValueError, match="`method`"):
+        calib.fit(data, known=dict(mu_s=0.2, b=1.3), method="vi")
+    with pytest.raises(ValueError, match="`data` must be"):
+        calib.fit([], known=dict(mu_s=0.2, b=1.3))
