@@ -89,8 +89,20 @@ def _largest_eigenvalues(L, B, wanted):
     return out.reshape(batch)
 
 
+class _ScaledUnknowns:
+    """z = (g / g_s at the nodes, stress scalar / tau_s): the physical values back."""
+
+    def stress(self, z, theta):
+        scene, material = theta
+        return self._scales(scene, material)[1] * z[-1]
+
+    def nodal_fluidity(self, z, theta):
+        scene, material = theta
+        return self._scales(scene, material)[0] * z[:-1]
+
+
 @dataclasses.dataclass(frozen=True)
-class ShearSteady:
+class ShearSteady(_ScaledUnknowns):
     """Steady wall-driven shear: unknowns z = (g / g_s at n + 1 nodes, tau_w / tau_s)."""
 
     n: int = 32
@@ -142,14 +154,6 @@ class ShearSteady:
         # The wall velocity keeps the shear scene flowing: g = 0 violates u(H) = U.
         return jnp.asarray(False)
 
-    def stress(self, z, theta):
-        scene, material = theta
-        return self._scales(scene, material)[1] * z[-1]
-
-    def nodal_fluidity(self, z, theta):
-        scene, material = theta
-        return self._scales(scene, material)[0] * z[:-1]
-
     def fields(self, z, theta, y):
         """u, g, tau, P at heights y."""
         scene, material = theta
@@ -162,7 +166,7 @@ class ShearSteady:
 
 
 @dataclasses.dataclass(frozen=True)
-class ChannelSteady:
+class ChannelSteady(_ScaledUnknowns):
     """Steady channel split at the kink y* = tau0 / G: z = (g_lo, g_hi) / g_s and tau0 / tau_s.
 
     Each piece has n + 1 nodes; g_lo[-1] and g_hi[0] both sit at y*.
@@ -314,14 +318,6 @@ class ChannelSteady:
             (slopes[0][-1] - slopes[1][0])[None], rates[1], slopes[1][-1:],
             (u_top / u_scale)[None],
         ])
-
-    def stress(self, z, theta):
-        scene, material = theta
-        return self._scales(scene, material)[1] * z[-1]
-
-    def nodal_fluidity(self, z, theta):
-        scene, material = theta
-        return self._scales(scene, material)[0] * z[:-1]
 
     def fields(self, z, theta, y):
         """u, g, tau, P at heights y: each point is interpolated on its own piece."""
