@@ -339,8 +339,10 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         chain_method = "parallel" if jax.local_device_count() >= num_chains else "vectorized"
         _progress(progress, f"NUTS: {num_chains} chains ({chain_method}), {num_warmup} warm-up "
                             f"+ {num_samples} draws each")
+        # Several parameters are correlated (the identifiability ridge, even when broken):
+        # adapt a dense mass matrix for them.
         kernel = NUTS(model, init_strategy=init_to_value(values=mode),
-                      target_accept_prob=target_accept,
+                      target_accept_prob=target_accept, dense_mass=len(infer) > 1,
                       forward_mode_differentiation=forward_mode)
         mcmc = MCMC(kernel, num_warmup=num_warmup, num_samples=num_samples,
                     num_chains=num_chains, chain_method=chain_method,

@@ -232,9 +232,14 @@ class ChannelSteady(_ScaledUnknowns):
     def growth_rate_if(self, scene, material, tau0, wanted):
         """`growth_rate` where `wanted`, else 1.0: one host call for a whole batch, which
         skips the members that do not need it (the eigenvalues cost, the call not)."""
-        L, B = self._operator(scene, material, tau0)
-        return jax.pure_callback(_largest_eigenvalues, jax.ShapeDtypeStruct((), L.dtype),
-                                 L, B, wanted, vmap_method="broadcast_all")
+        def on_host():
+            L, B = self._operator(scene, material, tau0)
+            return jax.pure_callback(_largest_eigenvalues, jax.ShapeDtypeStruct((), L.dtype),
+                                     L, B, wanted, vmap_method="broadcast_all")
+
+        # Unbatched, `cond` skips the host call; under vmap it becomes a select and the
+        # one batched call skips the members that do not want it.
+        return jax.lax.cond(wanted, on_host, lambda: jnp.asarray(1.0, dtype=float))
 
     def rigid_growth_rate(self, scene, material):
         """Growth rate of small g about the rigid state: min over tau0 of `growth_rate`.
