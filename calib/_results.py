@@ -165,18 +165,21 @@ class Fit:
             d = float(exp.data.scene.d)
             groups = [(None, np.arange(len(exp.data)))] if exp.data.t is None else [
                 (tv, np.flatnonzero(exp.data.t == tv)) for tv in np.unique(exp.data.t)]
-            for tv, idx in groups:
+            for j, (tv, idx) in enumerate(groups):
                 idx = idx[np.argsort(exp.data.y[idx])]
                 yd = exp.data.y[idx] / d
+                first = j == 0
                 ax.fill_betweenx(yd, *np.quantile(noisy[:, idx], [lo_q, hi_q], axis=0),
-                                 alpha=0.2, color="C0")
+                                 alpha=0.2, color="C0",
+                                 label=f"{prob:.0%} predictive" if first else None)
                 ax.fill_betweenx(yd, *np.quantile(mean[:, idx], [lo_q, hi_q], axis=0),
-                                 alpha=0.5, color="C0")
-                ax.plot(exp.data.u[idx], yd, "k.", ms=4)
+                                 alpha=0.5, color="C0",
+                                 label=f"{prob:.0%} model velocity" if first else None)
+                ax.plot(exp.data.u[idx], yd, "k.", ms=4, label="data" if first else None)
             ax.set(xlabel="u [m/s]", ylabel="y / d",
                    title=f"experiment {k}: {type(exp.data.scene).__name__}")
-        axes[0, 0].legend(["data"], fontsize=7)
-        fig.suptitle(f"posterior predictive ({prob:.0%}: model mean, and with noise)")
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle("posterior predictive", fontsize=10)
         paths.append(os.path.join(out_dir, "posterior_predictive.png"))
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
