@@ -73,7 +73,8 @@ def _check_request(infer, known, priors, experiments):
     unknown = sorted(set(known) - set(PARAMETERS))
     if unknown:
         raise ValueError(f"calib.fit: `known` has unknown names {unknown}")
-    known.setdefault("t0", DEFAULT_T0) if "t0" not in infer else None
+    if "t0" not in infer:
+        known.setdefault("t0", DEFAULT_T0)
     missing = [p for p in PARAMETERS if p not in infer and p not in known]
     if missing:
         raise ValueError(f"calib.fit: give {missing} in `known` or name them in `infer`")
@@ -136,14 +137,13 @@ def _check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
     noise, wall stress over its sd) in log A, log mu_s, ... is scaled to unit diagonal;
     an eigenvalue below `tol` is a ridge the data cannot resolve.
     """
-    names = list(p for p in infer if p in ("A", "mu_s", "b", "t0"))
+    names = list(infer)
     if len(names) < 2:
         return
     log0 = jnp.log(jnp.array([float(at[p]) for p in names]))
 
     def whitened(logs):
-        values = dict(zip(names, jnp.exp(logs), strict=True))
-        material = _material(values | {p: at[p] for p in infer if p not in names}, infer, known)
+        material = _material(dict(zip(names, jnp.exp(logs), strict=True)), infer, known)
         rows = []
         for exp in experiments:
             u, tau_top, _, _ = exp.predict(material)
@@ -228,7 +228,7 @@ def _map(model, rng_key, forward_mode, *, hessian, max_iter=100):
 
 def _predictions(experiments, infer, known, samples):
     """Model velocities (and top-wall stresses) of every draw: one compiled, vmapped pass."""
-    names = [p for p in infer]
+    names = list(infer)
 
     @jax.jit
     @jax.vmap
