@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._data import Data
-from ._models import QuasiStatic, Steady, as_arrays, choose, solve_compiled
+from ._models import Steady, as_arrays, choose, solve_compiled
 from ._status import Status
 
 
@@ -42,9 +42,9 @@ class Experiment:
         if t_unique[-1] <= 0:
             raise ValueError("calib.fit: transient data need a time after t = 0")
         model, reason = choose(as_arrays(data.scene), material_guess, jnp.asarray(t_unique))
-        if isinstance(model, QuasiStatic):
-            # Forward mode: a handful of material parameters, long time integrations.
-            model = QuasiStatic(adjoint=diffrax.ForwardMode())
+        # Forward mode (NUTS's forward_mode_differentiation): a handful of material
+        # parameters, long time integrations — for whichever transient model was chosen.
+        model = dataclasses.replace(model, adjoint=diffrax.ForwardMode())
         return cls(data, model, reason, jnp.asarray(np.append(y_unique, H)),
                    jnp.asarray(t_unique), (t_idx, y_idx))
 
@@ -56,7 +56,7 @@ class Experiment:
         """(velocity at the observed points, shear stress at the top wall, ok flag)."""
         g_init = 1e-2 * self.data.scene.g_scale()
         sol = solve_compiled(self.model, as_arrays(self.data.scene), material, self.y_eval,
-                             self.t_eval, jnp.asarray(g_init), "")
+                             self.t_eval, jnp.asarray(g_init))
         if self.transient:
             t_idx, y_idx = self.point_index
             u = sol.u[jnp.asarray(t_idx), jnp.asarray(y_idx)]

@@ -90,7 +90,7 @@ class Steady(eqx.Module):
             return ShearSteady(n=self.n or 32, max_iter=self.max_iter)
         return ChannelSteady(n=self.n or 24, max_iter=self.max_iter)
 
-    def solve(self, scene, material, y, t=None, g_init=None, reason=""):
+    def solve(self, scene, material, y, t=None, g_init=None):
         problem = self.problem(scene)
         theta = (scene, material)
         z, info = root(problem, theta)
@@ -111,7 +111,7 @@ class Steady(eqx.Module):
             y=y, t=None, u=u, g=g, tau=tau, P=P, mu=mu,
             inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
             status=_finish(status, z, u, g), iterations=info.steps.astype(jnp.int32),
-            model=self.name, reason=reason,
+            model=self.name, reason="",
         )
 
 
@@ -128,7 +128,7 @@ class _Transient(eqx.Module):
     def __check_init__(self):
         _check_options(type(self).__name__, self)
 
-    def _solution(self, scene, material, y, t, res, reason):
+    def _solution(self, scene, material, y, t, res):
         u, g, tau = res.u, res.g, res.tau
         P = jnp.broadcast_to(scene.pressure(y)[None, :], u.shape)
         mu = phys.stress_ratio(tau, P)
@@ -140,7 +140,7 @@ class _Transient(eqx.Module):
             y=y, t=t, u=u, g=g, tau=tau, P=P, mu=mu,
             inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
             status=_finish(status, u, g, tau), iterations=jnp.asarray(res.steps, jnp.int32),
-            model=self.name, reason=reason,
+            model=self.name, reason="",
         )
 
 
@@ -160,13 +160,13 @@ class QuasiStatic(_Transient):
 
     name = "quasistatic"
 
-    def solve(self, scene, material, y, t, g_init, reason=""):
+    def solve(self, scene, material, y, t, g_init):
         shear = isinstance(scene, Shear)
         solver = tr.solve_quasistatic if shear else tr.solve_quasistatic_channel
         res = solver(scene, material, t, y, g_init, n=self.n or 24,
                      rtol=self.rtol, atol=self.atol, max_steps=self.max_steps,
                      adjoint=self.adjoint)
-        return self._solution(scene, material, y, t, res, reason)
+        return self._solution(scene, material, y, t, res)
 
 
 class Inertial(_Transient):
@@ -188,12 +188,12 @@ class Inertial(_Transient):
     g_floor: float = eqx.field(default=1e-9, static=True)
     name = "inertial"
 
-    def solve(self, scene, material, y, t, g_init, reason=""):
+    def solve(self, scene, material, y, t, g_init):
         n = self.n or (32 if isinstance(scene, Shear) else 64)
         res = tr.solve_inertial(scene, material, t, y, g_init, n=n, rtol=self.rtol,
                                 atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint,
                                 g_floor=self.g_floor)
-        return self._solution(scene, material, y, t, res, reason)
+        return self._solution(scene, material, y, t, res)
 
 
 MODELS = {"steady": Steady, "quasistatic": QuasiStatic, "inertial": Inertial}
@@ -205,9 +205,13 @@ def as_arrays(scene):
 
 
 @eqx.filter_jit
-def solve_compiled(model, scene, material, y, t, g_init, reason):
-    """`model.solve`, compiled once per model, scene type and array shapes."""
-    return model.solve(scene, material, y, t, g_init, reason)
+def solve_compiled(model, scene, material, y, t, g_init):
+    """`model.solve`, compiled once per model, scene type and array shapes.
+
+    The `Solution.reason` it returns is empty: callers fill it in outside, so that a new
+    sentence does not recompile the program.
+    """
+    return model.solve(scene, material, y, t, g_init)
 
 
 def inertia_ratio(scene, steady: Solution, material):
@@ -229,7 +233,7 @@ def choose(scene, material, t, *, tolerance: float = 0.1):
     if t is None:
         return Steady(), "t is None: a steady profile needs only the steady model"
     y = jnp.linspace(0.0, scene.H, 65)
-    steady = solve_compiled(Steady(), as_arrays(scene), material, y, None, None, "")
+    steady = solve_compiled(Steady(), as_arrays(scene), material, y, None, None)
     status = Status(int(steady.status))
     if status not in (Status.SUCCESS, Status.NO_FLOW):
         return Inertial(), (f"inertial: the steady solve used to judge inertia failed "

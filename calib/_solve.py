@@ -140,8 +140,7 @@ def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) ->
     else:
         finite_scalar(where, "g_init", g_init)
     g_init = jnp.asarray(g_init, dtype=float)
-    # `reason` stays out of the compiled program: a new sentence must not recompile it.
-    sol = solve_compiled(m, as_arrays(scene), material, y, t, g_init, "")
+    sol = solve_compiled(m, as_arrays(scene), material, y, t, g_init)
     sol = dataclasses.replace(sol, reason=reason)
     if throw:
         fields = lambda s: (s.u, s.g, s.tau, s.mu, s.inertial_number)  # noqa: E731

@@ -241,25 +241,6 @@ class ChannelSteady(_ScaledUnknowns):
         # one batched call skips the members that do not want it.
         return jax.lax.cond(wanted, on_host, lambda: jnp.asarray(1.0, dtype=float))
 
-    def rigid_growth_rate(self, scene, material):
-        """Growth rate of small g about the rigid state: min over tau0 of `growth_rate`.
-
-        tau0 is free on the rigid branch and set by the shape of a perturbation; a wall
-        with the larger |tau| always destabilises, so a perturbation grows only if the
-        best-balanced tau0 still gives lambda > 0 (lambda(tau0) is V-shaped: minimised by
-        ternary search over (0.05, 0.95) G H).
-        """
-        GH = scene.G * scene.H
-
-        def shrink(_, bracket):
-            lo, hi = bracket
-            a, b = lo + (hi - lo) / 3, hi - (hi - lo) / 3
-            lower = self.growth_rate(scene, material, a) < self.growth_rate(scene, material, b)
-            return jnp.where(lower, lo, a), jnp.where(lower, b, hi)
-
-        lo, hi = jax.lax.fori_loop(0, 40, shrink, (0.05 * GH, 0.95 * GH))
-        return self.growth_rate(scene, material, 0.5 * (lo + hi))
-
     def _local_state(self, scene, material, tau0):
         """Local-rheology fluidity on the nodes split at tau0 / G, floored at g_init."""
         _, ys, _ = self._pieces(scene, tau0 / scene.G)

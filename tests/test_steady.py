@@ -145,7 +145,9 @@ def test_growth_rate_matches_dense_eigenvalues_and_changes_sign(channel):
         dense = w[np.isfinite(w)].real.max()
         assert float(problem.growth_rate(scene, material, tau0)) == pytest.approx(dense,
                                                                                    abs=1e-9)
-    rates = [float(problem.rigid_growth_rate(scene, as_material(dict(CHANNEL_CASE, A=A))))
+    # At the tau0 where a decaying channel flow settles (~0.53 G H):
+    tau0 = 0.53 * channel.G * channel.H
+    rates = [float(problem.growth_rate(scene, as_material(dict(CHANNEL_CASE, A=A)), tau0))
              for A in (0.6, 0.8, 0.9)]
     assert rates[0] > rates[1] > 0 > rates[2]
 
