@@ -20,26 +20,21 @@ raises `NotIdentifiableError` naming it and what would identify it.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import jax
-import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
-import numpyro
 import numpyro.distributions as dist
-import optax
-from numpyro.infer import MCMC, NUTS, init_to_median, init_to_value
-from numpyro.infer.util import initialize_model
 
 from ._data import Data
 from ._experiments import Experiment
-from ._params import DEFAULT_T0, Material
+from ._params import DEFAULT_T0
 from ._priors import default_priors, noise_prior
+from ._programs import PARAMETERS, noise_site, observations, programs_for
+from ._programs import material as _material
 from ._results import Fit
 from ._solve import require_float64
-
-PARAMETERS = ("A", "mu_s", "b", "t0")
 
 
 class NotIdentifiableError(ValueError):
@@ -91,45 +86,7 @@ def _check_request(infer, known, priors, experiments):
     return infer, known, {p: merged[p] for p in infer}
 
 
-def _noise_name(k, n):
-    return "sigma" if n == 1 else f"sigma_{k}"
-
-
-def make_model(experiments: list[Experiment], infer, known, priors):
-    """The NumPyro model: priors, forward solves, Gaussian likelihoods."""
-
-    def model():
-        values = {p: numpyro.sample(p, priors[p]) for p in infer}
-        values.update({p: jnp.asarray(v, dtype=float) for p, v in known.items()})
-        material = Material(**values)
-        for k, exp in enumerate(experiments):
-            u, tau_top, ok, status = exp.predict(material)
-            numpyro.deterministic(f"status_{k}", status)
-            # A failed solve rejects the proposal instead of crashing or poisoning the chain.
-            numpyro.factor(f"solver_ok_{k}", jnp.where(ok, 0.0, -jnp.inf))
-            u = jnp.where(ok, u, 0.0)
-            numpyro.deterministic(f"u_mean_{k}", u)
-            data = exp.data
-            if data.sigma is None:
-                sigma = numpyro.sample(_noise_name(k, len(experiments)),
-                                       noise_prior(float(np.abs(data.u).max())))
-            else:
-                sigma = jnp.asarray(data.sigma)
-            numpyro.sample(f"u_{k}", dist.Normal(u, sigma), obs=jnp.asarray(data.u))
-            if data.wall_stress is not None:
-                numpyro.sample(f"wall_stress_{k}",
-                               dist.Normal(jnp.where(ok, tau_top, 0.0), data.wall_stress_sigma),
-                               obs=jnp.asarray(data.wall_stress))
-
-    return model
-
-
-def _material(values, infer, known):
-    merged = {p: values[p] for p in infer} | dict(known)
-    return Material(**{p: jnp.asarray(merged[p], dtype=float) for p in PARAMETERS})
-
-
-def _check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
+def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     """Raise `NotIdentifiableError` when the data's Fisher information in log-parameters
     has a direction that is (numerically) invisible.
 
@@ -137,24 +94,17 @@ def _check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
     noise, wall stress over its sd) in log A, log mu_s, ... is scaled to unit diagonal;
     an eigenvalue below `tol` is a ridge the data cannot resolve.
     """
-    names = list(infer)
+    names = list(programs.infer)
     if len(names) < 2:
         return
-    log0 = jnp.log(jnp.array([float(at[p]) for p in names]))
-
-    def whitened(logs):
-        material = _material(dict(zip(names, jnp.exp(logs), strict=True)), infer, known)
-        rows = []
-        for exp in experiments:
-            u, tau_top, _, _ = exp.predict(material)
-            scale = exp.data.sigma if exp.data.sigma is not None else 0.01 * np.abs(
-                exp.data.u).max()
-            rows.append(u / jnp.asarray(scale))
-            if exp.data.wall_stress is not None:
-                rows.append(jnp.atleast_1d(tau_top / exp.data.wall_stress_sigma))
-        return jnp.concatenate(rows)
-
-    J = np.asarray(jax.jacfwd(whitened)(log0))
+    scales = []
+    for o in obs:
+        # An unknown noise level: whiten by 1 % of the largest speed (the ratio is what counts).
+        scale = {"u": o["sigma"] if "sigma" in o else 0.01 * o["u_max"]}
+        if "wall_stress" in o:
+            scale["wall_stress"] = o["wall_stress_sigma"]
+        scales.append(scale)
+    J = programs.fisher_jacobian(scales, jnp.log(jnp.array([float(at[p]) for p in names])))
     F = J.T @ J
     d = np.sqrt(np.maximum(np.diag(F), 1e-300))
     eigval, eigvec = np.linalg.eigh(F / np.outer(d, d))
@@ -163,6 +113,7 @@ def _check_identifiability(experiments, infer, known, at: Mapping, *, tol=1e-7):
     direction = eigvec[:, 0] / d
     direction = direction / direction[np.argmax(np.abs(direction))]
     moves = ", ".join(f"lambda^{c:.2f} {n}" for n, c in zip(names, direction, strict=True))
+    experiments = programs.experiments
     kinds = {type(e.data.scene).__name__ for e in experiments}
     hint = []
     if "Channel" not in kinds:
@@ -184,69 +135,13 @@ def _progress(enabled, msg):
         print(f"[calib.fit] {msg}", flush=True)
 
 
-def _map(model, rng_key, forward_mode, *, hessian, max_iter=100):
-    """Posterior mode by L-BFGS in NumPyro's unconstrained space, and the Hessian there.
-
-    One compiled program runs the whole optimisation (compilation, not the few
-    iterations, is what costs). The line search evaluates values only, so that
-    forward-mode models (transients) work too.
-    """
-    info, potential_fn, postprocess_fn, _ = initialize_model(
-        rng_key, model, init_strategy=init_to_median,
-        forward_mode_differentiation=forward_mode)
-    flat0, unravel = jax.flatten_util.ravel_pytree(info.z)
-
-    def potential(x):
-        return potential_fn(unravel(x))
-
-    grad = jax.jacfwd(potential) if forward_mode else jax.grad(potential)
-    solver = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(
-        max_backtracking_steps=30))
-
-    @jax.jit
-    def run(x0):
-        def body(carry):
-            x, state, it, _ = carry
-            value, g = potential(x), grad(x)
-            updates, state = solver.update(g, state, x, value=value, grad=g,
-                                           value_fn=potential)
-            return optax.apply_updates(x, updates), state, it + 1, jnp.max(jnp.abs(g))
-
-        def cond(carry):
-            x, _, it, g_max = carry
-            # The potential is O(number of points); its gradient stalls at round-off.
-            return (it < max_iter) & (g_max > 1e-8 * (1.0 + jnp.abs(potential(x))))
-
-        init = (x0, solver.init(x0), 0, jnp.asarray(jnp.inf))
-        x, _, it, _ = jax.lax.while_loop(cond, body, init)
-        # Only the Laplace approximation needs the Hessian (a costly compile).
-        return x, jax.jacfwd(grad)(x) if hessian else jnp.zeros((x.size, x.size)), it
-
-    x, hess, it = run(flat0)
-    return x, np.asarray(hess), unravel, postprocess_fn, postprocess_fn(unravel(x)), int(it)
-
-
-def _predictions(experiments, infer, known, samples):
-    """Model velocities (and top-wall stresses) of every draw: one compiled, vmapped pass."""
-    names = list(infer)
-
-    @jax.jit
-    @jax.vmap
-    def forward(values):
-        material = _material(dict(zip(names, values, strict=True)), infer, known)
-        return [exp.predict(material)[:3] for exp in experiments]
-
-    values = jnp.stack([jnp.asarray(samples[p]) for p in names], axis=-1)
-    return forward(values)
-
-
 def _predictive_groups(experiments, samples, predictions, rng):
     """Posterior-predictive draws and pointwise log-likelihoods, from the model means."""
     predictive, loglik = {}, {}
     for k, (exp, (u, tau_top, ok)) in enumerate(zip(experiments, predictions, strict=True)):
         u = np.where(np.asarray(ok)[:, None], np.asarray(u), 0.0)
         data = exp.data
-        name = _noise_name(k, len(experiments))
+        name = noise_site(k, len(experiments))
         sigma = samples[name][:, None] if data.sigma is None else data.sigma[None, :]
         predictive[f"u_mean_{k}"] = u
         predictive[f"u_{k}"] = u + sigma * rng.standard_normal(u.shape)
@@ -293,64 +188,69 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     if method not in ("nuts", "map"):
         raise ValueError(f"calib.fit: `method` must be 'nuts' or 'map', got {method!r}")
     for name, value in (("num_warmup", num_warmup), ("num_samples", num_samples),
-                        ("num_chains", num_chains)):
+                        ("num_chains", num_chains), ("max_predictive", max_predictive)):
         if int(value) != value or value < (0 if name == "num_warmup" else 1):
             raise ValueError(f"calib.fit: `{name}` must be a positive integer, got {value}")
+    if not 0.0 < target_accept < 1.0:
+        raise ValueError(f"calib.fit: `target_accept` must lie in (0, 1), got {target_accept}")
     datasets = _experiments_of(data)
     infer, known, priors = _check_request(infer, known, priors, datasets)
     timings = {}
     start = time.perf_counter()
 
-    # Prior medians: the point the forward model is chosen at and identifiability checked.
+    # Prior medians: the point the forward model is chosen at, the identifiability
+    # checked at, and the mode searched from.
     medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
                for p in infer}
-    guess = _material(medians, infer, known)
-    experiments = [Experiment.build(d, guess) for d in datasets]
-    forward_mode = any(e.transient for e in experiments)
-    model = make_model(experiments, infer, known, priors)
+    experiments = [Experiment.build(d, _material(medians, known)) for d in datasets]
+    programs = programs_for(experiments, infer, known, priors, num_warmup=int(num_warmup),
+                            num_samples=int(num_samples), num_chains=int(num_chains),
+                            target_accept=float(target_accept))
+    compiled_before = programs.compile_seconds
+    obs = observations(experiments)
+    start_values = dict(medians)
+    for k, o in enumerate(obs):
+        if "u_max" in o:  # the median of its prior
+            start_values[noise_site(k, len(obs))] = float(
+                noise_prior(o["u_max"]).icdf(0.5))
     if check_identifiability:
-        _check_identifiability(experiments, infer, known, medians)
+        _check_identifiability(programs, obs, medians)
     timings["setup"] = time.perf_counter() - start
 
-    rng = jax.random.PRNGKey(seed)
-    k_map, k_sample = jax.random.split(rng)
+    k_sample = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
     _progress(progress, f"point estimate (MAP) of {list(infer)} from {len(datasets)} "
                         f"experiment(s), {sum(len(d) for d in datasets)} points")
     t = time.perf_counter()
-    x, hess, unravel, postprocess, mode, map_iters = _map(model, k_map, forward_mode,
-                                                          hessian=method == "map")
+    x, map_iters, _, _ = programs.find_mode(obs, start_values)
+    mode = {k: float(v) for k, v in programs.values(x).items()}
     timings["point_estimate"] = time.perf_counter() - t
-    mode = {p: float(mode[p]) for p in mode if not p.startswith(("status", "u_mean"))}
     _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
               + f" ({map_iters} L-BFGS steps, {timings['point_estimate']:.1f} s)")
+    if not all(np.isfinite(v) for v in mode.values()):
+        raise RuntimeError("calib.fit: the point estimate is not finite: every solve near "
+                           "the prior medians failed; give priors closer to the data")
 
     t = time.perf_counter()
     sample_stats = {}
     if method == "map":
-        cov = np.linalg.inv(hess)
+        cov = np.linalg.inv(programs.hessian(obs, x))
         cov = 0.5 * (cov + cov.T)
         draws = np.random.default_rng(seed).multivariate_normal(
-            np.asarray(x), cov, size=(num_chains, num_samples))
-        flat = jnp.asarray(draws.reshape(-1, x.size))
-        samples = jax.vmap(lambda f: postprocess(unravel(f)))(flat)
-        samples = {k: np.asarray(v).reshape(num_chains, num_samples, *np.shape(v)[1:])
-                   for k, v in samples.items()}
+            np.asarray(x), cov, size=num_chains * num_samples)
+        samples = {k: v.reshape(num_chains, num_samples)
+                   for k, v in programs.values(draws).items()}
     else:
-        chain_method = "parallel" if jax.local_device_count() >= num_chains else "vectorized"
-        _progress(progress, f"NUTS: {num_chains} chains ({chain_method}), {num_warmup} warm-up "
+        layout = (f"split over {programs.devices} devices" if programs.devices > 1
+                  else "vectorised")
+        _progress(progress, f"NUTS: {num_chains} chains ({layout}), {num_warmup} warm-up "
                             f"+ {num_samples} draws each")
-        # Several parameters are correlated (the identifiability ridge, even when broken):
-        # adapt a dense mass matrix for them.
-        kernel = NUTS(model, init_strategy=init_to_value(values=mode),
-                      target_accept_prob=target_accept, dense_mass=len(infer) > 1,
-                      forward_mode_differentiation=forward_mode)
-        mcmc = MCMC(kernel, num_warmup=num_warmup, num_samples=num_samples,
-                    num_chains=num_chains, chain_method=chain_method,
-                    progress_bar=progress and chain_method != "vectorized")
-        mcmc.run(k_sample)
-        samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
-        extra = mcmc.get_extra_fields(group_by_chain=True)
-        sample_stats = {"diverging": np.asarray(extra["diverging"])}
+
+        def report(done, total, seconds):
+            phase = "warm-up" if done <= num_warmup else "sampling"
+            _progress(progress, f"  NUTS {done}/{total} transitions ({phase}), "
+                                f"{seconds:.1f} s")
+
+        samples, sample_stats = programs.nuts(obs, mode, k_sample, report=report)
     timings["sampling"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -361,12 +261,15 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     ppc_draws = ppc_samples[infer[0]].shape[1]
     flat_samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in ppc_samples.items()}
     _progress(progress, f"posterior predictive of {flat_samples[infer[0]].shape[0]} draws")
-    predictions = _predictions(experiments, infer, known, flat_samples)
+    predictions = programs.predict(flat_samples)
     predictive, loglik = _predictive_groups(experiments, flat_samples, predictions,
                                             np.random.default_rng(seed + 1))
+    failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok in predictions))
     timings["posterior_predictive"] = time.perf_counter() - t
+    timings["compile"] = programs.compile_seconds - compiled_before
     timings["total"] = time.perf_counter() - start
     return Fit.build(
         samples=samples, sample_stats=sample_stats, predictive=predictive, loglik=loglik,
         experiments=experiments, infer=infer, known=known, method=method, mode=mode,
-        timings=timings, num_chains=num_chains, num_samples=num_samples, ppc_draws=ppc_draws)
+        timings=timings, num_chains=num_chains, num_samples=num_samples, ppc_draws=ppc_draws,
+        predictive_failures=failures)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+import jax.numpy as jnp
 import numpyro.distributions as dist
 
 
@@ -33,6 +34,6 @@ def default_priors() -> dict:
     }
 
 
-def noise_prior(u_max: float):
+def noise_prior(u_max):
     """Half-normal prior of an unknown noise level, scale 10 % of the largest speed."""
-    return dist.HalfNormal(0.1 * max(u_max, 1e-30))
+    return dist.HalfNormal(0.1 * jnp.maximum(u_max, 1e-30))

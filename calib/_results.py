@@ -25,8 +25,11 @@ class Fit:
         infer, known: what was inferred and what was held fixed.
         method: "nuts" or "map".
         timings: seconds per stage (setup, point_estimate, sampling,
-            posterior_predictive, total), compilation included.
+            posterior_predictive, total), compilation included in each; `compile` is
+            the part of the total spent compiling (0 when this process had compiled the
+            same design before).
         models: which forward model served each experiment, and why.
+        solver_failures: posterior-predictive draws whose forward solve failed.
     """
 
     posterior: object
@@ -38,12 +41,14 @@ class Fit:
     timings: dict
     models: list
     experiments: list = dataclasses.field(repr=False)
+    solver_failures: int = 0
 
     @classmethod
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
-              method, mode, timings, num_chains, num_samples, ppc_draws):
+              method, mode, timings, num_chains, num_samples, ppc_draws,
+              predictive_failures=0):
         shape = (num_chains, ppc_draws)
-        posterior = {k: v for k, v in samples.items() if not k.startswith(("status", "u_mean"))}
+        posterior = dict(samples)
         observed, ppc, ll, constant = {}, {}, {}, {}
         for k, exp in enumerate(experiments):
             observed[f"u_{k}"] = exp.data.u
@@ -61,10 +66,6 @@ class Fit:
         full = (num_chains, num_samples)
         stats = dict(sample_stats) if sample_stats else {
             "diverging": np.zeros(full, dtype=bool)}
-        codes = [np.asarray(samples[k]) for k in samples if k.startswith("status")]
-        # SUCCESS (0) and NO_FLOW (3) are predictions; any other code is a failed solve.
-        failed = [~np.isin(c, (0, 3)) for c in codes]
-        stats["solver_failures"] = np.any(failed, axis=0) if failed else np.zeros(full, bool)
         dims = {}
         for k, exp in enumerate(experiments):
             for name in (f"u_{k}", f"u_mean_{k}"):
@@ -85,7 +86,7 @@ class Fit:
                   for k, exp in enumerate(experiments)]
         return cls(posterior=tree, estimate=estimate, mode=mode, infer=tuple(infer),
                    known=dict(known), method=method, timings=dict(timings), models=models,
-                   experiments=list(experiments))
+                   experiments=list(experiments), solver_failures=int(predictive_failures))
 
     def _rigid_share(self):
         ppc = self.posterior["posterior_predictive"].to_dataset()
@@ -106,7 +107,7 @@ class Fit:
         ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
         stats = self.posterior["sample_stats"].to_dataset()
         divergences = int(np.asarray(stats["diverging"]).sum())
-        failures = int(np.asarray(stats["solver_failures"]).sum())
+        failures = self.solver_failures
         # A physical no-flow prediction is information, not a failure of the fit.
         advice = []
         if self.method == "map":
@@ -126,7 +127,7 @@ class Fit:
                               "including failed solves): raise target_accept (e.g. 0.95) "
                               "or give a tighter prior")
         if failures:
-            advice.append(f"{failures} posterior draws hold a failed solve")
+            advice.append(f"{failures} posterior-predictive draws hold a failed solve")
         for k, share in enumerate(self._rigid_share()):
             if share > 0:
                 advice.append(f"experiment {k}: {share:.0%} of the draws predict no flow "

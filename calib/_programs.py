@@ -1,0 +1,334 @@
+"""The compiled programs behind `calib.fit`, built once per experimental design.
+
+Compilation, not sampling, is what a steady fit spends its time on, so `calib.fit`
+compiles few programs and reuses them. The observations (velocities, their noise, the
+wall stress) are *arguments* of every program, never constants baked into it: a second
+fit with the same design — scenes, heights, times, inferred parameters, priors and
+budgets — runs the programs already compiled in this process, and a fresh process finds
+them in JAX's persistent compilation cache. Simulation-based calibration, which fits
+hundreds of data sets of one design, depends on this.
+
+The programs (each compiled ahead of time, so that compile time is measured apart from
+run time):
+
+* `map`: L-BFGS (optax) on NumPyro's potential in the unconstrained space.
+* `hessian`: the Hessian there, for the Laplace approximation.
+* `nuts_init` / `nuts_chunk`: NumPyro's functional NUTS (`numpyro.infer.hmc.hmc`),
+  chains vectorised (and split over devices when there are several), advanced a chunk of
+  transitions per call so that long runs report progress. Warm-up and sampling are the
+  same chunk program: the kernel adapts while its step counter is below `num_warmup`.
+* `predict`: the forward model of every experiment for a batch of parameter draws.
+* `fisher_jacobian`: the Jacobian of the whitened predictions in log-parameters, for
+  the identifiability check.
+
+Reference: M. D. Hoffman & A. Gelman, "The No-U-Turn Sampler", JMLR 15 (2014);
+D. Phan, N. Pradhan & M. Jankowiak, "Composable effects for flexible and accelerated
+probabilistic programming in NumPyro" (2019).
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+import optax
+from numpyro.distributions.transforms import biject_to
+from numpyro.infer.hmc import hmc
+from numpyro.infer.util import potential_energy
+
+from ._params import Material
+from ._priors import noise_prior
+
+PARAMETERS = ("A", "mu_s", "b", "t0")
+
+
+def noise_site(k: int, n: int) -> str:
+    """Name of experiment k's unknown noise level ("sigma" when there is one experiment)."""
+    return "sigma" if n == 1 else f"sigma_{k}"
+
+
+def observations(experiments) -> list[dict]:
+    """The traced part of the data: a pytree whose structure depends on the design only."""
+    obs = []
+    for exp in experiments:
+        data = exp.data
+        entry = {"u": jnp.asarray(data.u)}
+        if data.sigma is None:
+            entry["u_max"] = jnp.asarray(np.abs(data.u).max())
+        else:
+            entry["sigma"] = jnp.asarray(data.sigma)
+        if data.wall_stress is not None:
+            entry["wall_stress"] = jnp.asarray(data.wall_stress, dtype=float)
+            entry["wall_stress_sigma"] = jnp.asarray(data.wall_stress_sigma, dtype=float)
+        obs.append(entry)
+    return obs
+
+
+def material(values: dict, known: dict) -> Material:
+    merged = dict(known) | dict(values)
+    return Material(**{p: jnp.asarray(merged[p], dtype=float) for p in PARAMETERS})
+
+
+def _prior_key(prior):
+    leaves = jax.tree.leaves(prior)
+    return (type(prior).__name__, repr(prior.support),
+            tuple(np.asarray(v).tobytes() for v in leaves))
+
+
+def design_key(experiments, infer, known, priors, settings) -> tuple:
+    """Everything a compiled program bakes in: equal keys may share programs."""
+    parts = []
+    for exp in experiments:
+        scene = exp.data.scene
+        parts.append((
+            type(scene).__name__,
+            tuple(np.asarray(v).tobytes() for v in jax.tree.leaves(scene)),
+            np.asarray(exp.y_eval).tobytes(),
+            None if exp.t_eval is None else np.asarray(exp.t_eval).tobytes(),
+            tuple(None if i is None else np.asarray(i).tobytes() for i in exp.point_index),
+            repr(exp.model),
+            exp.data.sigma is None, np.shape(exp.data.sigma), exp.data.wall_stress is None,
+        ))
+    return (tuple(parts), tuple(infer), tuple(sorted(known.items())),
+            tuple((p, _prior_key(priors[p])) for p in infer), tuple(sorted(settings.items())))
+
+
+def _chunk_length(num_warmup: int, num_samples: int) -> int:
+    """The transitions per NUTS call: a divisor of both phases, about a tenth of the run."""
+    common = int(np.gcd(num_warmup, num_samples))
+    target = max(1, (num_warmup + num_samples) // 10)
+    return max(d for d in range(1, common + 1) if common % d == 0 and d <= target)
+
+
+class Programs:
+    """The compiled programs of one design (see the module docstring)."""
+
+    def __init__(self, experiments, infer, known, priors, *, num_warmup, num_samples,
+                 num_chains, target_accept, max_iter=100):
+        self.experiments = list(experiments)
+        self.infer, self.known, self.priors = tuple(infer), dict(known), dict(priors)
+        self.forward_mode = any(e.transient for e in experiments)
+        self.num_warmup, self.num_samples = num_warmup, num_samples
+        self.num_chains, self.target_accept, self.max_iter = num_chains, target_accept, max_iter
+        self.chunk = _chunk_length(num_warmup, num_samples)
+        n = len(experiments)
+        # The latent sites, in order, with the support of each prior.
+        self.supports = {p: priors[p].support for p in infer}
+        for k, exp in enumerate(experiments):
+            if exp.data.sigma is None:
+                self.supports[noise_site(k, n)] = dist.constraints.positive
+        zeros = {name: jnp.zeros(()) for name in self.supports}
+        _, self._unravel = jax.flatten_util.ravel_pytree(zeros)
+        self._init_kernel, self._sample_kernel = hmc(potential_fn_gen=self._potential_fn,
+                                                     algo="NUTS")
+        self._compiled = {}
+        self.compile_seconds = 0.0
+        self.devices = self._chain_devices()
+
+    # -- the probabilistic model -------------------------------------------------------
+
+    def model(self, obs):
+        """Priors, forward solves, Gaussian likelihoods (NumPyro)."""
+        values = {p: numpyro.sample(p, self.priors[p]) for p in self.infer}
+        mat = material(values, self.known)
+        n = len(self.experiments)
+        for k, (exp, o) in enumerate(zip(self.experiments, obs, strict=True)):
+            u, tau_top, ok, _ = exp.predict(mat)
+            # A failed solve rejects the proposal instead of crashing or poisoning the chain.
+            numpyro.factor(f"solver_ok_{k}", jnp.where(ok, 0.0, -jnp.inf))
+            u = jnp.where(ok, u, 0.0)
+            if "sigma" in o:
+                sigma = o["sigma"]
+            else:
+                sigma = numpyro.sample(noise_site(k, n), noise_prior(o["u_max"]))
+            numpyro.sample(f"u_{k}", dist.Normal(u, sigma), obs=o["u"])
+            if "wall_stress" in o:
+                numpyro.sample(f"wall_stress_{k}",
+                               dist.Normal(jnp.where(ok, tau_top, 0.0), o["wall_stress_sigma"]),
+                               obs=o["wall_stress"])
+
+    def _potential_fn(self, obs):
+        return lambda z: potential_energy(self.model, (obs,), {}, z)
+
+    def constrain(self, z: dict) -> dict:
+        """Unconstrained positions -> parameter values (any batch shape)."""
+        return {name: biject_to(self.supports[name])(z[name]) for name in self.supports}
+
+    def unconstrain(self, values: dict) -> dict:
+        return {name: biject_to(self.supports[name]).inv(jnp.asarray(values[name], float))
+                for name in self.supports}
+
+    # -- ahead-of-time compilation, timed ----------------------------------------------
+
+    def _run(self, name, fn, *args):
+        shapes = tuple((np.shape(a), getattr(a, "dtype", None))
+                       for a in jax.tree.leaves(args))
+        key = (name, shapes)
+        if key not in self._compiled:
+            start = time.perf_counter()
+            self._compiled[key] = jax.jit(fn).lower(*args).compile()
+            self.compile_seconds += time.perf_counter() - start
+        return self._compiled[key](*args)
+
+    # -- point estimate ----------------------------------------------------------------
+
+    def _map(self, obs, x0):
+        potential = self._flat_potential(obs)
+        grad = jax.jacfwd(potential) if self.forward_mode else jax.grad(potential)
+        solver = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(
+            max_backtracking_steps=30))
+
+        def body(carry):
+            x, state, it, _ = carry
+            value, g = potential(x), grad(x)
+            # The line search evaluates values only, so that forward-mode models work too.
+            updates, state = solver.update(g, state, x, value=value, grad=g,
+                                           value_fn=potential)
+            return optax.apply_updates(x, updates), state, it + 1, jnp.max(jnp.abs(g))
+
+        def cond(carry):
+            x, _, it, g_max = carry
+            # The potential is O(number of points); its gradient stalls at round-off.
+            return (it < self.max_iter) & (g_max > 1e-8 * (1.0 + jnp.abs(potential(x))))
+
+        init = (x0, solver.init(x0), 0, jnp.asarray(jnp.inf))
+        x, _, it, g_max = jax.lax.while_loop(cond, body, init)
+        return x, it, potential(x), g_max
+
+    def _flat_potential(self, obs):
+        energy = self._potential_fn(obs)
+        return lambda x: energy(self._unravel(x))
+
+    def find_mode(self, obs, start: dict):
+        """(flat unconstrained mode, L-BFGS steps, potential there, largest gradient)."""
+        x0, _ = jax.flatten_util.ravel_pytree(self.unconstrain(start))
+        x, it, value, g_max = self._run("map", self._map, obs, x0)
+        return x, int(it), float(value), float(g_max)
+
+    def hessian(self, obs, x):
+        def hess(obs, x):
+            potential = self._flat_potential(obs)
+            return jax.jacfwd(jax.jacfwd(potential))(x)
+
+        return np.asarray(self._run("hessian", hess, obs, x))
+
+    def values(self, x) -> dict:
+        """A flat unconstrained point (or a batch of them) -> parameter values."""
+        def one(x):
+            return self.constrain(self._unravel(x))
+
+        batched = jnp.ndim(x) == 2
+        out = self._run("values", jax.vmap(one) if batched else one, jnp.asarray(x))
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    # -- NUTS --------------------------------------------------------------------------
+
+    def _chain_devices(self) -> int:
+        """Devices the chains are split over: all local ones that divide the chains."""
+        count = jax.local_device_count()
+        while count > 1 and self.num_chains % count:
+            count -= 1
+        return count
+
+    def _split(self, fn):
+        """`fn` over all chains -> the same over chains split across devices (pmap of the
+        vectorised chains: each device runs its own, with no synchronisation)."""
+        if self.devices == 1:
+            return fn
+        per = self.num_chains // self.devices
+
+        def split(obs, *trees):
+            trees = jax.tree.map(lambda a: a.reshape(self.devices, per, *a.shape[1:]), trees)
+            out = jax.pmap(fn, in_axes=(None,) + (0,) * len(trees))(obs, *trees)
+            return jax.tree.map(lambda a: a.reshape(self.num_chains, *a.shape[2:]), out)
+
+        return split
+
+    def _nuts_init(self, obs, z0, keys):
+        def one(key):
+            return self._init_kernel(
+                z0, self.num_warmup, dense_mass=len(z0) > 1,
+                target_accept_prob=self.target_accept,
+                forward_mode_differentiation=self.forward_mode, model_args=(obs,),
+                rng_key=key)
+
+        return jax.vmap(one)(keys)
+
+    def _nuts_chunk(self, obs, state):
+        def step(s, _):
+            s = self._sample_kernel(s, model_args=(obs,))
+            return s, {"z": s.z, "diverging": s.diverging, "acceptance_rate": s.accept_prob,
+                       "n_steps": s.num_steps, "energy": s.energy,
+                       "step_size": s.adapt_state.step_size}
+
+        return jax.vmap(lambda s: jax.lax.scan(step, s, None, length=self.chunk))(state)
+
+    def nuts(self, obs, start: dict, rng_key, report=None):
+        """Run the chains from `start`; return (draws by site, sample stats), each shaped
+        (chains, draws). `report(done, total, seconds)` is called after every chunk."""
+        z0 = self.unconstrain(start)
+        keys = jax.random.split(rng_key, self.num_chains)
+        state = self._run("nuts_init", self._split(
+            lambda obs, keys: self._nuts_init(obs, z0, keys)), obs, keys)
+        total = self.num_warmup + self.num_samples
+        kept, done, start_time = [], 0, time.perf_counter()
+        while done < total:
+            state, out = self._run("nuts_chunk", self._split(self._nuts_chunk), obs, state)
+            done += self.chunk
+            if done > self.num_warmup:
+                kept.append(jax.tree.map(np.asarray, out))
+            if report is not None:
+                report(done, total, time.perf_counter() - start_time)
+        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=1), *kept)
+        draws = {k: np.asarray(v) for k, v in self.constrain(out.pop("z")).items()}
+        return draws, out
+
+    # -- predictions -------------------------------------------------------------------
+
+    def _predict(self, values):
+        mat = material(dict(zip(self.infer, values, strict=True)), self.known)
+        return [exp.predict(mat)[:3] for exp in self.experiments]
+
+    def predict(self, draws: dict):
+        """Velocities, top-wall stresses and ok flags of every experiment, per draw."""
+        values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
+        return self._run("predict", jax.vmap(self._predict), values)
+
+    def fisher_jacobian(self, scales, log_values):
+        """d(whitened predictions)/d(log parameters): velocities over their noise, wall
+        stresses over their sd, stacked over experiments."""
+        def whitened(scales, logs):
+            mat = material(dict(zip(self.infer, jnp.exp(logs), strict=True)), self.known)
+            rows = []
+            for exp, scale in zip(self.experiments, scales, strict=True):
+                u, tau_top, _, _ = exp.predict(mat)
+                rows.append(u / scale["u"])
+                if "wall_stress" in scale:
+                    rows.append(jnp.atleast_1d(tau_top / scale["wall_stress"]))
+            return jnp.concatenate(rows)
+
+        def jac(scales, logs):
+            return jax.jacfwd(whitened, argnums=1)(scales, logs)
+
+        return np.asarray(self._run("fisher", jac, scales, log_values))
+
+
+_CACHE: dict = {}
+_CACHE_SIZE = 16
+
+
+def programs_for(experiments, infer, known, priors, **settings) -> Programs:
+    """The programs of this design, from this process's cache when it has them."""
+    key = design_key(experiments, infer, known, priors, settings)
+    if key not in _CACHE:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = Programs(experiments, infer, known, priors, **settings)
+    programs = _CACHE[key]
+    # Same design, new data: the programs read the experiments only through their design.
+    return programs
