@@ -12,12 +12,17 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
 class Affine(eqx.Module):
-    """z = (x - shift) / scale, elementwise; `inverse` maps back."""
+    """z = (x - shift) / scale, elementwise; `inverse` maps back.
+
+    shift and scale are constants, not trained: a stop-gradient keeps the optimisers off
+    them (Adam's unit-sized steps would otherwise wreck a scale of, say, 1e-2 m).
+    """
 
     shift: Float[Array, " n"]
     scale: Float[Array, " n"]
@@ -38,10 +43,12 @@ class Affine(eqx.Module):
         return cls((lower + upper) / 2, (upper - lower) / 2)
 
     def __call__(self, x):
-        return (x - self.shift) / self.scale
+        shift, scale = jax.lax.stop_gradient((self.shift, self.scale))
+        return (x - shift) / scale
 
     def inverse(self, z):
-        return z * self.scale + self.shift
+        shift, scale = jax.lax.stop_gradient((self.shift, self.scale))
+        return z * scale + shift
 
 
 def _identity(x, raw):

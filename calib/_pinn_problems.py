@@ -1,0 +1,416 @@
+"""The NGF equations as PINN problems (built on the general `pinn` engine).
+
+Two formulations of the same physics (MODEL.md):
+
+* `Reduced` (the default): the planar reduction. Inputs y (steady) or (y, t)
+  (quasi-static transient); outputs u and g >= 0; the scene's stress law
+  tau = tau0(t) - G y with tau0 a trainable scalar (steady) or a small network of t;
+  residuals of the constitutive law du/dy = g tau / P and of the fluidity equation
+  t0 dg/dt = A^2 d^2 g_yy - (mu_s - mu) g - b sqrt(rho_s d^2 / P) mu g^2, with
+  dg/dy = 0 at both walls. The wall velocities are hard constraints of the output.
+* `Paper`: the paper's 2D system (Zolfaghari & Jamali, arXiv 2602.16081): inputs
+  (x, y[, t]), outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), continuity, both
+  momentum equations with gravity, the tensorial NGF closure of MODEL.md and the
+  fluidity equation with g = P gamma_dot / tau_eq.
+
+Every residual is made of the functions of `calib._physics` (one source of truth with
+the spectral solver) and divided by a scale taken from the scene, so that each loss
+term is O(1). The choice of scales decides whether A is identifiable at all: with g
+measured in sqrt(Pw / (rho_s d^2)) (the local-rheology scale) the fluidity residual of
+a slow shear flow is ~1e-8 of the loss and its gradient with respect to A vanishes.
+Here g is measured relative to the flow's own shear rate (U / H for the shear scene),
+and by default the fluidity residual is divided by g itself (g = g_ref exp(raw)), which
+weighs the creeping zone, where A sets the decay length A d / sqrt(mu_s - mu), as much as
+the shear band, and keeps g > 0 without a kink.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import pinn
+
+from . import _physics as phys
+from ._scenes import Channel, Shear
+
+
+class Reduced(eqx.Module):
+    """Options of the reduced (planar) PINN formulation.
+
+    Args:
+        width, depth: hidden units and layers of the (u, g) network.
+        n_collocation: residual points (per unit of the (y, t) box for a transient).
+        positivity: how g >= 0 is kept: "exp" (g = g_ref exp(raw); the fluidity
+            residual is divided by g, i.e. relative) or "softplus" (g = g_ref
+            softplus(raw); the residual is divided by g_ref mu_s, i.e. absolute).
+        g_scale: g_ref [1/s]; None chooses it from the scene (U / (H mu_s) for shear).
+            Passing scene.g_scale() (the local-rheology scale) reproduces the bad
+            scaling of the issue: with "softplus" the A gradient vanishes.
+        w_ic, w_bc, w_data: loss weights of the initial condition, the boundary
+            conditions (50 and 20 as in the paper) and the velocity data.
+    """
+
+    width: int = 32
+    depth: int = 3
+    n_collocation: int = 128
+    positivity: str = "exp"
+    g_scale: float | None = None
+    w_ic: float = 50.0
+    w_bc: float = 20.0
+    w_data: float = 1.0
+
+    def __check_init__(self):
+        if self.positivity not in ("exp", "softplus"):
+            raise ValueError("calib.pinn: `Reduced(positivity=...)` must be 'exp' or "
+                             f"'softplus', got {self.positivity!r}")
+        for name in ("width", "depth", "n_collocation"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"calib.pinn: `Reduced({name}=...)` must be positive")
+
+    name = "reduced"
+
+
+class Paper(eqx.Module):
+    """Options of the paper-faithful 2D formulation: 6 hidden layers of 60 tanh units,
+    outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), loss = residuals + 50 IC + 20 BC."""
+
+    width: int = 60
+    depth: int = 6
+    n_collocation: int = 256
+    w_ic: float = 50.0
+    w_bc: float = 20.0
+    w_data: float = 1.0
+
+    name = "paper"
+
+
+def as_formulation(formulation):
+    if isinstance(formulation, Reduced | Paper):
+        return formulation
+    if formulation == "reduced":
+        return Reduced()
+    if formulation == "paper":
+        return Paper()
+    raise ValueError("calib.pinn: `formulation` must be 'reduced', 'paper', or a "
+                     f"calib.pinn Reduced/Paper object, got {formulation!r}")
+
+
+# ----------------------------------------------------------------------------- scales
+
+@dataclasses.dataclass(frozen=True)
+class Scales:
+    """Characteristic sizes of one experiment (floats, fixed during training)."""
+
+    H: float  # layer height [m]
+    T: float | None  # time window [s] (None: steady)
+    U: float  # velocity [m/s]
+    g: float  # fluidity [1/s]
+    tau: float  # shear stress [Pa]
+    mu: float  # stress ratio (mu_s of the starting material)
+
+
+def local_speed(scene, material) -> float:
+    """Peak speed of the local rheology (A = 0) with the quasi-static stress: an upper
+    bound on the nonlocal flow, used only as a velocity scale of the channel."""
+    y = np.linspace(0.0, float(scene.H), 401)
+    P = np.asarray(scene.pressure(y))
+    tau = float(scene.G) * (float(scene.H) / 2 - y)
+    g = np.asarray(phys.local_fluidity(np.abs(tau) / P, P, material, scene))
+    rate = g * tau / P
+    u = np.concatenate([[0.0], np.cumsum((rate[1:] + rate[:-1]) / 2 * np.diff(y))])
+    return float(np.max(np.abs(u)))
+
+
+def scene_scales(scene, material, T=None, u_data=None, g_scale=None) -> Scales:
+    """Scales from the scene (and, in an inverse problem, from the data's speed)."""
+    H, mu = float(scene.H), max(float(material.mu_s), 0.05)
+    if isinstance(scene, Shear):
+        U = float(scene.U)
+        tau = mu * float(scene.Pw)
+    else:
+        U = float(np.max(np.abs(u_data))) if u_data is not None else local_speed(
+            scene, material)
+        tau = float(scene.G) * H / 2
+        if not U > 0:
+            U = 1e-3 * float(np.sqrt(float(scene.grav) * float(scene.d)))
+    g = U / (H * mu) if g_scale is None else float(g_scale)
+    return Scales(H=H, T=None if T is None else float(T), U=U, g=g, tau=tau, mu=mu)
+
+
+# ------------------------------------------------------------------ reduced formulation
+
+def _wall_velocity(scene, s: Scales):
+    """Hard Dirichlet conditions through the output: u(0) = 0 and u(H) = U (shear) or 0."""
+    shear = isinstance(scene, Shear)
+
+    def u_of(y, raw):
+        eta = y / s.H
+        bubble = eta * (1 - eta)
+        return s.U * (eta + bubble * raw) if shear else 4 * s.U * bubble * raw
+
+    return u_of
+
+
+class ReducedProblem(eqx.Module):
+    """One experiment in the reduced formulation: its scene, scales and options."""
+
+    scene: Shear | Channel
+    scales: Scales = eqx.field(static=True)
+    options: Reduced = eqx.field(static=True)
+
+    @property
+    def transient(self) -> bool:
+        return self.scales.T is not None
+
+    # --- the model of one experiment: a (u, g) field and the stress tau0
+    def init(self, key):
+        s, o = self.scales, self.options
+        k1, k2 = jax.random.split(key)
+        n_in = 2 if self.transient else 1
+        net = pinn.MLP(n_in, 2, o.width, o.depth, key=k1)
+        lower = [0.0] + ([0.0] if self.transient else [])
+        upper = [s.H] + ([s.T] if self.transient else [])
+        u_of = _wall_velocity(self.scene, s)
+        positive = jnp.exp if o.positivity == "exp" else jax.nn.softplus
+
+        def transform(x, raw):
+            return jnp.stack([u_of(x[0], raw[0]), s.g * positive(raw[1])])
+
+        field = pinn.Field(net, pinn.Affine.from_bounds(lower, upper), transform)
+        if self.transient:
+            tnet = pinn.MLP(1, 1, 16, 2, key=k2)
+            stress = pinn.Field(tnet, pinn.Affine.from_bounds(0.0, s.T),
+                                lambda t, raw: s.tau * (1.0 + raw))
+        else:
+            stress = pinn.Real(s.tau, scale=s.tau)
+        return (field, stress)
+
+    def tau0(self, stress, t):
+        return stress() if not self.transient else stress(jnp.atleast_1d(t))[0]
+
+    def stress(self, part, y, t=None):
+        """The scene's quasi-static stress law tau = tau0(t) - G y."""
+        return self.tau0(part[1], t) - self.scene.G * y
+
+    # --- residuals
+    def _pde(self, part, material, x):
+        s, o, scene = self.scales, self.options, self.scene
+        field = part[0]
+        y = x[0]
+        _, f_y, f_yy = pinn.value_and_derivatives(field, x, 0)
+        u_y, g_yy = f_y[0], f_yy[1]
+        u, g = field(x)
+        t = x[1] if self.transient else None
+        tau = self.stress(part, y, t)
+        P = scene.pressure(y)
+        mu = phys.stress_ratio(tau, P)
+        r_u = (u_y - phys.shear_rate(g, tau, P)) * s.H / s.U
+        rate = phys.fluidity_rate(g, g_yy, mu, P, material, scene)
+        if self.transient:
+            g_t = pinn.derivative(field, 1)(x)[1]
+            rate = rate - material.t0 * g_t
+        norm = g if o.positivity == "exp" else s.g
+        return jnp.stack([r_u, rate / (norm * s.mu)])
+
+    def residual(self, part, material, x):
+        return jax.vmap(lambda xi: self._pde(part, material, xi))(x)
+
+    def wall_flux(self, part, x):
+        """dg/dy = 0 at the walls, as H g_y / g (exp) or H g_y / g_ref (softplus)."""
+        s = self.scales
+
+        def point(xi):
+            g = part[0](xi)[1]
+            g_y = pinn.derivative(part[0], 0)(xi)[1]
+            norm = g if self.options.positivity == "exp" else s.g
+            return s.H * g_y / norm
+
+        return jax.vmap(point)(x)
+
+    def initial(self, part, g_init, x):
+        """g(y, 0) = g_init (a log ratio for exp, else relative to g_ref)."""
+        g = jax.vmap(part[0])(x)[:, 1]
+        if self.options.positivity == "exp":
+            return jnp.log(g / g_init)
+        return (g - g_init) / self.scales.g
+
+    def velocity(self, part, x):
+        return jax.vmap(part[0])(x)[:, 0]
+
+    def seed_residual(self, part, target):
+        """Misfit to a guess of the fields (log g, and u when given) on points: the
+        pre-training that keeps a stress-driven flow off the rigid branch."""
+        x, log_g, u = target
+        f = jax.vmap(part[0])(x)
+        r_g = jnp.log(f[:, 1] / self.scales.g) - log_g
+        return jnp.concatenate([r_g, (f[:, 0] - u) / self.scales.U])
+
+    def local_guess(self, material, n=64):
+        """Fields of the local rheology (A = 0) with the symmetric stress tau0 = G H / 2,
+        floored at 1e-3 of their peak: a scene-only starting guess of log g and u."""
+        s, scene = self.scales, self.scene
+        y = np.linspace(0.0, s.H, n)
+        P = np.asarray(scene.pressure(y))
+        tau = (s.tau if isinstance(scene, Shear) else float(scene.G) * s.H / 2) - float(
+            scene.G) * y
+        g = np.asarray(phys.local_fluidity(np.abs(tau) / P, P, material, scene))
+        g = np.maximum(g, 1e-3 * max(float(g.max()), s.g))
+        rate = g * tau / P
+        u = np.concatenate([[0.0], np.cumsum((rate[1:] + rate[:-1]) / 2 * np.diff(y))])
+        if isinstance(scene, Channel):
+            u = u - u[-1] * y / s.H
+        else:
+            u = u * float(scene.U) / max(u[-1], 1e-300)
+        points = y[:, None] if not self.transient else np.stack([y, np.zeros_like(y)], 1)
+        return points, np.log(g / s.g), u
+
+    # --- points
+    def sample(self, key):
+        s, o = self.scales, self.options
+        k1, k2 = jax.random.split(key)
+        if not self.transient:
+            return {"pde": pinn.stratified(k1, 0.0, s.H, o.n_collocation),
+                    "bc": jnp.array([[0.0], [s.H]])}
+        n = 2 * o.n_collocation
+        pde = pinn.stratified(k1, [0.0, 0.0], [s.H, s.T], n)
+        # Half the points in the first tenth of the window, where g relaxes fastest.
+        early = pde.at[: n // 2, 1].multiply(0.1)
+        tb = pinn.uniform(k2, [0.0], [s.T], o.n_collocation // 4)
+        walls = jnp.concatenate([jnp.concatenate([jnp.zeros_like(tb), tb], 1),
+                                 jnp.concatenate([jnp.full_like(tb, s.H), tb], 1)])
+        y0 = jnp.linspace(0.0, s.H, o.n_collocation // 2)[:, None]
+        return {"pde": early, "bc": walls,
+                "ic": jnp.concatenate([y0, jnp.zeros_like(y0)], 1)}
+
+
+# -------------------------------------------------------------------- paper formulation
+
+class PaperProblem(eqx.Module):
+    """One experiment in the paper's 2D variables.
+
+    Inputs (x, y[, t]) on [0, H] x [0, H] (x is a dummy direction: the planar flow does
+    not depend on it); outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), each scaled
+    (u, v by U; P by Pw + rho grav H, kept positive by a softplus; stresses by tau_ref).
+    The fluidity is not an output
+    but follows from the closure, g = P gamma_dot / tau_eq with
+    gamma_dot = sqrt(2 u_x^2 + 2 v_y^2 + (u_y + v_x)^2) and
+    tau_eq = sqrt(sigma_xy^2 + ((sigma_xx - sigma_yy) / 2)^2), so the fluidity equation
+    needs third derivatives of u. Residuals: continuity, x- and y-momentum (the sign
+    convention of MODEL.md: rho Dv/Dt = -grad P - div sigma + body force), the closure
+    g sigma = -P (grad v + grad v^T) and the fluidity equation. The walls (no slip,
+    u(H) = U for shear, P(H) = Pw) are soft constraints weighted w_bc; a transient starts
+    from rest (u = v = 0, w_ic), as in the paper, with the moving wall ramped up.
+    """
+
+    scene: Shear | Channel
+    scales: Scales = eqx.field(static=True)
+    options: Paper = eqx.field(static=True)
+
+    @property
+    def transient(self) -> bool:
+        return self.scales.T is not None
+
+    @property
+    def P_scale(self):
+        return float(self.scene.Pw + self.scene.rho * self.scene.grav * self.scene.H)
+
+    def init(self, key):
+        s, o = self.scales, self.options
+        n_in = 3 if self.transient else 2
+        net = pinn.MLP(n_in, 6, o.width, o.depth, key=key)
+        lower = [0.0, 0.0] + ([0.0] if self.transient else [])
+        upper = [s.H, s.H] + ([s.T] if self.transient else [])
+        out = jnp.array([s.U, s.U, self.P_scale, s.tau, s.tau, s.tau])
+
+        def transform(x, raw):
+            # P > 0 through the output (sqrt(rho_s d^2 / P) in the fluidity equation).
+            return out * raw.at[2].set(jax.nn.softplus(raw[2] + 1.0))
+
+        field = pinn.Field(net, pinn.Affine.from_bounds(lower, upper), transform)
+        return (field,)
+
+    def _fluidity(self, field, x):
+        """g = P gamma_dot / tau_eq (regularised by 1e-12 of the scales against 0/0)."""
+        s = self.scales
+        f = field(x)
+        jac = jax.jacfwd(field)(x)
+        u_x, u_y, v_x, v_y = jac[0, 0], jac[0, 1], jac[1, 0], jac[1, 1]
+        eps_rate, eps_tau = 1e-12 * s.U / s.H, 1e-12 * s.tau
+        gamma_dot = jnp.sqrt(2 * u_x**2 + 2 * v_y**2 + (u_y + v_x) ** 2 + eps_rate**2)
+        tau_eq = jnp.sqrt(f[5] ** 2 + ((f[3] - f[4]) / 2) ** 2 + eps_tau**2)
+        return f[2] * gamma_dot / tau_eq
+
+    def _pde(self, part, material, x):
+        s, scene = self.scales, self.scene
+        field = part[0]
+        f = field(x)
+        jac = jax.jacfwd(field)(x)
+        u, v, P = f[0], f[1], f[2]
+        sxx, syy, sxy = f[3], f[4], f[5]
+        d = lambda k, i: jac[k, i]  # noqa: E731  (output k, input i)
+        def acc(k):  # the material derivative D(output k)/Dt
+            return (d(k, 2) if self.transient else 0.0) + u * d(k, 0) + v * d(k, 1)
+
+        rho = scene.rho
+        mom_x = rho * acc(0) + d(2, 0) + d(3, 0) + d(5, 1) - scene.G
+        mom_y = rho * acc(1) + d(2, 1) + d(5, 0) + d(4, 1) + rho * scene.grav
+        cont = d(0, 0) + d(1, 1)
+        g = self._fluidity(field, x)
+        gfun = lambda z: self._fluidity(field, z)  # noqa: E731
+        hess = jax.hessian(gfun)(x)
+        lap = hess[0, 0] + hess[1, 1]
+        mu = jnp.sqrt(sxy**2 + ((sxx - syy) / 2) ** 2) / P
+        rate = phys.fluidity_rate(g, lap, mu, P, material, scene)
+        if self.transient:
+            rate = rate - material.t0 * jax.grad(gfun)(x)[2]
+        # Closure g sigma = -P (grad v + grad v^T), scaled by P U / H.
+        closure_scale = self.P_scale * s.U / s.H
+        clo = jnp.stack([g * sxx + 2 * P * d(0, 0), g * syy + 2 * P * d(1, 1),
+                         g * sxy + P * (d(0, 1) + d(1, 0))]) / closure_scale
+        mom_scale = s.tau / s.H
+        return jnp.concatenate([jnp.stack([cont * s.H / s.U, mom_x / mom_scale,
+                                           mom_y / (self.P_scale / s.H),
+                                           rate / (s.g * s.mu)]), clo])
+
+    def residual(self, part, material, x):
+        return jax.vmap(lambda xi: self._pde(part, material, xi))(x)
+
+    def walls(self, part, x):
+        """No slip (u = 0 or the ramped wall speed, v = 0) and P = Pw at the top."""
+        s, scene = self.scales, self.scene
+        f = jax.vmap(part[0])(x)
+        top = x[:, 1] > s.H / 2
+        wall_u = 0.0
+        if isinstance(scene, Shear):
+            ramp = 1.0 if not self.transient else 1 - jnp.exp(-x[:, 2] / scene.ramp)
+            wall_u = jnp.where(top, scene.U * ramp, 0.0)
+        r_p = jnp.where(top, (f[:, 2] - scene.Pw) / self.P_scale, 0.0)
+        return jnp.stack([(f[:, 0] - wall_u) / s.U, f[:, 1] / s.U, r_p], 1)
+
+    def initial(self, part, g_init, x):
+        f = jax.vmap(part[0])(x)
+        return jnp.stack([f[:, 0] / self.scales.U, f[:, 1] / self.scales.U], 1)
+
+    def velocity(self, part, yt):
+        """u at points (y[, t]) on the line x = H / 2."""
+        x = jnp.concatenate([jnp.full_like(yt[:, :1], self.scales.H / 2), yt], 1)
+        return jax.vmap(part[0])(x)[:, 0]
+
+    def sample(self, key):
+        s, o = self.scales, self.options
+        k1, k2 = jax.random.split(key)
+        lower = [0.0, 0.0] + ([0.0] if self.transient else [])
+        upper = [s.H, s.H] + ([s.T] if self.transient else [])
+        pde = pinn.uniform(k1, lower, upper, o.n_collocation)
+        nb = max(o.n_collocation // 8, 4)
+        wall = pinn.uniform(k2, lower, upper, 2 * nb)
+        wall = wall.at[:, 1].set(jnp.where(jnp.arange(2 * nb) < nb, 0.0, s.H))
+        batch = {"pde": pde, "bc": wall}
+        if self.transient:
+            batch["ic"] = wall.at[:, 1].set(jnp.linspace(0.0, s.H, 2 * nb)).at[:, 2].set(0.0)
+        return batch

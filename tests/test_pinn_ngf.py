@@ -1,0 +1,115 @@
+"""The NGF PINN against the spectral solver (calib.simulate) and its failure reports.
+
+Budgets are small (seconds each); benchmarks/pinn.py runs the paper's cases at full
+budget. MODEL.md gives the cases (the paper's forward shear cases and its Table 1).
+"""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import calib
+import pinn
+from calib._pinn import (
+    Paper,
+    PinnCollapseError,
+    Reduced,
+    pinn_estimate,
+    pinn_forward,
+)
+
+from conftest import PAPER_SHEAR_CASES
+
+FORWARD = {0.97: dict(A=0.97, mu_s=0.145, b=1.20), 1.05: dict(A=1.05, mu_s=0.106, b=1.25)}
+
+
+@pytest.mark.parametrize("A", sorted(FORWARD))
+def test_reduced_forward_shear_matches_spectral(A):
+    scene, params = calib.Shear(), FORWARD[A]
+    sol = pinn_forward(scene, params, adam_steps=1000, lbfgs_steps=2000, seed=0)
+    y = np.linspace(0.0, float(scene.H), 201)
+    ref = np.asarray(calib.simulate(scene, params, jnp.asarray(y)))
+    error = np.max(np.abs(sol.u(y) - ref)) / float(scene.U)
+    assert error <= 1e-2, f"max velocity error {error:.2%} of U"
+    assert np.all(sol.g(y) > 0)
+    assert sol.iterations == 3000 and sol.history.size == 3000 and sol.wall_time > 0
+    # The quasi-static shear stress is uniform and equals the spectral solver's.
+    tau_ref = float(calib.solve(scene, params, jnp.asarray(y)).tau[0])
+    assert sol.tau(y)[0] == pytest.approx(tau_ref, rel=1e-2)
+
+
+def _shear_data(params, n=30):
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), n + 2)[1:-1]
+    return calib.Data(scene, y, np.asarray(calib.simulate(scene, params, jnp.asarray(y))))
+
+
+def test_reduced_inverse_recovers_A_on_a_paper_case():
+    truth = PAPER_SHEAR_CASES[0]  # A = 0.83, mu_s = 0.205, b = 1.35
+    est = pinn_estimate([_shear_data(truth)], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]),
+                        adam_steps=2000, lbfgs_steps=8000, learning_rate=3e-3, seed=0)
+    assert abs(est.estimate["A"] / truth["A"] - 1) <= 5e-3, est.estimate
+    assert est.formulation == "reduced" and est.iterations == est.history.size
+    assert est.gradient_ratios["A"] > 1e-5
+    assert est.converged, est.message
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("truth", PAPER_SHEAR_CASES[:5], ids=lambda c: f"A={c['A']}")
+def test_reduced_inverse_five_paper_cases(truth):
+    est = pinn_estimate([_shear_data(truth)], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]),
+                        adam_steps=2000, lbfgs_steps=10000, learning_rate=3e-3)
+    assert abs(est.estimate["A"] / truth["A"] - 1) <= 5e-3, est.estimate
+
+
+def test_channel_from_a_flat_start_collapse_is_reported():
+    # The stress-driven channel has no wall speed to hold the flow up: from a flat g the
+    # PINN falls onto the rigid solution g = 0, which must be raised, not returned.
+    with pytest.raises(PinnCollapseError, match="warm_start"):
+        pinn_forward(calib.Channel(), dict(A=0.48, mu_s=0.382, b=0.938), adam_steps=1000,
+                     lbfgs_steps=2000)
+
+
+def test_no_flow_data_is_a_collapse():
+    scene = calib.Channel()
+    y = np.linspace(0.0, float(scene.H), 12)[1:-1]
+    data = calib.Data(scene, y, np.zeros_like(y))
+    with pytest.raises(PinnCollapseError, match="no flow"):
+        pinn_estimate([data], ("A",), dict(mu_s=0.382, b=0.938), adam_steps=250,
+                      lbfgs_steps=250)
+
+
+def test_bad_scaling_warns_negligible_A_gradient():
+    # g measured in sqrt(Pw / (rho_s d^2)) with an absolute fluidity residual: the
+    # residual that carries A is ~1e-8 of the loss (the issue's new-user experiment).
+    truth = PAPER_SHEAR_CASES[0]
+    bad = Reduced(positivity="softplus", g_scale=float(calib.Shear().g_scale()))
+    with pytest.warns(pinn.NegligibleGradientWarning, match="A"):
+        est = pinn_estimate([_shear_data(truth)], ("A",),
+                            dict(mu_s=truth["mu_s"], b=truth["b"]), formulation=bad,
+                            adam_steps=10, lbfgs_steps=0)
+    assert est.gradient_ratios["A"] < 1e-5
+
+
+def test_paper_formulation_runs_and_its_loss_decreases():
+    small = Paper(width=16, depth=2, n_collocation=64)
+    sol = pinn_forward(calib.Shear(), FORWARD[0.97], formulation=small, adam_steps=250,
+                       lbfgs_steps=0, learning_rate=1e-3)
+    h = sol.history
+    assert sol.formulation == "paper" and np.all(np.isfinite(h))
+    assert np.mean(h[-25:]) < 0.5 * np.mean(h[:25])
+    assert sol.u(np.linspace(0, float(calib.Shear().H), 5)).shape == (5,)
+
+
+def test_bad_arguments_name_the_argument():
+    data = _shear_data(PAPER_SHEAR_CASES[0])
+    with pytest.raises(ValueError, match="infer"):
+        pinn_estimate([data], ("nonsense",), dict(mu_s=0.2, b=1.3))
+    with pytest.raises(ValueError, match="known"):
+        pinn_estimate([data], ("A",), dict(mu_s=0.2))
+    with pytest.raises(ValueError, match="adam_steps"):
+        pinn_forward(calib.Shear(), FORWARD[0.97], adam_steps=-5)
+    with pytest.raises(ValueError, match="formulation"):
+        pinn_forward(calib.Shear(), FORWARD[0.97], formulation="exotic")
+    with pytest.raises(ValueError, match="scene"):
+        pinn_forward("shear", FORWARD[0.97])
