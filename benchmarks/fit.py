@@ -4,7 +4,8 @@ Jobs (each in a fresh process, so that "cold" means nothing compiled yet):
   * steady_A: the paper's first shear case, 30 readings with 1 % noise, A only,
     NUTS 4 chains x 1000 draws (4000 draws) after 500 warm-up steps;
   * joint: A, mu_s, b from a shear profile and a channel profile (30 readings each);
-  * transient: A from 30 readings over the start-up (t = 0.01 .. 0.2 s), 2 chains x 200.
+  * transient: A from 30 readings over the start-up (t = 0.01 .. 0.2 s), 2 chains x 300
+    draws after 200 warm-up steps.
 Each job runs cold (an empty persistent compilation cache) and warm (the cache the cold
 run filled). Reported: total wall time, the stages `calib.fit` times itself, and
 effective samples per second of sampling.
@@ -56,7 +57,7 @@ def run_job(job: str) -> dict:
     elif job == "transient":
         data = readings(calib.Shear(), t=[0.01, 0.02, 0.05, 0.1, 0.2])
         kw = dict(infer=("A",), known=dict(mu_s=0.205, b=1.35), num_chains=2,
-                  num_warmup=200, num_samples=200)
+                  num_warmup=200, num_samples=300)
     else:
         raise ValueError(job)
     start = time.perf_counter()
@@ -66,6 +67,7 @@ def run_job(job: str) -> dict:
     ess = min(diag["ess_bulk"].values())
     return dict(job=job, wall_s=wall, timings=fit.timings, ess_bulk_min=ess,
                 ess_per_s=ess / fit.timings["sampling"], rhat=diag["rhat"],
+                devices=jax.local_device_count(),
                 estimate=fit.estimate, draws=int(fit.posterior["posterior"].sizes["draw"]
                                                  * fit.posterior["posterior"].sizes["chain"]))
 
@@ -77,7 +79,8 @@ def main(args):
             for temperature in ("cold", "warm"):
                 env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=cache,
                            JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5",
-                           XLA_FLAGS="--xla_force_host_platform_device_count=4")
+                           XLA_FLAGS="--xla_force_host_platform_device_count="
+                           f"{os.cpu_count()}")
                 out = subprocess.run([sys.executable, __file__, "--worker", job], env=env,
                                      capture_output=True, text=True, check=True)
                 row = json.loads(out.stdout.strip().splitlines()[-1])
@@ -86,11 +89,12 @@ def main(args):
                 print(f"{job:10s} {temperature}: {row['wall_s']:.1f} s  "
                       + "  ".join(f"{k} {v:.1f}" for k, v in row["timings"].items())
                       + f"  ESS/s {row['ess_per_s']:.0f}  draws {row['draws']}", flush=True)
-    lines = ["| job | start | wall | MAP | sampling | predictive | draws | min bulk ESS | "
-             "ESS/s |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| job | start | wall | of which compile | MAP | sampling | predictive | draws | "
+             "min bulk ESS | ESS/s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         t = r["timings"]
         lines.append(f"| {r['job']} | {r['start']} | {r['wall_s']:.1f} s | "
+                     f"{t['compile']:.1f} s | "
                      f"{t['point_estimate']:.1f} s | {t['sampling']:.1f} s | "
                      f"{t['posterior_predictive']:.1f} s | {r['draws']} | "
                      f"{r['ess_bulk_min']:.0f} | {r['ess_per_s']:.0f} |")

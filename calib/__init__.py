@@ -20,6 +20,8 @@ from ._models import QuasiStatic as QuasiStatic
 from ._models import Steady as Steady
 from ._params import Material as Material
 from ._results import Fit as Fit
+from ._sbc import Calibration as Calibration
+from ._sbc import sbc as sbc
 from ._scenes import Channel as Channel
 from ._scenes import Shear as Shear
 from ._solution import Solution as Solution

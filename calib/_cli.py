@@ -27,8 +27,8 @@ def _progress(msg: str) -> None:
 
 def _setup_jax():
     """float64, host devices for parallel chains, and the persistent compilation cache."""
-    # At least one device per default chain (4); more where the CPU has more cores.
-    devices = max(os.cpu_count() or 1, 4)
+    # One device per core: the chains are split over them (calib._programs).
+    devices = os.cpu_count() or 1
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}"

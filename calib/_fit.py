@@ -8,8 +8,8 @@ velocities (and of a measured wall stress, where given). Inference:
   Laplace approximation there (the inverse Hessian of the potential), sampled and
   mapped back to the constrained space.
 * "nuts": the mode first, then NUTS (NumPyro) from it; chains run in parallel on the
-  available devices (see the README for turning the CPU's cores into devices), else
-  vectorised.
+  available devices (see the README for turning the CPU's cores into devices), and on
+  each device batched (steady shear) or one after another (see `calib._programs`).
 
 Before sampling, the Fisher information of the data at the starting point is checked:
 a direction of parameter space that the data do not see (MODEL.md, "Identifiability":
@@ -158,7 +158,8 @@ def _predictive_groups(experiments, samples, predictions, rng):
 
 def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         num_warmup=500, num_samples=1000, num_chains=4, target_accept=0.8,
-        check_identifiability=True, max_predictive=1000, progress=True) -> Fit:
+        check_identifiability=True, max_predictive=1000, point="map", pinn_options=None,
+        progress=True) -> Fit:
     """Calibrate NGF material parameters to velocity data.
 
     Args:
@@ -169,7 +170,9 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         known: values of the parameters not inferred (A, mu_s, b as needed; t0 defaults
             to 1e-3 s).
         priors: NumPyro distributions replacing the defaults of `calib._priors`.
-        method: "nuts" (mode, then NUTS) or "map" (mode and Laplace approximation).
+        method: "nuts" (a point estimate, then NUTS from it), "map" (the mode and a
+            Laplace approximation) or "pinn" (the inverse PINN's point estimate only,
+            `calib._pinn.pinn_estimate`; no uncertainty).
         seed: the random seed.
         num_warmup, num_samples, num_chains: NUTS budgets (num_samples * num_chains
             draws; "map" draws as many from its Gaussian).
@@ -178,15 +181,24 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
             sets the data cannot separate.
         max_predictive: at most this many draws (evenly thinned) get a posterior-predictive
             solve and a pointwise log-likelihood.
-        progress: print the stages and NUTS's progress bar.
+        point: the first stage of "nuts" and "map": "map" (L-BFGS from the prior
+            medians) or "pinn" (the inverse PINN's estimate; NUTS starts there, the MAP
+            search starts there). The result records every point estimate made.
+        pinn_options: keyword arguments of the PINN (formulation, adam_steps,
+            lbfgs_steps, ...), for method="pinn" or point="pinn".
+        progress: print the stages and NUTS's progress.
 
     Returns:
         `calib.Fit` with `.posterior` (ArviZ DataTree), `.estimate`, `.summary()`,
         `.diagnostics`, `.plot()`, `.timings`.
     """
     require_float64("calib.fit")
-    if method not in ("nuts", "map"):
-        raise ValueError(f"calib.fit: `method` must be 'nuts' or 'map', got {method!r}")
+    if method not in ("nuts", "map", "pinn"):
+        raise ValueError(f"calib.fit: `method` must be 'nuts', 'map' or 'pinn', got {method!r}")
+    if point not in ("map", "pinn"):
+        raise ValueError(f"calib.fit: `point` must be 'map' or 'pinn', got {point!r}")
+    if pinn_options is not None and not isinstance(pinn_options, dict):
+        raise ValueError("calib.fit: `pinn_options` must be a dict of PINN keyword arguments")
     for name, value in (("num_warmup", num_warmup), ("num_samples", num_samples),
                         ("num_chains", num_chains), ("max_predictive", max_predictive)):
         if int(value) != value or value < (0 if name == "num_warmup" else 1):
@@ -218,21 +230,44 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     timings["setup"] = time.perf_counter() - start
 
     k_sample = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
-    _progress(progress, f"point estimate (MAP) of {list(infer)} from {len(datasets)} "
-                        f"experiment(s), {sum(len(d) for d in datasets)} points")
-    t = time.perf_counter()
-    x, map_iters, _, _ = programs.find_mode(obs, start_values)
-    mode = {k: float(v) for k, v in programs.values(x).items()}
-    timings["point_estimate"] = time.perf_counter() - t
-    _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
-              + f" ({map_iters} L-BFGS steps, {timings['point_estimate']:.1f} s)")
+    points, pinn_result = {}, None
+    if method == "pinn" or point == "pinn":
+        from ._pinn import pinn_estimate
+
+        _progress(progress, f"point estimate (inverse PINN) of {list(infer)}")
+        t = time.perf_counter()
+        pinn_result = pinn_estimate(datasets, infer, known, seed=seed, progress=progress,
+                                    **(pinn_options or {}))
+        timings["pinn"] = time.perf_counter() - t
+        points["pinn"] = dict(pinn_result.estimate)
+        _progress(progress, "PINN " + ", ".join(f"{p} = {v:.6g}" for p, v in
+                                                points["pinn"].items())
+                  + f" ({pinn_result.iterations} steps, {timings['pinn']:.1f} s)")
+        start_values.update(points["pinn"])
+    if method == "pinn":
+        mode = _with_noise(programs, obs, points["pinn"])
+    elif method == "nuts" and point == "pinn":
+        mode = dict(start_values)
+    else:
+        _progress(progress, f"point estimate (MAP) of {list(infer)} from {len(datasets)} "
+                            f"experiment(s), {sum(len(d) for d in datasets)} points")
+        t = time.perf_counter()
+        x, map_iters, _, _ = programs.find_mode(obs, start_values)
+        mode = {k: float(v) for k, v in programs.values(x).items()}
+        timings["point_estimate"] = time.perf_counter() - t
+        points["map"] = dict(mode)
+        _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
+                  + f" ({map_iters} L-BFGS steps, {timings['point_estimate']:.1f} s)")
     if not all(np.isfinite(v) for v in mode.values()):
         raise RuntimeError("calib.fit: the point estimate is not finite: every solve near "
                            "the prior medians failed; give priors closer to the data")
 
     t = time.perf_counter()
     sample_stats = {}
-    if method == "map":
+    if method == "pinn":
+        num_chains = num_samples = 1
+        samples = {k: np.full((1, 1), v) for k, v in mode.items()}
+    elif method == "map":
         cov = np.linalg.inv(programs.hessian(obs, x))
         cov = 0.5 * (cov + cov.T)
         draws = np.random.default_rng(seed).multivariate_normal(
@@ -240,8 +275,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         samples = {k: v.reshape(num_chains, num_samples)
                    for k, v in programs.values(draws).items()}
     else:
-        layout = (f"split over {programs.devices} devices" if programs.devices > 1
-                  else "vectorised")
+        layout = ("batched" if programs.batch_chains else "in turn") + (
+            f", split over {programs.devices} devices" if programs.devices > 1 else "")
         _progress(progress, f"NUTS: {num_chains} chains ({layout}), {num_warmup} warm-up "
                             f"+ {num_samples} draws each")
 
@@ -272,4 +307,17 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         samples=samples, sample_stats=sample_stats, predictive=predictive, loglik=loglik,
         experiments=experiments, infer=infer, known=known, method=method, mode=mode,
         timings=timings, num_chains=num_chains, num_samples=num_samples, ppc_draws=ppc_draws,
-        predictive_failures=failures)
+        predictive_failures=failures, point_estimates=points, pinn=pinn_result)
+
+
+def _with_noise(programs, obs, values):
+    """A point estimate with the unknown noise levels set to the residuals' rms."""
+    values = dict(values)
+    names = [n for n in programs.supports if n not in programs.infer]
+    if names:
+        predictions = programs.predict({p: np.array([v]) for p, v in values.items()})
+        for k, (o, (u, _, _)) in enumerate(zip(obs, predictions, strict=True)):
+            if "u_max" in o:
+                values[noise_site(k, len(obs))] = float(
+                    np.sqrt(np.mean((np.asarray(u)[0] - np.asarray(o["u"])) ** 2)))
+    return values

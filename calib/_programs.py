@@ -14,7 +14,7 @@ run time):
 * `map`: L-BFGS (optax) on NumPyro's potential in the unconstrained space.
 * `hessian`: the Hessian there, for the Laplace approximation.
 * `nuts_init` / `nuts_chunk`: NumPyro's functional NUTS (`numpyro.infer.hmc.hmc`),
-  chains vectorised (and split over devices when there are several), advanced a chunk of
+  chains split over the devices when there are several, advanced a chunk of
   transitions per call so that long runs report progress. Warm-up and sampling are the
   same chunk program: the kernel adapts while its step counter is below `num_warmup`.
 * `predict`: the forward model of every experiment for a batch of parameter draws.
@@ -128,7 +128,14 @@ class Programs:
                                                      algo="NUTS")
         self._compiled = {}
         self.compile_seconds = 0.0
+        self.compile_log: dict[str, float] = {}  # seconds per program
         self.devices = self._chain_devices()
+        # Chains on one device run batched (vmap) only for steady shear. Batching turns the
+        # channel's `lax.cond`-guarded eigenvalue callback into one run at every step, and
+        # diffrax's implicit steps (lineax LU under a batched JVP) fail to trace batched:
+        # those run their chains one after another (lax.map).
+        self.batch_chains = all(type(e.data.scene).__name__ == "Shear" and not e.transient
+                                for e in experiments)
 
     # -- the probabilistic model -------------------------------------------------------
 
@@ -172,33 +179,41 @@ class Programs:
         if key not in self._compiled:
             start = time.perf_counter()
             self._compiled[key] = jax.jit(fn).lower(*args).compile()
-            self.compile_seconds += time.perf_counter() - start
+            seconds = time.perf_counter() - start
+            self.compile_seconds += seconds
+            self.compile_log[name] = self.compile_log.get(name, 0.0) + seconds
         return self._compiled[key](*args)
 
     # -- point estimate ----------------------------------------------------------------
 
     def _map(self, obs, x0):
         potential = self._flat_potential(obs)
-        grad = jax.jacfwd(potential) if self.forward_mode else jax.grad(potential)
+        if self.forward_mode:
+            def value_and_grad(x):
+                return potential(x), jax.jacfwd(potential)(x)
+        else:
+            value_and_grad = jax.value_and_grad(potential)
         solver = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(
             max_backtracking_steps=30))
 
+        # Each inlined solve costs compile time: one value-and-gradient per step, plus the
+        # line search's values, and the value carried to the stopping test.
         def body(carry):
-            x, state, it, _ = carry
-            value, g = potential(x), grad(x)
-            # The line search evaluates values only, so that forward-mode models work too.
+            x, state, it, value, g = carry
             updates, state = solver.update(g, state, x, value=value, grad=g,
                                            value_fn=potential)
-            return optax.apply_updates(x, updates), state, it + 1, jnp.max(jnp.abs(g))
+            x = optax.apply_updates(x, updates)
+            value, g = value_and_grad(x)
+            return x, state, it + 1, value, g
 
         def cond(carry):
-            x, _, it, g_max = carry
+            _, _, it, value, g = carry
             # The potential is O(number of points); its gradient stalls at round-off.
-            return (it < self.max_iter) & (g_max > 1e-8 * (1.0 + jnp.abs(potential(x))))
+            return (it < self.max_iter) & (jnp.max(jnp.abs(g)) > 1e-8 * (1.0 + jnp.abs(value)))
 
-        init = (x0, solver.init(x0), 0, jnp.asarray(jnp.inf))
-        x, _, it, g_max = jax.lax.while_loop(cond, body, init)
-        return x, it, potential(x), g_max
+        value, g = value_and_grad(x0)
+        x, _, it, value, g = jax.lax.while_loop(cond, body, (x0, solver.init(x0), 0, value, g))
+        return x, it, value, jnp.max(jnp.abs(g))
 
     def _flat_potential(self, obs):
         energy = self._potential_fn(obs)
@@ -229,7 +244,14 @@ class Programs:
     # -- NUTS --------------------------------------------------------------------------
 
     def _chain_devices(self) -> int:
-        """Devices the chains are split over: all local ones that divide the chains."""
+        """Devices the chains are split over: all local ones that divide the chains.
+
+        Transients stay on one device: diffrax's implicit steps (lineax's LU) fail to
+        trace under `pmap` with forward-mode gradients ("pytree does not match
+        out_structure", jax 0.12 / diffrax 0.7 / lineax).
+        """
+        if self.forward_mode:
+            return 1
         count = jax.local_device_count()
         while count > 1 and self.num_chains % count:
             count -= 1
@@ -257,7 +279,10 @@ class Programs:
                 forward_mode_differentiation=self.forward_mode, model_args=(obs,),
                 rng_key=key)
 
-        return jax.vmap(one)(keys)
+        return self._over_chains(one, keys)
+
+    def _over_chains(self, fn, tree):
+        return jax.vmap(fn)(tree) if self.batch_chains else jax.lax.map(fn, tree)
 
     def _nuts_chunk(self, obs, state):
         def step(s, _):
@@ -266,7 +291,8 @@ class Programs:
                        "n_steps": s.num_steps, "energy": s.energy,
                        "step_size": s.adapt_state.step_size}
 
-        return jax.vmap(lambda s: jax.lax.scan(step, s, None, length=self.chunk))(state)
+        return self._over_chains(lambda s: jax.lax.scan(step, s, None, length=self.chunk),
+                                 state)
 
     def nuts(self, obs, start: dict, rng_key, report=None):
         """Run the chains from `start`; return (draws by site, sample stats), each shaped

@@ -22,8 +22,11 @@ class Fit:
         estimate: posterior means of the inferred parameters (the mode for "map" is in
             `.mode`).
         mode: the point estimate the sampler started from.
+        point_estimates: every point estimate made, by method ("map", "pinn").
+        pinn: the `calib._pinn.PinnEstimate` record (wall time, iterations, loss
+            history) when the PINN ran.
         infer, known: what was inferred and what was held fixed.
-        method: "nuts" or "map".
+        method: "nuts", "map" or "pinn".
         timings: seconds per stage (setup, point_estimate, sampling,
             posterior_predictive, total), compilation included in each; `compile` is
             the part of the total spent compiling (0 when this process had compiled the
@@ -42,11 +45,13 @@ class Fit:
     models: list
     experiments: list = dataclasses.field(repr=False)
     solver_failures: int = 0
+    point_estimates: dict = dataclasses.field(default_factory=dict)
+    pinn: object = dataclasses.field(default=None, repr=False)
 
     @classmethod
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
               method, mode, timings, num_chains, num_samples, ppc_draws,
-              predictive_failures=0):
+              predictive_failures=0, point_estimates=None, pinn=None):
         shape = (num_chains, ppc_draws)
         posterior = dict(samples)
         observed, ppc, ll, constant = {}, {}, {}, {}
@@ -86,7 +91,8 @@ class Fit:
                   for k, exp in enumerate(experiments)]
         return cls(posterior=tree, estimate=estimate, mode=mode, infer=tuple(infer),
                    known=dict(known), method=method, timings=dict(timings), models=models,
-                   experiments=list(experiments), solver_failures=int(predictive_failures))
+                   experiments=list(experiments), solver_failures=int(predictive_failures),
+                   point_estimates=dict(point_estimates or {}), pinn=pinn)
 
     def _rigid_share(self):
         ppc = self.posterior["posterior_predictive"].to_dataset()
@@ -102,9 +108,12 @@ class Fit:
         """R-hat, bulk and tail ESS, divergences and solver failures, with a verdict."""
         post = self.posterior["posterior"].to_dataset()
         names = list(self.estimate)
-        rhat = {n: float(az.rhat(post[n])) for n in names}
-        ess_bulk = {n: float(az.ess(post[n], method="bulk")) for n in names}
-        ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
+        if self.method == "pinn":  # one point: no chains to diagnose
+            rhat = ess_bulk = ess_tail = {n: float("nan") for n in names}
+        else:
+            rhat = {n: float(az.rhat(post[n])) for n in names}
+            ess_bulk = {n: float(az.ess(post[n], method="bulk")) for n in names}
+            ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
         stats = self.posterior["sample_stats"].to_dataset()
         divergences = int(np.asarray(stats["diverging"]).sum())
         failures = self.solver_failures
@@ -113,6 +122,11 @@ class Fit:
         if self.method == "map":
             advice.append("Laplace approximation: no chain diagnostics; check with "
                           "method='nuts' when the posterior may be skewed")
+        elif self.method == "pinn":
+            advice.append("PINN point estimate: no uncertainty; use method='nuts' (with "
+                          "point='pinn' to start from it) for credible intervals")
+            if self.pinn is not None and not self.pinn.converged:
+                advice.append(f"the PINN did not converge: {self.pinn.message}")
         else:
             for n in names:
                 if not rhat[n] < _RHAT_OK:
@@ -133,7 +147,7 @@ class Fit:
                 advice.append(f"experiment {k}: {share:.0%} of the draws predict no flow "
                               "(the rigid state: A above the critical value of the scene)")
         problems = [a for a in advice if "predict no flow" not in a]
-        ok = not problems or (self.method == "map" and len(problems) == 1)
+        ok = not problems or (self.method in ("map", "pinn") and len(problems) == 1)
         return {"rhat": rhat, "ess_bulk": ess_bulk, "ess_tail": ess_tail,
                 "divergences": divergences, "solver_failures": failures,
                 "ok": ok, "verdict": "all checks passed" if not advice else "; ".join(advice)}

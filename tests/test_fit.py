@@ -140,3 +140,32 @@ def test_bad_requests(shear):
         calib.fit(data, known=dict(mu_s=0.2, b=1.3), method="vi")
     with pytest.raises(ValueError, match="`data` must be"):
         calib.fit([], known=dict(mu_s=0.2, b=1.3))
+
+
+@pytest.mark.slow
+def test_pinn_as_method_returns_the_pinn_point(shear):
+    """method="pinn": the Fit holds the PINN's estimate, one draw, and says it has no
+    uncertainty (a tiny budget: the accuracy is tested below and in test_pinn_ngf)."""
+    data = synthetic(shear, SHEAR_CASE, n=30, noise=0.0, clean=True)
+    only = calib.fit(data, known=known_of(SHEAR_CASE), method="pinn",
+                     pinn_options=dict(adam_steps=20, lbfgs_steps=0), progress=False)
+    assert only.method == "pinn" and only.pinn is not None
+    assert only.estimate["A"] == pytest.approx(only.pinn.estimate["A"])
+    assert only.posterior["posterior"].sizes["draw"] == 1
+    assert "no uncertainty" in only.diagnostics["verdict"]
+    with pytest.raises(ValueError, match="`point`"):
+        calib.fit(data, known=known_of(SHEAR_CASE), point="laplace")
+
+
+@pytest.mark.slow
+def test_pinn_as_the_first_stage_of_nuts(shear):
+    """point="pinn": NUTS starts at the inverse PINN's A, and the result records it."""
+    data = synthetic(shear, SHEAR_CASE, n=30, noise=0.0, clean=True)
+    staged = calib.fit(data, known=known_of(SHEAR_CASE), point="pinn",
+                       pinn_options=dict(adam_steps=2000, lbfgs_steps=8000,
+                                         learning_rate=3e-3),
+                       num_chains=2, num_warmup=100, num_samples=100, progress=False)
+    assert set(staged.point_estimates) == {"pinn"}
+    assert staged.mode["A"] == pytest.approx(staged.point_estimates["pinn"]["A"])
+    assert staged.point_estimates["pinn"]["A"] == pytest.approx(SHEAR_CASE["A"], rel=0.01)
+    assert staged.estimate["A"] == pytest.approx(SHEAR_CASE["A"], rel=1e-3)

@@ -1,0 +1,94 @@
+"""Simulation-based calibration of `calib.fit`, the full run (tests/test_calibration.py
+runs 40 data sets; this runs 120 per method).
+
+Design: the paper's shear scene, 30 readings between the walls, 1 % noise (relative to
+each truth's peak speed, known to the fit), A drawn from its default prior and mu_s, b
+known (the paper's first case). For "nuts" (2 chains x 500 draws after 300 warm-up) and
+"map" (Laplace): the share of data sets whose central 90 % interval holds the truth
+(target 84-96 %), the 50 % coverage too, the truth's rank histogram, and the wall time
+per fit (the first includes compilation; the rest reuse its programs).
+
+Run: `python benchmarks/sbc.py [--datasets 120] [--methods nuts map] [--out DIR]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import calib  # noqa: E402
+
+KNOWN = dict(mu_s=0.205, b=1.35)
+BUDGETS = {"nuts": dict(num_chains=2, num_warmup=300, num_samples=500),
+           "map": dict(num_chains=2, num_samples=500)}
+
+
+def run(method: str, n: int, seed: int) -> dict:
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), 32)[1:-1]
+    start = time.perf_counter()
+    result = calib.sbc(scene, y, known=KNOWN, n_datasets=n, prob=0.9, seed=seed,
+                       method=method, progress=False, **BUDGETS[method])
+    wall = time.perf_counter() - start
+    truth, rank = result.truth["A"], result.rank["A"]
+    # The 50 % interval from the rank: the truth inside it iff its rank is in [0.25, 0.75].
+    covered50 = float(np.mean((rank >= 0.25) & (rank <= 0.75)))
+    lo, hi = result.coverage_range(0.95)
+    return dict(method=method, datasets=n, coverage90=result.coverage["A"],
+                coverage50=covered50, binomial95=[lo / n, hi / n], wall_s=wall,
+                first_fit_s=float(result.seconds[0]),
+                median_fit_s=float(np.median(result.seconds[1:])),
+                ranks=rank.tolist(), truths=truth.tolist())
+
+
+def main(args):
+    rows = [run(m, args.datasets, args.seed) for m in args.methods]
+    lines = ["| method | data sets | 90 % coverage (target 84-96 %) | 50 % coverage | "
+             "first fit (compiles) | median later fit | total |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['method']} | {r['datasets']} | {r['coverage90']:.1%} | "
+                     f"{r['coverage50']:.1%} | {r['first_fit_s']:.1f} s | "
+                     f"{r['median_fit_s']:.2f} s | {r['wall_s']:.0f} s |")
+    md = "\n".join(lines)
+    print(md)
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "sbc.json"), "w") as f:
+            json.dump(rows, f, indent=2)
+        with open(os.path.join(args.out, "sbc.md"), "w") as f:
+            f.write(md + "\n")
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, len(rows), figsize=(4.5 * len(rows), 3.5), squeeze=False,
+                                 constrained_layout=True)
+        for ax, r in zip(axes[0], rows, strict=True):
+            bins = 10
+            ax.hist(r["ranks"], bins=bins, range=(0, 1), color="C0", edgecolor="white")
+            expected = r["datasets"] / bins
+            band = 2 * np.sqrt(expected * (1 - 1 / bins))
+            ax.axhspan(expected - band, expected + band, color="0.85", zorder=0,
+                       label="uniform, 95 %")
+            ax.set(xlabel="rank of the true A among the draws", ylabel="data sets",
+                   title=f"{r['method']}: 90 % coverage {r['coverage90']:.0%}")
+            ax.legend(fontsize=7)
+        fig.savefig(os.path.join(args.out, "sbc_ranks.png"), dpi=110)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--datasets", type=int, default=120)
+    parser.add_argument("--methods", nargs="+", default=["nuts", "map"])
+    parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--out", default="benchmarks/results")
+    main(parser.parse_args())

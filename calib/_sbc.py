@@ -1,0 +1,135 @@
+"""Simulation-based calibration: do `calib.fit`'s credible intervals mean what they say?
+
+Draw the true parameters from the prior, simulate a data set of a fixed design with
+Gaussian noise, fit it, and record where the truth falls in its posterior. When the
+inference is exact, the truth lies inside the central q credible interval a fraction q
+of the time and its rank among the posterior draws is uniform (S. Talts, M. Betancourt,
+D. Simpson, A. Vehtari & A. Gelman, "Validating Bayesian inference algorithms with
+simulation-based calibration", arXiv:1804.06788, 2018). Every data set shares one design,
+so every fit after the first reuses the first's compiled programs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._data import Data
+from ._fit import _check_request
+from ._solve import solve
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """The outcome of `calib.sbc`, one entry per data set (parameters in `truth`'s keys).
+
+    Attributes:
+        truth: the parameters drawn from the prior.
+        lower, upper: the central `prob` credible interval of each fit.
+        rank: the fraction of posterior draws below the truth (uniform on [0, 1] when
+            the posterior is calibrated).
+        prob: the interval's probability.
+        seconds: wall time of each fit.
+    """
+
+    truth: dict
+    lower: dict
+    upper: dict
+    rank: dict
+    prob: float
+    seconds: np.ndarray
+
+    @property
+    def coverage(self) -> dict:
+        """Share of data sets whose interval holds the truth, per parameter."""
+        return {p: float(np.mean((self.lower[p] <= t) & (t <= self.upper[p])))
+                for p, t in self.truth.items()}
+
+    def coverage_range(self, level=0.999) -> tuple[int, int]:
+        """The counts of covered data sets that a calibrated posterior gives with
+        probability `level` (binomial, n data sets, success `prob`)."""
+        n = len(self.seconds)
+        k = np.arange(n + 1)
+        pmf = np.array([math.comb(n, i) * self.prob**i * (1 - self.prob) ** (n - i) for i in k])
+        cdf = np.cumsum(pmf)
+        tail = (1 - level) / 2
+        return int(k[np.searchsorted(cdf, tail)]), int(k[np.searchsorted(cdf, 1 - tail)])
+
+
+def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, noise=0.01,
+        prob=0.9, t=None, seed=0, progress=True, **fit_options) -> Calibration:
+    """Simulation-based calibration of `calib.fit` on one experimental design.
+
+    Args:
+        scene: the `calib.Shear` or `calib.Channel` of every data set.
+        y: heights of the readings [m] (with `t`: their times [s], one per reading).
+        infer, known, priors: as for `calib.fit`; the truths are drawn from `priors`
+            (the defaults when None).
+        n_datasets: how many data sets.
+        noise: the noise standard deviation, a fraction of each truth's peak speed.
+        prob: the probability of the central credible interval checked.
+        seed: the random seed (data sets and fits).
+        progress: print a line per data set.
+        fit_options: passed to `calib.fit` (method, num_warmup, num_samples, ...).
+    """
+    from ._fit import fit
+
+    if int(n_datasets) != n_datasets or n_datasets < 1:
+        raise ValueError(f"calib.sbc: `n_datasets` must be a positive integer, got {n_datasets}")
+    if not 0.0 < prob < 1.0:
+        raise ValueError(f"calib.sbc: `prob` must lie in (0, 1), got {prob}")
+    if not noise > 0.0:
+        raise ValueError(f"calib.sbc: `noise` must be positive, got {noise}")
+    y = np.asarray(y, dtype=float)
+    probe = Data(scene, y, np.zeros_like(y), t=t, sigma=1.0)
+    infer, known, priors = _check_request(infer, known, priors, [probe])
+    rng = np.random.default_rng(seed)
+    key = jax.random.PRNGKey(seed)
+    H = float(scene.H)
+    out = {name: {p: [] for p in infer} for name in ("truth", "lower", "upper", "rank")}
+    seconds = []
+    for i in range(int(n_datasets)):
+        key, k_draw = jax.random.split(key)
+        draws = {p: float(priors[p].sample(jax.random.fold_in(k_draw, j)))
+                 for j, p in enumerate(infer)}
+        truth = known | draws
+        u = _simulate(scene, truth, y, t, H)
+        sigma = noise * max(float(np.abs(u).max()), 1e-12)
+        data = Data(scene, y, u + sigma * rng.standard_normal(u.shape), t=t, sigma=sigma)
+        start = time.perf_counter()
+        result = fit(data, infer=infer, known={p: known[p] for p in known if p not in infer},
+                     priors=priors, seed=seed + i, progress=False, **fit_options)
+        seconds.append(time.perf_counter() - start)
+        post = result.posterior["posterior"].to_dataset()
+        for p in infer:
+            values = np.asarray(post[p]).ravel()
+            lo, hi = np.quantile(values, [0.5 - prob / 2, 0.5 + prob / 2])
+            out["truth"][p].append(draws[p])
+            out["lower"][p].append(lo)
+            out["upper"][p].append(hi)
+            out["rank"][p].append(float(np.mean(values < draws[p])))
+        if progress:
+            inside = all(out["lower"][p][-1] <= draws[p] <= out["upper"][p][-1] for p in infer)
+            print(f"[calib.sbc] data set {i + 1}/{n_datasets}: "
+                  + ", ".join(f"{p} = {draws[p]:.4g}" for p in infer)
+                  + f" {'inside' if inside else 'OUTSIDE'} its {prob:.0%} interval "
+                  f"({seconds[-1]:.1f} s)", flush=True)
+    arrays = {name: {p: np.asarray(v) for p, v in d.items()} for name, d in out.items()}
+    return Calibration(prob=prob, seconds=np.asarray(seconds), **arrays)
+
+
+def _simulate(scene, truth, y, t, H):
+    """Noise-free velocities of a truth at the readings."""
+    if t is None:
+        sol = solve(scene, truth, jnp.asarray(np.append(y, H)), throw=True)
+        return np.asarray(sol.u[:-1])
+    t = np.asarray(t, dtype=float)
+    t_unique, t_idx = np.unique(t, return_inverse=True)
+    y_unique, y_idx = np.unique(y, return_inverse=True)
+    sol = solve(scene, truth, jnp.asarray(y_unique), jnp.asarray(t_unique), throw=True)
+    return np.asarray(sol.u)[t_idx, y_idx]
