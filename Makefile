@@ -24,9 +24,12 @@ test: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/forward.py --out benchmarks/results
+	$(BIN)/python benchmarks/fit.py --out benchmarks/results
+	$(BIN)/python benchmarks/sbc.py --out benchmarks/results
+	$(BIN)/python benchmarks/pinn.py --out benchmarks/results
 
 lint: $(VENV)/.installed
-	$(BIN)/ruff check calib pinn tests benchmarks
+	$(BIN)/ruff check calib pinn tests benchmarks studies
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

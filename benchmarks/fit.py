@@ -23,6 +23,10 @@ import sys
 import tempfile
 import time
 
+# This folder holds benchmarks/pinn.py, which would shadow the `pinn` package.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
 
 def run_job(job: str) -> dict:
     """Inside a worker process: build the data, fit, report."""

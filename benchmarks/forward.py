@@ -27,7 +27,11 @@ import platform
 import sys
 import time
 
-import jax
+# This folder holds benchmarks/pinn.py, which would shadow the `pinn` package.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
