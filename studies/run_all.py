@@ -1,0 +1,58 @@
+"""Regenerate every study at one budget: `python studies/run_all.py --budget small
+--out studies/results [--only table1 figures ...]`.
+
+Each study writes into its own subfolder of --out; a study that fails unexpectedly is
+reported and the others still run. The total wall time of each is printed and written
+to run_all.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+if os.path.dirname(_HERE) not in sys.path:
+    sys.path.insert(0, os.path.dirname(_HERE))
+
+from studies import (  # noqa: E402
+    _common,
+    figures,
+    model_hierarchy,
+    speed_accuracy,
+    stability,
+    table1,
+)
+
+# Cheapest first, so that a run cut short still leaves the quick studies behind.
+STUDIES = {"model_hierarchy": model_hierarchy, "speed_accuracy": speed_accuracy,
+           "stability": stability, "figures": figures, "table1": table1}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--budget", choices=_common.BUDGETS, default="small")
+    p.add_argument("--out", default="studies/results")
+    p.add_argument("--only", nargs="*", choices=list(STUDIES), default=None)
+    args = p.parse_args(argv)
+    rows = []
+    for name in args.only or STUDIES:
+        _common.say(f"run_all: {name} ({args.budget})")
+        start = time.perf_counter()
+        status = "ok"
+        try:
+            STUDIES[name].main(["--budget", args.budget, "--out",
+                                os.path.join(args.out, name)])
+        except Exception:  # one study's bug must not lose the others' results
+            _common.log_exception(name)
+            status = "failed"
+        rows.append(dict(study=name, budget=args.budget,
+                         seconds=time.perf_counter() - start, status=status))
+        _common.write_table(args.out, "run_all", rows, title=f"run_all ({_common.machine()})")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
