@@ -21,7 +21,6 @@ if _ROOT not in sys.path:  # run as `python studies/x.py` from anywhere
     sys.path.insert(0, _ROOT)
 
 import jax  # noqa: E402
-
 import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")

@@ -1,0 +1,104 @@
+"""Smoke tests of the studies (numpyro's test_examples.py pattern): every script's
+`main` runs with the tiny budget into a temporary folder, writes its tables and
+figures, and its tables hold finite numbers. The numbers themselves are meaningless at
+this budget; `studies/README.md` shows the real runs."""
+
+import csv
+import math
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from studies import (  # noqa: E402
+    figures,
+    model_hierarchy,
+    run_all,
+    speed_accuracy,
+    stability,
+    table1,
+)
+
+pytestmark = pytest.mark.slow
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _finite(rows, column):
+    values = [float(r[column]) for r in rows if r[column] not in ("", "nan")]
+    assert values, f"no values in column {column}"
+    assert all(math.isfinite(v) for v in values)
+    return values
+
+
+def _exist(out, names):
+    for n in names:
+        path = os.path.join(out, n)
+        assert os.path.isfile(path) and os.path.getsize(path) > 0, n
+
+
+def test_table1(tmp_path):
+    table1.main(["--budget", "tiny", "--out", str(tmp_path)])
+    _exist(tmp_path, ["table1.md", "table1.csv", "table1_errors.png"])
+    rows = _rows(tmp_path / "table1.csv")
+    assert {r["method"] for r in rows} == {"pinn", "map", "nuts"}
+    _finite(rows, "A")
+    _finite(rows, "seconds")
+    # MAP and NUTS land near the truth even at the tiny budget
+    for r in rows:
+        if r["method"] in ("map", "nuts"):
+            assert abs(float(r["A"]) - float(r["true_A"])) < 0.05
+
+
+def test_figures(tmp_path):
+    figures.main(["--budget", "tiny", "--out", str(tmp_path)])
+    _exist(tmp_path, ["figures.md", "figures.csv", "forward_A0.97.png", "inverse_A0.83.png",
+                      "channel_direct.png", "posterior_A.png"])
+    _finite(_rows(tmp_path / "figures.csv"), "rel_max_err")
+
+
+def test_speed_accuracy(tmp_path):
+    speed_accuracy.main(["--budget", "tiny", "--out", str(tmp_path)])
+    _exist(tmp_path, ["speed_accuracy.md", "speed_accuracy.csv", "spectral.csv",
+                      "speed_accuracy.png"])
+    rows = _rows(tmp_path / "speed_accuracy.csv")
+    _finite(rows, "first_s")
+    _finite(rows, "mean_abs_err")
+    assert any(r["pareto"] == "yes" for r in rows)
+    _finite(_rows(tmp_path / "spectral.csv"), "rel_err")
+
+
+def test_pareto():
+    assert speed_accuracy.pareto([(1, 1), (2, 0.5), (3, 2), (0.5, 3)]) == [0, 1, 3]
+
+
+def test_stability(tmp_path):
+    stability.main(["--budget", "tiny", "--out", str(tmp_path)])
+    sections = ["noise", "points", "window", "critical", "wrong_mu", "joint"]
+    _exist(tmp_path, [f"stability_{s}.csv" for s in sections] + ["stability.png"])
+    for s in ("noise", "points", "window", "wrong_mu"):
+        _finite(_rows(tmp_path / f"stability_{s}.csv"), "A")
+    # one steady shear profile cannot give (A, mu_s, b): reported, recorded, no crash
+    joint = _rows(tmp_path / "stability_joint.csv")
+    assert joint[0]["status"] == "NotIdentifiableError"
+
+
+def test_model_hierarchy(tmp_path):
+    model_hierarchy.main(["--budget", "tiny", "--out", str(tmp_path)])
+    _exist(tmp_path, ["model_hierarchy.md", "model_hierarchy.csv", "model_hierarchy.png"])
+    rows = _rows(tmp_path / "model_hierarchy.csv")
+    _finite(rows, "err_late")
+    qs = next(r for r in rows if r["model"] == "quasistatic")
+    assert float(qs["err_late"]) < 1e-4  # quasi-static = inertial once inertia is negligible
+
+
+def test_run_all_only(tmp_path):
+    rows = run_all.main(["--budget", "tiny", "--out", str(tmp_path), "--only",
+                         "model_hierarchy"])
+    assert rows[0]["status"] == "ok"
+    _exist(tmp_path, ["run_all.md", "model_hierarchy/model_hierarchy.csv"])
