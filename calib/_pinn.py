@@ -41,6 +41,13 @@ class PinnCollapseError(RuntimeError):
     found is orders of magnitude below the expected scale."""
 
 
+class PinnBranchError(PinnCollapseError):
+    """The PINN settled on a flowing state that is not the physical one: a slow false
+    branch of the stress-driven channel (its flow rate is far from the spectral
+    solver's), or fields that do not fit the velocity data they were trained on. A
+    subclass of `PinnCollapseError`, so one handler catches both failures."""
+
+
 # ------------------------------------------------------------------------------ model
 
 class NGFModel(eqx.Module):
@@ -276,6 +283,80 @@ def _collapsed(problem, part, where, hint):
             f"branch. {hint}")
 
 
+def _spectral_seed(scene, material, shrink=0.8, tries=12):
+    """A steady spectral solution (calib.solve) at `material`, or, where that state is
+    rigid (A above the channel's critical A_c), at A lowered by `shrink` until it flows:
+    nonlocal diffusion only stiffens a layer, so a smaller A always flows where any A
+    does. Returns (solution, the A it was solved at)."""
+    from ._solve import solve
+
+    A = float(material.A)
+    y = jnp.linspace(0.0, float(scene.H), 96)
+    for _ in range(tries):
+        params = dict(A=A, mu_s=float(material.mu_s), b=float(material.b),
+                      t0=float(material.t0))
+        sol = solve(scene, params, y, throw=False)
+        if sol.ok and float(jnp.max(jnp.abs(sol.u))) > 0:
+            return sol, A
+        A *= shrink
+    return None, A
+
+
+def _flow_rate(problem, part):
+    y = np.linspace(0.0, problem.scales.H, 401)
+    u = np.asarray(_velocity(problem, part, jnp.asarray(y[:, None])))
+    return float(np.sum((u[1:] + u[:-1]) / 2 * np.diff(y)))
+
+
+def _check_branch(problem, part, material, where):
+    """Raise PinnBranchError when a steady channel PINN's flow rate is not the spectral
+    solver's. The stress-driven channel has, besides g = 0, slow states of small g
+    where the fluidity equation is nearly linear and its relative residual barely
+    depends on the amplitude of g: training from a poor guess can stall on one at a
+    few per cent of the true speed with a residual that looks merely unconverged."""
+    if not (isinstance(problem.scene, Channel) and not problem.transient):
+        return
+    ref, A = _spectral_seed(problem.scene, material, tries=1)
+    if ref is None:
+        return  # the spectral solver finds no flow; `_collapsed` judges the PINN
+    y = np.asarray(ref.y)
+    u = np.asarray(ref.u)
+    q_ref = float(np.sum((u[1:] + u[:-1]) / 2 * np.diff(y)))
+    q = _flow_rate(problem, part)
+    if not abs(q / q_ref - 1) <= 0.1:
+        raise PinnBranchError(
+            f"{where}: the PINN settled on a false branch: its flow rate {q:.3e} m^2/s is "
+            f"{q / q_ref:.1%} of the spectral solver's {q_ref:.3e} m^2/s (calib.solve). In "
+            "the stress-driven channel slow states of small g nearly solve the fluidity "
+            "equation. Seed the network from a spectral solution (`warm_start='spectral'`"
+            ", or `warm_start=calib.solve(scene, params_guess, y)` at a guess of A), or "
+            "raise `adam_steps`.")
+
+
+def _check_data(problem, part, d, where):
+    """Raise PinnBranchError when the learned velocity misses the data it was trained
+    on by far more than their noise: the fields are on another branch (or training
+    failed), and the estimate would be meaningless."""
+    points = d.y[:, None] if d.t is None else np.stack([d.y, d.t], 1)
+    u = np.asarray(_velocity(problem, part, jnp.asarray(points)))
+    scale = float(np.max(np.abs(d.u)))
+    if not scale > 0:
+        raise PinnCollapseError(
+            f"{where}: the data show no flow (u = 0 everywhere): g = 0 fits them for every "
+            "A, so they bound A (e.g. above a channel's critical A_c) but a point "
+            "estimate has no answer. Use calib.fit, whose likelihood handles no-flow "
+            "data.")
+    rms = float(np.sqrt(np.mean((u - d.u) ** 2)))
+    noise = 0.0 if d.sigma is None else float(np.sqrt(np.mean(np.square(d.sigma))))
+    if rms > max(0.05 * scale, 3 * noise):
+        raise PinnBranchError(
+            f"{where}: the learned velocity misses the data by {rms:.3e} m/s rms "
+            f"({rms / scale:.1%} of their peak {scale:.3e} m/s): the fields settled on "
+            "another branch (in a channel, a slow state of small g) or did not converge. "
+            "Seed from a spectral solution (`warm_start='spectral'`), start A closer to "
+            "the truth (`init`), or raise the budgets.")
+
+
 _HINT = ("Try: seed the network from the spectral solution, `warm_start=calib.solve(scene, "
          "params, y)` (pinn_forward), start A closer to the flowing regime (`init`, "
          "pinn_estimate), raise `adam_steps`, or change `seed`.")
@@ -299,13 +380,19 @@ def _pretrain(model, problems, targets, key, steps, progress):
 
 
 def _train(where, problems, formulation, g_inits, data, known, infer, init, adam_steps,
-           lbfgs_steps, seed, progress, learning_rate, tol, targets=None):
+           lbfgs_steps, seed, progress, learning_rate, tol, targets=None, stresses=None):
     key = jax.random.key(seed)
     keys = jax.random.split(key, len(problems) + 1)
     scalars = {k: pinn.Positive(init[k]) for k in infer}
     model = NGFModel(tuple(p.init(k) for p, k in zip(problems, keys[1:], strict=True)),
                      scalars, {k: jnp.asarray(v, float) for k, v in known.items()})
-    if targets is not None:
+    for i, (p, tau0) in enumerate(zip(problems, stresses or [None] * len(problems),
+                                      strict=True)):
+        # A seed's wall stress starts the steady stress scalar tau0 of the reduced model.
+        if tau0 is not None and isinstance(p, ReducedProblem) and not p.transient:
+            model = eqx.tree_at(lambda m, i=i: m.parts[i][1], model,
+                                pinn.Real(tau0, scale=p.scales.tau))
+    if targets is not None and any(t is not None for t in targets):
         model = _pretrain(model, problems, targets, keys[0], 500, progress)
     loss = _loss(problems, formulation, g_inits, data)
     sample = _sampler(problems, data)
@@ -329,26 +416,44 @@ def _train(where, problems, formulation, g_inits, data, known, infer, init, adam
     return model, info, ratios
 
 
+_WARM = "'auto', 'spectral', 'local', 'none', None or a steady calib.Solution"
+
+
 def _warm_target(where, warm_start, problem, material):
-    """The (points, log g / g_ref, u) a reduced network is pre-trained on, or None."""
-    if not isinstance(problem, ReducedProblem):
-        if warm_start not in (None, "none"):
-            raise ValueError(f"{where}: `warm_start` needs the reduced formulation")
-        return None
+    """(target, tau0): the (points, log g / g_ref, u) a reduced network is pre-trained
+    on and the wall stress tau(0) its stress starts from; (None, None) for no seed.
+
+    "auto" is "spectral" for a steady channel (stress-driven: from a flat start its
+    PINN falls onto g = 0) and no seed otherwise; "spectral" solves the steady state
+    with calib.solve at `material` (a guess of the parameters in an inverse problem,
+    with A lowered until it flows)."""
     if warm_start is None:
         warm_start = "none"
-    if isinstance(warm_start, str):
-        if warm_start not in ("local", "none"):
-            raise ValueError(f"{where}: `warm_start` must be 'local', 'none', None or a "
-                             f"steady calib.Solution, got {warm_start!r}")
-        return problem.local_guess(material) if warm_start == "local" else None
+    if isinstance(warm_start, str) and warm_start not in ("auto", "spectral", "local",
+                                                          "none"):
+        raise ValueError(f"{where}: `warm_start` must be {_WARM}, got {warm_start!r}")
+    if warm_start == "auto":
+        channel = isinstance(problem.scene, Channel) and not problem.transient
+        warm_start = "spectral" if channel and isinstance(problem, ReducedProblem) \
+            else "none"
+    if warm_start == "none":
+        return None, None
+    if not isinstance(problem, ReducedProblem):
+        raise ValueError(f"{where}: `warm_start` needs the reduced formulation")
+    if warm_start == "local":
+        return problem.local_guess(material), None
+    if warm_start == "spectral":
+        warm_start, _ = _spectral_seed(problem.scene, material)
+        if warm_start is None:
+            return None, None
     if isinstance(warm_start, Solution) and warm_start.t is None:
         y = np.asarray(warm_start.y)
         g = np.maximum(np.asarray(warm_start.g), 1e-12 * float(np.max(warm_start.g)))
         points = y[:, None] if not problem.transient else np.stack([y, 0 * y], 1)
-        return points, np.log(g / problem.scales.g), np.asarray(warm_start.u)
-    raise ValueError(f"{where}: `warm_start` must be 'local', 'none', None or a steady "
-                     f"calib.Solution, got {type(warm_start).__name__}")
+        tau0 = float(np.asarray(warm_start.tau)[0] + problem.scene.G * y[0])
+        return (points, np.log(g / problem.scales.g), np.asarray(warm_start.u)), tau0
+    raise ValueError(f"{where}: `warm_start` must be {_WARM}, got "
+                     f"{type(warm_start).__name__}")
 
 
 def _as_params(where, params):
@@ -361,7 +466,7 @@ def _as_params(where, params):
 def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: int = 2000,
                  lbfgs_steps: int = 3000, seed: int = 0, progress: bool = False,
                  learning_rate: float = 1e-3, tol: float = 0.0,
-                 warm_start=None) -> PinnSolution:
+                 warm_start=None, check_branch: bool = True) -> PinnSolution:
     """Solve the NGF model in a planar scene with a PINN (no data).
 
     Args:
@@ -378,11 +483,16 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
         progress: print the loss terms and iterations per second as it trains.
         learning_rate: Adam's step (the paper: 1e-3).
         tol: stop early once the loss is below it.
-        warm_start: fit the reduced network to a guess before the physics: "local" (the
-            local rheology, A = 0: scene knowledge only), a steady `calib.Solution` (the
-            spectral solution), or "none"/None (default). The stress-driven channel needs
-            one: from a flat start its PINN falls onto g = 0 (raised as a collapse), and
-            from "local" it can settle on a slow false branch.
+        warm_start: fit the reduced network to a guess before the physics: a steady
+            `calib.Solution` (a spectral solution, e.g. at a guess of A: from A = 0.3
+            the channel's PINN still converges to the A = 0.48 state), "spectral"
+            (calib.solve at `params`), "local" (the local rheology, A = 0: scene
+            knowledge only), "auto" ("spectral" for a steady channel) or "none"/None
+            (default). The stress-driven channel needs one: from a flat start its PINN
+            falls onto g = 0 (raised as a collapse), and from "local" it settles on a
+            slow false branch (raised as a `PinnBranchError`).
+        check_branch: for a steady channel, compare the learned flow rate with the
+            spectral solver's and raise `PinnBranchError` beyond 10 % (a false branch).
 
     Returns:
         `PinnSolution`.
@@ -390,6 +500,8 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
     Raises:
         ValueError: bad arguments (the message names which).
         PinnCollapseError: training ended on g ~ 0 (no flow).
+        PinnBranchError: (a `PinnCollapseError`) a steady channel's flow rate is more
+            than 10 % off the spectral solver's: a false branch.
     """
     where = "calib.pinn_forward"
     require_float64(where)
@@ -409,20 +521,23 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
     scales = _scene_scales(scene, material, T, g_scale=getattr(form, "g_scale", None))
     problem = _problem(form, scene, scales)
     g_init = float(1e-2 * scene.g_scale())
-    target = _warm_target(where, warm_start, problem, material)
+    target, tau0 = _warm_target(where, warm_start, problem, material)
     model, info, _ = _train(where, (problem,), form, (g_init,), (None,), values, (), {},
                             adam_steps, lbfgs_steps, seed, progress, learning_rate, tol,
-                            targets=None if target is None else (target,))
+                            targets=(target,), stresses=(tau0,))
     _collapsed(problem, model.parts[0], where, _HINT)
+    if check_branch:
+        _check_branch(problem, model.parts[0], material, where)
     return PinnSolution(scene, values, form.name, model, problem, info)
 
 
 # ------------------------------------------------------------------------ inverse
 
 def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
-                  formulation="reduced", adam_steps: int = 3000, lbfgs_steps: int = 3000,
+                  formulation="reduced", adam_steps: int = 2000, lbfgs_steps: int = 10000,
                   seed: int = 0, progress: bool = False, init: Mapping | None = None,
-                  learning_rate: float = 1e-3, tol: float = 0.0) -> PinnEstimate:
+                  learning_rate: float = 3e-3, tol: float = 0.0,
+                  warm_start="auto") -> PinnEstimate:
     """Point estimate of A (and optionally mu_s, b) by an inverse PINN.
 
     The parameters in `infer` become trainable positive scalars (log-parameterised)
@@ -443,6 +558,13 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         progress: print loss terms, the current scalars and iterations per second.
         init: starting values of the inferred scalars (default A=1, mu_s=0.3, b=1).
         learning_rate, tol: Adam's step; stop early below this loss.
+        warm_start: seed each reduced network before training: "auto" (default: a
+            steady channel from the spectral solution at the starting guess — `init`
+            and `known`, with A lowered until that state flows — and nothing else),
+            "spectral" (every steady dataset so), "local", "none"/None, or a list of
+            steady `calib.Solution`s, one per dataset. The guess is not the truth:
+            the data pull the fields to their own branch, and a fit that still misses
+            the data raises `PinnBranchError`.
 
     Returns:
         `PinnEstimate`.
@@ -450,6 +572,8 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
     Raises:
         ValueError: bad arguments (the message names which).
         PinnCollapseError: the learned flow collapsed onto g ~ 0.
+        PinnBranchError: (a `PinnCollapseError`) the learned velocity misses the data
+            by more than 5 % of their peak (or three times their noise).
     """
     where = "calib.pinn_estimate"
     require_float64(where)
@@ -498,12 +622,29 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                                g_scale=getattr(form, "g_scale", None))
         problems.append(_problem(form, d.scene, scales))
         g_inits.append(float(1e-2 * d.scene.g_scale()))
+    seeds = warm_start if isinstance(warm_start, list | tuple) else [warm_start] * len(data)
+    if "A" in infer and "A" not in init:
+        # A default start above a channel's critical A_c is a rigid state: start A where
+        # the seed flows (lowered by 0.8 until it does), so fields and A agree.
+        for w, d in zip(seeds, data, strict=True):
+            if w in ("auto", "spectral") and isinstance(d.scene, Channel) and d.t is None:
+                _, A_flow = _spectral_seed(d.scene, guess)
+                if A_flow < start["A"]:
+                    start["A"] = A_flow
+                    guess = as_material({**known, **start})
+    if len(seeds) != len(data):
+        raise ValueError(f"{where}: `warm_start` lists {len(seeds)} seeds for {len(data)} "
+                         "datasets")
+    warm = [_warm_target(where, w, p, guess) for w, p in zip(seeds, problems, strict=True)]
     model, info, ratios = _train(where, tuple(problems), form, tuple(g_inits), tuple(data),
                                  known, infer, start, adam_steps, lbfgs_steps, seed,
-                                 progress, learning_rate, tol)
+                                 progress, learning_rate, tol,
+                                 targets=tuple(w[0] for w in warm),
+                                 stresses=tuple(w[1] for w in warm))
     hint = _HINT
-    for p, part in zip(problems, model.parts, strict=True):
+    for p, part, d in zip(problems, model.parts, data, strict=True):
         _collapsed(p, part, where, hint)
+        _check_data(p, part, d, where)
     estimate = {k: float(v) for k, v in pinn.values(model.scalars).items()}
     finite = np.isfinite(info.loss) and all(np.isfinite(v) for v in estimate.values())
     converged = bool(finite and max(info.parts.values()) < 1e-4)
@@ -523,5 +664,5 @@ def _single(model, i):
     return NGFModel((model.parts[i],), model.scalars, model.known)
 
 
-__all__ = ["PinnCollapseError", "PinnEstimate", "PinnSolution", "Paper", "Reduced",
+__all__ = ["PinnBranchError", "PinnCollapseError", "PinnEstimate", "PinnSolution", "Paper", "Reduced",
            "pinn_estimate", "pinn_forward"]

@@ -52,7 +52,13 @@ class Reduced(eqx.Module):
             Passing scene.g_scale() (the local-rheology scale) reproduces the bad
             scaling of the issue: with "softplus" the A gradient vanishes.
         w_ic, w_bc, w_data: loss weights of the initial condition, the boundary
-            conditions (50 and 20 as in the paper) and the velocity data.
+            conditions (50 and 20 as in the paper) and the velocity data. The data
+            weight is 100, not 1: A moves a shear profile only by ~1e-3 U per 0.5 % (the
+            creeping zone's decay length), so a misfit that decides A to 0.5 % is a
+            mean square of ~1e-6, below the residual floor (~1e-5) a 3 x 32 network
+            reaches; with w_data = 1 the residual wins that trade-off and A settled
+            0.8 % off on the paper's case A = 0.84, with 100 all five cases are within
+            0.05 % (benchmarks/pinn.py). The misfit is relative to the scene's speed.
     """
 
     width: int = 32
@@ -62,7 +68,7 @@ class Reduced(eqx.Module):
     g_scale: float | None = None
     w_ic: float = 50.0
     w_bc: float = 20.0
-    w_data: float = 1.0
+    w_data: float = 100.0
 
     def __check_init__(self):
         if self.positivity not in ("exp", "softplus"):

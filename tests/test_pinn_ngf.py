@@ -12,6 +12,7 @@ import calib
 import pinn
 from calib._pinn import (
     Paper,
+    PinnBranchError,
     PinnCollapseError,
     Reduced,
     pinn_estimate,
@@ -57,9 +58,43 @@ def test_reduced_inverse_recovers_A_on_a_paper_case():
 @pytest.mark.slow
 @pytest.mark.parametrize("truth", PAPER_SHEAR_CASES[:5], ids=lambda c: f"A={c['A']}")
 def test_reduced_inverse_five_paper_cases(truth):
-    est = pinn_estimate([_shear_data(truth)], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]),
-                        adam_steps=2000, lbfgs_steps=10000, learning_rate=3e-3)
+    # The default budget (2000 Adam at 3e-3, then 10 000 L-BFGS) and data weight (100).
+    est = pinn_estimate([_shear_data(truth)], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]))
     assert abs(est.estimate["A"] / truth["A"] - 1) <= 5e-3, est.estimate
+    assert est.converged, est.message
+
+
+CHANNEL = dict(A=0.48, mu_s=0.382, b=0.938)
+
+
+def test_channel_forward_from_a_spectral_guess_matches_spectral():
+    # Seeded from the spectral state at A = 0.3 (not the truth, 0.48): the PINN itself
+    # finds the A = 0.48 flow, whose peak speed is 0.0873 m/s (MODEL.md).
+    scene = calib.Channel()
+    guess = calib.solve(scene, {**CHANNEL, "A": 0.3}, jnp.linspace(0.0, scene.H, 64))
+    sol = pinn_forward(scene, CHANNEL, adam_steps=2000, lbfgs_steps=4000, warm_start=guess)
+    y = np.linspace(0.0, float(scene.H), 201)
+    ref = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(y)))
+    error = np.max(np.abs(sol.u(y) - ref)) / np.max(np.abs(ref))
+    assert error <= 1e-2, f"max velocity error {error:.2%} of the peak"
+
+
+def test_channel_false_branch_is_reported():
+    # From the local rheology the channel PINN stalls on a slow state (~2 % of the true
+    # flow rate) with a modest residual; the flow-rate check against calib.solve says so.
+    with pytest.raises(PinnBranchError, match="false branch"):
+        pinn_forward(calib.Channel(), CHANNEL, adam_steps=2000, lbfgs_steps=4000,
+                     warm_start="local")
+
+
+def test_channel_inverse_recovers_A_within_one_percent():
+    # The paper reports 0.476 for 0.48. Default warm start: the spectral state at the
+    # starting guess (A = 1.0 is rigid, so A starts where the seed flows, 0.8).
+    scene = calib.Channel()
+    y = np.linspace(0.0, float(scene.H), 32)[1:-1]
+    data = calib.Data(scene, y, np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(y))))
+    est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]))
+    assert abs(est.estimate["A"] / CHANNEL["A"] - 1) <= 1e-2, est.estimate
 
 
 def test_channel_from_a_flat_start_collapse_is_reported():
