@@ -28,6 +28,7 @@ probabilistic programming in NumPyro" (2019).
 
 from __future__ import annotations
 
+import hashlib
 import time
 
 import jax
@@ -37,10 +38,12 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 import optax
+from jax.sharding import NamedSharding, PartitionSpec
 from numpyro.distributions.transforms import biject_to
 from numpyro.infer.hmc import hmc
 from numpyro.infer.util import potential_energy
 
+from ._aot import compile_program
 from ._params import Material
 from ._priors import noise_prior
 
@@ -109,7 +112,7 @@ class Programs:
     """The compiled programs of one design (see the module docstring)."""
 
     def __init__(self, experiments, infer, known, priors, *, num_warmup, num_samples,
-                 num_chains, target_accept, max_iter=100):
+                 num_chains, target_accept, max_iter=100, key=()):
         self.experiments = list(experiments)
         self.infer, self.known, self.priors = tuple(infer), dict(known), dict(priors)
         self.forward_mode = any(e.transient for e in experiments)
@@ -129,7 +132,12 @@ class Programs:
         self._compiled = {}
         self.compile_seconds = 0.0
         self.compile_log: dict[str, float] = {}  # seconds per program
+        self.origins: dict[str, str] = {}  # per program: loaded, traced (and stored)
         self.devices = self._chain_devices()
+        self._mesh = None if self.devices == 1 else jax.make_mesh(
+            (self.devices,), ("chain",), axis_types=(jax.sharding.AxisType.Auto,),
+            devices=jax.local_devices()[:self.devices])
+        self.digest = hashlib.sha256(repr(key).encode()).hexdigest()
         # Chains on one device run batched (vmap) only for steady shear. Batching turns the
         # channel's `lax.cond`-guarded eigenvalue callback into one run at every step, and
         # diffrax's implicit steps (lineax LU under a batched JVP) fail to trace batched:
@@ -172,13 +180,23 @@ class Programs:
 
     # -- ahead-of-time compilation, timed ----------------------------------------------
 
-    def _run(self, name, fn, *args):
-        shapes = tuple((np.shape(a), getattr(a, "dtype", None))
+    def _run(self, name, fn, *args, split=False):
+        """Run program `name`, compiling it on first use (timed). `split`: its arguments
+        after the first carry a leading chain axis, divided over the devices."""
+        shapes = tuple((np.shape(a), str(getattr(a, "dtype", type(a).__name__)))
                        for a in jax.tree.leaves(args))
         key = (name, shapes)
         if key not in self._compiled:
             start = time.perf_counter()
-            self._compiled[key] = jax.jit(fn).lower(*args).compile()
+            kw = {}
+            if split and self.devices > 1:
+                fn = self._split(fn)
+                chains = NamedSharding(self._mesh, PartitionSpec("chain"))
+                kw = dict(mesh=self._mesh, out_shardings=chains,
+                          in_shardings=(NamedSharding(self._mesh, PartitionSpec()),)
+                          + (chains,) * (len(args) - 1))
+            self._compiled[key], self.origins[name] = compile_program(
+                fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}", **kw)
             seconds = time.perf_counter() - start
             self.compile_seconds += seconds
             self.compile_log[name] = self.compile_log.get(name, 0.0) + seconds
@@ -258,20 +276,20 @@ class Programs:
         return count
 
     def _split(self, fn):
-        """`fn` over all chains -> the same over chains split across devices (pmap of the
-        vectorised chains: each device runs its own, with no synchronisation)."""
-        if self.devices == 1:
-            return fn
-        per = self.num_chains // self.devices
+        """`fn` over all chains -> the same with the chains divided over the devices, each
+        device running its own share with no communication (shard_map)."""
+        spec = PartitionSpec("chain")
 
         def split(obs, *trees):
-            trees = jax.tree.map(lambda a: a.reshape(self.devices, per, *a.shape[1:]), trees)
-            out = jax.pmap(fn, in_axes=(None,) + (0,) * len(trees))(obs, *trees)
-            return jax.tree.map(lambda a: a.reshape(self.num_chains, *a.shape[2:]), out)
+            return jax.shard_map(fn, mesh=self._mesh,
+                                 in_specs=(PartitionSpec(),) + (spec,) * len(trees),
+                                 out_specs=spec, check_vma=False)(obs, *trees)
 
         return split
 
     def _nuts_init(self, obs, z0, keys):
+        z0 = jax.tree.map(lambda v: v[0], z0)  # one start for every chain
+
         def one(key):
             return self._init_kernel(
                 z0, self.num_warmup, dense_mass=len(z0) > 1,
@@ -299,12 +317,14 @@ class Programs:
         (chains, draws). `report(done, total, seconds)` is called after every chunk."""
         z0 = self.unconstrain(start)
         keys = jax.random.split(rng_key, self.num_chains)
-        state = self._run("nuts_init", self._split(
-            lambda obs, keys: self._nuts_init(obs, z0, keys)), obs, keys)
+        # The start is an argument (not a constant) so the program serves every fit; it is
+        # repeated per chain so that it splits over the devices like the keys.
+        z0 = jax.tree.map(lambda v: jnp.broadcast_to(v, (self.num_chains,)), z0)
+        state = self._run("nuts_init", self._nuts_init, obs, z0, keys, split=True)
         total = self.num_warmup + self.num_samples
         kept, done, start_time = [], 0, time.perf_counter()
         while done < total:
-            state, out = self._run("nuts_chunk", self._split(self._nuts_chunk), obs, state)
+            state, out = self._run("nuts_chunk", self._nuts_chunk, obs, state, split=True)
             done += self.chunk
             if done > self.num_warmup:
                 kept.append(jax.tree.map(np.asarray, out))
@@ -354,7 +374,7 @@ def programs_for(experiments, infer, known, priors, **settings) -> Programs:
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = Programs(experiments, infer, known, priors, **settings)
+        _CACHE[key] = Programs(experiments, infer, known, priors, key=key, **settings)
     programs = _CACHE[key]
     # Same design, new data: the programs read the experiments only through their design.
     return programs

@@ -62,3 +62,43 @@ def test_transient_data_recover_A(shear):
     lo, hi = fit.interval("A", 0.94)
     assert lo <= SHEAR_CASE["A"] <= hi, (lo, hi)
     assert hi - lo < 0.1 * SHEAR_CASE["A"]
+
+
+_PROCESS = """
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+import numpy as np
+import calib
+from calib import _programs
+scene = calib.Shear()
+y = np.linspace(0.0, float(scene.H), 12)[1:-1]
+u = np.asarray(calib.simulate(scene, dict(A=0.83, mu_s=0.205, b=1.35), y))
+data = calib.Data(scene, y, u * (1 + 0.01 * np.sin(7 * y / scene.H)), sigma=0.01 * u.max())
+fit = calib.fit(data, known=dict(mu_s=0.205, b=1.35), num_chains=2, num_warmup=50,
+                num_samples=50, progress=False)
+origins = {k: v for p in _programs._CACHE.values() for k, v in p.origins.items()}
+print(json.dumps(dict(estimate=fit.estimate["A"], origins=origins)))
+"""
+
+
+@pytest.mark.slow
+def test_a_second_process_loads_the_stored_programs_instead_of_tracing(tmp_path):
+    """With the persistent cache on, the first process stores every program it traces;
+    the second loads them all and gets the same posterior, draw for draw."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    runs = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", _PROCESS, str(tmp_path)], check=True,
+                             capture_output=True, text=True,
+                             env=dict(os.environ, PYTHONPATH=os.getcwd()))
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    first, second = runs
+    assert set(first["origins"].values()) == {"traced and stored"}, first
+    assert set(second["origins"].values()) == {"loaded"}, second
+    assert second["estimate"] == first["estimate"]

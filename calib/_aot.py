@@ -1,0 +1,108 @@
+"""Ahead-of-time compilation of `calib.fit`'s programs, with their traces kept on disk.
+
+JAX's persistent compilation cache stores XLA executables, but a fresh process must still
+trace and lower every program before it can look one up, and for a fit that is seconds.
+When the persistent cache is on (`jax.config.jax_compilation_cache_dir`), each program is
+also saved as a serialized `jax.export.Exported` (StableHLO) beside it: a later process
+deserializes that instead of tracing, and its compilation then hits the cache.
+
+A stored program is found by a digest of everything it depends on: the design (see
+`calib._programs.design_key`), the program's name and argument shapes, the versions of
+jax, numpyro, diffrax, equinox and lineax, and the source of the modules the programs
+run. Anything that
+cannot be exported (a host callback, as in the channel's eigenvalue check) or loaded
+(a missing `flatbuffers`, a corrupt file) is traced as usual.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.metadata
+import os
+import pathlib
+import tempfile
+import warnings
+
+import jax
+from numpyro.infer.hmc import HMCState
+from numpyro.infer.hmc_util import HMCAdaptState
+
+for _cls in (HMCState, HMCAdaptState):
+    try:
+        jax.export.register_namedtuple_serialization(
+            _cls, serialized_name=f"numpyro.{_cls.__name__}")
+    except ValueError:  # registered already (a module reload)
+        pass
+
+
+# Modules no compiled program of `calib.fit` runs: editing them keeps stored programs.
+_NOT_IN_PROGRAMS = {"__init__.py", "_cli.py", "_fit.py", "_results.py", "_sbc.py", "_pinn.py",
+                    "_pinn_problems.py"}
+
+
+@functools.cache
+def _environment_digest() -> str:
+    h = hashlib.sha256()
+    for dist in ("jax", "jaxlib", "numpyro", "diffrax", "equinox", "lineax"):
+        try:
+            h.update(f"{dist}={importlib.metadata.version(dist)};".encode())
+        except importlib.metadata.PackageNotFoundError:
+            h.update(f"{dist}=none;".encode())
+    for path in sorted(pathlib.Path(__file__).parent.glob("*.py")):
+        if path.name not in _NOT_IN_PROGRAMS:
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _store() -> pathlib.Path | None:
+    cache = jax.config.jax_compilation_cache_dir
+    return None if not cache else pathlib.Path(cache).expanduser() / "ngf-calib-programs"
+
+
+def _path(tag: str) -> pathlib.Path | None:
+    store = _store()
+    if store is None:
+        return None
+    digest = hashlib.sha256((_environment_digest() + tag).encode()).hexdigest()[:40]
+    return store / f"{digest}.jaxexport"
+
+
+def _compile_exported(exported, args, mesh):
+    if mesh is None:
+        return jax.jit(exported.call).lower(*args).compile()
+    ins = jax.tree.unflatten(exported.in_tree, exported.in_shardings_jax(mesh))[0]
+    outs = jax.tree.unflatten(exported.out_tree, exported.out_shardings_jax(mesh))
+    return jax.jit(exported.call, in_shardings=ins, out_shardings=outs).lower(*args).compile()
+
+
+def compile_program(fn, args, *, tag: str, mesh=None, in_shardings=None, out_shardings=None):
+    """`fn` compiled for `args` (a tuple): from its stored export when there is one, else
+    traced (and stored, when the persistent cache is on). Returns (compiled, how), `how`
+    one of "loaded", "traced and stored", "traced"."""
+    jit_kw = {} if mesh is None else dict(in_shardings=in_shardings,
+                                          out_shardings=out_shardings)
+    path = _path(tag)
+    if path is not None and path.exists():
+        try:
+            exported = jax.export.deserialize(bytearray(path.read_bytes()))
+            return _compile_exported(exported, args, mesh), "loaded"
+        except Exception:  # a stale or unreadable file: trace instead, and rewrite it
+            pass
+    jitted = jax.jit(fn, **jit_kw)
+    if path is None:
+        return jitted.lower(*args).compile(), "traced"
+    try:
+        exported = jax.export.export(jitted)(*args)
+        blob = exported.serialize()
+    except Exception:  # not exportable (host callbacks) or no flatbuffers
+        return jitted.lower(*args).compile(), "traced"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as f:
+            f.write(blob)
+        os.replace(f.name, path)  # atomic: concurrent fits never read half a file
+    except OSError as err:
+        warnings.warn(f"calib.fit: could not store a compiled program in {path.parent}: "
+                      f"{err}", RuntimeWarning, stacklevel=3)
+    return _compile_exported(exported, args, mesh), "traced and stored"
