@@ -78,9 +78,14 @@ def material(values: dict, known: dict) -> Material:
 
 
 def _prior_key(prior):
-    leaves = jax.tree.leaves(prior)
-    return (type(prior).__name__, repr(prior.support),
-            tuple(np.asarray(v).tobytes() for v in leaves))
+    """A process-independent key of a distribution: its type, support and parameters by
+    name (the flattening order of a NumPyro distribution can vary between processes)."""
+    names = sorted(getattr(prior, "arg_constraints", {}))
+    if names:
+        values = tuple((n, np.asarray(getattr(prior, n)).tobytes()) for n in names)
+    else:
+        values = tuple(sorted(np.asarray(v).tobytes() for v in jax.tree.leaves(prior)))
+    return type(prior).__name__, repr(prior.support), values
 
 
 def design_key(experiments, infer, known, priors, settings) -> tuple:
