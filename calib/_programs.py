@@ -330,6 +330,7 @@ class Programs:
         kept, done, start_time = [], 0, time.perf_counter()
         while done < total:
             state, out = self._run("nuts_chunk", self._nuts_chunk, obs, state, split=True)
+            jax.block_until_ready(state)  # dispatch is asynchronous: report real progress
             done += self.chunk
             if done > self.num_warmup:
                 kept.append(jax.tree.map(np.asarray, out))
