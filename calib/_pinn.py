@@ -334,27 +334,25 @@ def _check_branch(problem, part, material, where):
 
 
 def _check_data(problem, part, d, where):
-    """Raise PinnBranchError when the learned velocity misses the data it was trained
-    on by far more than their noise: the fields are on another branch (or training
-    failed), and the estimate would be meaningless."""
+    """The data misfit as a message when the learned velocity misses the data it was
+    trained on by far more than their noise (else ""); raise PinnBranchError for a
+    channel, whose slow false branches make that misfit a wrong state, not merely an
+    unconverged one, and the estimate meaningless."""
     points = d.y[:, None] if d.t is None else np.stack([d.y, d.t], 1)
     u = np.asarray(_velocity(problem, part, jnp.asarray(points)))
     scale = float(np.max(np.abs(d.u)))
-    if not scale > 0:
-        raise PinnCollapseError(
-            f"{where}: the data show no flow (u = 0 everywhere): g = 0 fits them for every "
-            "A, so they bound A (e.g. above a channel's critical A_c) but a point "
-            "estimate has no answer. Use calib.fit, whose likelihood handles no-flow "
-            "data.")
     rms = float(np.sqrt(np.mean((u - d.u) ** 2)))
     noise = 0.0 if d.sigma is None else float(np.sqrt(np.mean(np.square(d.sigma))))
-    if rms > max(0.05 * scale, 3 * noise):
+    if not rms > max(0.05 * scale, 3 * noise):
+        return ""
+    if isinstance(problem.scene, Channel):
         raise PinnBranchError(
             f"{where}: the learned velocity misses the data by {rms:.3e} m/s rms "
             f"({rms / scale:.1%} of their peak {scale:.3e} m/s): the fields settled on "
             "another branch (in a channel, a slow state of small g) or did not converge. "
             "Seed from a spectral solution (`warm_start='spectral'`), start A closer to "
             "the truth (`init`), or raise the budgets.")
+    return f"; the velocity misses the data by {rms / scale:.1%} of their peak"
 
 
 _HINT = ("Try: seed the network from the spectral solution, `warm_start=calib.solve(scene, "
@@ -572,8 +570,9 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
     Raises:
         ValueError: bad arguments (the message names which).
         PinnCollapseError: the learned flow collapsed onto g ~ 0.
-        PinnBranchError: (a `PinnCollapseError`) the learned velocity misses the data
-            by more than 5 % of their peak (or three times their noise).
+        PinnBranchError: (a `PinnCollapseError`) a channel's learned velocity misses the
+            data by more than 5 % of their peak (or three times their noise): a false
+            branch. Elsewhere such a misfit only marks the estimate not converged.
     """
     where = "calib.pinn_estimate"
     require_float64(where)
@@ -622,6 +621,13 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                                g_scale=getattr(form, "g_scale", None))
         problems.append(_problem(form, d.scene, scales))
         g_inits.append(float(1e-2 * d.scene.g_scale()))
+    for d in data:
+        if not float(np.max(np.abs(d.u))) > 0:
+            raise PinnCollapseError(
+                f"{where}: a dataset shows no flow (u = 0 everywhere): g = 0 fits it for "
+                "every A, so it bounds A (e.g. above a channel's critical A_c) but gives a "
+                "point estimate nothing to fit. Use calib.fit, whose likelihood handles "
+                "no-flow data.")
     seeds = warm_start if isinstance(warm_start, list | tuple) else [warm_start] * len(data)
     if "A" in infer and "A" not in init:
         # A default start above a channel's critical A_c is a rigid state: start A where
@@ -642,14 +648,15 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                                  targets=tuple(w[0] for w in warm),
                                  stresses=tuple(w[1] for w in warm))
     hint = _HINT
+    misfit = ""
     for p, part, d in zip(problems, model.parts, data, strict=True):
         _collapsed(p, part, where, hint)
-        _check_data(p, part, d, where)
+        misfit += _check_data(p, part, d, where)
     estimate = {k: float(v) for k, v in pinn.values(model.scalars).items()}
     finite = np.isfinite(info.loss) and all(np.isfinite(v) for v in estimate.values())
-    converged = bool(finite and max(info.parts.values()) < 1e-4)
+    converged = bool(finite and max(info.parts.values()) < 1e-4 and not misfit)
     message = (f"{info.stopped}; final loss {info.loss:.3e} after {info.adam_steps} Adam + "
-               f"{info.lbfgs_steps} L-BFGS steps"
+               f"{info.lbfgs_steps} L-BFGS steps" + misfit
                + ("" if converged else " (not converged: a loss term is above 1e-4; raise "
                   "the budgets)"))
     params = {**known, **estimate}
@@ -664,5 +671,5 @@ def _single(model, i):
     return NGFModel((model.parts[i],), model.scalars, model.known)
 
 
-__all__ = ["PinnBranchError", "PinnCollapseError", "PinnEstimate", "PinnSolution", "Paper", "Reduced",
-           "pinn_estimate", "pinn_forward"]
+__all__ = ["PinnBranchError", "PinnCollapseError", "PinnEstimate", "PinnSolution", "Paper",
+           "Reduced", "pinn_estimate", "pinn_forward"]

@@ -296,6 +296,10 @@ class ReducedProblem(eqx.Module):
 
 # -------------------------------------------------------------------- paper formulation
 
+def _unit(x, i):
+    return jnp.zeros_like(x).at[i].set(1.0)
+
+
 class PaperProblem(eqx.Module):
     """One experiment in the paper's 2D variables.
 
@@ -341,11 +345,15 @@ class PaperProblem(eqx.Module):
         return (field,)
 
     def _fluidity(self, field, x):
-        """g = P gamma_dot / tau_eq (regularised by 1e-12 of the scales against 0/0)."""
+        """g = P gamma_dot / tau_eq (regularised by 1e-12 of the scales against 0/0).
+
+        Only the x and y derivatives enter, so two forward passes suffice (a full
+        Jacobian would differentiate along t too, and this function is itself
+        differentiated twice more for the Laplacian)."""
         s = self.scales
-        f = field(x)
-        jac = jax.jacfwd(field)(x)
-        u_x, u_y, v_x, v_y = jac[0, 0], jac[0, 1], jac[1, 0], jac[1, 1]
+        f, f_x = jax.jvp(field, (x,), (_unit(x, 0),))
+        f_y = jax.jvp(field, (x,), (_unit(x, 1),))[1]
+        u_x, u_y, v_x, v_y = f_x[0], f_y[0], f_x[1], f_y[1]
         eps_rate, eps_tau = 1e-12 * s.U / s.H, 1e-12 * s.tau
         gamma_dot = jnp.sqrt(2 * u_x**2 + 2 * v_y**2 + (u_y + v_x) ** 2 + eps_rate**2)
         tau_eq = jnp.sqrt(f[5] ** 2 + ((f[3] - f[4]) / 2) ** 2 + eps_tau**2)
@@ -366,14 +374,17 @@ class PaperProblem(eqx.Module):
         mom_x = rho * acc(0) + d(2, 0) + d(3, 0) + d(5, 1) - scene.G
         mom_y = rho * acc(1) + d(2, 1) + d(5, 0) + d(4, 1) + rho * scene.grav
         cont = d(0, 0) + d(1, 1)
-        g = self._fluidity(field, x)
         gfun = lambda z: self._fluidity(field, z)  # noqa: E731
-        hess = jax.hessian(gfun)(x)
-        lap = hess[0, 0] + hess[1, 1]
+        # The Laplacian from two second directional derivatives by nested forward
+        # passes (Taylor mode along x and along y), not the full (x, y, t) Hessian by
+        # forward-over-reverse: g already holds first derivatives of the network, so
+        # these are its third derivatives, the dominant cost of this formulation.
+        g, _, g_yy = pinn.value_and_derivatives(gfun, x, 1)
+        g_xx = pinn.derivative(pinn.derivative(gfun, 0), 0)(x)
         mu = jnp.sqrt(sxy**2 + ((sxx - syy) / 2) ** 2) / P
-        rate = phys.fluidity_rate(g, lap, mu, P, material, scene)
+        rate = phys.fluidity_rate(g, g_xx + g_yy, mu, P, material, scene)
         if self.transient:
-            rate = rate - material.t0 * jax.grad(gfun)(x)[2]
+            rate = rate - material.t0 * pinn.derivative(gfun, 2)(x)
         # Closure g sigma = -P (grad v + grad v^T), scaled by P U / H.
         closure_scale = self.P_scale * s.U / s.H
         clo = jnp.stack([g * sxx + 2 * P * d(0, 0), g * syy + 2 * P * d(1, 1),

@@ -72,7 +72,7 @@ def test_channel_forward_from_a_spectral_guess_matches_spectral():
     # finds the A = 0.48 flow, whose peak speed is 0.0873 m/s (MODEL.md).
     scene = calib.Channel()
     guess = calib.solve(scene, {**CHANNEL, "A": 0.3}, jnp.linspace(0.0, scene.H, 64))
-    sol = pinn_forward(scene, CHANNEL, adam_steps=2000, lbfgs_steps=4000, warm_start=guess)
+    sol = pinn_forward(scene, CHANNEL, adam_steps=2000, lbfgs_steps=10000, warm_start=guess)
     y = np.linspace(0.0, float(scene.H), 201)
     ref = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(y)))
     error = np.max(np.abs(sol.u(y) - ref)) / np.max(np.abs(ref))
