@@ -98,13 +98,13 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     if len(names) < 2:
         return
     scales = []
-    for o in obs:
+    for o in obs["data"]:
         # An unknown noise level: whiten by 1 % of the largest speed (the ratio is what counts).
         scale = {"u": o["sigma"] if "sigma" in o else 0.01 * o["u_max"]}
         if "wall_stress" in o:
             scale["wall_stress"] = o["wall_stress_sigma"]
         scales.append(scale)
-    J = programs.fisher_jacobian(scales, jnp.log(jnp.array([float(at[p]) for p in names])))
+    J = programs.fisher_jacobian(obs, scales, jnp.log(jnp.array([float(at[p]) for p in names])))
     F = J.T @ J
     d = np.sqrt(np.maximum(np.diag(F), 1e-300))
     eigval, eigvec = np.linalg.eigh(F / np.outer(d, d))
@@ -219,11 +219,11 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
                             num_samples=int(num_samples), num_chains=int(num_chains),
                             target_accept=float(target_accept))
     compiled_before = programs.compile_seconds
-    obs = observations(experiments)
+    obs = observations(experiments, known)
     start_values = dict(medians)
-    for k, o in enumerate(obs):
+    for k, o in enumerate(obs["data"]):
         if "u_max" in o:  # the median of its prior
-            start_values[noise_site(k, len(obs))] = float(
+            start_values[noise_site(k, len(obs["data"]))] = float(
                 noise_prior(o["u_max"]).icdf(0.5))
     if check_identifiability:
         _check_identifiability(programs, obs, medians)
@@ -296,7 +296,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     ppc_draws = ppc_samples[infer[0]].shape[1]
     flat_samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in ppc_samples.items()}
     _progress(progress, f"posterior predictive of {flat_samples[infer[0]].shape[0]} draws")
-    predictions = programs.predict(flat_samples)
+    predictions = programs.predict(obs, flat_samples)
     predictive, loglik = _predictive_groups(experiments, flat_samples, predictions,
                                             np.random.default_rng(seed + 1))
     failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok in predictions))
@@ -315,9 +315,9 @@ def _with_noise(programs, obs, values):
     values = dict(values)
     names = [n for n in programs.supports if n not in programs.infer]
     if names:
-        predictions = programs.predict({p: np.array([v]) for p, v in values.items()})
-        for k, (o, (u, _, _)) in enumerate(zip(obs, predictions, strict=True)):
+        predictions = programs.predict(obs, {p: np.array([v]) for p, v in values.items()})
+        for k, (o, (u, _, _)) in enumerate(zip(obs["data"], predictions, strict=True)):
             if "u_max" in o:
-                values[noise_site(k, len(obs))] = float(
+                values[noise_site(k, len(obs["data"]))] = float(
                     np.sqrt(np.mean((np.asarray(u)[0] - np.asarray(o["u"])) ** 2)))
     return values

@@ -55,8 +55,9 @@ def noise_site(k: int, n: int) -> str:
     return "sigma" if n == 1 else f"sigma_{k}"
 
 
-def observations(experiments) -> list[dict]:
-    """The traced part of the data: a pytree whose structure depends on the design only."""
+def observations(experiments, known: dict) -> dict:
+    """The traced part of a fit: the data of every experiment and the known parameter
+    values, as a pytree whose structure depends on the design only."""
     obs = []
     for exp in experiments:
         data = exp.data
@@ -69,7 +70,7 @@ def observations(experiments) -> list[dict]:
             entry["wall_stress"] = jnp.asarray(data.wall_stress, dtype=float)
             entry["wall_stress_sigma"] = jnp.asarray(data.wall_stress_sigma, dtype=float)
         obs.append(entry)
-    return obs
+    return {"data": obs, "known": {p: jnp.asarray(v, dtype=float) for p, v in known.items()}}
 
 
 def material(values: dict, known: dict) -> Material:
@@ -102,7 +103,8 @@ def design_key(experiments, infer, known, priors, settings) -> tuple:
             repr(exp.model),
             exp.data.sigma is None, np.shape(exp.data.sigma), exp.data.wall_stress is None,
         ))
-    return (tuple(parts), tuple(infer), tuple(sorted(known.items())),
+    # Known values are arguments of the programs: only their names belong to the design.
+    return (tuple(parts), tuple(infer), tuple(sorted(known)),
             tuple((p, _prior_key(priors[p])) for p in infer), tuple(sorted(settings.items())))
 
 
@@ -155,9 +157,9 @@ class Programs:
     def model(self, obs):
         """Priors, forward solves, Gaussian likelihoods (NumPyro)."""
         values = {p: numpyro.sample(p, self.priors[p]) for p in self.infer}
-        mat = material(values, self.known)
+        mat = material(values, obs["known"])
         n = len(self.experiments)
-        for k, (exp, o) in enumerate(zip(self.experiments, obs, strict=True)):
+        for k, (exp, o) in enumerate(zip(self.experiments, obs["data"], strict=True)):
             u, tau_top, ok, _ = exp.predict(mat)
             # A failed solve rejects the proposal instead of crashing or poisoning the chain.
             numpyro.factor(f"solver_ok_{k}", jnp.where(ok, 0.0, -jnp.inf))
@@ -342,20 +344,21 @@ class Programs:
 
     # -- predictions -------------------------------------------------------------------
 
-    def _predict(self, values):
-        mat = material(dict(zip(self.infer, values, strict=True)), self.known)
+    def _predict(self, known, values):
+        mat = material(dict(zip(self.infer, values, strict=True)), known)
         return [exp.predict(mat)[:3] for exp in self.experiments]
 
-    def predict(self, draws: dict):
+    def predict(self, obs, draws: dict):
         """Velocities, top-wall stresses and ok flags of every experiment, per draw."""
         values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
-        return self._run("predict", jax.vmap(self._predict), values)
+        return self._run("predict", jax.vmap(self._predict, in_axes=(None, 0)),
+                         obs["known"], values)
 
-    def fisher_jacobian(self, scales, log_values):
+    def fisher_jacobian(self, obs, scales, log_values):
         """d(whitened predictions)/d(log parameters): velocities over their noise, wall
         stresses over their sd, stacked over experiments."""
-        def whitened(scales, logs):
-            mat = material(dict(zip(self.infer, jnp.exp(logs), strict=True)), self.known)
+        def whitened(known, scales, logs):
+            mat = material(dict(zip(self.infer, jnp.exp(logs), strict=True)), known)
             rows = []
             for exp, scale in zip(self.experiments, scales, strict=True):
                 u, tau_top, _, _ = exp.predict(mat)
@@ -364,10 +367,10 @@ class Programs:
                     rows.append(jnp.atleast_1d(tau_top / scale["wall_stress"]))
             return jnp.concatenate(rows)
 
-        def jac(scales, logs):
-            return jax.jacfwd(whitened, argnums=1)(scales, logs)
+        def jac(known, scales, logs):
+            return jax.jacfwd(whitened, argnums=2)(known, scales, logs)
 
-        return np.asarray(self._run("fisher", jac, scales, log_values))
+        return np.asarray(self._run("fisher", jac, obs["known"], scales, log_values))
 
 
 _CACHE: dict = {}
