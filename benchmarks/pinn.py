@@ -7,9 +7,14 @@ Measures:
   * time to reach 0.5 % error in A for the reduced inverse problem on the paper's first
     shear case (A = 0.83), from a ladder of L-BFGS budgets (each a fresh run,
     compilation included);
-  * the accuracy table: forward shear cases (A = 0.97, 1.05) and the pressure-driven
-    channel (seeded from the spectral solution) against calib.simulate; inverse A on the
-    paper's five shear cases (MODEL.md Table 1) from 30 clean velocity readings.
+  * the accuracy table: forward shear cases (A = 0.97, 1.05), the pressure-driven
+    channel (seeded from the spectral solution at A = 0.3, not the truth 0.48) and the
+    quasi-static shear start-up (against calib.simulate(..., model="quasistatic"))
+    against calib.simulate; inverse A on the paper's five shear cases (MODEL.md Table 1)
+    and on the channel (default warm start: the spectral state at the starting guess)
+    from 30 clean velocity readings, at pinn_estimate's default budget;
+  * the paper-faithful formulation's forward accuracy on the shear case A = 0.97 at a
+    moderate budget (`--paper-forward` Adam steps; 0 skips it).
 
 Run: `python benchmarks/pinn.py [--out DIR] [--quick]`. Writes pinn.md and pinn.json.
 """
@@ -60,10 +65,10 @@ def speed(args):
                      **sol.info.steps_per_second))
     for T, label in ((None, "paper, steady (x, y; 6 x 60)"),
                      (0.05, "paper, transient (x, y, t; 6 x 60)")):
-        for _ in range(2):
-            sol = pinn_forward(calib.Shear(), FORWARD[0], formulation=Paper(), t=T,
-                               adam_steps=args.paper_steps,
-                               lbfgs_steps=args.paper_steps // 5)
+        # Adam: two or more chunks of 250, so its rate excludes the first (compiling)
+        # one; the short L-BFGS run is one chunk, so its rate includes compilation.
+        sol = pinn_forward(calib.Shear(), FORWARD[0], formulation=Paper(), t=T,
+                           adam_steps=args.paper_steps, lbfgs_steps=args.paper_steps // 10)
         rows.append(dict(formulation=label, **sol.info.steps_per_second))
     return rows
 
@@ -74,7 +79,7 @@ def time_to_target(args):
     for lbfgs in args.ladder:
         est = pinn_estimate([shear_data(truth)], ("A",),
                             dict(mu_s=truth["mu_s"], b=truth["b"]), adam_steps=2000,
-                            lbfgs_steps=lbfgs, learning_rate=3e-3)
+                            lbfgs_steps=lbfgs)
         err = est.estimate["A"] / truth["A"] - 1
         rows.append(dict(adam=2000, lbfgs=lbfgs, A=est.estimate["A"], error=err,
                          wall_s=est.wall_time))
@@ -95,7 +100,7 @@ def accuracy(args):
             wall_s=sol.wall_time, iterations=sol.iterations))
     scene = calib.Channel()
     ref = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(y)))
-    seed = calib.solve(scene, CHANNEL, jnp.linspace(0.0, scene.H, 64))
+    seed = calib.solve(scene, {**CHANNEL, "A": 0.3}, jnp.linspace(0.0, scene.H, 64))
     try:
         sol = pinn_forward(scene, CHANNEL, adam_steps=2000, lbfgs_steps=args.lbfgs,
                            warm_start=seed)
@@ -103,16 +108,46 @@ def accuracy(args):
                             sol.wall_time, sol.iterations)
     except PinnCollapseError:
         value, wall, its = float("nan"), float("nan"), 0
-    rows.append(dict(job="forward channel (warm start: spectral)", A=CHANNEL["A"],
+    rows.append(dict(job="forward channel (seed: spectral at A = 0.3)", A=CHANNEL["A"],
                      value=value, measure="max |du| / max |u|", wall_s=wall, iterations=its))
+    scene, params, T = calib.Shear(), FORWARD[0], 0.05
+    ts = np.linspace(0.0, T, 11)
+    ref = np.asarray(calib.simulate(scene, params, jnp.asarray(y), t=jnp.asarray(ts),
+                                    model="quasistatic"))
+    sol = pinn_forward(scene, params, t=T, adam_steps=2000, lbfgs_steps=args.lbfgs)
+    rows.append(dict(job=f"forward shear start-up, quasi-static, t <= {T} s", A=params["A"],
+                     value=float(np.max(np.abs(sol.u(y, ts) - ref)) / float(scene.U)),
+                     measure="max |du| / U", wall_s=sol.wall_time,
+                     iterations=sol.iterations))
     for truth in SHEAR_CASES:
         est = pinn_estimate([shear_data(truth)], ("A",),
-                            dict(mu_s=truth["mu_s"], b=truth["b"]), adam_steps=2000,
-                            lbfgs_steps=args.lbfgs, learning_rate=3e-3)
+                            dict(mu_s=truth["mu_s"], b=truth["b"]))
         rows.append(dict(job="inverse shear", A=truth["A"], value=est.estimate["A"],
                          measure=f"A (error {est.estimate['A'] / truth['A'] - 1:+.3%})",
                          wall_s=est.wall_time, iterations=est.iterations))
+    scene = calib.Channel()
+    yd = np.linspace(0.0, float(scene.H), 32)[1:-1]
+    data = calib.Data(scene, yd, np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(yd))))
+    est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]))
+    rows.append(dict(job="inverse channel (seed: spectral at the start A)", A=CHANNEL["A"],
+                     value=est.estimate["A"],
+                     measure=f"A (error {est.estimate['A'] / CHANNEL['A'] - 1:+.3%})",
+                     wall_s=est.wall_time, iterations=est.iterations))
     return rows
+
+
+def paper_forward(args):
+    """The paper-faithful formulation on the forward shear case A = 0.97."""
+    if args.paper_forward <= 0:
+        return []
+    scene, params = calib.Shear(), FORWARD[0]
+    y = np.linspace(0.0, float(scene.H), 201)
+    ref = np.asarray(calib.simulate(scene, params, jnp.asarray(y)))
+    sol = pinn_forward(scene, params, formulation=Paper(), adam_steps=args.paper_forward,
+                       lbfgs_steps=args.paper_forward // 10)
+    return [dict(job="forward shear, paper formulation (x, y; 6 x 60)", A=params["A"],
+                 value=float(np.max(np.abs(sol.u(y) - ref)) / float(scene.U)),
+                 measure="max |du| / U", wall_s=sol.wall_time, iterations=sol.iterations)]
 
 
 def markdown(result):
@@ -130,10 +165,10 @@ def markdown(result):
     for r in result["target"]:
         lines.append(f"| {r['adam']} | {r['lbfgs']} | {r['A']:.5f} | {r['error']:+.3%} | "
                      f"{r['wall_s']:.1f} |")
-    lines += ["", "## Accuracy (reduced formulation)", "",
+    lines += ["", "## Accuracy (reduced formulation unless named)", "",
               "| job | A | result | measure | wall time [s] | iterations |",
               "|---|---|---|---|---|---|"]
-    for r in result["accuracy"]:
+    for r in result["accuracy"] + result["paper"]:
         lines.append(f"| {r['job']} | {r['A']} | {r['value']:.4g} | {r['measure']} | "
                      f"{r['wall_s']:.1f} | {r['iterations']} |")
     return "\n".join(lines) + "\n"
@@ -141,7 +176,7 @@ def markdown(result):
 
 def main(args):
     result = {"speed": speed(args), "target": time_to_target(args),
-              "accuracy": accuracy(args)}
+              "accuracy": accuracy(args), "paper": paper_forward(args)}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "pinn.json"), "w") as f:
         json.dump(result, f, indent=1)
@@ -155,10 +190,14 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     parser.add_argument("--lbfgs", type=int, default=10000, help="L-BFGS budget of the table")
-    parser.add_argument("--paper-steps", type=int, default=200)
+    parser.add_argument("--paper-steps", type=int, default=500,
+                        help="Adam steps of the paper formulation's speed runs (two chunks"
+                        " of 250, so the rate excludes compilation)")
+    parser.add_argument("--paper-forward", type=int, default=1000,
+                        help="Adam steps of the paper formulation's accuracy run")
     parser.add_argument("--ladder", type=int, nargs="+", default=[2000, 4000, 8000])
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run)")
     a = parser.parse_args()
     if a.quick:
-        a.lbfgs, a.paper_steps, a.ladder = 200, 20, [200]
+        a.lbfgs, a.paper_steps, a.ladder, a.paper_forward = 200, 20, [200], 0
     main(a)
