@@ -8,10 +8,10 @@ deserializes that instead of tracing, and its compilation then hits the cache.
 
 A stored program is found by a digest of everything it depends on: the design (see
 `calib._programs.design_key`), the program's name and argument shapes, the versions of
-jax, numpyro, diffrax, equinox and lineax, and the source of the modules the programs
-run. Anything that
-cannot be exported (a host callback, as in the channel's eigenvalue check) or loaded
-(a missing `flatbuffers`, a corrupt file) is traced as usual.
+jax, numpyro, diffrax, equinox, lineax and optax, the backend, and the source of the
+modules the programs run. Anything that cannot be exported (a host callback, as in the
+channel's eigenvalue check) or loaded (a missing `flatbuffers`, a corrupt file) is
+traced as usual.
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ _NOT_IN_PROGRAMS = {"__init__.py", "_cli.py", "_fit.py", "_results.py", "_sbc.py
 @functools.cache
 def _environment_digest() -> str:
     h = hashlib.sha256()
-    for dist in ("jax", "jaxlib", "numpyro", "diffrax", "equinox", "lineax"):
+    h.update(f"backend={jax.default_backend()};".encode())
+    for dist in ("jax", "jaxlib", "numpyro", "diffrax", "equinox", "lineax", "optax"):
         try:
             h.update(f"{dist}={importlib.metadata.version(dist)};".encode())
         except importlib.metadata.PackageNotFoundError:
@@ -76,10 +77,12 @@ def _compile_exported(exported, args, mesh):
     return jax.jit(exported.call, in_shardings=ins, out_shardings=outs).lower(*args).compile()
 
 
-def compile_program(fn, args, *, tag: str, mesh=None, in_shardings=None, out_shardings=None):
+def compile_program(fn, args, *, tag: str, mesh=None, in_shardings=None, out_shardings=None,
+                    before_tracing=None):
     """`fn` compiled for `args` (a tuple): from its stored export when there is one, else
     traced (and stored, when the persistent cache is on). Returns (compiled, how), `how`
-    one of "loaded", "traced and stored", "traced"."""
+    one of "loaded", "traced and stored", "traced". `before_tracing` is called when `fn`
+    must be traced."""
     jit_kw = {} if mesh is None else dict(in_shardings=in_shardings,
                                           out_shardings=out_shardings)
     path = _path(tag)
@@ -89,6 +92,8 @@ def compile_program(fn, args, *, tag: str, mesh=None, in_shardings=None, out_sha
             return _compile_exported(exported, args, mesh), "loaded"
         except Exception:  # a stale or unreadable file: trace instead, and rewrite it
             pass
+    if before_tracing is not None:
+        before_tracing()
     jitted = jax.jit(fn, **jit_kw)
     if path is None:
         return jitted.lower(*args).compile(), "traced"

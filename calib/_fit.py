@@ -35,6 +35,7 @@ from ._programs import PARAMETERS, noise_site, observations, programs_for
 from ._programs import material as _material
 from ._results import Fit
 from ._solve import require_float64
+from ._status import Status
 
 
 class NotIdentifiableError(ValueError):
@@ -96,7 +97,7 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     """
     names = list(programs.infer)
     if len(names) < 2:
-        return
+        return None
     scales = []
     for o in obs["data"]:
         # An unknown noise level: whiten by 1 % of the largest speed (the ratio is what counts).
@@ -105,11 +106,14 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
             scale["wall_stress"] = o["wall_stress_sigma"]
         scales.append(scale)
     J = programs.fisher_jacobian(obs, scales, jnp.log(jnp.array([float(at[p]) for p in names])))
+    if not np.all(np.isfinite(J)):
+        return ("identifiability not checked: the sensitivities at the point estimate are "
+                "not finite (a failed solve there)")
     F = J.T @ J
     d = np.sqrt(np.maximum(np.diag(F), 1e-300))
     eigval, eigvec = np.linalg.eigh(F / np.outer(d, d))
     if eigval[0] >= tol * eigval[-1]:
-        return
+        return None
     direction = eigvec[:, 0] / d
     direction = direction / direction[np.argmax(np.abs(direction))]
     moves = ", ".join(f"lambda^{c:.2f} {n}" for n, c in zip(names, direction, strict=True))
@@ -138,8 +142,10 @@ def _progress(enabled, msg):
 def _predictive_groups(experiments, samples, predictions, rng):
     """Posterior-predictive draws and pointwise log-likelihoods, from the model means."""
     predictive, loglik = {}, {}
-    for k, (exp, (u, tau_top, ok)) in enumerate(zip(experiments, predictions, strict=True)):
-        u = np.where(np.asarray(ok)[:, None], np.asarray(u), 0.0)
+    for k, (exp, (u, tau_top, ok, _)) in enumerate(zip(experiments, predictions,
+                                                       strict=True)):
+        ok = np.asarray(ok)
+        u = np.where(ok[:, None], np.asarray(u), 0.0)
         data = exp.data
         name = noise_site(k, len(experiments))
         sigma = samples[name][:, None] if data.sigma is None else data.sigma[None, :]
@@ -148,7 +154,7 @@ def _predictive_groups(experiments, samples, predictions, rng):
         loglik[f"u_{k}"] = (-0.5 * ((data.u[None, :] - u) / sigma) ** 2
                             - np.log(sigma * np.sqrt(2 * np.pi)))
         if data.wall_stress is not None:
-            tau = np.asarray(tau_top)[:, None]
+            tau = np.where(ok, np.asarray(tau_top), 0.0)[:, None]  # as in the model
             s = data.wall_stress_sigma
             predictive[f"wall_stress_{k}"] = tau + s * rng.standard_normal(tau.shape)
             loglik[f"wall_stress_{k}"] = (-0.5 * ((data.wall_stress - tau) / s) ** 2
@@ -202,7 +208,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     for name, value in (("num_warmup", num_warmup), ("num_samples", num_samples),
                         ("num_chains", num_chains), ("max_predictive", max_predictive)):
         if int(value) != value or value < (0 if name == "num_warmup" else 1):
-            raise ValueError(f"calib.fit: `{name}` must be a positive integer, got {value}")
+            kind = "non-negative" if name == "num_warmup" else "positive"
+            raise ValueError(f"calib.fit: `{name}` must be a {kind} integer, got {value}")
     if not 0.0 < target_accept < 1.0:
         raise ValueError(f"calib.fit: `target_accept` must lie in (0, 1), got {target_accept}")
     datasets = _experiments_of(data)
@@ -225,9 +232,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         if "u_max" in o:  # the median of its prior
             start_values[noise_site(k, len(obs["data"]))] = float(
                 noise_prior(o["u_max"]).icdf(0.5))
-    if check_identifiability:
-        _check_identifiability(programs, obs, medians)
     timings["setup"] = time.perf_counter() - start
+    notes = []
 
     k_sample = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
     points, pinn_result = {}, None
@@ -252,15 +258,25 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         _progress(progress, f"point estimate (MAP) of {list(infer)} from {len(datasets)} "
                             f"experiment(s), {sum(len(d) for d in datasets)} points")
         t = time.perf_counter()
-        x, map_iters, _, _ = programs.find_mode(obs, start_values)
+        x, map_iters, potential, g_max = programs.find_mode(obs, start_values)
         mode = {k: float(v) for k, v in programs.values(x).items()}
         timings["point_estimate"] = time.perf_counter() - t
         points["map"] = dict(mode)
         _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
                   + f" ({map_iters} L-BFGS steps, {timings['point_estimate']:.1f} s)")
+        if not g_max <= 1e-6 * (1.0 + abs(potential)):
+            notes.append(f"the MAP search stopped after {map_iters} L-BFGS steps with "
+                         f"gradient {g_max:.1e}: the mode may be inexact"
+                         + (" (the Laplace approximation with it)" if method == "map" else ""))
     if not all(np.isfinite(v) for v in mode.values()):
         raise RuntimeError("calib.fit: the point estimate is not finite: every solve near "
                            "the prior medians failed; give priors closer to the data")
+    # At the point estimate rather than the prior medians: there a scene may be rigid
+    # (a channel above its critical A) and blind to parameters the data do fix.
+    if check_identifiability:
+        note = _check_identifiability(programs, obs, mode)
+        if note:
+            notes.append(note)
 
     t = time.perf_counter()
     sample_stats = {}
@@ -268,10 +284,19 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         num_chains = num_samples = 1
         samples = {k: np.full((1, 1), v) for k, v in mode.items()}
     elif method == "map":
-        cov = np.linalg.inv(programs.hessian(obs, x))
-        cov = 0.5 * (cov + cov.T)
-        draws = np.random.default_rng(seed).multivariate_normal(
-            np.asarray(x), cov, size=num_chains * num_samples)
+        hess = programs.hessian(obs, x)
+        hess = 0.5 * (hess + hess.T)
+        try:
+            chol = np.linalg.cholesky(hess)
+        except np.linalg.LinAlgError:
+            raise RuntimeError(
+                "calib.fit: the Laplace approximation needs a positive-definite Hessian at "
+                "the mode, and this one is not (a saddle, a ridge, or an inexact mode); "
+                "use method='nuts'") from None
+        # Draws x + L^-T z have covariance H^-1.
+        normal = np.random.default_rng(seed).standard_normal((num_chains * num_samples,
+                                                              x.size))
+        draws = np.asarray(x) + np.linalg.solve(chol.T, normal.T).T
         samples = {k: v.reshape(num_chains, num_samples)
                    for k, v in programs.values(draws).items()}
     else:
@@ -299,7 +324,9 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     predictions = programs.predict(obs, flat_samples)
     predictive, loglik = _predictive_groups(experiments, flat_samples, predictions,
                                             np.random.default_rng(seed + 1))
-    failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok in predictions))
+    failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in predictions))
+    rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
+             for _, _, _, status in predictions]
     timings["posterior_predictive"] = time.perf_counter() - t
     timings["compile"] = programs.compile_seconds - compiled_before
     timings["total"] = time.perf_counter() - start
@@ -307,7 +334,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         samples=samples, sample_stats=sample_stats, predictive=predictive, loglik=loglik,
         experiments=experiments, infer=infer, known=known, method=method, mode=mode,
         timings=timings, num_chains=num_chains, num_samples=num_samples, ppc_draws=ppc_draws,
-        predictive_failures=failures, point_estimates=points, pinn=pinn_result)
+        predictive_failures=failures, point_estimates=points, pinn=pinn_result,
+        rigid_shares=rigid, notes=notes)
 
 
 def _with_noise(programs, obs, values):
@@ -316,7 +344,7 @@ def _with_noise(programs, obs, values):
     names = [n for n in programs.supports if n not in programs.infer]
     if names:
         predictions = programs.predict(obs, {p: np.array([v]) for p, v in values.items()})
-        for k, (o, (u, _, _)) in enumerate(zip(obs["data"], predictions, strict=True)):
+        for k, (o, (u, _, _, _)) in enumerate(zip(obs["data"], predictions, strict=True)):
             if "u_max" in o:
                 values[noise_site(k, len(obs["data"]))] = float(
                     np.sqrt(np.mean((np.asarray(u)[0] - np.asarray(o["u"])) ** 2)))

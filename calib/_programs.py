@@ -78,15 +78,29 @@ def material(values: dict, known: dict) -> Material:
     return Material(**{p: jnp.asarray(merged[p], dtype=float) for p in PARAMETERS})
 
 
+def _describe(obj, depth=0):
+    """A process-independent description of a distribution (or transform, constraint):
+    its type and every attribute by name, recursively (NumPyro's flattening order can
+    vary between processes, and `arg_constraints` omits some parameters)."""
+    if depth > 8:
+        raise ValueError("calib.fit: a prior nests too deeply to key its compiled programs")
+    if obj is None or isinstance(obj, (str, bool, int, float)):
+        return repr(obj)
+    if isinstance(obj, (np.ndarray, jax.Array, np.generic)):
+        arr = np.asarray(obj)
+        return (str(arr.dtype), arr.shape, arr.tobytes())
+    if isinstance(obj, (list, tuple)):
+        return tuple(_describe(v, depth + 1) for v in obj)
+    if isinstance(obj, dict):
+        return tuple((k, _describe(v, depth + 1)) for k, v in sorted(obj.items()))
+    if hasattr(obj, "__dict__"):
+        return (type(obj).__module__, type(obj).__qualname__,
+                _describe(dict(vars(obj)), depth + 1))
+    return (type(obj).__module__, type(obj).__qualname__)
+
+
 def _prior_key(prior):
-    """A process-independent key of a distribution: its type, support and parameters by
-    name (the flattening order of a NumPyro distribution can vary between processes)."""
-    names = sorted(getattr(prior, "arg_constraints", {}))
-    if names:
-        values = tuple((n, np.asarray(getattr(prior, n)).tobytes()) for n in names)
-    else:
-        values = tuple(sorted(np.asarray(v).tobytes() for v in jax.tree.leaves(prior)))
-    return type(prior).__name__, repr(prior.support), values
+    return _describe(prior)
 
 
 def design_key(experiments, infer, known, priors, settings) -> tuple:
@@ -109,10 +123,9 @@ def design_key(experiments, infer, known, priors, settings) -> tuple:
 
 
 def _chunk_length(num_warmup: int, num_samples: int) -> int:
-    """The transitions per NUTS call: a divisor of both phases, about a tenth of the run."""
-    common = int(np.gcd(num_warmup, num_samples))
-    target = max(1, (num_warmup + num_samples) // 10)
-    return max(d for d in range(1, common + 1) if common % d == 0 and d <= target)
+    """The transitions per NUTS call: about a tenth of the run (the last call may run
+    past the end; those transitions are dropped)."""
+    return max(1, -(-(num_warmup + num_samples) // 10))
 
 
 class Programs:
@@ -140,6 +153,7 @@ class Programs:
         self.compile_seconds = 0.0
         self.compile_log: dict[str, float] = {}  # seconds per program
         self.origins: dict[str, str] = {}  # per program: loaded, traced (and stored)
+        self._prepare_chunk = None
         self.devices = self._chain_devices()
         self._mesh = None if self.devices == 1 else jax.make_mesh(
             (self.devices,), ("chain",), axis_types=(jax.sharding.AxisType.Auto,),
@@ -202,8 +216,10 @@ class Programs:
                 kw = dict(mesh=self._mesh, out_shardings=chains,
                           in_shardings=(NamedSharding(self._mesh, PartitionSpec()),)
                           + (chains,) * (len(args) - 1))
+            prepare = self._prepare_chunk if name == "nuts_chunk" else None
             self._compiled[key], self.origins[name] = compile_program(
-                fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}", **kw)
+                fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
+                before_tracing=prepare, **kw)
             seconds = time.perf_counter() - start
             self.compile_seconds += seconds
             self.compile_log[name] = self.compile_log.get(name, 0.0) + seconds
@@ -295,16 +311,15 @@ class Programs:
         return split
 
     def _nuts_init(self, obs, z0, keys):
-        z0 = jax.tree.map(lambda v: v[0], z0)  # one start for every chain
-
-        def one(key):
+        def one(args):
+            z, key = args
             return self._init_kernel(
-                z0, self.num_warmup, dense_mass=len(z0) > 1,
+                z, self.num_warmup, dense_mass=len(z0) > 1,
                 target_accept_prob=self.target_accept,
                 forward_mode_differentiation=self.forward_mode, model_args=(obs,),
                 rng_key=key)
 
-        return self._over_chains(one, keys)
+        return self._over_chains(one, (z0, keys))
 
     def _over_chains(self, fn, tree):
         return jax.vmap(fn)(tree) if self.batch_chains else jax.lax.map(fn, tree)
@@ -322,23 +337,29 @@ class Programs:
     def nuts(self, obs, start: dict, rng_key, report=None):
         """Run the chains from `start`; return (draws by site, sample stats), each shaped
         (chains, draws). `report(done, total, seconds)` is called after every chunk."""
-        z0 = self.unconstrain(start)
-        keys = jax.random.split(rng_key, self.num_chains)
-        # The start is an argument (not a constant) so the program serves every fit; it is
-        # repeated per chain so that it splits over the devices like the keys.
-        z0 = jax.tree.map(lambda v: jnp.broadcast_to(v, (self.num_chains,)), z0)
+        k_start, k_chains = jax.random.split(rng_key)
+        keys = jax.random.split(k_chains, self.num_chains)
+        # The starts are arguments (not constants), so the program serves every fit. Each
+        # chain starts a little apart (5 % in the unconstrained coordinates) so that R-hat
+        # can tell chains that never met.
+        z0 = {name: v + 0.05 * jax.random.normal(jax.random.fold_in(k_start, i),
+                                                 (self.num_chains,))
+              for i, (name, v) in enumerate(self.unconstrain(start).items())}
         state = self._run("nuts_init", self._nuts_init, obs, z0, keys, split=True)
+        # NumPyro's sample kernel reads settings that only tracing its init kernel sets: a
+        # chunk program that must be traced needs that trace even when init was loaded.
+        self._prepare_chunk = lambda: jax.eval_shape(self._nuts_init, obs, z0, keys)
         total = self.num_warmup + self.num_samples
         kept, done, start_time = [], 0, time.perf_counter()
         while done < total:
             state, out = self._run("nuts_chunk", self._nuts_chunk, obs, state, split=True)
             jax.block_until_ready(state)  # dispatch is asynchronous: report real progress
+            kept.append(jax.tree.map(np.asarray, out))
             done += self.chunk
-            if done > self.num_warmup:
-                kept.append(jax.tree.map(np.asarray, out))
             if report is not None:
-                report(done, total, time.perf_counter() - start_time)
-        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=1), *kept)
+                report(min(done, total), total, time.perf_counter() - start_time)
+        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=1)[
+            :, self.num_warmup:total], *kept)
         draws = {k: np.asarray(v) for k, v in self.constrain(out.pop("z")).items()}
         return draws, out
 
@@ -346,10 +367,11 @@ class Programs:
 
     def _predict(self, known, values):
         mat = material(dict(zip(self.infer, values, strict=True)), known)
-        return [exp.predict(mat)[:3] for exp in self.experiments]
+        return [exp.predict(mat) for exp in self.experiments]
 
     def predict(self, obs, draws: dict):
-        """Velocities, top-wall stresses and ok flags of every experiment, per draw."""
+        """Velocities, top-wall stresses, ok flags and status codes of every experiment,
+        per draw."""
         values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
         return self._run("predict", jax.vmap(self._predict, in_axes=(None, 0)),
                          obs["known"], values)

@@ -33,6 +33,10 @@ class Fit:
             same design before).
         models: which forward model served each experiment, and why.
         solver_failures: posterior-predictive draws whose forward solve failed.
+        rigid_shares: per experiment, the share of posterior-predictive draws that
+            predict no flow (status NO_FLOW).
+        notes: cautions from the fit (an inexact mode, an unchecked identifiability),
+            repeated in the diagnostics' verdict.
     """
 
     posterior: object
@@ -46,12 +50,15 @@ class Fit:
     experiments: list = dataclasses.field(repr=False)
     solver_failures: int = 0
     point_estimates: dict = dataclasses.field(default_factory=dict)
+    rigid_shares: list = dataclasses.field(default_factory=list)
+    notes: list = dataclasses.field(default_factory=list)
     pinn: object = dataclasses.field(default=None, repr=False)
 
     @classmethod
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
               method, mode, timings, num_chains, num_samples, ppc_draws,
-              predictive_failures=0, point_estimates=None, pinn=None):
+              predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
+              notes=None):
         shape = (num_chains, ppc_draws)
         posterior = dict(samples)
         observed, ppc, ll, constant = {}, {}, {}, {}
@@ -92,12 +99,8 @@ class Fit:
         return cls(posterior=tree, estimate=estimate, mode=mode, infer=tuple(infer),
                    known=dict(known), method=method, timings=dict(timings), models=models,
                    experiments=list(experiments), solver_failures=int(predictive_failures),
-                   point_estimates=dict(point_estimates or {}), pinn=pinn)
-
-    def _rigid_share(self):
-        ppc = self.posterior["posterior_predictive"].to_dataset()
-        return [float(np.mean(np.all(np.asarray(ppc[f"u_mean_{k}"]) == 0.0, axis=-1)))
-                for k in range(len(self.experiments))]
+                   point_estimates=dict(point_estimates or {}), pinn=pinn,
+                   rigid_shares=list(rigid_shares or []), notes=list(notes or []))
 
     def summary(self):
         """ArviZ's summary table (mean, sd, HDI, MCSE, ESS, R-hat) of the parameters."""
@@ -142,7 +145,8 @@ class Fit:
                               "or give a tighter prior")
         if failures:
             advice.append(f"{failures} posterior-predictive draws hold a failed solve")
-        for k, share in enumerate(self._rigid_share()):
+        advice.extend(self.notes)
+        for k, share in enumerate(self.rigid_shares):
             if share > 0:
                 advice.append(f"experiment {k}: {share:.0%} of the draws predict no flow "
                               "(the rigid state: A above the critical value of the scene)")

@@ -22,6 +22,7 @@ import numpy as np
 from ._data import Data
 from ._fit import _check_request
 from ._solve import solve
+from ._status import Status
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +36,7 @@ class Calibration:
             the posterior is calibrated).
         prob: the interval's probability.
         seconds: wall time of each fit.
+        skipped: draws whose simulation failed (neither flowing nor rigid), left out.
     """
 
     truth: dict
@@ -43,6 +45,7 @@ class Calibration:
     rank: dict
     prob: float
     seconds: np.ndarray
+    skipped: int = 0
 
     @property
     def coverage(self) -> dict:
@@ -71,7 +74,9 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
         infer, known, priors: as for `calib.fit`; the truths are drawn from `priors`
             (the defaults when None).
         n_datasets: how many data sets.
-        noise: the noise standard deviation, a fraction of each truth's peak speed.
+        noise: the noise standard deviation, a fraction of the peak speed at the prior
+            medians (one value for every data set: a noise level that followed each
+            truth would carry information the fit is not told about).
         prob: the probability of the central credible interval checked.
         seed: the random seed (data sets and fits).
         progress: print a line per data set.
@@ -91,19 +96,31 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
     rng = np.random.default_rng(seed)
     key = jax.random.PRNGKey(seed)
     H = float(scene.H)
+    medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
+               for p in infer}
+    reference = _simulate(scene, known | medians, y, t, H)
+    if reference is None or not np.abs(reference).max() > 0:
+        raise ValueError("calib.sbc: the design shows no flow at the prior medians; give "
+                         "`noise` relative to a flowing case through a flowing design")
+    sigma = noise * float(np.abs(reference).max())
     out = {name: {p: [] for p in infer} for name in ("truth", "lower", "upper", "rank")}
-    seconds = []
-    for i in range(int(n_datasets)):
+    seconds, skipped, i = [], 0, 0
+    while len(seconds) < int(n_datasets):
         key, k_draw = jax.random.split(key)
         draws = {p: float(priors[p].sample(jax.random.fold_in(k_draw, j)))
                  for j, p in enumerate(infer)}
-        truth = known | draws
-        u = _simulate(scene, truth, y, t, H)
-        sigma = noise * max(float(np.abs(u).max()), 1e-12)
+        u = _simulate(scene, known | draws, y, t, H)
+        if u is None:
+            skipped += 1
+            if skipped > n_datasets:
+                raise RuntimeError(f"calib.sbc: {skipped} simulations from the prior failed; "
+                                   "narrow the priors")
+            continue
+        i += 1
         data = Data(scene, y, u + sigma * rng.standard_normal(u.shape), t=t, sigma=sigma)
         start = time.perf_counter()
         result = fit(data, infer=infer, known={p: known[p] for p in known if p not in infer},
-                     priors=priors, seed=seed + i, progress=False, **fit_options)
+                     priors=priors, seed=seed + i - 1, progress=False, **fit_options)
         seconds.append(time.perf_counter() - start)
         post = result.posterior["posterior"].to_dataset()
         for p in infer:
@@ -115,21 +132,27 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
             out["rank"][p].append(float(np.mean(values < draws[p])))
         if progress:
             inside = all(out["lower"][p][-1] <= draws[p] <= out["upper"][p][-1] for p in infer)
-            print(f"[calib.sbc] data set {i + 1}/{n_datasets}: "
+            print(f"[calib.sbc] data set {i}/{n_datasets}: "
                   + ", ".join(f"{p} = {draws[p]:.4g}" for p in infer)
                   + f" {'inside' if inside else 'OUTSIDE'} its {prob:.0%} interval "
                   f"({seconds[-1]:.1f} s)", flush=True)
     arrays = {name: {p: np.asarray(v) for p, v in d.items()} for name, d in out.items()}
-    return Calibration(prob=prob, seconds=np.asarray(seconds), **arrays)
+    return Calibration(prob=prob, seconds=np.asarray(seconds), skipped=skipped, **arrays)
 
 
 def _simulate(scene, truth, y, t, H):
-    """Noise-free velocities of a truth at the readings."""
+    """Noise-free velocities of a truth at the readings; zero where the scene is rigid
+    (a valid prediction, as in `calib.fit`), None when the solve failed."""
     if t is None:
-        sol = solve(scene, truth, jnp.asarray(np.append(y, H)), throw=True)
-        return np.asarray(sol.u[:-1])
-    t = np.asarray(t, dtype=float)
-    t_unique, t_idx = np.unique(t, return_inverse=True)
-    y_unique, y_idx = np.unique(y, return_inverse=True)
-    sol = solve(scene, truth, jnp.asarray(y_unique), jnp.asarray(t_unique), throw=True)
-    return np.asarray(sol.u)[t_idx, y_idx]
+        sol = solve(scene, truth, jnp.asarray(np.append(y, H)), throw=False)
+        u = np.asarray(sol.u[:-1])
+    else:
+        t = np.asarray(t, dtype=float)
+        t_unique, t_idx = np.unique(t, return_inverse=True)
+        y_unique, y_idx = np.unique(y, return_inverse=True)
+        sol = solve(scene, truth, jnp.asarray(y_unique), jnp.asarray(t_unique), throw=False)
+        u = np.asarray(sol.u)[t_idx, y_idx]
+    status = int(np.asarray(sol.status).max())
+    if status == Status.NO_FLOW:
+        return np.zeros_like(u)
+    return u if status == Status.SUCCESS else None
