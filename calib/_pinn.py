@@ -474,7 +474,11 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             or a configured `Reduced(...)` / `Paper(...)`.
         t: None for the steady state; else the end of the time window [s] (a number, or
             times whose maximum is used) of a transient from g = g_init (quasi-static
-            reduced model; the paper's formulation starts from rest).
+            reduced model; the paper's formulation starts from rest). Not yet accurate:
+            on the shear start-up (A = 0.97, t <= 0.05 s, 2000 Adam + 3000 L-BFGS) the
+            reduced PINN stays near the initial state and misses
+            `calib.simulate(..., model="quasistatic")` by up to 86 % of U at the end
+            (benchmarks/results/pinn.md); use calib.simulate for transients.
         adam_steps, lbfgs_steps: the two training budgets (the paper: 10 000 Adam then
             L-BFGS).
         seed: PRNG seed of the initialisation and the collocation points.
