@@ -477,7 +477,7 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             reduced model; the paper's formulation starts from rest). Not yet accurate:
             on the shear start-up (A = 0.97, t <= 0.05 s, 2000 Adam + 3000 L-BFGS) the
             reduced PINN stays near the initial state and misses
-            `calib.simulate(..., model="quasistatic")` by up to 86 % of U at the end
+            `calib.simulate(..., model="quasistatic")` by ~90 % of U at the end
             (benchmarks/results/pinn.md); use calib.simulate for transients.
         adam_steps, lbfgs_steps: the two training budgets (the paper: 10 000 Adam then
             L-BFGS).
