@@ -228,14 +228,36 @@ class Programs:
     # -- point estimate ----------------------------------------------------------------
 
     def _map(self, obs, x0):
-        potential = self._flat_potential(obs)
+        raw = self._flat_potential(obs)
         if self.forward_mode:
-            def value_and_grad(x):
-                return potential(x), jax.jacfwd(potential)(x)
+            def raw_value_and_grad(x):
+                return raw(x), jax.jacfwd(raw)(x)
         else:
-            value_and_grad = jax.value_and_grad(potential)
-        solver = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(
-            max_backtracking_steps=30))
+            raw_value_and_grad = jax.value_and_grad(raw)
+        value0, g0 = raw_value_and_grad(x0)
+        # L-BFGS's first step is the bare gradient: with precise data (potential ~ N /
+        # sigma^2, gradients ~1e10) it would leap far past any line search's reach. Scaled,
+        # the first step is at most one unit of the log-parameters; the curvature pairs
+        # then carry the true scale.
+        scale = 1.0 / jnp.maximum(1.0, jnp.max(jnp.abs(g0)))
+
+        def potential(x):
+            return scale * raw(x)
+
+        def value_and_grad(x):
+            value, g = raw_value_and_grad(x)
+            return scale * value, scale * g
+
+        if self.forward_mode:
+            # The zoom line search differentiates in reverse mode, which forward-mode
+            # (transient) models cannot; backtracking needs values only.
+            linesearch = optax.scale_by_backtracking_linesearch(max_backtracking_steps=60)
+        else:
+            # Strong Wolfe conditions keep L-BFGS's curvature pairs positive: with
+            # backtracking alone, a bad pair on a sharp posterior sent steps so far that
+            # every trial solve failed and the search stalled.
+            linesearch = optax.scale_by_zoom_linesearch(max_linesearch_steps=30)
+        solver = optax.lbfgs(linesearch=linesearch)
 
         # Each inlined solve costs compile time: one value-and-gradient per step, plus the
         # line search's values, and the value carried to the stopping test.
@@ -250,11 +272,11 @@ class Programs:
         def cond(carry):
             _, _, it, value, g = carry
             # The potential is O(number of points); its gradient stalls at round-off.
-            return (it < self.max_iter) & (jnp.max(jnp.abs(g)) > 1e-8 * (1.0 + jnp.abs(value)))
+            return (it < self.max_iter) & (jnp.max(jnp.abs(g)) > 1e-8 * (scale + jnp.abs(value)))
 
-        value, g = value_and_grad(x0)
-        x, _, it, value, g = jax.lax.while_loop(cond, body, (x0, solver.init(x0), 0, value, g))
-        return x, it, value, jnp.max(jnp.abs(g))
+        init = (x0, solver.init(x0), 0, scale * value0, scale * g0)
+        x, _, it, value, g = jax.lax.while_loop(cond, body, init)
+        return x, it, value / scale, jnp.max(jnp.abs(g)) / scale
 
     def _flat_potential(self, obs):
         energy = self._potential_fn(obs)

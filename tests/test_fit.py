@@ -169,3 +169,15 @@ def test_pinn_as_the_first_stage_of_nuts(shear):
     assert staged.mode["A"] == pytest.approx(staged.point_estimates["pinn"]["A"])
     assert staged.point_estimates["pinn"]["A"] == pytest.approx(SHEAR_CASE["A"], rel=0.01)
     assert staged.estimate["A"] == pytest.approx(SHEAR_CASE["A"], rel=1e-3)
+
+
+@pytest.mark.slow
+def test_map_reaches_a_sharp_channel_mode_from_far_away(channel):
+    """Precise channel data (sigma 1e-4 of peak) make the potential ~1e9 with a well only
+    ~1e-5 wide in A; from the prior median (A = 0.8, close to rigid) the MAP must still
+    land on the truth, not stall where the first step threw it (it stalled at A = 0.31
+    with a backtracking line search)."""
+    data = synthetic(channel, CHANNEL_CASE, n=60, noise=0.0, clean=True)
+    fit = calib.fit(data, known=known_of(CHANNEL_CASE), method="map", progress=False)
+    assert fit.mode["A"] == pytest.approx(CHANNEL_CASE["A"], rel=1e-4)
+    assert not fit.notes
