@@ -65,8 +65,9 @@ class NGFModel(eqx.Module):
 
 
 class _NGFTerm(eqx.Module):
-    """One loss term of experiment `i`; a hashable module, so that equal problems share
-    their compiled training steps across calls."""
+    """One loss term of experiment `i`, as a module (a pytree the training steps take as
+    an argument). The data are baked into each call's sampler, so every
+    `pinn_estimate` call compiles its own training steps."""
 
     problem: ReducedProblem | PaperProblem
     i: int
@@ -87,8 +88,12 @@ class _NGFTerm(eqx.Module):
         if self.kind == "seed":
             return p.seed_residual(part, x)
         if self.kind == "wall_stress":
-            value, sigma = x
-            return (p.stress(part, p.scene.H) - value) / sigma
+            # In noise units like the velocities' (their sigma over U): one reading of
+            # each counts alike. Transients: the stress at the end of the window, as
+            # `calib.fit` predicts it.
+            value, sigma, factor = x
+            t = p.scales.T if p.transient else None
+            return factor * (p.stress(part, p.scene.H, t) - value) / sigma
         raise AssertionError(self.kind)
 
 
@@ -123,7 +128,10 @@ def _sampler(problems, data):
         weight = np.ones_like(d.u) if d.sigma is None else np.mean(d.sigma) / d.sigma
         fixed[f"data{i}"] = tuple(jnp.asarray(a) for a in (points, d.u, weight))
         if d.wall_stress is not None:
-            fixed[f"stress{i}"] = (jnp.asarray(d.wall_stress), jnp.asarray(d.wall_stress_sigma))
+            U = problems[i].scales.U
+            factor = 0.01 if d.sigma is None else float(np.mean(d.sigma)) / U
+            fixed[f"stress{i}"] = (jnp.asarray(d.wall_stress), jnp.asarray(d.wall_stress_sigma),
+                                   jnp.asarray(factor))
 
     def sample(key):
         keys = jax.random.split(key, len(problems))
@@ -614,6 +622,10 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
     form = as_formulation(formulation)
     adam_steps = _check_budget(where, "adam_steps", adam_steps)
     lbfgs_steps = _check_budget(where, "lbfgs_steps", lbfgs_steps)
+    if not isinstance(form, Reduced) and any(d.wall_stress is not None for d in data):
+        raise ValueError(f"{where}: the paper formulation has no wall-stress term; a "
+                         "measured wall stress needs formulation='reduced' (nothing is "
+                         "dropped silently)")
 
     guess = as_material({**known, **start})
     problems, g_inits = [], []
@@ -658,11 +670,14 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         misfit += _check_data(p, part, d, where)
     estimate = {k: float(v) for k, v in pinn.values(model.scalars).items()}
     finite = np.isfinite(info.loss) and all(np.isfinite(v) for v in estimate.values())
-    converged = bool(finite and max(info.parts.values()) < 1e-4 and not misfit)
+    # The data terms are judged by `_check_data` against the noise; a perfect fit of noisy
+    # data leaves them near (sigma / U)^2, which may exceed 1e-4.
+    residuals = [v for k, v in info.parts.items() if not k.startswith(("data", "stress"))]
+    converged = bool(finite and max(residuals, default=0.0) < 1e-4 and not misfit)
     message = (f"{info.stopped}; final loss {info.loss:.3e} after {info.adam_steps} Adam + "
                f"{info.lbfgs_steps} L-BFGS steps" + misfit
-               + ("" if converged else " (not converged: a loss term is above 1e-4; raise "
-                  "the budgets)"))
+               + ("" if converged else " (not converged: a residual term is above 1e-4; "
+                  "raise the budgets)"))
     params = {**known, **estimate}
     solutions = tuple(PinnSolution(d.scene, params, form.name, _single(model, i), p, info)
                       for i, (d, p) in enumerate(zip(data, problems, strict=True)))

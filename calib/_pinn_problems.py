@@ -284,8 +284,10 @@ class ReducedProblem(eqx.Module):
                     "bc": jnp.array([[0.0], [s.H]])}
         n = 2 * o.n_collocation
         pde = pinn.stratified(k1, [0.0, 0.0], [s.H, s.T], n)
-        # Half the points in the first tenth of the window, where g relaxes fastest.
-        early = pde.at[: n // 2, 1].multiply(0.1)
+        # Half the points in the first tenth of the window, where g relaxes fastest. Every
+        # other row: the stratified rows are sorted by y, so a contiguous half would leave
+        # the lower half of the layer unchecked at late times.
+        early = pde.at[::2, 1].multiply(0.1)
         tb = pinn.uniform(k2, [0.0], [s.T], o.n_collocation // 4)
         walls = jnp.concatenate([jnp.concatenate([jnp.zeros_like(tb), tb], 1),
                                  jnp.concatenate([jnp.full_like(tb, s.H), tb], 1)])
