@@ -1,15 +1,18 @@
 """Regenerate every study at one budget: `python studies/run_all.py --budget small
 --out studies/results [--only table1 figures ...]`.
 
-Each study writes into its own subfolder of --out; a study that fails unexpectedly is
-reported and the others still run. The total wall time of each is printed and written
-to run_all.md.
+Each study runs in its own process and writes into its own subfolder of --out; a study
+that fails is reported and the others still run. Separate processes matter: one process
+compiling hundreds of programs exhausts the kernel's memory-map limit (LLVM "Unable to
+allocate section memory"). The total wall time of each is printed and written to
+run_all.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import time
 
@@ -41,13 +44,12 @@ def main(argv=None):
     for name in args.only or STUDIES:
         _common.say(f"run_all: {name} ({args.budget})")
         start = time.perf_counter()
-        status = "ok"
-        try:
-            STUDIES[name].main(["--budget", args.budget, "--out",
-                                os.path.join(args.out, name)])
-        except Exception:  # one study's bug must not lose the others' results
-            _common.log_exception(name)
-            status = "failed"
+        argv = ["--budget", args.budget, "--out", os.path.join(args.out, name)]
+        code = (f"import sys; sys.path.insert(0, {os.path.dirname(_HERE)!r}); "
+                f"from studies import {name}; {name}.main({argv!r})")
+        # One study's failure must not lose the others' results.
+        done = subprocess.run([sys.executable, "-c", code], check=False)
+        status = "ok" if done.returncode == 0 else f"failed (exit {done.returncode})"
         rows.append(dict(study=name, budget=args.budget,
                          seconds=time.perf_counter() - start, status=status))
         _common.write_table(args.out, "run_all", rows, title=f"run_all ({_common.machine()})")
