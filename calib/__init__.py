@@ -19,6 +19,7 @@ from ._models import Inertial as Inertial
 from ._models import QuasiStatic as QuasiStatic
 from ._models import Steady as Steady
 from ._params import Material as Material
+from ._pinn import PinnBranchError as PinnBranchError
 from ._pinn import PinnCollapseError as PinnCollapseError
 from ._pinn import PinnEstimate as PinnEstimate
 from ._pinn import pinn_estimate as pinn_estimate
