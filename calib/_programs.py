@@ -418,7 +418,7 @@ class Programs:
 
 
 _CACHE: dict = {}
-_CACHE_SIZE = 16
+_CACHE_SIZE = 8  # each design holds ~6 executables; processes have a memory-map limit
 
 
 def programs_for(experiments, infer, known, priors, **settings) -> Programs:
