@@ -482,11 +482,12 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             or a configured `Reduced(...)` / `Paper(...)`.
         t: None for the steady state; else the end of the time window [s] (a number, or
             times whose maximum is used) of a transient from g = g_init (quasi-static
-            reduced model; the paper's formulation starts from rest). Not yet accurate:
-            on the shear start-up (A = 0.97, t <= 0.05 s, 2000 Adam + 3000 L-BFGS) the
-            reduced PINN stays near the initial state and misses
-            `calib.simulate(..., model="quasistatic")` by ~90 % of U at the end
-            (benchmarks/results/pinn.md); use calib.simulate for transients.
+            reduced model, whose initial fluidity is built into the output; the paper's
+            formulation starts from rest). On the shear start-up (A = 0.97,
+            t <= 0.05 s = 50 t0) the reduced PINN at 2000 Adam + 8000 L-BFGS (~30 s)
+            matches `calib.simulate(..., model="quasistatic")` to 0.3 % of U
+            (benchmarks/results/pinn.md); the default 3000 L-BFGS steps are not enough
+            there (~1 % at 1000 + 3000).
         adam_steps, lbfgs_steps: the two training budgets (the paper: 10 000 Adam then
             L-BFGS).
         seed: PRNG seed of the initialisation and the collocation points.

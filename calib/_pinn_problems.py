@@ -59,6 +59,16 @@ class Reduced(eqx.Module):
             reaches; with w_data = 1 the residual wins that trade-off and A settled
             0.8 % off on the paper's case A = 0.84, with 100 all five cases are within
             0.05 % (benchmarks/pinn.py). The misfit is relative to the scene's speed.
+        time_map: how a transient's t enters the network and is sampled: "linear"
+            (t / T, points uniform in t), "log" (tau = log(1 + t/t0) / log(1 + T/t0),
+            points uniform in tau) or "linear-early" (t / T with half the points in the
+            first tenth of the window: the former default). On the shear start-up
+            (t <= 50 t0) "log" was worse than "linear" (1.3 % vs 0.27 % of U): log g
+            falls nearly linearly in t (rate ~ mu_s / t0), there is no layer at t ~ t0.
+        hard_ic: build g(y, 0) = g_init into the output of a transient ("exp" only):
+            log g = log g_init + t / (t + t0) (log(g_ref / g_init) + raw), so the start
+            cannot be traded against the residual. This is what made the quasi-static
+            shear start-up accurate (4.1 % -> 0.22 % of U at 2000 Adam + 8000 L-BFGS).
     """
 
     width: int = 32
@@ -69,8 +79,13 @@ class Reduced(eqx.Module):
     w_ic: float = 50.0
     w_bc: float = 20.0
     w_data: float = 100.0
+    time_map: str = "linear"
+    hard_ic: bool = True
 
     def __check_init__(self):
+        if self.time_map not in ("log", "linear", "linear-early"):
+            raise ValueError("calib.pinn: `Reduced(time_map=...)` must be 'log', 'linear' "
+                             f"or 'linear-early', got {self.time_map!r}")
         if self.positivity not in ("exp", "softplus"):
             raise ValueError("calib.pinn: `Reduced(positivity=...)` must be 'exp' or "
                              f"'softplus', got {self.positivity!r}")
@@ -118,6 +133,8 @@ class Scales:
     g: float  # fluidity [1/s]
     tau: float  # shear stress [Pa]
     mu: float  # stress ratio (mu_s of the starting material)
+    t0: float | None = None  # fluidity time scale [s] (transients)
+    g0: float | None = None  # initial fluidity g_init [1/s] (transients)
 
 
 def local_speed(scene, material) -> float:
@@ -145,7 +162,11 @@ def scene_scales(scene, material, T=None, u_data=None, g_scale=None) -> Scales:
         if not U > 0:
             U = 1e-3 * float(np.sqrt(float(scene.grav) * float(scene.d)))
     g = U / (H * mu) if g_scale is None else float(g_scale)
-    return Scales(H=H, T=None if T is None else float(T), U=U, g=g, tau=tau, mu=mu)
+    t0 = g0 = None
+    if T is not None:
+        t0, g0 = float(material.t0), float(1e-2 * scene.g_scale())
+    return Scales(H=H, T=None if T is None else float(T), U=U, g=g, tau=tau, mu=mu, t0=t0,
+                  g0=g0)
 
 
 # ------------------------------------------------------------------ reduced formulation
@@ -162,6 +183,36 @@ def _wall_velocity(scene, s: Scales):
     return u_of
 
 
+class _TimeMap(eqx.Module):
+    """Inputs (y[, t]) onto [-1, 1]: y linearly, t through
+    tau = log(1 + t / t0) / log(1 + T / t0) (time_map "log") or t / T ("linear")."""
+
+    H: float = eqx.field(static=True)
+    T: float | None = eqx.field(static=True, default=None)
+    t0: float = eqx.field(static=True, default=1.0)
+    log: bool = eqx.field(static=True, default=False)
+    with_y: bool = eqx.field(static=True, default=True)
+
+    def tau(self, t):
+        if self.log:
+            return jnp.log1p(t / self.t0) / np.log1p(self.T / self.t0)
+        return t / self.T
+
+    def t_of(self, tau):
+        """The inverse of `tau` (NumPy or JAX arrays)."""
+        if self.log:
+            return self.t0 * jnp.expm1(tau * np.log1p(self.T / self.t0))
+        return tau * self.T
+
+    def __call__(self, x):
+        if not self.with_y:
+            return jnp.atleast_1d(2 * self.tau(x[0]) - 1)
+        z = 2 * x[0] / self.H - 1
+        if self.T is None:
+            return jnp.atleast_1d(z)
+        return jnp.stack([z, 2 * self.tau(x[1]) - 1])
+
+
 class ReducedProblem(eqx.Module):
     """One experiment in the reduced formulation: its scene, scales and options."""
 
@@ -172,6 +223,16 @@ class ReducedProblem(eqx.Module):
     @property
     def transient(self) -> bool:
         return self.scales.T is not None
+
+    @property
+    def hard_ic(self) -> bool:
+        """The initial fluidity is built into the output (transient, "exp" positivity)."""
+        return self.transient and self.options.hard_ic and self.options.positivity == "exp"
+
+    @property
+    def time_map(self) -> _TimeMap:
+        s = self.scales
+        return _TimeMap(s.H, s.T, s.t0 or 1.0, self.options.time_map == "log")
 
     # --- the model of one experiment: a (u, g) field and the stress tau0
     def init(self, key):
@@ -187,11 +248,26 @@ class ReducedProblem(eqx.Module):
         def transform(x, raw):
             return jnp.stack([u_of(x[0], raw[0]), s.g * positive(raw[1])])
 
-        field = pinn.Field(net, pinn.Affine.from_bounds(lower, upper), transform)
+        if self.hard_ic:
+            # g(y, 0) = g_init exactly: log g = log g_init + r(t) (log(g_ref / g_init) +
+            # raw), with r = t / (t + t0), so the start cannot be traded off against the
+            # residual; for t >> t0, g = g_ref exp(raw) as in the steady formulation.
+            shift = float(np.log(s.g / s.g0))
+
+            def transform(x, raw):  # noqa: F811
+                r = x[1] / (x[1] + s.t0)
+                return jnp.stack([u_of(x[0], raw[0]),
+                                  s.g0 * jnp.exp(r * (shift + raw[1]))])
+
+        if self.transient:
+            inputs = self.time_map
+        else:
+            inputs = pinn.Affine.from_bounds(lower, upper)
+        field = pinn.Field(net, inputs, transform)
         if self.transient:
             tnet = pinn.MLP(1, 1, 16, 2, key=k2)
-            stress = pinn.Field(tnet, pinn.Affine.from_bounds(0.0, s.T),
-                                lambda t, raw: s.tau * (1.0 + raw))
+            tmap = _TimeMap(s.H, s.T, s.t0, self.options.time_map == "log", with_y=False)
+            stress = pinn.Field(tnet, tmap, lambda t, raw: s.tau * (1.0 + raw))
         else:
             stress = pinn.Real(s.tau, scale=s.tau)
         return (field, stress)
@@ -283,12 +359,16 @@ class ReducedProblem(eqx.Module):
             return {"pde": pinn.stratified(k1, 0.0, s.H, o.n_collocation),
                     "bc": jnp.array([[0.0], [s.H]])}
         n = 2 * o.n_collocation
-        pde = pinn.stratified(k1, [0.0, 0.0], [s.H, s.T], n)
-        # Half the points in the first tenth of the window, where g relaxes fastest. Every
-        # other row: the stratified rows are sorted by y, so a contiguous half would leave
-        # the lower half of the layer unchecked at late times.
-        early = pde.at[::2, 1].multiply(0.1)
-        tb = pinn.uniform(k2, [0.0], [s.T], o.n_collocation // 4)
+        tmap = self.time_map
+        pde = pinn.stratified(k1, [0.0, 0.0], [s.H, 1.0], n)
+        pde = pde.at[:, 1].set(tmap.t_of(pde[:, 1]))
+        if o.time_map == "linear-early":
+            # Half the points in the first tenth of the window. Every other row: the
+            # stratified rows are sorted by y, so a contiguous half would leave the
+            # lower half of the layer unchecked at late times.
+            pde = pde.at[::2, 1].multiply(0.1)
+        early = pde
+        tb = tmap.t_of(pinn.uniform(k2, [0.0], [1.0], o.n_collocation // 4))
         walls = jnp.concatenate([jnp.concatenate([jnp.zeros_like(tb), tb], 1),
                                  jnp.concatenate([jnp.full_like(tb, s.H), tb], 1)])
         y0 = jnp.linspace(0.0, s.H, o.n_collocation // 2)[:, None]

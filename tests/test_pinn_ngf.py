@@ -148,3 +148,23 @@ def test_bad_arguments_name_the_argument():
         pinn_forward(calib.Shear(), FORWARD[0.97], formulation="exotic")
     with pytest.raises(ValueError, match="scene"):
         pinn_forward("shear", FORWARD[0.97])
+
+
+@pytest.mark.slow
+def test_reduced_transient_shear_startup_matches_quasistatic():
+    """Shear start-up over 50 t0 (quasi-static) against calib.simulate: with the
+    initial fluidity built into the output (Reduced(hard_ic=True), the default) the PINN
+    follows the localisation of the band (~0.3 % of U; it missed by 4-90 % before)."""
+    scene, params, T = calib.Shear(), FORWARD[0.97], 0.05
+    y = np.linspace(0.0, float(scene.H), 201)
+    ts = np.linspace(0.0, T, 11)
+    ref = np.asarray(calib.simulate(scene, params, jnp.asarray(y), t=jnp.asarray(ts),
+                                    model="quasistatic"))
+    sol = pinn_forward(scene, params, t=T, adam_steps=2000, lbfgs_steps=8000, seed=0)
+    u = sol.u(y, ts)
+    assert u.shape == ref.shape
+    error = np.max(np.abs(u - ref)) / float(scene.U)
+    assert error <= 1e-2, f"max velocity error {error:.2%} of U"
+    g = sol.g(y, ts)
+    assert np.all(g > 0)
+    assert g[0] == pytest.approx(1e-2 * float(scene.g_scale()), rel=1e-12)
