@@ -24,6 +24,7 @@ from ._pinn import PinnCollapseError as PinnCollapseError
 from ._pinn import PinnEstimate as PinnEstimate
 from ._pinn import pinn_estimate as pinn_estimate
 from ._pinn import pinn_forward as pinn_forward
+from ._programs import clear_caches as clear_caches
 from ._results import Fit as Fit
 from ._sbc import Calibration as Calibration
 from ._sbc import sbc as sbc

@@ -431,3 +431,16 @@ def programs_for(experiments, infer, known, priors, **settings) -> Programs:
     programs = _CACHE[key]
     # Same design, new data: the programs read the experiments only through their design.
     return programs
+
+
+def clear_caches() -> None:
+    """Free every compiled program this process holds: `calib.fit`'s (per design) and
+    JAX's own. A long session that fits many designs, or trains many PINNs, otherwise
+    accumulates executables until the kernel's limit on memory maps (vm.max_map_count)
+    stops LLVM ("Unable to allocate section memory"). Stored programs on disk stay."""
+    import gc
+
+    _CACHE.clear()
+    jax.clear_caches()
+    gc.collect()
+

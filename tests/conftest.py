@@ -1,3 +1,5 @@
+import os
+
 import jax
 import pytest
 
@@ -18,6 +20,27 @@ PAPER_SHEAR_CASES = [
     dict(A=1.05, mu_s=0.106, b=1.25),
     dict(A=0.97, mu_s=0.145, b=1.20),
 ]
+
+
+@pytest.fixture(autouse=True)
+def _free_compiled_programs():
+    """One process runs the whole suite: free the executables once they near a third of
+    the kernel's memory-map limit (vm.max_map_count, 65530 by default), or they pile up
+    and LLVM aborts ("Unable to allocate section memory")."""
+    yield
+    before = _memory_maps()
+    if before > 20000:
+        calib.clear_caches()
+        if os.environ.get("NGF_CALIB_REPORT_MAPS"):
+            print(f"\n[memory maps: {before}, after freeing: {_memory_maps()}]")
+
+
+def _memory_maps():
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return -1
 
 
 @pytest.fixture
