@@ -120,6 +120,20 @@ def reported_errors():
     return _REPORTED
 
 
+def free_compiled_if_many(limit=20000):
+    """`calib.clear_caches()` once this process holds `limit` memory maps: a study fits
+    and trains hundreds of programs, and the kernel caps maps at vm.max_map_count."""
+    import calib
+
+    try:
+        with open("/proc/self/maps") as f:
+            count = sum(1 for _ in f)
+    except OSError:
+        return
+    if count > limit:
+        calib.clear_caches()
+
+
 def run_method(data, method, infer=("A",), known=None, *, nuts=None, pinn=None, seed=0,
                prob=0.94, point="map"):
     """Fit with one method; return a flat row (estimate, sd, interval, seconds, status).
@@ -131,6 +145,7 @@ def run_method(data, method, infer=("A",), known=None, *, nuts=None, pinn=None, 
 
     import calib
 
+    free_compiled_if_many()
     nuts = nuts or {}
     kw = dict(infer=infer, known=known, method=method, seed=seed, progress=False,
               point=point)
