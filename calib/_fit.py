@@ -264,7 +264,9 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         points["map"] = dict(mode)
         _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
                   + f" ({map_iters} L-BFGS steps, {timings['point_estimate']:.1f} s)")
-        if not g_max <= 1e-6 * (1.0 + abs(potential)):
+        # A gradient g (per unit of log-parameter) shifts the potential by g w across a
+        # posterior of width w <= ~0.5 (the priors' log-sd): below 0.01 it is immaterial.
+        if not g_max <= 1e-2:
             notes.append(f"the MAP search stopped after {map_iters} L-BFGS steps with "
                          f"gradient {g_max:.1e}: the mode may be inexact"
                          + (" (the Laplace approximation with it)" if method == "map" else ""))
