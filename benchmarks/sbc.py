@@ -1,5 +1,5 @@
 """Simulation-based calibration of `calib.fit`, the full run (tests/test_calibration.py
-runs 40 data sets; this runs 120 per method).
+runs 40 data sets; this runs 300 per method).
 
 Design: the paper's shear scene, 30 readings between the walls, 1 % noise (relative to
 each truth's peak speed, known to the fit), A drawn from its default prior and mu_s, b
@@ -92,7 +92,7 @@ def main(args):
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--datasets", type=int, default=120)
+    parser.add_argument("--datasets", type=int, default=300)
     parser.add_argument("--methods", nargs="+", default=["nuts", "map"])
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--out", default="benchmarks/results")
