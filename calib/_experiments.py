@@ -66,4 +66,7 @@ class Experiment:
             tau_top = sol.tau[-1]
         # The rigid state is a valid prediction (no flow beyond the channel's critical A).
         ok = (sol.status == Status.SUCCESS) | (sol.status == Status.NO_FLOW)
+        # A non-finite solve (see `calib._programs`: solver errors become NaN in fits) is
+        # a failed one, whatever its status says.
+        ok = ok & jnp.all(jnp.isfinite(u)) & jnp.isfinite(tau_top)
         return u, tau_top, ok, sol.status

@@ -28,6 +28,7 @@ probabilistic programming in NumPyro" (2019).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import time
 
@@ -48,6 +49,24 @@ from ._params import Material
 from ._priors import noise_prior
 
 PARAMETERS = ("A", "mu_s", "b", "t0")
+
+
+@contextlib.contextmanager
+def _solver_errors_as_nan():
+    """While tracing a fit's programs, equinox's runtime checks (lineax's "non-finite
+    input" inside diffrax's implicit steps, at a wild NUTS proposal) return NaN instead of
+    aborting the process: the likelihood then rejects the proposal, as a failed solve
+    must be (`Experiment.predict` counts a non-finite prediction as failed). equinox reads
+    this setting (`EQX_ON_ERROR`) when it traces a check, so the change stays inside these
+    programs."""
+    import equinox._errors as eqx_errors
+
+    saved = eqx_errors.EQX_ON_ERROR
+    eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = saved
 
 
 def noise_site(k: int, n: int) -> str:
@@ -217,9 +236,10 @@ class Programs:
                           in_shardings=(NamedSharding(self._mesh, PartitionSpec()),)
                           + (chains,) * (len(args) - 1))
             prepare = self._prepare_chunk if name == "nuts_chunk" else None
-            self._compiled[key], self.origins[name] = compile_program(
-                fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
-                before_tracing=prepare, **kw)
+            with _solver_errors_as_nan():
+                self._compiled[key], self.origins[name] = compile_program(
+                    fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
+                    before_tracing=prepare, **kw)
             seconds = time.perf_counter() - start
             self.compile_seconds += seconds
             self.compile_log[name] = self.compile_log.get(name, 0.0) + seconds
