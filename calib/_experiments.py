@@ -18,6 +18,11 @@ from ._data import Data
 from ._models import Steady, as_arrays, choose, solve_compiled
 from ._status import Status
 
+# Chebyshev degree of a fit's steady shear solves: 24 nodes resolve the profile to ~2e-12
+# of U (studies/results/speed_accuracy/spectral.md), far below any measurement noise, at
+# less cost per NUTS step than the default 32. Other scenes keep their defaults.
+_FIT_DEGREE = {"Shear": 24}
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Experiment:
@@ -35,7 +40,8 @@ class Experiment:
         H = float(data.scene.H)
         if data.steady:
             y_eval = jnp.asarray(np.append(data.y, H))
-            return cls(data, Steady(), "steady data: the steady model", y_eval, None,
+            return cls(data, Steady(n=_FIT_DEGREE.get(type(data.scene).__name__)),
+                       "steady data: the steady model", y_eval, None,
                        (None, np.arange(len(data))))
         y_unique, y_idx = np.unique(data.y, return_inverse=True)
         t_unique, t_idx = np.unique(data.t, return_inverse=True)
