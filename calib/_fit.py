@@ -258,7 +258,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         _progress(progress, f"point estimate (MAP) of {list(infer)} from {len(datasets)} "
                             f"experiment(s), {sum(len(d) for d in datasets)} points")
         t = time.perf_counter()
-        x, map_iters, potential, g_max = programs.find_mode(obs, start_values)
+        x, map_iters, _, g_max = programs.find_mode(obs, start_values)
         mode = {k: float(v) for k, v in programs.values(x).items()}
         timings["point_estimate"] = time.perf_counter() - t
         points["map"] = dict(mode)

@@ -150,10 +150,11 @@ def _chunk_length(num_warmup: int, num_samples: int) -> int:
 class Programs:
     """The compiled programs of one design (see the module docstring)."""
 
-    def __init__(self, experiments, infer, known, priors, *, num_warmup, num_samples,
+    def __init__(self, experiments, infer, priors, *, num_warmup, num_samples,
                  num_chains, target_accept, max_iter=100, key=()):
         self.experiments = list(experiments)
-        self.infer, self.known, self.priors = tuple(infer), dict(known), dict(priors)
+        # Known values are arguments of every program (`observations`), not state.
+        self.infer, self.priors = tuple(infer), dict(priors)
         self.forward_mode = any(e.transient for e in experiments)
         self.num_warmup, self.num_samples = num_warmup, num_samples
         self.num_chains, self.target_accept, self.max_iter = num_chains, target_accept, max_iter
@@ -447,10 +448,9 @@ def programs_for(experiments, infer, known, priors, **settings) -> Programs:
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = Programs(experiments, infer, known, priors, key=key, **settings)
-    programs = _CACHE[key]
+        _CACHE[key] = Programs(experiments, infer, priors, key=key, **settings)
     # Same design, new data: the programs read the experiments only through their design.
-    return programs
+    return _CACHE[key]
 
 
 def clear_caches() -> None:
