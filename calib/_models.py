@@ -76,19 +76,40 @@ class Steady(eqx.Module):
         n: Chebyshev degree (shear: one domain, default 32; channel: each of the two
             pieces split at the kink of |tau|, default 24).
         max_iter: iteration budget.
+        start: where the iteration starts. "auto" (default): shear from the positive
+            ground state of the fluidity operator linearised about g = 0 (by inverse
+            iteration), channel from the local rheology with tau0 balanced. "local"
+            (shear: the local rheology at 1.2 mu_s Pw) and "flat" (uniform g) are poor
+            guesses, there to study the iteration (`studies/stability.py`): from them
+            Newton can end on a sign-changing higher mode (shear, MODEL.md) or on g = 0,
+            and the status says so.
+        first_step: the first pseudo-time step of the continuation, in relaxation times
+            t0 (it grows as the residual falls); None: inf (plain Newton) from the shear
+            ground state, 1 otherwise. Newton falls back to a step of 1 whenever a full
+            step does not reduce the residual.
     """
 
     n: int | None = eqx.field(default=None, static=True)
     max_iter: int = eqx.field(default=200, static=True)
+    start: str = eqx.field(default="auto", static=True)
+    first_step: float | None = eqx.field(default=None, static=True)
     name = "steady"
 
     def __check_init__(self):
         _check_options("Steady", self)
+        if self.start not in ("auto", "local", "flat"):
+            raise ValueError("calib.Steady(start=...) must be 'auto', 'local' or 'flat', "
+                             f"got {self.start!r}")
+        step = self.first_step
+        if step is not None and not (isinstance(step, int | float) and step > 0):
+            raise ValueError("calib.Steady(first_step=...) must be a positive number "
+                             f"(inf for plain Newton) or None, got {step!r}")
 
     def problem(self, scene):
+        options = dict(max_iter=self.max_iter, start=self.start, first_step=self.first_step)
         if isinstance(scene, Shear):
-            return ShearSteady(n=self.n or 32, max_iter=self.max_iter)
-        return ChannelSteady(n=self.n or 24, max_iter=self.max_iter)
+            return ShearSteady(n=self.n or 32, **options)
+        return ChannelSteady(n=self.n or 24, **options)
 
     def solve(self, scene, material, y, t=None, g_init=None):
         problem = self.problem(scene)

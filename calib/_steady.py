@@ -108,6 +108,8 @@ class ShearSteady(_ScaledUnknowns):
     n: int = 32
     max_iter: int = 60
     tol: float = 1e-13
+    start: str = "auto"
+    first_step: float | None = None
 
     def _grid(self, scene):
         cb = basis(self.n)
@@ -133,6 +135,30 @@ class ShearSteady(_ScaledUnknowns):
         return jnp.concatenate([dg[:1], rate[1:-1], dg[1:], (u_top / scene.U - 1.0)[None]])
 
     def guess(self, theta):
+        """The positive ground state ("auto"; plain Newton), or a poor guess for studying
+        the iteration: "flat" (g uniform at g_s) or "local" (the local rheology at the
+        yield stress of the top wall, floored at 1e-2 g_s), each with the tau_w that
+        makes u(H) = U; they start with a pseudo-time step of 1 unless `first_step`."""
+        if self.start == "auto":
+            z, dt = self._ground_guess(theta)
+        else:
+            z, dt = self._poor_guess(theta)
+        return z, dt if self.first_step is None else jnp.asarray(self.first_step, float)
+
+    def _poor_guess(self, theta):
+        scene, material = theta
+        cb, y, P, _ = self._grid(scene)
+        g_s, tau_s = self._scales(scene, material)
+        if self.start == "flat":
+            g = jnp.full_like(y, g_s)
+        else:
+            mu = 1.2 * material.mu_s * scene.Pw / P
+            g = jnp.maximum(phys.local_fluidity(mu, P, material, scene), 1e-2 * g_s)
+        # u(H) = tau_w int g / P dy = U fixes tau_w for the guessed g.
+        tau = scene.U / ((scene.H / 2) * jnp.dot(cb.weights, g / P))
+        return jnp.concatenate([g / g_s, (tau / tau_s)[None]]), jnp.asarray(1.0)
+
+    def _ground_guess(self, theta):
         scene, material = theta
         cb, y, P, jac = self._grid(scene)
         g_s, tau_s = self._scales(scene, material)
@@ -175,6 +201,8 @@ class ChannelSteady(_ScaledUnknowns):
     n: int = 24
     max_iter: int = 200
     tol: float = 1e-13
+    start: str = "auto"
+    first_step: float | None = None
 
     @staticmethod
     def _scales(scene, material):
@@ -253,9 +281,16 @@ class ChannelSteady(_ScaledUnknowns):
         return jnp.concatenate(parts)
 
     def guess(self, theta):
-        """Local rheology, with tau0 balanced by bisection; PTC starts with a short step."""
+        """Local rheology, with tau0 balanced by bisection ("auto" or "local"), or "flat"
+        (g uniform at g_init, tau0 = G H / 2); PTC starts with a step of one relaxation
+        time unless `first_step` says otherwise (inf: Newton's method)."""
         scene, material = theta
         g_s, tau_s = self._scales(scene, material)
+        dt = jnp.asarray(1.0 if self.first_step is None else self.first_step, float)
+        if self.start == "flat":
+            g = jnp.full(2 * self.n + 2, 1e-2 * scene.g_scale())
+            tau0 = 0.5 * scene.G * scene.H
+            return jnp.concatenate([g / g_s, (tau0 / tau_s)[None]]), dt
 
         def bisect(_, bracket):
             lo, hi = bracket
@@ -268,7 +303,7 @@ class ChannelSteady(_ScaledUnknowns):
         lo, hi = jax.lax.fori_loop(0, 40, bisect, (0.02 * GH, 0.98 * GH))
         tau0 = 0.5 * (lo + hi)
         g = self._local_state(scene, material, tau0)
-        return jnp.concatenate([g / g_s, (tau0 / tau_s)[None]]), jnp.asarray(1.0)
+        return jnp.concatenate([g / g_s, (tau0 / tau_s)[None]]), dt
 
     def mass(self):
         n = self.n

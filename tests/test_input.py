@@ -112,6 +112,10 @@ def test_bad_initial_fluidity(shear):
 def test_bad_solver_options():
     with pytest.raises(ValueError, match=r"calib.Steady\(n=...\)"):
         calib.Steady(n=1)
+    with pytest.raises(ValueError, match=r"calib.Steady\(start=...\)"):
+        calib.Steady(start="zero")
+    with pytest.raises(ValueError, match=r"calib.Steady\(first_step=...\)"):
+        calib.Steady(first_step=0.0)
     with pytest.raises(ValueError, match=r"calib.QuasiStatic\(rtol=...\)"):
         calib.QuasiStatic(rtol=-1e-6)
     with pytest.raises(ValueError, match=r"calib.Inertial\(max_steps=...\)"):

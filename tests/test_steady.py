@@ -235,3 +235,30 @@ def test_wrong_branch_is_reported(shear):
     assert float(jnp.abs(problem.residual(z, theta)).max()) < 1e-8  # a true solution ...
     assert float(g.min()) < -0.1 * float(g.max())  # ... that changes sign
     assert int(_flow_status(g, 1.0, False)) == calib.Status.WRONG_BRANCH
+
+
+@pytest.mark.parametrize("scene_name, params, start", [
+    ("shear", SHEAR_CASE, "local"), ("shear", SHEAR_CASE, "flat"),
+    ("channel", CHANNEL_CASE, "flat")])  # the channel's default start is "local"
+def test_poor_starts_reach_the_same_state_by_continuation(scene_name, params, start, request):
+    """From a poor guess the pseudo-transient continuation follows the physical transient
+    to the same state as the default start (a check of branch selection by another path:
+    a different starting point and 2-10x more steps)."""
+    scene = request.getfixturevalue(scene_name)
+    y = jnp.linspace(0.0, float(scene.H), 41)
+    ref = calib.solve(scene, params, y, model=calib.Steady())
+    sol = calib.solve(scene, params, y, model=calib.Steady(start=start), throw=False)
+    assert int(sol.status) == calib.Status.SUCCESS
+    assert int(sol.iterations) > int(ref.iterations)  # it did start somewhere else
+    np.testing.assert_allclose(sol.u, ref.u, rtol=0, atol=1e-9 * float(jnp.max(jnp.abs(ref.u))))
+
+
+def test_newton_from_a_flat_channel_start_collapses_and_says_so(channel):
+    """Plain Newton (first_step=inf) from a uniform g_init falls onto g = 0 while a flowing
+    state exists; the growth rate of small g tells it apart from NO_FLOW."""
+    y = jnp.linspace(0.0, float(channel.H), 41)
+    newton = calib.Steady(start="flat", first_step=float("inf"))
+    sol = calib.solve(channel, CHANNEL_CASE, y, model=newton, throw=False)
+    assert int(sol.status) == calib.Status.COLLAPSED
+    with pytest.raises(Exception, match="collapsed onto the rigid branch"):
+        calib.solve(channel, CHANNEL_CASE, y, model=newton)
