@@ -98,7 +98,22 @@ class Reduced(eqx.Module):
 
 class Paper(eqx.Module):
     """Options of the paper-faithful 2D formulation: 6 hidden layers of 60 tanh units,
-    outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), loss = residuals + 50 IC + 20 BC."""
+    outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), loss = residuals + 50 IC + 20 BC.
+
+    Two choices the paper does not state, with the defaults that made it converge
+    (steady shear A = 0.97, 2000 Adam + 200 L-BFGS; studies/README.md):
+
+    * fluidity_norm: the fluidity residual divided by g itself ("relative", default)
+      or by the scene's g_ref ("absolute"). g = P gamma_dot / tau_eq follows from the
+      network's derivatives and spans orders of magnitude, so the absolute residual
+      started at ~1e3-1e4 and dominated the loss (loss 5e5 at the start, ~1e3 after
+      400 Adam steps; relative: 25 -> 0.7).
+    * periodic_x: x enters the network as (cos, sin)(2 pi x / H), so every field is
+      periodic in the dummy direction (the planar cell is unbounded in x). Without it
+      the x-momentum balance admits 2D states in which dP/dx balances a non-uniform
+      shear stress: with the relative norm the loss fell to 0.18 while u was 50 % of U
+      off (nearly linear, g nearly uniform, tau falling from 32 to 12 Pa).
+    """
 
     width: int = 60
     depth: int = 6
@@ -106,6 +121,16 @@ class Paper(eqx.Module):
     w_ic: float = 50.0
     w_bc: float = 20.0
     w_data: float = 1.0
+    fluidity_norm: str = "relative"
+    periodic_x: bool = True
+
+    def __check_init__(self):
+        for name in ("width", "depth", "n_collocation"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"calib.pinn: `Paper({name}=...)` must be positive")
+        if self.fluidity_norm not in ("relative", "absolute"):
+            raise ValueError("calib.pinn: `Paper(fluidity_norm=...)` must be 'relative' "
+                             f"or 'absolute', got {self.fluidity_norm!r}")
 
     name = "paper"
 
@@ -382,6 +407,18 @@ def _unit(x, i):
     return jnp.zeros_like(x).at[i].set(1.0)
 
 
+class _PeriodicInputs(eqx.Module):
+    """(x, y[, t]) -> (cos 2 pi x / L, sin 2 pi x / L, y and t onto [-1, 1]): periodic in x."""
+
+    L: float = eqx.field(static=True)
+    rest: pinn.Affine
+
+    def __call__(self, x):
+        phase = 2 * jnp.pi * x[0] / self.L
+        return jnp.concatenate([jnp.stack([jnp.cos(phase), jnp.sin(phase)]),
+                                self.rest(x[1:])])
+
+
 class PaperProblem(eqx.Module):
     """One experiment in the paper's 2D variables.
 
@@ -413,17 +450,24 @@ class PaperProblem(eqx.Module):
 
     def init(self, key):
         s, o = self.scales, self.options
-        n_in = 3 if self.transient else 2
+        n_in = (3 if self.transient else 2) + (1 if o.periodic_x else 0)
         net = pinn.MLP(n_in, 6, o.width, o.depth, key=key)
         lower = [0.0, 0.0] + ([0.0] if self.transient else [])
         upper = [s.H, s.H] + ([s.T] if self.transient else [])
+        inputs = pinn.Affine.from_bounds(lower, upper)
+        if o.periodic_x:
+            inputs = _PeriodicInputs(s.H, pinn.Affine.from_bounds(lower[1:], upper[1:]))
         out = jnp.array([s.U, s.U, self.P_scale, s.tau, s.tau, s.tau])
+
+        # sigma_xy = -tau: the shear scene's shear stress starts at -tau_ref (raw = 0)
+        # rather than at 0, where g = P gamma_dot / tau_eq is unbounded.
+        offset = -1.0 if isinstance(self.scene, Shear) else 0.0
 
         def transform(x, raw):
             # P > 0 through the output (sqrt(rho_s d^2 / P) in the fluidity equation).
-            return out * raw.at[2].set(jax.nn.softplus(raw[2] + 1.0))
+            return out * raw.at[2].set(jax.nn.softplus(raw[2] + 1.0)).at[5].add(offset)
 
-        field = pinn.Field(net, pinn.Affine.from_bounds(lower, upper), transform)
+        field = pinn.Field(net, inputs, transform)
         return (field,)
 
     def _fluidity(self, field, x):
@@ -472,9 +516,10 @@ class PaperProblem(eqx.Module):
         clo = jnp.stack([g * sxx + 2 * P * d(0, 0), g * syy + 2 * P * d(1, 1),
                          g * sxy + P * (d(0, 1) + d(1, 0))]) / closure_scale
         mom_scale = s.tau / s.H
+        norm = g if self.options.fluidity_norm == "relative" else s.g
         return jnp.concatenate([jnp.stack([cont * s.H / s.U, mom_x / mom_scale,
                                            mom_y / (self.P_scale / s.H),
-                                           rate / (s.g * s.mu)]), clo])
+                                           rate / (norm * s.mu)]), clo])
 
     def residual(self, part, material, x):
         return jax.vmap(lambda xi: self._pde(part, material, xi))(x)

@@ -136,6 +136,23 @@ def test_paper_formulation_runs_and_its_loss_decreases():
     assert sol.u(np.linspace(0, float(calib.Shear().H), 5)).shape == (5,)
 
 
+def test_paper_fields_are_periodic_in_the_dummy_direction():
+    """Paper(periodic_x=True) (default): x enters through (cos, sin)(2 pi x / H), so no
+    field can grow along x (a pressure gradient along x would balance a non-uniform
+    shear stress: a spurious 2D state); without it the fields differ at x = 0 and H."""
+    scene = calib.Shear()
+    H = float(scene.H)
+    yt = np.linspace(0.0, H, 7)
+    for periodic in (True, False):
+        small = Paper(width=16, depth=2, n_collocation=32, periodic_x=periodic)
+        sol = pinn_forward(scene, FORWARD[0.97], formulation=small, adam_steps=20,
+                           lbfgs_steps=0)
+        field = sol.model.parts[0][0]
+        at = lambda x: np.stack([np.asarray(field(np.array([x, y]))) for y in yt])  # noqa
+        gap = np.max(np.abs(at(0.0) - at(H)) / np.maximum(np.abs(at(H / 2)), 1e-300))
+        assert (gap < 1e-12) if periodic else (gap > 1e-3)
+
+
 def test_bad_arguments_name_the_argument():
     data = _shear_data(PAPER_SHEAR_CASES[0])
     with pytest.raises(ValueError, match="infer"):
@@ -146,6 +163,8 @@ def test_bad_arguments_name_the_argument():
         pinn_forward(calib.Shear(), FORWARD[0.97], adam_steps=-5)
     with pytest.raises(ValueError, match="formulation"):
         pinn_forward(calib.Shear(), FORWARD[0.97], formulation="exotic")
+    with pytest.raises(ValueError, match=r"Paper\(fluidity_norm"):
+        Paper(fluidity_norm="log")
     with pytest.raises(ValueError, match="scene"):
         pinn_forward("shear", FORWARD[0.97])
 
