@@ -34,10 +34,12 @@ BUDGET = {
     "tiny": dict(R=1, pinn=[(20, 0)], paper=None, nuts=[(20, 20)], spectral=[8, 16],
                  chains=2),
     "small": dict(R=3, pinn=[(200, 300), (500, 1500), (1000, 4000)], paper=(300, 100),
-                  nuts=[(50, 50), (200, 200), (500, 500)], spectral=[8, 12, 16, 24, 32, 48],
-                  chains=2),
+                  paper_R=1, nuts=[(50, 50), (200, 200), (500, 500)],
+                  spectral=[8, 12, 16, 24, 32, 48], chains=2),
+    # The paper formulation costs minutes a fit here: fewer replicates of it.
     "full": dict(R=20, pinn=[(200, 300), (500, 1500), (1000, 4000), (2000, 8000)],
-                 paper=(2000, 1000), nuts=[(50, 50), (200, 200), (500, 1000), (1000, 2000)],
+                 paper=(8000, 300), paper_R=2,
+                 nuts=[(50, 50), (200, 200), (500, 1000), (1000, 2000)],
                  spectral=[8, 12, 16, 24, 32, 48, 64], chains=4),
 }
 CASE = C.TABLE1[0][0]
@@ -97,8 +99,8 @@ def main(argv=None):
     if b["paper"]:
         a, lb = b["paper"]
         configs.append(("pinn", f"paper 2D {a}+{lb}",
-                        dict(pinn=dict(adam_steps=a, lbfgs_steps=lb, learning_rate=3e-3,
-                                       formulation="paper"))))
+                        dict(pinn=dict(adam_steps=a, lbfgs_steps=lb, learning_rate=1e-3,
+                                       formulation="paper"))))  # the paper's rate
     configs.append(("map", "MAP + Laplace", dict(nuts=dict(num_warmup=0, num_samples=500,
                                                            num_chains=b["chains"]))))
     configs += [("nuts", f"NUTS {w}+{s} x{b['chains']}",
@@ -107,8 +109,9 @@ def main(argv=None):
     rows = []
     for method, label, kw in configs:
         errs, secs, covered, statuses = [], [], [], []
-        for r, data in enumerate(sets):
-            C.say(f"speed_accuracy: {label}, data set {r + 1}/{len(sets)}")
+        n_sets = b.get("paper_R", len(sets)) if label.startswith("paper") else len(sets)
+        for r, data in enumerate(sets[:n_sets]):
+            C.say(f"speed_accuracy: {label}, data set {r + 1}/{n_sets}")
             row, _ = C.run_method(data, method, ("A",), known, seed=args.seed + r, **kw)
             secs.append(row["seconds"])
             statuses.append(row["status"])
@@ -120,7 +123,7 @@ def main(argv=None):
                          first_s=secs[0], median_s=float(np.median(secs)),
                          mean_abs_err=float(np.mean(errs)) if errs else math.nan,
                          coverage94=float(np.mean(covered)) if covered else math.nan,
-                         replicates=len(sets), status=",".join(sorted(set(statuses)))))
+                         replicates=n_sets, status=",".join(sorted(set(statuses)))))
     front = pareto([(r["first_s"], r["mean_abs_err"]) for r in rows])
     for i, r in enumerate(rows):
         r["pareto"] = "yes" if i in front else ""

@@ -11,8 +11,9 @@ Sections (one table each, stability_<section>.md/.csv, and stability.png):
   noise      0 .. 10 % noise, 30 points (MAP + Laplace; NUTS at one level)
   points     5 .. 200 readings, 1 % noise (MAP)
   window     transient readings only early (t <= 10 ms) or only late (t >= 0.1 s) (MAP)
-  critical   channel as A -> A_c: steady status, peak speed, Newton steps; the PINN from a
-             flat start (collapse) and seeded; the posterior's width and skew (NUTS)
+  critical   channel as A -> A_c: steady status, peak speed, Newton steps; the steady solve
+             from poor guesses (flat g_init, plain Newton); the PINN from a flat start
+             (collapse) and seeded; the posterior's width and skew (NUTS)
   wrong_mu   a wrong "known" mu_s: the bias of A, and whether R-hat, the verdict or the
              residuals (chi2 per reading at the posterior predictive mean) notice
   joint      (A, mu_s, b) from one steady shear profile (refused before sampling) and
@@ -102,6 +103,32 @@ def window(b, seed, shear):
     return rows
 
 
+STARTS = (("PTC from a flat g_init", "flat", None), ("Newton from a flat g_init", "flat", math.inf),
+          ("Newton from the local rheology", "local", math.inf))
+
+
+def _poor_starts(scene, p, y, reference, peak):
+    """The steady solve from poor guesses (calib.Steady(start=, first_step=)): status,
+    steps, and how far the state is from the default start's (PTC from the local
+    rheology)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import calib
+
+    rows = []
+    for label, start, first_step in STARTS:
+        model = calib.Steady(start=start, first_step=first_step)
+        sol = calib.solve(scene, p, jnp.asarray(y), model=model, throw=False)
+        status = calib.Status(int(sol.status)).name
+        diff = float(np.max(np.abs(np.asarray(sol.u) - np.asarray(reference.u))))
+        rows.append(dict(section="critical", setting=f"A = {p['A']}", method=label, A=p["A"],
+                         status=status, message=f"{int(sol.iterations)} steps; max |u - u_default| "
+                         f"{diff / max(peak, 1e-300):.1e} of the peak" if peak > 0 else
+                         f"{int(sol.iterations)} steps; max |u| {diff:.1e} m/s"))
+    return rows
+
+
 def critical(b, seed):
     import jax.numpy as jnp
     import numpy as np
@@ -120,6 +147,7 @@ def critical(b, seed):
         rows.append(dict(section="critical", setting=f"A = {a}", method="spectral steady",
                          A=a, status=status, message=f"peak u {peak:.3g} m/s, "
                          f"{int(sol.iterations)} PTC/Newton steps"))
+        rows += _poor_starts(channel, p, y, sol, peak)
         for label, warm in (("PINN forward, flat start", None),
                             ("PINN forward, seeded by spectral", sol)):
             if warm is not None and status != "SUCCESS":
