@@ -144,7 +144,7 @@ def paper_forward(args):
     y = np.linspace(0.0, float(scene.H), 201)
     ref = np.asarray(calib.simulate(scene, params, jnp.asarray(y)))
     sol = pinn_forward(scene, params, formulation=Paper(), adam_steps=args.paper_forward,
-                       lbfgs_steps=args.paper_forward // 10)
+                       lbfgs_steps=args.paper_forward // 16)
     return [dict(job="forward shear, paper formulation (x, y; 6 x 60)", A=params["A"],
                  value=float(np.max(np.abs(sol.u(y) - ref)) / float(scene.U)),
                  measure="max |du| / U", wall_s=sol.wall_time, iterations=sol.iterations)]
@@ -193,7 +193,7 @@ if __name__ == "__main__":
     parser.add_argument("--paper-steps", type=int, default=500,
                         help="Adam steps of the paper formulation's speed runs (two chunks"
                         " of 250, so the rate excludes compilation)")
-    parser.add_argument("--paper-forward", type=int, default=1000,
+    parser.add_argument("--paper-forward", type=int, default=8000,
                         help="Adam steps of the paper formulation's accuracy run")
     parser.add_argument("--ladder", type=int, nargs="+", default=[2000, 4000, 8000])
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run)")
