@@ -336,6 +336,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         samples=samples, sample_stats=sample_stats, predictive=predictive, loglik=loglik,
         experiments=experiments, infer=infer, known=known, method=method, mode=mode,
         timings=timings, num_chains=num_chains, num_samples=num_samples, ppc_draws=ppc_draws,
+        ppc_thin=thin,
         predictive_failures=failures, point_estimates=points, pinn=pinn_result,
         rigid_shares=rigid, notes=notes)
 

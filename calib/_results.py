@@ -56,7 +56,7 @@ class Fit:
 
     @classmethod
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
-              method, mode, timings, num_chains, num_samples, ppc_draws,
+              method, mode, timings, num_chains, num_samples, ppc_draws, ppc_thin=1,
               predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
               notes=None):
         shape = (num_chains, ppc_draws)
@@ -93,6 +93,12 @@ class Fit:
             "observed_data": observed,
             "constant_data": constant,
         }, dims=dims)
+        # The predictive groups hold every `ppc_thin`-th draw: label them by the draws of
+        # the posterior they came from, so that selecting by `draw` pairs them correctly.
+        draw = np.arange(ppc_draws) * ppc_thin
+        for group in ("posterior_predictive", "log_likelihood"):
+            if group in tree.children:
+                tree[group] = tree[group].to_dataset().assign_coords(draw=draw)
         estimate = {p: float(np.mean(posterior[p])) for p in posterior}
         models = [f"experiment {k}: {exp.model.name} ({exp.reason})"
                   for k, exp in enumerate(experiments)]

@@ -181,3 +181,21 @@ def test_map_reaches_a_sharp_channel_mode_from_far_away(channel):
     fit = calib.fit(data, known=known_of(CHANNEL_CASE), method="map", progress=False)
     assert fit.mode["A"] == pytest.approx(CHANNEL_CASE["A"], rel=1e-4)
     assert not fit.notes
+
+
+def test_thinned_predictive_draws_keep_their_posterior_labels(shear):
+    """max_predictive thins the draws that get a predictive solve; each predictive draw is
+    labelled by the posterior draw it came from, and its mean profile is that draw's
+    forward solve (checked against calib.simulate)."""
+    data = synthetic(shear, SHEAR_CASE, n=10, seed=3)
+    fit = calib.fit(data, known=known_of(SHEAR_CASE), method="map", num_chains=2,
+                    num_samples=40, max_predictive=20, progress=False)
+    draws = fit.posterior["posterior_predictive"]["u_mean_0"].draw.values
+    np.testing.assert_array_equal(draws, np.arange(0, 40, 4))
+    np.testing.assert_array_equal(fit.posterior["log_likelihood"].draw.values, draws)
+    chain, draw = 1, int(draws[3])
+    A = float(fit.posterior["posterior"]["A"].sel(chain=chain, draw=draw))
+    mean = np.asarray(fit.posterior["posterior_predictive"]["u_mean_0"].sel(chain=chain,
+                                                                            draw=draw))
+    expected = calib.simulate(shear, dict(SHEAR_CASE, A=A), jnp.asarray(data.y))
+    np.testing.assert_allclose(mean, expected, rtol=1e-6, atol=1e-9 * float(shear.U))
