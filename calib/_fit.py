@@ -83,6 +83,17 @@ def _check_request(infer, known, priors, experiments):
             raise ValueError(f"calib.fit: a prior is given for {name!r}, which is not inferred")
         if not isinstance(prior, dist.Distribution):
             raise ValueError(f"calib.fit: `priors[{name!r}]` must be a NumPyro distribution")
+        shape = tuple(prior.batch_shape) + tuple(prior.event_shape)
+        if shape:
+            raise ValueError(f"calib.fit: `priors[{name!r}]` must be a scalar distribution "
+                             f"(one value per draw), got one of shape {shape}")
+        # Every parameter is positive, and the sampler moves in the prior's unconstrained
+        # space: a support reaching below zero would propose unphysical values.
+        lower = getattr(prior.support, "lower_bound", None)
+        if lower is None or not float(np.min(np.asarray(lower))) >= 0.0:
+            raise ValueError(f"calib.fit: `priors[{name!r}]` must have a positive support "
+                             "(e.g. LogNormal, Gamma, Uniform(0.3, 2.0), TruncatedNormal("
+                             f"..., low=0.0)), got {type(prior).__name__} on {prior.support}")
         merged[name] = prior
     return infer, known, {p: merged[p] for p in infer}
 

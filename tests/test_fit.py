@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro.distributions as dist
 import pytest
 
 import calib
@@ -138,6 +139,12 @@ def test_bad_requests(shear):
         calib.fit(data, infer=("A", "t0"), known=dict(mu_s=0.2, b=1.3), method="map")
     with pytest.raises(ValueError, match="`method`"):
         calib.fit(data, known=dict(mu_s=0.2, b=1.3), method="vi")
+    with pytest.raises(ValueError, match=r"priors\['A'\].*positive support"):
+        calib.fit(data, known=dict(mu_s=0.2, b=1.3), priors=dict(A=dist.Normal(0.8, 0.1)),
+                  method="map")
+    with pytest.raises(ValueError, match=r"priors\['A'\].*scalar"):
+        calib.fit(data, known=dict(mu_s=0.2, b=1.3), method="map",
+                  priors=dict(A=dist.LogNormal(jnp.zeros(3), 1.0)))
     with pytest.raises(ValueError, match="`data` must be"):
         calib.fit([], known=dict(mu_s=0.2, b=1.3))
 
