@@ -646,18 +646,19 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                 "point estimate nothing to fit. Use calib.fit, whose likelihood handles "
                 "no-flow data.")
     seeds = warm_start if isinstance(warm_start, list | tuple) else [warm_start] * len(data)
+    if len(seeds) != len(data):
+        raise ValueError(f"{where}: `warm_start` lists {len(seeds)} seeds for {len(data)} "
+                         "datasets")
     if "A" in infer and "A" not in init:
         # A default start above a channel's critical A_c is a rigid state: start A where
         # the seed flows (lowered by 0.8 until it does), so fields and A agree.
         for w, d in zip(seeds, data, strict=True):
             if w in ("auto", "spectral") and isinstance(d.scene, Channel) and d.t is None:
-                _, A_flow = _spectral_seed(d.scene, guess)
-                if A_flow < start["A"]:
+                flowing, A_flow = _spectral_seed(d.scene, guess)
+                # No flowing state within the tries: keep the start (no seed follows).
+                if flowing is not None and A_flow < start["A"]:
                     start["A"] = A_flow
                     guess = as_material({**known, **start})
-    if len(seeds) != len(data):
-        raise ValueError(f"{where}: `warm_start` lists {len(seeds)} seeds for {len(data)} "
-                         "datasets")
     warm = [_warm_target(where, w, p, guess) for w, p in zip(seeds, problems, strict=True)]
     model, info, ratios = _train(where, tuple(problems), form, tuple(g_inits), tuple(data),
                                  known, infer, start, adam_steps, lbfgs_steps, seed,

@@ -167,6 +167,8 @@ def test_bad_arguments_name_the_argument():
         Paper(fluidity_norm="log")
     with pytest.raises(ValueError, match="scene"):
         pinn_forward("shear", FORWARD[0.97])
+    with pytest.raises(ValueError, match="`warm_start` lists 2 seeds for 1 datasets"):
+        pinn_estimate([data], ("A",), dict(mu_s=0.2, b=1.3), warm_start=["auto", "auto"])
 
 
 @pytest.mark.slow
