@@ -102,6 +102,17 @@ def _problem(formulation, scene, scales):
     return cls(scene, scales, formulation)
 
 
+def _data_weight(formulation, problem, d):
+    """The data term's weight: the formulation's, or (None) 1e-4 / (sigma / U)^2 clipped
+    to [1, 100] (see `Reduced`)."""
+    if formulation.w_data is not None:
+        return float(formulation.w_data)
+    if d.sigma is None:
+        return 100.0
+    relative = float(np.mean(d.sigma)) / problem.scales.U
+    return float(np.clip(1e-4 / max(relative, 1e-300) ** 2, 1.0, 100.0))
+
+
 def _loss(problems, formulation, g_inits, data):
     """Terms of every experiment: residual, walls, start (transients), data."""
     terms = {}
@@ -112,10 +123,11 @@ def _loss(problems, formulation, g_inits, data):
             terms[f"ic{i}"] = pinn.Term(_NGFTerm(p, i, "ic", g_inits[i]), formulation.w_ic,
                                         "ic")
         if data[i] is not None:
-            terms[f"data{i}"] = pinn.Term(_NGFTerm(p, i, "data"), formulation.w_data, "data")
+            w_data = _data_weight(formulation, p, data[i])
+            terms[f"data{i}"] = pinn.Term(_NGFTerm(p, i, "data"), w_data, "data")
             if data[i].wall_stress is not None and isinstance(p, ReducedProblem):
-                terms[f"stress{i}"] = pinn.Term(_NGFTerm(p, i, "wall_stress"),
-                                                formulation.w_data, "data")
+                terms[f"stress{i}"] = pinn.Term(_NGFTerm(p, i, "wall_stress"), w_data,
+                                                "data")
     return pinn.Loss(terms)
 
 

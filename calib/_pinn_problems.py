@@ -51,14 +51,20 @@ class Reduced(eqx.Module):
         g_scale: g_ref [1/s]; None chooses it from the scene (U / (H mu_s) for shear).
             Passing scene.g_scale() (the local-rheology scale) reproduces the bad
             scaling of the issue: with "softplus" the A gradient vanishes.
-        w_ic, w_bc, w_data: loss weights of the initial condition, the boundary
-            conditions (50 and 20 as in the paper) and the velocity data. The data
-            weight is 100, not 1: A moves a shear profile only by ~1e-3 U per 0.5 % (the
-            creeping zone's decay length), so a misfit that decides A to 0.5 % is a
-            mean square of ~1e-6, below the residual floor (~1e-5) a 3 x 32 network
-            reaches; with w_data = 1 the residual wins that trade-off and A settled
-            0.8 % off on the paper's case A = 0.84, with 100 all five cases are within
-            0.05 % (benchmarks/pinn.py). The misfit is relative to the scene's speed.
+        w_ic, w_bc: loss weights of the initial condition and the boundary conditions
+            (50 and 20 as in the paper).
+        w_data: weight of the velocity data; None (default) chooses it from the data's
+            noise: 1e-4 / (sigma / U)^2 clipped to [1, 100], so that a misfit at the
+            noise level costs what a converged residual does (1e-4). Clean data (no
+            sigma, or sigma <= 1e-3 U) get 100, not 1: A moves a shear profile only by
+            ~1e-3 U per 0.5 % (the creeping zone's decay length), so a misfit that
+            decides A to 0.5 % is a mean square of ~1e-6, below the residual floor
+            (~1e-5) a 3 x 32 network reaches; with w_data = 1 the residual won that
+            trade-off and A settled 0.8 % off on the paper's case A = 0.84, with 100 all
+            five cases are within 0.05 % (benchmarks/pinn.py). Data with 1 % noise get 1:
+            with 100 the network fits the noise (A 1.4-1.9 % off on the paper's cases
+            0.83-0.85 at 30 points, 2000 + 8000 steps; 0.2-0.5 % with 1, as close as the
+            MAP). The misfit is relative to the scene's speed.
         time_map: how a transient's t enters the network and is sampled: "linear"
             (t / T, points uniform in t), "log" (tau = log(1 + t/t0) / log(1 + T/t0),
             points uniform in tau) or "linear-early" (t / T with half the points in the
@@ -78,7 +84,7 @@ class Reduced(eqx.Module):
     g_scale: float | None = None
     w_ic: float = 50.0
     w_bc: float = 20.0
-    w_data: float = 100.0
+    w_data: float | None = None
     time_map: str = "linear"
     hard_ic: bool = True
 

@@ -55,6 +55,29 @@ def test_reduced_inverse_recovers_A_on_a_paper_case():
     assert est.converged, est.message
 
 
+def test_noisy_data_weigh_less_than_clean_data():
+    """Reduced(w_data=None): the data weight follows the noise, 1e-4 / (sigma / U)^2 in
+    [1, 100]: 100 for clean data, 1 at 1 % noise (with 100 the network fits the noise:
+    A 1.4-1.9 % off on the paper's cases 0.83-0.85 at 1 %, 0.3-0.6 % with 1; the
+    accuracy itself is the studies' to measure, one training run is not a sample)."""
+    from calib._pinn import _data_weight, _problem, _scene_scales
+
+    truth = PAPER_SHEAR_CASES[1]
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), 32)[1:-1]
+    u = np.asarray(calib.simulate(scene, truth, jnp.asarray(y)))
+    scales = _scene_scales(scene, calib.Material(**truth, t0=1e-3), None, u_data=u)
+    problem = _problem(Reduced(), scene, scales)
+    U = float(scene.U)
+    weight = lambda f, **kw: _data_weight(f, problem, calib.Data(scene, y, u, **kw))  # noqa
+    assert weight(Reduced()) == 100.0  # no sigma: clean
+    assert weight(Reduced(), sigma=1e-4 * U) == 100.0
+    assert weight(Reduced(), sigma=3e-3 * U) == pytest.approx(100 / 9)
+    assert weight(Reduced(), sigma=1e-2 * U) == pytest.approx(1.0)
+    assert weight(Reduced(), sigma=5e-2 * U) == 1.0
+    assert weight(Reduced(w_data=7.0), sigma=1e-2 * U) == 7.0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("truth", PAPER_SHEAR_CASES[:5], ids=lambda c: f"A={c['A']}")
 def test_reduced_inverse_five_paper_cases(truth):
