@@ -244,25 +244,53 @@ def plot(tables, out):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    def num(r, k):
+        v = r.get(k, math.nan)
+        return float(v) if v not in ("", "-", None) else math.nan
+
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), layout="constrained")
     for ax, name, xlabel in ((axes[0], "noise", "noise [% of peak]"),
                              (axes[1], "points", "readings")):
-        rows = [r for r in tables[name] if r["method"] == "map" and np.isfinite(r["A"])]
-        x = [float(r["setting"].rstrip("%")) for r in rows]
-        ax.errorbar(x, [r["A"] for r in rows], [2 * r.get("A_sd", 0) for r in rows], fmt="o")
+        rows = [r for r in tables[name] if r["method"] == "map" and np.isfinite(num(r, "A"))]
+        x = [float(str(r["setting"]).rstrip("%")) for r in rows]
+        ax.errorbar(x, [num(r, "A") for r in rows],
+                    [2 * np.nan_to_num(num(r, "A_sd")) for r in rows], fmt="o")
         ax.axhline(CASE["A"], color="k", lw=0.8)
-        ax.set_xscale("symlog" if name == "noise" else "log", **(
-            {"linthresh": 0.1} if name == "noise" else {}))
+        if name == "noise":
+            ax.set_xscale("symlog", linthresh=0.1)
+            ax.set_xlim(-0.02, 15)
+        else:
+            ax.set_xscale("log")
         ax.set_xlabel(xlabel)
         ax.set_ylabel("A (MAP +- 2 sd)")
-    rows = [r for r in tables["wrong_mu"] if np.isfinite(r["A"])]
-    mus = [float(r["setting"].split("=")[1].split()[0]) for r in rows]
-    axes[2].errorbar(mus, [r["A"] for r in rows], [2 * r.get("A_sd", 0) for r in rows],
+        ax.set_title(f"shear A = {CASE['A']}: {name}", fontsize=8)
+    rows = [r for r in tables["wrong_mu"] if np.isfinite(num(r, "A"))]
+    mus = [float(str(r["setting"]).split("=")[1].split()[0]) for r in rows]
+    axes[2].errorbar(mus, [num(r, "A") for r in rows], [2 * num(r, "A_sd") for r in rows],
                      fmt="o")
     axes[2].axhline(CASE["A"], color="k", lw=0.8)
     axes[2].axvline(CASE["mu_s"], color="k", ls=":", lw=0.8)
     axes[2].set_xlabel("assumed mu_s (true 0.205)")
     axes[2].set_ylabel("A (NUTS mean +- 2 sd)")
+    axes[2].set_title("a wrong 'known' mu_s: no diagnostic notices", fontsize=8)
+    # The channel towards A_c: NUTS posterior against the truth (diagonal), and where the
+    # steady solver reports no flow.
+    crit = tables["critical"]
+    nuts = [r for r in crit if str(r["method"]).startswith("NUTS")]
+    a = np.array([num(r, "A") for r in nuts])
+    truth = np.array([float(str(r["setting"]).split("=")[1]) for r in nuts])
+    axes[3].errorbar(truth, a, 2 * np.array([num(r, "A_sd") for r in nuts]), fmt="o",
+                     label="NUTS mean +- 2 sd (30 pts, 1 %)")
+    grid = np.linspace(min(truth, default=0.5), max(truth, default=0.85) + 0.03, 2)
+    axes[3].plot(grid, grid, "k", lw=0.8, label="truth")
+    rigid = [float(str(r["setting"]).split("=")[1]) for r in crit
+             if r["method"] == "spectral steady" and r["status"] == "NO_FLOW"]
+    for x in rigid:
+        axes[3].axvline(x, color="r", ls=":", lw=0.8)
+    axes[3].set_xlabel("true A (channel; dotted: the solver reports NO_FLOW)")
+    axes[3].set_ylabel("A")
+    axes[3].legend(fontsize=7)
+    axes[3].set_title("channel as A -> A_c", fontsize=8)
     C.savefig(fig, out, "stability")
 
 
