@@ -19,6 +19,7 @@ raises `NotIdentifiableError` naming it and what would identify it.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 
@@ -96,6 +97,11 @@ def _check_request(infer, known, priors, experiments):
                              f"..., low=0.0)), got {type(prior).__name__} on {prior.support}")
         merged[name] = prior
     return infer, known, {p: merged[p] for p in infer}
+
+
+def _symmetric(matrix):
+    matrix = np.asarray(matrix)
+    return 0.5 * (matrix + matrix.T)
 
 
 def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
@@ -277,10 +283,21 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
                   + f" ({map_iters} L-BFGS steps, {timings['point_estimate']:.1f} s)")
         # A gradient g (per unit of log-parameter) shifts the potential by g w across a
         # posterior of width w <= ~0.5 (the priors' log-sd): below 0.01 it is immaterial.
+        # A larger one may still be: the distance to the mode, in posterior sd, is the
+        # Newton step sqrt(g^T H^-1 g) <= sqrt(n) g_max / sqrt(lambda_min(H)); a sharp
+        # posterior (clean data) makes a gradient of 10 a step of 1e-3 sd.
         if not g_max <= 1e-2:
-            notes.append(f"the MAP search stopped after {map_iters} L-BFGS steps with "
-                         f"gradient {g_max:.1e}: the mode may be inexact"
-                         + (" (the Laplace approximation with it)" if method == "map" else ""))
+            hess = _symmetric(programs.hessian(obs, x))
+            lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) \
+                else -1.0
+            step = math.sqrt(x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
+            if not step <= 1e-2:
+                notes.append(
+                    f"the MAP search stopped after {map_iters} L-BFGS steps with gradient "
+                    f"{g_max:.1e}" + (f" (up to {step:.1e} posterior sd from the mode)"
+                                      if math.isfinite(step) else "")
+                    + ": the mode may be inexact"
+                    + (" (the Laplace approximation with it)" if method == "map" else ""))
     if not all(np.isfinite(v) for v in mode.values()):
         raise RuntimeError("calib.fit: the point estimate is not finite: every solve near "
                            "the prior medians failed; give priors closer to the data")
@@ -297,8 +314,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         num_chains = num_samples = 1
         samples = {k: np.full((1, 1), v) for k, v in mode.items()}
     elif method == "map":
-        hess = programs.hessian(obs, x)
-        hess = 0.5 * (hess + hess.T)
+        hess = _symmetric(programs.hessian(obs, x))
         try:
             chol = np.linalg.cholesky(hess)
         except np.linalg.LinAlgError:

@@ -206,3 +206,18 @@ def test_thinned_predictive_draws_keep_their_posterior_labels(shear):
                                                                             draw=draw))
     expected = calib.simulate(shear, dict(SHEAR_CASE, A=A), jnp.asarray(data.y))
     np.testing.assert_allclose(mean, expected, rtol=1e-6, atol=1e-9 * float(shear.U))
+
+
+@pytest.mark.slow
+def test_a_sharp_mode_is_not_flagged_for_an_immaterial_gradient(shear):
+    """Clean dense data (sigma 1e-4 of peak): L-BFGS stops with a gradient of ~15 per
+    log-unit (the studies' table 1, A = 0.85), which the old check (gradient <= 1e-2)
+    flagged; the posterior sd is ~7e-5 in log A, so the Newton step is ~1e-3 sd: not a
+    reason to doubt the mode."""
+    case = PAPER_SHEAR_CASES[2]
+    y = np.linspace(0.0, float(shear.H), 102)[1:-1]
+    u = np.asarray(calib.simulate(shear, case, jnp.asarray(y)))
+    data = calib.Data(shear, y, u, sigma=1e-4 * float(np.max(u)))
+    fit = calib.fit(data, known=known_of(case), method="map", progress=False)
+    assert fit.mode["A"] == pytest.approx(case["A"], rel=1e-5)
+    assert not [n for n in fit.notes if "MAP search" in n], fit.notes
