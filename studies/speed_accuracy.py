@@ -124,55 +124,59 @@ def main(argv=None):
                          mean_abs_err=float(np.mean(errs)) if errs else math.nan,
                          coverage94=float(np.mean(covered)) if covered else math.nan,
                          replicates=n_sets, status=",".join(sorted(set(statuses)))))
-    front = pareto([(r["first_s"], r["mean_abs_err"]) for r in rows])
+    finish(rows, spectral(b), args.out, args.budget)
+    return rows
+
+
+def finish(rows, spec, out, budget):
+    """Mark the Pareto front (median time per fit against error), write tables, plot."""
+    front = pareto([(r["median_s"], r["mean_abs_err"]) for r in rows])
     for i, r in enumerate(rows):
         r["pareto"] = "yes" if i in front else ""
-    C.write_table(args.out, "speed_accuracy", rows,
+    C.write_table(out, "speed_accuracy", rows,
                   ["method", "budget", "first_s", "median_s", "mean_abs_err", "coverage94",
                    "replicates", "pareto", "status"],
                   title=f"Speed against accuracy, A = 0.83, 30 points, 1 % noise "
-                        f"(budget {args.budget}; {C.machine()})",
+                        f"(budget {budget}; {C.machine()})",
                   notes="first_s: wall time of the first fit (compilation included); "
                         "median_s: over the replicates (later ones reuse the compiled "
                         "programs); mean_abs_err: |A - 0.83| averaged over replicates; "
-                        "coverage94: share of 94 % intervals holding 0.83.")
-    spec = spectral(b)
-    C.write_table(args.out, "spectral", spec, ["n", "ms_per_solve", "rel_err", "status"],
+                        "coverage94: share of 94 % intervals holding 0.83; pareto: no "
+                        "other budget has both a smaller median time and a smaller error.")
+    C.write_table(out, "spectral", spec, ["n", "ms_per_solve", "rel_err", "status"],
                   title="Spectral resolution of the forward solve (steady shear)",
                   notes="rel_err: max |u_n - u_96| / max u_96 at the 30 data heights.")
-    plot(rows, spec, front, args.out)
-    return rows, spec
+    plot(rows, spec, front, out)
 
 
 def plot(rows, spec, front, out):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), layout="constrained")
     marks = {"pinn": "s", "map": "D", "nuts": "o"}
     for i, r in enumerate(rows):
         e = max(r["mean_abs_err"], 1e-8) if np.isfinite(r["mean_abs_err"]) else np.nan
-        axes[0].loglog(r["first_s"], e, marks[r["method"]], ms=7,
+        axes[0].loglog(r["median_s"], e, marks[r["method"]], ms=7,
                        mfc="none" if i not in front else None, label=r["budget"])
         axes[1].semilogx(r["median_s"], r["coverage94"], marks[r["method"]], ms=7)
-    pts = sorted((rows[i]["first_s"], max(rows[i]["mean_abs_err"], 1e-8)) for i in front)
+    pts = sorted((rows[i]["median_s"], max(rows[i]["mean_abs_err"], 1e-8)) for i in front)
     if pts:
         axes[0].loglog(*zip(*pts, strict=True), "k--", lw=0.8, label="Pareto front")
-    axes[0].set_xlabel("wall time, first fit [s]")
+    axes[0].set_xlabel("wall time per fit, median [s] (PINN: compiles each fit)")
     axes[0].set_ylabel("mean |A - truth|")
     axes[0].legend(fontsize=6)
     axes[1].axhline(0.94, color="k", lw=0.8)
     axes[1].set_ylim(-0.05, 1.05)
     axes[1].set_xlabel("wall time, median fit [s]")
     axes[1].set_ylabel("94 % interval coverage")
-    axes[2].loglog([s["ms_per_solve"] for s in spec],
-                   [max(s["rel_err"], 1e-16) for s in spec], "o-")
+    axes[2].semilogy([s["n"] for s in spec], [max(s["rel_err"], 1e-16) for s in spec], "o-")
     for s in spec:
-        axes[2].annotate(str(s["n"]), (s["ms_per_solve"], max(s["rel_err"], 1e-16)),
+        axes[2].annotate(f"{s['ms_per_solve']:.1f} ms", (s["n"], max(s["rel_err"], 1e-16)),
                          fontsize=7)
-    axes[2].set_xlabel("ms per steady solve")
+    axes[2].set_xlabel("Chebyshev degree n (labels: ms per steady solve)")
     axes[2].set_ylabel("relative error in u")
-    axes[2].set_title("spectral resolution n", fontsize=8)
+    axes[2].set_title("spectral resolution", fontsize=8)
     C.savefig(fig, out, "speed_accuracy")
 
 
