@@ -4,10 +4,11 @@ Reference: Zolfaghari & Jamali, arXiv 2602.16081 (forward shear-driven cases A =
 1.05; inverse cases A = 0.84, 0.85, 1.03; pressure-driven direct and inverse cases,
 A = 0.48). The reference is calib's spectral solution (verified against SciPy to 1e-11,
 README "Verification"). Forward shear cases are start-up transients u(y, t) over
-0 < t <= T (quasi-static model), shown as (t, y) maps like the paper's; inverse cases
-and the channel are steady profiles (the inverse data are 30 clean steady readings).
+0 < t <= T (quasi-static model), shown as (t, y) maps like the paper's; so are the
+inverse shear cases, whose PINN learns A from clean start-up readings (10 heights x 10
+times). The channel cases are steady profiles (inverse: 30 clean steady readings).
 The paper has no posterior plots: for the inverse cases we add the NUTS posterior of A
-with the truth and the PINN's point estimate.
+from 30 steady readings with 1 % noise, with the truth and the PINN's point estimate.
 
 Writes forward_A*.png, inverse_A*.png, channel_direct.png, channel_inverse.png,
 posterior_A.png and figures.md / figures.csv (errors per panel) to --out.
@@ -119,19 +120,22 @@ def main(argv=None):
         known = C.known_of(p, ("A",))
         name = f"inverse_A{p['A']}"
         C.say(f"figures: inverse shear A = {p['A']}")
-        data = C.synthetic(shear, p, n=30)
+        # The paper's inverse panels are flow evolutions: clean readings of the start-up
+        # at 10 heights x 10 times (quasi-static, as the forward cases).
+        data = C.synthetic(shear, p, y=C.heights(shear, 10), t=t[:: max(len(t) // 10, 1)])
         est, status = C.guarded("pinn_estimate", calib.pinn_estimate, data, ("A",), known,
                                 seed=args.seed, **b["inv"])
         row = dict(case=name, A_true=p["A"], status=status)
         if est is None:
             failed_panel(args.out, name, name, status)
         else:
-            ref = np.asarray(calib.simulate(shear, p, jnp.asarray(y)))
+            ref = np.asarray(calib.simulate(shear, p, jnp.asarray(y), jnp.asarray(t)))
             row.update(A_pinn=est.estimate["A"], seconds=est.wall_time,
                        iterations=est.iterations,
-                       rel_max_err=triptych(args.out, name, f"inverse shear, true A = "
-                                            f"{p['A']}, PINN A = {est.estimate['A']:.4f}",
-                                            y, None, ref, est.solutions[0].u(y)))
+                       rel_max_err=triptych(args.out, name, f"inverse shear (start-up data), "
+                                            f"true A = {p['A']}, PINN A = "
+                                            f"{est.estimate['A']:.4f}",
+                                            y, t, ref, est.solutions[0].u(y, t)))
         noisy = C.synthetic(shear, p, n=30, noise=0.01, seed=args.seed)
         fit_row, fit = C.run_method(noisy, "nuts", ("A",), known, nuts=b["nuts"],
                                     seed=args.seed)
