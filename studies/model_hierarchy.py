@@ -84,31 +84,23 @@ def main(argv=None):
             (u, s, c), status = C.guarded(name, _timed, fn)
             rows.append(_row(kind, name, u, ref, peak, s, c, status))
             curves[(kind, name)] = (t, _err_t(u, ref, peak))
-        C.say(f"model_hierarchy: {kind}: paper's 2D PINN")
-        sol, status = C.guarded("pinn_forward paper", calib.pinn_forward, scene, params,
-                                formulation="paper", t=float(t[-1]), seed=args.seed,
-                                **b["paper"])
-        u = None if sol is None else sol.u(np.asarray(y), t)
-        rows.append(_row(kind, f"paper 2D PINN {b['paper']['adam_steps']}+"
-                         f"{b['paper']['lbfgs_steps']}", u, ref, peak,
-                         math.nan if sol is None else sol.wall_time, math.nan,
-                         status if sol is None else "ok (training time)"))
-        if u is not None:
-            curves[(kind, "paper 2D PINN")] = (t, _err_t(u, ref, peak))
-        # The same formulation without t (x, y): the steady state, compared like the
-        # steady spectral model (exact late, not early).
-        C.say(f"model_hierarchy: {kind}: paper's 2D PINN, steady")
-        sol, status = C.guarded("pinn_forward paper steady", calib.pinn_forward, scene,
-                                params, formulation="paper", seed=args.seed,
-                                **b["paper_steady"])
-        u = None if sol is None else np.broadcast_to(sol.u(np.asarray(y)), ref.shape)
-        steps = b["paper_steady"]
-        rows.append(_row(kind, f"paper 2D PINN, steady, {steps['adam_steps']}+"
-                         f"{steps['lbfgs_steps']}", u, ref, peak,
-                         math.nan if sol is None else sol.wall_time, math.nan,
-                         status if sol is None else "ok (training time)"))
-        if u is not None:
-            curves[(kind, "paper 2D PINN, steady")] = (t, _err_t(u, ref, peak))
+        # The paper's formulation over (x, y, t) from rest, and without t (x, y): the
+        # steady state, compared like the steady spectral model (exact late, not early).
+        for label, budget, window in (("paper 2D PINN", b["paper"], float(t[-1])),
+                                      ("paper 2D PINN, steady", b["paper_steady"], None)):
+            C.say(f"model_hierarchy: {kind}: {label}")
+            sol, status = C.guarded(f"pinn_forward {label}", calib.pinn_forward, scene,
+                                    params, formulation="paper", t=window, seed=args.seed,
+                                    **budget)
+            u = None
+            if sol is not None:
+                u = sol.u(np.asarray(y), t) if window else np.broadcast_to(
+                    sol.u(np.asarray(y)), ref.shape)
+            rows.append(_row(kind, f"{label} {budget['adam_steps']}+{budget['lbfgs_steps']}",
+                             u, ref, peak, math.nan if sol is None else sol.wall_time,
+                             math.nan, status if sol is None else "ok (training time)"))
+            if u is not None:
+                curves[(kind, label)] = (t, _err_t(u, ref, peak))
     C.write_table(args.out, "model_hierarchy", rows,
                   ["scene", "model", "solve_s", "first_s", "err_early", "err_mid",
                    "err_late", "status", "note"],
