@@ -106,8 +106,11 @@ class Paper(eqx.Module):
     """Options of the paper-faithful 2D formulation: 6 hidden layers of 60 tanh units,
     outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), loss = residuals + 50 IC + 20 BC.
 
-    Two choices the paper does not state, with the defaults that made it converge
-    (steady shear A = 0.97, 2000 Adam + 200 L-BFGS; studies/README.md):
+    Three choices the paper does not state decide whether it converges (steady shear
+    A = 0.97: 0.63 % of U at 8000 Adam + 500 L-BFGS with all three, 31 % at 1000 + 100
+    without; benchmarks/results/pinn.md). Two are options, the third is built in: the
+    shear scene's sigma_xy starts at -tau_ref (raw output 0), not at 0, where
+    g = P gamma_dot / tau_eq is unbounded (from 0 it stayed there: tau ~ 0, loss ~100).
 
     * fluidity_norm: the fluidity residual divided by g itself ("relative", default)
       or by the scene's g_ref ("absolute"). g = P gamma_dot / tau_eq follows from the

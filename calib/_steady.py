@@ -136,9 +136,10 @@ class ShearSteady(_ScaledUnknowns):
 
     def guess(self, theta):
         """The positive ground state ("auto"; plain Newton), or a poor guess for studying
-        the iteration: "flat" (g uniform at g_s) or "local" (the local rheology at the
-        yield stress of the top wall, floored at 1e-2 g_s), each with the tau_w that
-        makes u(H) = U; they start with a pseudo-time step of 1 unless `first_step`."""
+        the iteration: "flat" (g uniform at g_s) or "local" (the local rheology at a stress
+        1.2 times the top wall's yield stress mu_s Pw, floored at 1e-2 g_s), each with
+        the tau_w that makes u(H) = U; they start with a pseudo-time step of 1 unless
+        `first_step`."""
         if self.start == "auto":
             z, dt = self._ground_guess(theta)
         else:

@@ -58,7 +58,7 @@ def test_reduced_inverse_recovers_A_on_a_paper_case():
 def test_noisy_data_weigh_less_than_clean_data():
     """Reduced(w_data=None): the data weight follows the noise, 1e-4 / (sigma / U)^2 in
     [1, 100]: 100 for clean data, 1 at 1 % noise (with 100 the network fits the noise:
-    A 1.4-1.9 % off on the paper's cases 0.83-0.85 at 1 %, 0.3-0.6 % with 1; the
+    A 1.4-1.9 % off on the paper's cases 0.83-0.85 at 1 %, 0.2-0.5 % with 1; the
     accuracy itself is the studies' to measure, one training run is not a sample)."""
     from calib._pinn import _data_weight, _problem, _scene_scales
 
