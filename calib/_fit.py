@@ -267,6 +267,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
                                                 points["pinn"].items())
                   + f" ({pinn_result.iterations} steps, {timings['pinn']:.1f} s)")
         start_values.update(points["pinn"])
+    hess = None  # the MAP's Hessian, when the convergence check needed it (Laplace reuses it)
     if method == "pinn":
         mode = _with_noise(programs, obs, points["pinn"])
     elif method == "nuts" and point == "pinn":
@@ -314,7 +315,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         num_chains = num_samples = 1
         samples = {k: np.full((1, 1), v) for k, v in mode.items()}
     elif method == "map":
-        hess = _symmetric(programs.hessian(obs, x))
+        if hess is None:
+            hess = _symmetric(programs.hessian(obs, x))
         try:
             chol = np.linalg.cholesky(hess)
         except np.linalg.LinAlgError:
