@@ -76,6 +76,18 @@ class Calibration:
         return {p: float(np.mean((self.lower[p] <= t) & (t <= self.upper[p])))
                 for p, t in self.truth.items()}
 
+    def rank_uniformity(self) -> dict:
+        """p-value of the ranks' uniformity per parameter (ArviZ's pointwise order test
+        with a Cauchy combination, `arviz_stats` "pot_c"). Coverage of one central
+        interval misses a posterior that is too wide (it covers more, and the binomial
+        range's upper end is often n itself); the ranks then pile up in the middle and this
+        test fails on them (measured on made-up ranks, tests/test_calibration.py: 40 data
+        sets from a posterior 3x too wide give p ~ 1e-5, 2x too narrow p ~ 1e-6)."""
+        from arviz_stats.base import array_stats
+
+        return {p: float(array_stats.uniformity_test(np.asarray(r, dtype=float))[0])
+                for p, r in self.rank.items()}
+
     def coverage_range(self, level=0.999) -> tuple[int, int]:
         """The counts of covered data sets that a calibrated posterior gives with
         probability `level` (binomial, n data sets, success `prob`)."""

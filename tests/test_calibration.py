@@ -27,6 +27,38 @@ def test_simulation_based_calibration_small_budget(shear):
     ranks = result.rank["A"]
     assert 0.3 < np.mean(ranks) < 0.7
     assert np.mean(ranks < 0.05) < 0.2 and np.mean(ranks > 0.95) < 0.2
+    # Too-wide intervals cover more, which the binomial range may allow: the ranks' shape
+    # catches them (test_rank_uniformity_flags_too_wide_and_too_narrow_posteriors).
+    assert result.rank_uniformity()["A"] > 1e-3
+
+
+def _made_up_calibration(width, n=40, seed=0):
+    """SBC ranks of a Gaussian toy problem: truth ~ N(0, 1), datum x ~ N(truth, 1), and a
+    'posterior' N(x, width^2) (the exact one, under a flat prior, has width 1)."""
+    from scipy.stats import norm
+
+    rng = np.random.default_rng(seed)
+    truth = rng.standard_normal(n)
+    x = truth + rng.standard_normal(n)
+    rank = norm.cdf((truth - x) / width)
+    lo, hi = x + width * norm.ppf(0.05), x + width * norm.ppf(0.95)
+    return calib._sbc.Calibration(truth={"A": truth}, lower={"A": lo}, upper={"A": hi},
+                                  rank={"A": rank}, prob=0.9, seconds=np.ones(n))
+
+
+def test_rank_uniformity_flags_too_wide_and_too_narrow_posteriors():
+    """The check the SBC test relies on, on cases built to fail it: a posterior 3x too
+    wide passes the coverage range (it covers 40 of 40, the range's top) yet fails the
+    rank test; one 2x too narrow fails both; the exact one passes both."""
+    for seed in range(3):
+        exact = _made_up_calibration(1.0, seed=seed)
+        assert exact.rank_uniformity()["A"] > 1e-3
+        lo, hi = exact.coverage_range(0.999)
+        assert lo <= round(exact.coverage["A"] * 40) <= hi
+        wide = _made_up_calibration(3.0, seed=seed)
+        assert round(wide.coverage["A"] * 40) <= wide.coverage_range(0.999)[1]
+        assert wide.rank_uniformity()["A"] < 1e-3
+        assert _made_up_calibration(0.5, seed=seed).rank_uniformity()["A"] < 1e-3
 
 
 @pytest.mark.slow
