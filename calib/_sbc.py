@@ -82,7 +82,8 @@ class Calibration:
         interval misses a posterior that is too wide (it covers more, and the binomial
         range's upper end is often n itself); the ranks then pile up in the middle and this
         test fails on them (measured on made-up ranks, tests/test_calibration.py: 40 data
-        sets from a posterior 3x too wide give p ~ 1e-5, 2x too narrow p ~ 1e-6)."""
+        sets from a posterior 3x too wide cover 40 of 40 and give p = 3e-6 to 9e-4 over three
+        seeds, 2x too narrow p = 5e-4 to 3e-15, the exact one p = 0.03 to 0.44)."""
         from arviz_stats.base import array_stats
 
         return {p: float(array_stats.uniformity_test(np.asarray(r, dtype=float))[0])
