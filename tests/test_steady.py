@@ -248,6 +248,22 @@ def test_wrong_branch_is_reported(shear):
     assert int(_flow_status(g, 1.0, False)) == calib.Status.WRONG_BRANCH
 
 
+def test_wrong_branch_through_the_public_solve(shear):
+    """The same status from `calib.solve` alone: plain Newton (first_step=inf) from a
+    uniform fluidity at A = 0.3 lands on a sign-changing state (min g = -0.70 max g,
+    measured); the default start finds the positive one, and throw=True raises."""
+    y = jnp.linspace(0.0, float(shear.H), 41)
+    params = dict(SHEAR_CASE, A=0.3)
+    poor = calib.Steady(start="flat", first_step=float("inf"))
+    sol = calib.solve(shear, params, y, model=poor, throw=False)
+    assert int(sol.status) == calib.Status.WRONG_BRANCH
+    assert float(sol.g.min()) < -0.1 * float(sol.g.max())
+    good = calib.solve(shear, params, y)
+    assert int(good.status) == calib.Status.SUCCESS and float(good.g.min()) > 0
+    with pytest.raises(calib.SolverError, match="WRONG_BRANCH"):
+        calib.solve(shear, params, y, model=poor)
+
+
 @pytest.mark.parametrize("scene_name, params, start", [
     ("shear", SHEAR_CASE, "local"), ("shear", SHEAR_CASE, "flat"),
     ("channel", CHANNEL_CASE, "flat")])  # the channel's default start is "local"
