@@ -16,13 +16,8 @@ import numpy as np
 
 from ._data import Data
 from ._models import Inertial, Steady, as_arrays, choose, solve_compiled
-from ._slip import apply_slip_to_scene, apply_slip_to_velocity, is_shear
+from ._slip import apply_slip_to_scene, apply_slip_to_velocity
 from ._status import Status
-
-# Chebyshev degree of a fit's steady shear solves: 24 nodes resolve the profile to ~2e-12
-# of U (studies/results/speed_accuracy/spectral.md), far below any measurement noise, at
-# less cost per NUTS step than the default 32. Other scenes keep their defaults.
-_FIT_DEGREE = {"Shear": 24}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -41,7 +36,7 @@ class Experiment:
         H = float(data.scene.H)
         if data.steady:
             y_eval = jnp.asarray(np.append(data.y, H))
-            return cls(data, Steady(n=_FIT_DEGREE.get(type(data.scene).__name__)),
+            return cls(data, Steady(n=data.scene.fit_degree),
                        "steady data: the steady model", y_eval, None,
                        (None, np.arange(len(data))))
         y_unique, y_idx = np.unique(data.y, return_inverse=True)
@@ -52,7 +47,7 @@ class Experiment:
         seen = apply_slip_to_scene(as_arrays(data.scene), data.slip if isinstance(
             data.slip, float) else None)
         model, reason = choose(seen, material_guess, jnp.asarray(t_unique))
-        if data.slip is not None and not is_shear(data.scene) and isinstance(model, Inertial):
+        if data.slip is not None and not data.scene.moving_wall and isinstance(model, Inertial):
             raise ValueError(
                 "calib.fit: a transient channel with `slip` needs the quasi-static model (the "
                 "slip speed is an exact shift of the quasi-static solution only), but this "

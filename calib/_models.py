@@ -15,10 +15,8 @@ from . import _physics as phys
 from . import _transient as tr
 from ._chebyshev import basis
 from ._newton import root
-from ._scenes import Shear
 from ._solution import Solution
 from ._status import Status
-from ._steady import ChannelSteady, ShearSteady
 
 _RIGID = 1e-10  # g below this fraction of sqrt(Pw / (rho_s d^2)) everywhere is "no flow"
 _RINGING = 1e-3  # min g may dip this far below zero (relative to max g) from ringing
@@ -74,14 +72,14 @@ def _finish(status, *arrays):
 
 def _growth_rate(scene, material, tau0, rigid):
     """Growth rate of small g about the rigid state where the solve ended rigid, at the
-    tau0 it ended with (the balance of the decaying shape); 1.0 elsewhere. Channel only:
-    the shear scene cannot be rigid."""
-    if isinstance(scene, Shear):
+    tau0 it ended with (the balance of the decaying shape); 1.0 elsewhere and for scenes
+    that cannot stop (`scene.growth_rate_if`)."""
+    if not scene.can_stop:
         return jnp.asarray(1.0)
     # It only classifies the outcome: no derivative flows through it (nor could: the
     # eigenvalues are computed on the host).
     scene, material, tau0 = jax.lax.stop_gradient((scene, material, tau0))
-    return ChannelSteady(n=24).growth_rate_if(scene, material, tau0, rigid)
+    return scene.growth_rate_if(material, tau0, rigid)
 
 
 class Steady(eqx.Module):
@@ -121,10 +119,8 @@ class Steady(eqx.Module):
                              f"(inf for plain Newton) or None, got {step!r}")
 
     def problem(self, scene):
-        options = dict(max_iter=self.max_iter, start=self.start, first_step=self.first_step)
-        if isinstance(scene, Shear):
-            return ShearSteady(n=self.n or 32, **options)
-        return ChannelSteady(n=self.n or 24, **options)
+        return scene.steady_problem(self.n, max_iter=self.max_iter, start=self.start,
+                                    first_step=self.first_step)
 
     def solve(self, scene, material, y, t=None, g_init=None):
         problem = self.problem(scene)
@@ -196,9 +192,8 @@ class QuasiStatic(_Transient):
     name = "quasistatic"
 
     def solve(self, scene, material, y, t, g_init):
-        shear = isinstance(scene, Shear)
-        solver = tr.solve_quasistatic if shear else tr.solve_quasistatic_channel
-        res = solver(scene, material, t, y, g_init, n=self.n or 24,
+        solver = scene.quasistatic_solver()
+        res = solver(scene, material, t, y, g_init, n=self.n or scene.quasistatic_degree,
                      rtol=self.rtol, atol=self.atol, max_steps=self.max_steps,
                      adjoint=self.adjoint)
         return self._solution(scene, material, y, t, res)
@@ -224,7 +219,7 @@ class Inertial(_Transient):
     name = "inertial"
 
     def solve(self, scene, material, y, t, g_init):
-        n = self.n or (32 if isinstance(scene, Shear) else 64)
+        n = self.n or scene.inertial_degree
         res = tr.solve_inertial(scene, material, t, y, g_init, n=n, rtol=self.rtol,
                                 atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint,
                                 g_floor=self.g_floor)

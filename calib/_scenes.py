@@ -4,15 +4,29 @@ Both are immutable pytrees (`eqx.Module`) whose float fields may be traced, so a
 batch of experiments can be vmapped. SI units. y runs from the bottom wall
 (y = 0) to the top wall (y = H); gravity points to -y, so the lithostatic
 pressure is P(y) = Pw + rho grav (H - y) with rho = phi rho_s.
+
+A scene owns its physics: besides its fields it says how it is driven (the wall
+kinematics `wall_velocity`, the body force `G`, the stress law `stress`), its natural
+scales, whether it can stop (`can_stop`, and the growth rate of small g about the rigid
+state that tells NO_FLOW from COLLAPSED), the steady problem and Chebyshev layout it
+needs (`steady_problem`: one domain, or split at the kink of |tau|), its default
+resolutions, and its name in scene files (`kind`, `toml_fields`). The forward models,
+the experiments and the files ask the scene and do not branch on its type. Every scene
+class registers itself by `kind` (`SCENES`), which is how files find it.
 """
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
 
 from ._boundary import FluidityCondition, ZeroFlux, check_condition
 from ._validate import finite_scalar, is_concrete
+
+SCENES: dict = {}
+"""Scene classes by their `kind` (the name in scene files), filled as they are defined."""
 
 _D = 0.8e-3
 _RHO_S = 2450.0
@@ -41,7 +55,28 @@ def _check_common(name: str, scene) -> None:
 
 
 class _Scene(eqx.Module):
-    """Fields shared by every scene (abstract)."""
+    """Fields shared by every scene, and the physics each scene supplies (abstract).
+
+    Class attributes a scene sets: `kind` (its name in scene files), `toml_fields` (the
+    float fields a file holds), `can_stop` (whether g = 0 can be its steady state),
+    `moving_wall` (whether a wall moves: wall slip is then a fraction of its speed),
+    and its Chebyshev degrees: `steady_degree`, `fit_degree` (a fit's steady solves),
+    `quasistatic_degree`, `inertial_degree`.
+    """
+
+    kind: ClassVar[str] = ""
+    toml_fields: ClassVar[tuple] = ()
+    can_stop: ClassVar[bool] = False
+    moving_wall: ClassVar[bool] = False
+    steady_degree: ClassVar[int] = 32
+    fit_degree: ClassVar[int | None] = None
+    quasistatic_degree: ClassVar[int] = 24
+    inertial_degree: ClassVar[int] = 32
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.kind:
+            SCENES[cls.kind] = cls
 
     d: float
     rho_s: float
@@ -65,6 +100,33 @@ class _Scene(eqx.Module):
     def g_scale(self):
         """The fluidity scale sqrt(Pw / (rho_s d^2)) [1/s] of the local rheology."""
         return jnp.sqrt(self.Pw / (self.rho_s * self.d**2))
+
+    def stress(self, tau0, y):
+        """The quasi-static shear stress tau(y) = tau0 - G y for the stress scalar tau0 =
+        tau(0) (momentum balance with the body force G)."""
+        return tau0 - self.G * y
+
+    # --- what each scene supplies
+    def wall_velocity(self, t, ramp: bool):
+        """u(H, t) of the top wall (u(0) = 0 in every planar scene)."""
+        raise NotImplementedError
+
+    def transient_scales(self, material):
+        """(g, u) scales of a transient's ODE state, so that it is O(1)."""
+        raise NotImplementedError
+
+    def steady_problem(self, n=None, **options):
+        """The steady problem (unknowns, residual, guess; `calib._steady`) at degree n."""
+        raise NotImplementedError
+
+    def quasistatic_solver(self):
+        """The quasi-static transient solver function of `calib._transient`."""
+        raise NotImplementedError
+
+    def growth_rate_if(self, material, tau0, wanted):
+        """Growth rate of small g about the rigid state at the stress scalar tau0 where
+        `wanted` (a scene that can stop), else 1.0."""
+        return jnp.asarray(1.0)
 
 
 class Shear(_Scene):
@@ -92,6 +154,12 @@ class Shear(_Scene):
 
     U: float
     ramp: float
+    kind = "shear"
+    toml_fields = ("d", "rho_s", "phi", "grav", "H", "Pw", "U", "ramp")
+    moving_wall = True
+    # 24 nodes resolve a fit's profile to ~2e-12 of U (studies/results/speed_accuracy/
+    # spectral.md), far below any noise, for less per NUTS step than the default 32.
+    fit_degree = 24
 
     def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, H=None, Pw=None, U=None,
                  ramp=1e-3, g_bottom=ZeroFlux(), g_top=ZeroFlux()):
@@ -115,6 +183,23 @@ class Shear(_Scene):
         """The scene's velocity scale [m/s]: the wall speed U."""
         return self.U
 
+    def wall_velocity(self, t, ramp: bool):
+        """U, or U (1 - exp(-t / ramp)) with the ramp (the inertial model)."""
+        return self.U * (-jnp.expm1(-t / self.ramp)) if ramp else self.U
+
+    def transient_scales(self, material):
+        return self.U / (self.H * material.mu_s), self.U
+
+    def steady_problem(self, n=None, **options):
+        from ._steady import ShearSteady
+
+        return ShearSteady(n=n or self.steady_degree, **options)
+
+    def quasistatic_solver(self):
+        from ._transient import solve_quasistatic
+
+        return solve_quasistatic
+
 
 class Channel(_Scene):
     """Pressure-driven planar channel: a uniform driving force G along x.
@@ -132,6 +217,11 @@ class Channel(_Scene):
     """
 
     G: float
+    kind = "channel"
+    toml_fields = ("d", "rho_s", "phi", "grav", "H", "Pw", "G")
+    can_stop = True
+    steady_degree = 24  # on each of the two pieces split at the kink of |tau|
+    inertial_degree = 64  # one domain across the kink: algebraic convergence there
 
     def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, H=None, Pw=None, G=8.0e4,
                  g_bottom=ZeroFlux(), g_top=ZeroFlux()):
@@ -151,5 +241,36 @@ class Channel(_Scene):
         A = 0.82)."""
         return 1e-3 * jnp.sqrt(self.Pw / self.rho_s) * self.H / self.d
 
+    def wall_velocity(self, t, ramp: bool):
+        """0: both walls are fixed."""
+        return 0.0
 
-Scene = Shear | Channel
+    def transient_scales(self, material):
+        g_s = self.g_scale()
+        return g_s, g_s * material.mu_s * self.H
+
+    def steady_problem(self, n=None, **options):
+        from ._steady import ChannelSteady
+
+        return ChannelSteady(n=n or self.steady_degree, **options)
+
+    def quasistatic_solver(self):
+        from ._transient import solve_quasistatic_channel
+
+        return solve_quasistatic_channel
+
+    def growth_rate_if(self, material, tau0, wanted):
+        from ._steady import ChannelSteady
+
+        return ChannelSteady(n=24).growth_rate_if(self, material, tau0, wanted)
+
+
+Scene = _Scene
+"""Any scene (the type of `scene` arguments)."""
+
+
+def check_scene(where: str, scene) -> None:
+    """Raise a ValueError naming `scene` unless it is one of calib's scenes."""
+    if not isinstance(scene, _Scene) or not type(scene).kind:
+        names = " or ".join(f"calib.{cls.__name__}" for cls in SCENES.values())
+        raise ValueError(f"{where}: `scene` must be {names}, got {type(scene).__name__}")

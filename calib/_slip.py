@@ -69,7 +69,9 @@ def check_slip(scene, slip):
 
 
 def is_shear(scene) -> bool:
-    return type(scene).__name__ == "Shear"
+    """Whether the scene's slip is a fraction of a moving wall's speed (else a slip speed
+    at fixed walls)."""
+    return scene.moving_wall
 
 
 def slip_support(scene):

@@ -12,7 +12,7 @@ import numpy as np
 from ._aot import repairing_compilation_cache
 from ._models import MODELS, Inertial, QuasiStatic, Steady, as_arrays, choose, solve_compiled
 from ._params import as_material
-from ._scenes import Channel, Shear
+from ._scenes import check_scene
 from ._solution import Solution
 from ._status import MESSAGES, SolverError, Status, raise_if_failed
 from ._validate import finite_scalar, finite_vector, is_concrete
@@ -29,9 +29,7 @@ def require_float64(where):
 
 
 def _check_scene(where, scene):
-    if not isinstance(scene, Shear | Channel):
-        raise ValueError(f"{where}: `scene` must be calib.Shear or calib.Channel, "
-                         f"got {type(scene).__name__}")
+    check_scene(where, scene)
 
 
 def _check_heights(where, scene, y):
