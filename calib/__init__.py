@@ -24,6 +24,7 @@ from ._fit import fit as fit
 from ._models import Inertial as Inertial
 from ._models import QuasiStatic as QuasiStatic
 from ._models import Steady as Steady
+from ._noise import GPDiscrepancy as GPDiscrepancy
 from ._noise import KnownNoise as KnownNoise
 from ._noise import NoiseFloor as NoiseFloor
 from ._noise import ScaledNoise as ScaledNoise

@@ -11,12 +11,15 @@ checks do:
       D(y, theta) = sum_i ((y_i - m_i(theta)) / s_i(theta))^2,
 
   with m the model's prediction and s the noise sd of the draw (`u_sd_{k}` of the
-  predictive: the given sigma, or the inferred one). Its p-value is the share of
-  posterior draws theta_s whose replicated readings y_rep,s (the predictive group's
-  `u_{k}`, `wall_stress_{k}`) are at least as discrepant: p = mean_s [D(y_rep,s, theta_s)
-  >= D(y, theta_s)]. NUTS uses its draws, MAP its Laplace draws; the PINN, a single
-  point, gets the plain chi^2 test P(chi^2_n >= D(y, theta_hat)) with n degrees of
-  freedom (no correction for the fitted parameters, so it errs towards passing).
+  predictive: the given sigma, or the inferred one). A noise model of correlated readings
+  (`calib.GPDiscrepancy`) gives the residuals whitened by its full covariance C instead
+  (`u_white_{k}`, `u_white_rep_{k}`): D = r^T C^-1 r, still chi^2_n under the model. Its
+  p-value is the share of posterior draws theta_s whose replicated readings y_rep,s (the
+  predictive group's `u_{k}`, `wall_stress_{k}`) are at least as discrepant: p = mean_s
+  [D(y_rep,s, theta_s) >= D(y, theta_s)]. NUTS uses its draws, MAP its Laplace draws;
+  the PINN, a single point, gets the plain chi^2 test P(chi^2_n >= D(y, theta_hat)) with
+  n degrees of freedom (no correction for the fitted parameters, so it errs towards
+  passing).
 
   The level: a fit's misfit alarm fires with probability `MISFIT_LEVEL` = 1 % when the
   model and its noise are right, shared over the experiments (Bonferroni: each of K
@@ -90,7 +93,9 @@ def misfit(experiments, predictive, *, method, level=MISFIT_LEVEL) -> list[dict]
         experiments: the fit's `Experiment`s.
         predictive: flat draws (draw, point) by name, as `calib._fit._predictive_groups`
             makes them: `u_{k}` (replicated readings), `u_mean_{k}` (the model),
-            `u_sd_{k}` (the noise sd of each draw and reading), and with a wall stress
+            `u_sd_{k}` (the noise sd of each draw and reading), optionally `u_white_{k}`
+            and `u_white_rep_{k}` (whitened residuals of data and replicates, which then
+            make the chi^2), and with a wall stress
             `wall_stress_{k}`, `wall_stress_mean_{k}` (and optionally
             `wall_stress_sd_{k}`; else the data's `wall_stress_sigma`).
         method: the fit's method ("pinn": one point, the chi^2 test).
@@ -106,8 +111,12 @@ def misfit(experiments, predictive, *, method, level=MISFIT_LEVEL) -> list[dict]
         if sd is None:  # no noise model's sd recorded: the given sigma
             sd = np.broadcast_to(data.sigma[None, :], mean.shape)
         sd = np.broadcast_to(np.asarray(sd, dtype=float), mean.shape)
-        rep = np.asarray(predictive[f"u_{k}"], dtype=float)
-        obs = [((data.u[None, :] - mean) / sd, (rep - mean) / sd)]
+        if f"u_white_{k}" in predictive:  # correlated readings: whitened by the noise model
+            obs = [(np.asarray(predictive[f"u_white_{k}"], dtype=float),
+                    np.asarray(predictive[f"u_white_rep_{k}"], dtype=float))]
+        else:
+            rep = np.asarray(predictive[f"u_{k}"], dtype=float)
+            obs = [((data.u[None, :] - mean) / sd, (rep - mean) / sd)]
         wall = None
         if data.wall_stress is not None:
             w_mean = np.asarray(predictive[f"wall_stress_mean_{k}"], dtype=float).reshape(S, 1)

@@ -83,7 +83,7 @@ class Data:
         wall_stress_sigma: its standard deviation [Pa] (required with `wall_stress`).
         noise: the noise model of the readings (`calib._noise`): `calib.KnownNoise()` (the
             default: Gaussian with sd `sigma`), `calib.ScaledNoise()`,
-            `calib.NoiseFloor()` or `calib.StudentT(nu=...)`.
+            `calib.NoiseFloor()`, `calib.StudentT(nu=...)` or `calib.GPDiscrepancy()`.
         slip: wall slip (`calib._slip`): None (no slip, the default); a number (shear:
             the fraction in (0, 1] of the wall speed the first layer moves at; channel:
             the slip speed [m/s] at both walls, >= 0, along the flow); or
@@ -258,7 +258,7 @@ def _toml_value(v):
 
 def read_extras(path) -> dict:
     """The noise model and slip of a scene TOML ([noise] kind = "scaled" | "floor" |
-    "student_t" | "known", with the model's fields, e.g. nu = 4.0; [slip] value = 0.9 or
+    "student_t" | "gp" | "known", with the model's fields, e.g. nu = 4.0; [slip] value = 0.9 or
     infer = true), as keyword arguments of `calib.Data`; {} when it has neither."""
     doc = _load_toml(pathlib.Path(path))
     extras = {}

@@ -30,7 +30,7 @@ import numpyro.distributions as dist
 
 from ._data import Data
 from ._experiments import Experiment
-from ._noise import predictive_scale
+from ._noise import predictive_noise
 from ._params import DEFAULT_T0
 from ._priors import default_priors
 from ._programs import PARAMETERS, noise_site, observations, programs_for
@@ -187,14 +187,19 @@ def _predictive_groups(experiments, samples, predictions, rng):
         ok = np.asarray(ok)
         u = np.where(ok[:, None], np.asarray(u), 0.0)
         data = exp.data
-        # The likelihood's scale per draw and point (Gaussian sd; Student-t scale), and
-        # the replicated readings and log-likelihoods of the experiment's noise model.
-        sd = predictive_scale(data, k, len(experiments), samples)
+        # The replicated readings, the likelihood's scale per draw and point (Gaussian
+        # sd; Student-t scale) and the log-likelihoods of the experiment's noise model.
+        sigma, own = predictive_noise(data, k, len(experiments), samples)
+        groups = data.noise.predictive(data, u, sigma, own, rng)
         predictive[f"u_mean_{k}"] = u
-        predictive[f"u_{k}"] = data.noise.replicate(u, sd, rng)
-        # The misfit check (calib._checks) reads each draw's noise scale per reading.
-        predictive[f"u_sd_{k}"] = np.broadcast_to(sd, u.shape).copy()
-        loglik[f"u_{k}"] = data.noise.loglik(data.u[None, :] - u, sd)
+        predictive[f"u_{k}"] = groups["u"]
+        # The misfit check (calib._checks) reads each draw's noise scale per reading, and
+        # a correlated model's whitened residuals.
+        predictive[f"u_sd_{k}"] = np.broadcast_to(groups["sd"], u.shape).copy()
+        if "white" in groups:
+            predictive[f"u_white_{k}"] = groups["white"]
+            predictive[f"u_white_rep_{k}"] = groups["white_rep"]
+        loglik[f"u_{k}"] = groups["loglik"]
         if data.wall_stress is not None:
             tau = np.where(ok, np.asarray(tau_top), 0.0)[:, None]  # as in the model
             s = data.wall_stress_sigma

@@ -243,8 +243,7 @@ class Programs:
             noise = exp.data.noise
             own = {base: numpyro.sample(site_name(base, k, n), noise.prior(base, o))
                    for base in noise.latent(exp.data)}
-            numpyro.sample(f"u_{k}", noise.distribution(u, noise.scale(sigma, own)),
-                           obs=o["u"])
+            numpyro.sample(f"u_{k}", noise.likelihood(u, sigma, own, o), obs=o["u"])
             if "wall_stress" in o:
                 numpyro.sample(f"wall_stress_{k}",
                                dist.Normal(jnp.where(ok, tau_top, 0.0), o["wall_stress_sigma"]),

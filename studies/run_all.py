@@ -23,6 +23,7 @@ if os.path.dirname(_HERE) not in sys.path:
 from studies import (  # noqa: E402
     _common,
     dem,
+    dem_gp,
     figures,
     model_hierarchy,
     speed_accuracy,
@@ -32,7 +33,10 @@ from studies import (  # noqa: E402
 
 # Cheapest first, so that a run cut short still leaves the quick studies behind.
 STUDIES = {"model_hierarchy": model_hierarchy, "speed_accuracy": speed_accuracy,
-           "stability": stability, "figures": figures, "table1": table1, "dem": dem}
+           "stability": stability, "figures": figures, "table1": table1, "dem": dem,
+           "dem_gp": dem_gp}
+# Studies that write beside another's tables (their --out folder, by study name).
+_FOLDER = {"dem_gp": "dem"}
 
 
 def main(argv=None):
@@ -45,7 +49,8 @@ def main(argv=None):
     for name in args.only or STUDIES:
         _common.say(f"run_all: {name} ({args.budget})")
         start = time.perf_counter()
-        argv = ["--budget", args.budget, "--out", os.path.join(args.out, name)]
+        argv = ["--budget", args.budget, "--out",
+                os.path.join(args.out, _FOLDER.get(name, name))]
         code = (f"import sys; sys.path.insert(0, {os.path.dirname(_HERE)!r}); "
                 f"from studies import {name}; {name}.main({argv!r})")
         # One study's failure must not lose the others' results.

@@ -1,4 +1,5 @@
-"""Noise models (calib.KnownNoise, ScaledNoise, NoiseFloor, StudentT): each recovers what
+"""Noise models (calib.KnownNoise, ScaledNoise, NoiseFloor, StudentT, GPDiscrepancy): each
+recovers what
 was planted in its data, the predictive groups follow it, files keep it, bad arguments are
 refused. MAP + Laplace fits of A in steady shear (mu_s, b known), small budgets."""
 
@@ -164,3 +165,146 @@ def test_noise_models_that_need_sigma(profile):
     # StudentT without sigma infers its scale (named like an unknown noise level).
     exp = Experiment.build(calib.Data(scene, y, u, noise=calib.StudentT()), None)
     assert "u_max" in observations([exp], KNOWN)["data"][0]
+
+
+# -- GPDiscrepancy ---------------------------------------------------------------------
+
+
+def _gp_case(sigma_given=True):
+    """Seven uneven readings of the default shear scene, heteroscedastic error bars, a
+    smooth made-up model profile, and GP values (eta = 3 % of U, l = 2.2 d)."""
+    scene = calib.Shear()
+    d, U = float(scene.d), float(scene.U)
+    y = d * np.array([1.0, 2.5, 3.0, 5.0, 6.5, 9.0, 11.0])
+    mean = U * (y / float(scene.H)) ** 2
+    sigma = U * np.array([0.01, 0.02, 0.012, 0.008, 0.015, 0.01, 0.02])
+    u = mean + U * np.array([0.03, -0.01, 0.02, 0.04, -0.02, 0.0, 0.05])
+    data = calib.Data(scene, y, u, sigma=sigma if sigma_given else None,
+                      noise=calib.GPDiscrepancy())
+    eta, length = 0.03, 2.2
+    # The covariance written out element by element, apart from the library's.
+    cov = np.array([[(eta * U) ** 2 * np.exp(-((a - b) / d) ** 2 / (2 * length**2))
+                     for b in y] for a in y]) + np.diag(sigma**2)
+    return data, mean, sigma, {"gp_amplitude": eta, "gp_length": length}, cov
+
+
+def test_gp_likelihood_is_the_multivariate_normal():
+    """The model's likelihood is scipy's multivariate normal of covariance K + diag(sigma^2)
+    (with sigma given, and with one inferred level)."""
+    for given in (True, False):
+        data, mean, sigma, values, cov = _gp_case(given)
+        noise = data.noise
+        o = noise.observe(data, data.scene)
+        s = sigma if given else 0.011 * float(data.scene.U)
+        if not given:
+            cov = cov - np.diag(sigma**2) + s**2 * np.eye(sigma.size)
+        lp = noise.likelihood(jnp.asarray(mean), jnp.asarray(s), values, o).log_prob(
+            jnp.asarray(data.u))
+        expected = scipy.stats.multivariate_normal(mean, cov).logpdf(data.u)
+        assert float(lp) == pytest.approx(expected, rel=1e-8, abs=1e-6)
+
+
+def test_gp_loo_whitening_and_replicates_against_brute_force():
+    """Pointwise log-likelihoods: the closed-form leave-one-out conditional equals, per
+    reading and draw, the normal conditional of u_i on the other readings computed by
+    partitioning the covariance; the whitened residuals' squares sum to r^T C^-1 r; the
+    replicates have covariance C."""
+    data, mean, sigma, values, cov = _gp_case()
+    noise = data.noise
+    S = 3
+    means = mean[None, :] + float(data.scene.U) * np.array([[0.0], [0.01], [-0.02]])
+    draws = {k: np.full((S, 1), v) for k, v in values.items()}
+    groups = noise.predictive(data, means, sigma[None, :], draws, np.random.default_rng(0))
+    n = data.u.size
+    for s in range(S):
+        r = data.u - means[s]
+        for i in range(n):
+            rest = np.delete(np.arange(n), i)
+            w = np.linalg.solve(cov[np.ix_(rest, rest)], cov[rest, i])
+            mu = means[s, i] + w @ r[rest]
+            var = cov[i, i] - cov[i, rest] @ w
+            assert groups["loglik"][s, i] == pytest.approx(
+                scipy.stats.norm.logpdf(data.u[i], mu, np.sqrt(var)), rel=1e-7, abs=1e-7)
+        assert np.sum(groups["white"][s] ** 2) == pytest.approx(r @ np.linalg.solve(cov, r),
+                                                                rel=1e-7)
+    np.testing.assert_allclose(groups["sd"], np.sqrt(np.diag(cov))[None, :].repeat(S, 0),
+                               rtol=1e-7)
+    many = 20000
+    rep = noise.predictive(data, np.repeat(mean[None, :], many, 0), sigma[None, :],
+                           {k: np.full((many, 1), v) for k, v in values.items()},
+                           np.random.default_rng(1))["u"]
+    empirical = np.cov((rep - mean).T)
+    # Sampling error of a covariance entry from 20000 draws: ~1 % of the largest.
+    assert np.max(np.abs(empirical - cov)) < 0.04 * np.max(cov)
+
+
+@pytest.fixture(scope="module")
+def bump_fits(profile):
+    """Readings of the shear profile (A = 0.83, mu_s, b known) with 1 % noise plus a smooth
+    bump of 4 sigma, 2.5 d wide, at mid-layer: under KnownNoise and GPDiscrepancy."""
+    scene, y, u, sigma = profile
+    d = float(scene.d)
+    rng = np.random.default_rng(0)
+    observed = u + 4 * sigma * np.exp(-0.5 * ((y / d - 12.0) / 2.5) ** 2) \
+        + sigma * rng.standard_normal(N)
+    return {type(noise).__name__: calib.fit(calib.Data(scene, y, observed, sigma=sigma,
+                                                        noise=noise), **BUDGET)
+            for noise in (calib.KnownNoise(), calib.GPDiscrepancy())}
+
+
+def test_gp_discrepancy_absorbs_a_planted_bump(bump_fits):
+    """KnownNoise is flagged and its A misses the truth (measured over 5 noise seeds: A
+    0.907-0.919, 94 % interval lower end >= 0.89, p = 0); the GP is not flagged (p 0.08-0.94),
+    its interval covers A = 0.83 (0.70-0.79 to 0.95-1.00: wider, as the discrepancy
+    competes with A), and PSIS-LOO prefers it (elpd +25 to +42)."""
+    known, gp = bump_fits["KnownNoise"], bump_fits["GPDiscrepancy"]
+    m_known, m_gp = known.diagnostics["misfit"][0], gp.diagnostics["misfit"][0]
+    assert m_known["flagged"] and m_known["p_value"] < 0.01, m_known["p_value"]
+    assert not m_gp["flagged"] and m_gp["p_value"] > 0.2, m_gp["p_value"]
+    # The GP's chi^2 is whitened with the full covariance: far below the diagonal one's.
+    assert m_gp["chi2"] < 0.5 * m_known["chi2"], (m_gp["chi2"], m_known["chi2"])
+    lo, hi = known.interval("A")
+    assert lo > SHEAR_CASE["A"] + 0.03, (lo, hi)
+    lo, hi = gp.interval("A")
+    assert lo < SHEAR_CASE["A"] - 0.05 and SHEAR_CASE["A"] + 0.05 < hi, (lo, hi)
+    # A discrepancy is found: eta's interval stays clear of zero.
+    lo, hi = gp.interval("gp_amplitude")
+    assert 0.005 < lo and hi < 0.06, (lo, hi)
+    table = calib.compare({"known": known, "gp": gp}, round_to="none")
+    assert table.index[0] == "gp" and table.loc["known", "elpd_diff"] < -15.0, table
+
+
+def test_gp_round_trips_through_files(tmp_path, profile):
+    scene, y, u, sigma = profile
+    for noise in (calib.GPDiscrepancy(), calib.GPDiscrepancy(4.0, amplitude_scale=0.05),
+                  calib.GPDiscrepancy(length_median=2.0, length_log_sd=0.3)):
+        path = calib.Data(scene, y, u, sigma=sigma, noise=noise).to_csv(tmp_path / "d.csv")
+        assert calib.Data.read(path).noise == noise
+    assert '[noise]\nkind = "gp"' in path.with_suffix(".toml").read_text()
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: calib.GPDiscrepancy(length=-2.0),
+     r"GPDiscrepancy: `length` must be finite and positive, got -2.0"),
+    (lambda: calib.GPDiscrepancy(length="3d"), r"GPDiscrepancy: `length` must be a number"),
+    (lambda: calib.GPDiscrepancy(amplitude_scale=0.0), r"`amplitude_scale` must be finite"),
+    (lambda: calib.GPDiscrepancy(length_log_sd=float("inf")), r"`length_log_sd` must be"),
+])
+def test_bad_gp_parameters(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_gp_refuses_what_it_cannot_serve(profile):
+    """Transient readings, and lengths below the reading spacing or above the readings'
+    span, are refused with the argument named."""
+    scene, y, u, sigma = profile
+    with pytest.raises(ValueError, match=r"GPDiscrepancy\(\)` models a discrepancy in height "
+                                         r"only and refuses transient data"):
+        calib.Data(scene, y, u, t=np.full(y.size, 0.1), sigma=sigma,
+                   noise=calib.GPDiscrepancy())
+    # The readings are 0.49 d apart and span 19.5 d.
+    with pytest.raises(ValueError, match=r"`length` = 0.2 d is below the readings' spacing"):
+        calib.Data(scene, y, u, sigma=sigma, noise=calib.GPDiscrepancy(length=0.2))
+    with pytest.raises(ValueError, match=r"`length_median` = 50 d exceeds the readings' span"):
+        calib.Data(scene, y, u, sigma=sigma, noise=calib.GPDiscrepancy(length_median=50.0))

@@ -14,6 +14,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from studies import (  # noqa: E402
     dem,
+    dem_gp,
     figures,
     model_hierarchy,
     run_all,
@@ -118,3 +119,16 @@ def test_dem(tmp_path):
     assert rows[0]["status"] == "flagged" and "misfit" in rows[0]["verdict"]
     ranked = _rows(tmp_path / "dem_compare.csv")
     assert ranked[0]["choice"] == "noise: scaled"
+
+
+def test_dem_gp(tmp_path):
+    """The GP-discrepancy study on one shipped profile (MAP at this budget): the discrepancy
+    takes up the misfit the batch-means errors leave (the baseline's p = 0; here p = 0.37,
+    eta = 0.023 U, l = 4.6 d)."""
+    dem_gp.main(["--budget", "tiny", "--out", str(tmp_path)])
+    _exist(tmp_path, ["dem_gp.md", "dem_gp.csv", "dem_gp_loads.csv", "dem_gp.png"])
+    (row,) = _rows(tmp_path / "dem_gp.csv")
+    for column in ("A", "mu_s", "eta_over_U", "l_over_d", "elpd_loo"):
+        _finite([row], column)
+    assert float(row["p_value"]) > 0.05 and "misfit" not in row["verdict"], row
+    assert 0.005 < float(row["eta_over_U"]) < 0.1 and 1.5 < float(row["l_over_d"]) < 10, row
