@@ -21,6 +21,9 @@ from ._checks import compare as compare
 from ._data import Data as Data
 from ._fit import NotIdentifiableError as NotIdentifiableError
 from ._fit import fit as fit
+from ._methods import MAP as MAP
+from ._methods import NUTS as NUTS
+from ._methods import PINN as PINN
 from ._models import Inertial as Inertial
 from ._models import QuasiStatic as QuasiStatic
 from ._models import Steady as Steady
@@ -35,6 +38,8 @@ from ._pinn import PinnCollapseError as PinnCollapseError
 from ._pinn import PinnEstimate as PinnEstimate
 from ._pinn import pinn_estimate as pinn_estimate
 from ._pinn import pinn_forward as pinn_forward
+from ._pinn_problems import Paper as Paper
+from ._pinn_problems import Reduced as Reduced
 from ._programs import clear_caches as clear_caches
 from ._results import Fit as Fit
 from ._sbc import Calibration as Calibration

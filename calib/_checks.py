@@ -141,7 +141,8 @@ def misfit(experiments, predictive, *, method, level=MISFIT_LEVEL) -> list[dict]
             kind = f"posterior predictive, {S} draws"
             if 1.0 / (S + 1) >= alpha:
                 note = (f"experiment {k}: {S} predictive draws cannot resolve the misfit "
-                        f"level {alpha:.2g}; raise num_samples (or max_predictive)")
+                        f"level {alpha:.2g}; draw more (calib.NUTS(num_samples=...), "
+                        f"calib.MAP(num_draws=...)) or raise max_predictive")
         resid = (data.u - mean.mean(axis=0)) / np.sqrt(np.mean(sd**2, axis=0))
         order = np.argsort(-np.abs(resid))[:_WORST]
         worst = [{"y": float(data.y[i]), "y_over_d": float(data.y[i] / float(data.scene.d)),

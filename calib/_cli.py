@@ -244,8 +244,11 @@ def fit_command(args) -> int:
     import calib
 
     data = calib.Data.read(args.data, scene=args.scene)
-    fit = calib.fit(data, infer=infer, known=known, method=args.method,
-                    seed=args.seed, num_samples=args.samples, num_chains=args.chains)
+    if args.method == "nuts":
+        method = calib.NUTS(num_samples=args.samples, num_chains=args.chains)
+    else:  # the Laplace approximation draws as many as the chains would
+        method = calib.MAP(num_draws=args.samples * args.chains)
+    fit = calib.fit(data, infer=infer, known=known, method=method, seed=args.seed)
     return _report(calib, fit, args.out)
 
 

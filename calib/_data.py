@@ -39,13 +39,8 @@ import numpy as np
 
 from ._boundary import ZeroFlux, from_toml
 from ._noise import AbstractNoise, KnownNoise, check_noise, noise_from_toml
-from ._scenes import Channel, Shear
+from ._scenes import SCENES, Scene, check_scene
 from ._slip import InferSlip, check_slip, slip_from_toml, slip_toml
-
-_SCENE_FIELDS = {
-    "shear": ("d", "rho_s", "phi", "grav", "H", "Pw", "U", "ramp"),
-    "channel": ("d", "rho_s", "phi", "grav", "H", "Pw", "G"),
-}
 
 
 def _vector(name, value, n=None):
@@ -94,7 +89,7 @@ class Data:
             negative times, non-positive sigma, or lengths that do not match.
     """
 
-    scene: Shear | Channel
+    scene: Scene
     y: np.ndarray
     u: np.ndarray
     t: np.ndarray | None = None
@@ -105,9 +100,7 @@ class Data:
     slip: float | InferSlip | None = None
 
     def __post_init__(self):
-        if not isinstance(self.scene, Shear | Channel):
-            raise ValueError("calib.Data: `scene` must be calib.Shear or calib.Channel, got "
-                             f"{type(self.scene).__name__}")
+        check_scene("calib.Data", self.scene)
         y = _vector("y", self.y)
         if y.size == 0:
             raise ValueError("calib.Data: no points (`y` is empty)")
@@ -231,9 +224,8 @@ def write_scene(scene, path, wall_stress=None, wall_stress_sigma=None, *, noise=
                 slip=None) -> None:
     """Write a scene (and an optional wall-stress measurement, a noise model other than
     the default, a wall slip) as TOML."""
-    kind = "shear" if isinstance(scene, Shear) else "channel"
-    lines = ["[scene]", f'kind = "{kind}"']
-    lines += [f"{name} = {float(getattr(scene, name))!r}" for name in _SCENE_FIELDS[kind]]
+    lines = ["[scene]", f'kind = "{scene.kind}"']
+    lines += [f"{name} = {float(getattr(scene, name))!r}" for name in scene.toml_fields]
     # Fluidity wall conditions by name ("zero_flux", "zero", "local"); the default is left out.
     lines += [f'{w} = "{getattr(scene, w).toml_name}"' for w in ("g_bottom", "g_top")
               if not isinstance(getattr(scene, w), ZeroFlux)]
@@ -289,13 +281,14 @@ def read_scene(path):
     kind = table.pop("kind", None)
     conditions = {w: from_toml(f"calib: {path}: [scene]", w, table.pop(w))
                   for w in ("g_bottom", "g_top") if w in table}
-    if kind not in _SCENE_FIELDS:
-        raise ValueError(f'calib: {path}: [scene] needs kind = "shear" or "channel", got {kind!r}')
-    unknown = set(table) - set(_SCENE_FIELDS[kind])
+    if kind not in SCENES:
+        kinds = " or ".join(f'"{k}"' for k in SCENES)
+        raise ValueError(f"calib: {path}: [scene] needs kind = {kinds}, got {kind!r}")
+    cls = SCENES[kind]
+    unknown = set(table) - set(cls.toml_fields)
     if unknown:
         raise ValueError(f"calib: {path}: unknown {kind} fields {sorted(unknown)}")
-    scene = (Shear if kind == "shear" else Channel)(**{k: float(v) for k, v in table.items()},
-                                                    **conditions)
+    scene = cls(**{k: float(v) for k, v in table.items()}, **conditions)
     wall = doc.get("wall_stress")
     if wall is None:
         return scene, (None, None)

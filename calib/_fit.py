@@ -30,6 +30,7 @@ import numpyro.distributions as dist
 
 from ._data import Data
 from ._experiments import Experiment
+from ._methods import MAP, NUTS, PINN, as_method, first_stage
 from ._noise import predictive_noise
 from ._params import DEFAULT_T0
 from ._priors import default_priors
@@ -158,9 +159,8 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     direction = direction / direction[np.argmax(np.abs(direction))]
     moves = ", ".join(f"lambda^{c:.2f} {n}" for n, c in zip(names, direction, strict=True))
     experiments = programs.experiments
-    kinds = {type(e.data.scene).__name__ for e in experiments}
     hint = []
-    if "Channel" not in kinds:
+    if not any(e.data.scene.can_stop for e in experiments):
         hint.append("a channel (stress-driven) experiment")
     if not any(e.data.wall_stress is not None for e in experiments):
         hint.append("a measured wall shear stress")
@@ -210,10 +210,50 @@ def _predictive_groups(experiments, samples, predictions, rng):
     return predictive, loglik
 
 
+_MOVED = {
+    "num_warmup": "calib.NUTS(num_warmup=...)",
+    "num_samples": "calib.NUTS(num_samples=...) or calib.MAP(num_draws=...)",
+    "num_chains": "calib.NUTS(num_chains=...)",
+    "target_accept": "calib.NUTS(target_accept=...)",
+    "point": "calib.NUTS(start=calib.PINN(...)) or calib.MAP(start=calib.PINN(...))",
+    "pinn_options": "calib.PINN(formulation, adam_steps=..., lbfgs_steps=...)",
+}
+
+
+def _method_from_moved(method, moved: dict):
+    """TRANSITIONAL (removed once every call site passes method objects): the method
+    object the old keywords describe."""
+    for name in moved:
+        if name not in _MOVED:
+            raise TypeError(f"calib.fit() got an unexpected keyword argument {name!r}")
+    if not moved:
+        return as_method(method)
+    name = method if isinstance(method, str) else method.name
+    pinn = PINN(**(moved.get("pinn_options") or {}))
+    start = pinn if moved.get("point") == "pinn" else None
+    if name == "pinn":
+        return pinn
+    if name == "map":
+        return MAP(num_draws=moved.get("num_samples", 1000) * moved.get("num_chains", 4),
+                   start=start)
+    return NUTS(num_warmup=moved.get("num_warmup", 500),
+                num_samples=moved.get("num_samples", 1000),
+                num_chains=moved.get("num_chains", 4),
+                target_accept=moved.get("target_accept", 0.8), start=start or MAP())
+
+
+def _refuse_moved_options(moved: dict) -> None:
+    """Name the method object an old keyword moved to (or the unknown keyword)."""
+    for name in moved:
+        if name in _MOVED:
+            raise TypeError(f"calib.fit: `{name}` is an option of the method object now: "
+                            f"pass method={_MOVED[name]}")
+        raise TypeError(f"calib.fit() got an unexpected keyword argument {name!r}")
+
+
 def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
-        num_warmup=500, num_samples=1000, num_chains=4, target_accept=0.8,
-        check_identifiability=True, max_predictive=1000, point="map", pinn_options=None,
-        check_tension=True, progress=True) -> Fit:
+        check_identifiability=True, max_predictive=1000, check_tension=True, progress=True,
+        **moved) -> Fit:
     """Calibrate NGF material parameters to velocity data.
 
     Args:
@@ -224,22 +264,19 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         known: values of the parameters not inferred (A, mu_s, b as needed; t0 defaults
             to 1e-3 s).
         priors: NumPyro distributions replacing the defaults of `calib._priors`.
-        method: "nuts" (a point estimate, then NUTS from it), "map" (the mode and a
-            Laplace approximation) or "pinn" (the inverse PINN's point estimate only,
-            `calib._pinn.pinn_estimate`; no uncertainty).
+        method: the inference method and its options (`calib._methods`):
+            `calib.NUTS(num_warmup=500, num_samples=1000, num_chains=4,
+            target_accept=0.8, start=calib.MAP())` (a point estimate, then NUTS from
+            it), `calib.MAP(num_draws=4000, start=None)` (the mode and a Laplace
+            approximation) or `calib.PINN(calib.Reduced(...), adam_steps=...,
+            lbfgs_steps=...)` (the inverse PINN's point estimate only, no uncertainty).
+            The strings "nuts", "map" and "pinn" name their defaults. A PINN as the
+            `start` of NUTS or MAP makes it the first stage.
         seed: the random seed.
-        num_warmup, num_samples, num_chains: NUTS budgets (num_samples * num_chains
-            draws; "map" draws as many from its Gaussian).
-        target_accept: NUTS target acceptance probability.
         check_identifiability: refuse (NotIdentifiableError), before sampling, parameter
             sets the data cannot separate.
         max_predictive: at most this many draws (evenly thinned) get a posterior-predictive
             solve and a pointwise log-likelihood.
-        point: the first stage of "nuts" and "map": "map" (L-BFGS from the prior
-            medians) or "pinn" (the inverse PINN's estimate; NUTS starts there, the MAP
-            search starts there). The result records every point estimate made.
-        pinn_options: keyword arguments of the PINN (formulation, adam_steps,
-            lbfgs_steps, ...), for method="pinn" or point="pinn".
         check_tension: with several experiments, fit each alone too (a MAP and Laplace
             approximation each, `calib._checks.tension`) and flag shared parameters on
             which two of them disagree by more than 3 sd (`diagnostics["tension"]`).
@@ -251,19 +288,29 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         `.diagnostics`, `.plot()`, `.timings`.
     """
     require_float64("calib.fit")
-    if method not in ("nuts", "map", "pinn"):
-        raise ValueError(f"calib.fit: `method` must be 'nuts', 'map' or 'pinn', got {method!r}")
-    if point not in ("map", "pinn"):
-        raise ValueError(f"calib.fit: `point` must be 'map' or 'pinn', got {point!r}")
-    if pinn_options is not None and not isinstance(pinn_options, dict):
-        raise ValueError("calib.fit: `pinn_options` must be a dict of PINN keyword arguments")
-    for name, value in (("num_warmup", num_warmup), ("num_samples", num_samples),
-                        ("num_chains", num_chains), ("max_predictive", max_predictive)):
-        if int(value) != value or value < (0 if name == "num_warmup" else 1):
-            kind = "non-negative" if name == "num_warmup" else "positive"
-            raise ValueError(f"calib.fit: `{name}` must be a {kind} integer, got {value}")
-    if not 0.0 < target_accept < 1.0:
-        raise ValueError(f"calib.fit: `target_accept` must lie in (0, 1), got {target_accept}")
+    options = _method_from_moved(method, moved)
+    method, point, pinn_options = options.name, "map", None
+    # A MAP or PINN fit compiles no sampler: it takes the default NUTS budgets into the
+    # programs' key, so that it shares their programs with default NUTS fits.
+    sampler = options if isinstance(options, NUTS) else NUTS()
+    num_warmup, num_chains = sampler.num_warmup, sampler.num_chains
+    num_samples, target_accept = sampler.num_samples, sampler.target_accept
+    programs_budget = dict(num_warmup=num_warmup, num_samples=num_samples,
+                           num_chains=num_chains, target_accept=float(target_accept))
+    first = first_stage(options)
+    if first is not None:
+        point, pinn_options = "pinn", first.options()
+    if isinstance(options, NUTS):
+        # NUTS from a PINN's estimate skips the mode search; from MAP(start=PINN(...))
+        # the search starts at the PINN's estimate.
+        searches = isinstance(options.start, MAP)
+    elif isinstance(options, MAP):
+        num_chains, num_samples, searches = 1, options.num_draws, True
+    else:
+        num_chains, num_samples, searches = 1, 1, False
+    if int(max_predictive) != max_predictive or max_predictive < 1:
+        raise ValueError(f"calib.fit: `max_predictive` must be a positive integer, got "
+                         f"{max_predictive}")
     datasets = _experiments_of(data)
     if method == "pinn" and any(d.slip is not None for d in datasets):
         raise ValueError("calib.fit: method='pinn' takes no wall slip (`calib.Data(..., "
@@ -278,9 +325,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
                for p in infer}
     experiments = [Experiment.build(d, _material(medians, known)) for d in datasets]
-    programs = programs_for(experiments, infer, known, priors, num_warmup=int(num_warmup),
-                            num_samples=int(num_samples), num_chains=int(num_chains),
-                            target_accept=float(target_accept))
+    programs = programs_for(experiments, infer, known, priors, **programs_budget)
     compiled_before = programs.compile_seconds
     obs = observations(experiments, known)
     # Noise levels, noise models' own parameters and slips: see Programs.start_values.
@@ -306,7 +351,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     hess = None  # the MAP's Hessian, when the convergence check needed it (Laplace reuses it)
     if method == "pinn":
         mode = _with_noise(programs, obs, points["pinn"])
-    elif method == "nuts" and point == "pinn":
+    elif not searches:
         mode = dict(start_values)
     else:
         _progress(progress, f"point estimate (MAP) of {list(infer)} from {len(datasets)} "

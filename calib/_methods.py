@@ -85,13 +85,14 @@ class MAP(eqx.Module):
     """The posterior mode (L-BFGS) and its Laplace approximation.
 
     Args:
-        num_draws: draws from the Gaussian (1000; they are weighed against the exact
-            posterior by PSIS and give the posterior predictive).
+        num_draws: draws from the Gaussian (4000, as many as NUTS's default 4 x 1000;
+            they are weighed against the exact posterior by PSIS, and up to
+            `calib.fit(max_predictive=...)` of them give the posterior predictive).
         start: where the mode search starts: None (the prior medians) or a `PINN(...)`
             (its estimate).
     """
 
-    num_draws: int = 1000
+    num_draws: int = 4000
     start: PINN | None = None
 
     def __check_init__(self):

@@ -61,7 +61,15 @@ def _solver_errors_as_nan():
     aborting the process: the likelihood then rejects the proposal, as a failed solve
     must be (`Experiment.predict` counts a non-finite prediction as failed). equinox reads
     this setting (`EQX_ON_ERROR`) when it traces a check, so the change stays inside these
-    programs."""
+    programs.
+
+    Why a setting and not an argument: diffrax takes `throw=False` and we pass it, but the
+    checks that fire are lineax's in the *tangent* solves of forward-mode derivatives
+    (NUTS's `forward_mode_differentiation`, `diffrax.ForwardMode`), which lineax runs
+    with throw=True unconditionally (lineax/_solve.py, `_linear_solve_jvp`: "there is
+    nowhere we can pipe their error to"). No public argument reaches them; equinox
+    documents `EQX_ON_ERROR` as the switch (`equinox.error_if`). Its environment variable is read once, at import,
+    so the scoped module value is the narrowest form of that switch."""
     import equinox._errors as eqx_errors
 
     saved = eqx_errors.EQX_ON_ERROR

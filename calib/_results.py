@@ -182,16 +182,17 @@ class Fit:
             advice.append("Laplace approximation: no chain diagnostics; check with "
                           "method='nuts' when the posterior may be skewed")
         elif self.method == "pinn":
-            advice.append("PINN point estimate: no uncertainty; use method='nuts' (with "
-                          "point='pinn' to start from it) for credible intervals")
+            advice.append("PINN point estimate: no uncertainty; use method=calib.NUTS("
+                          "start=calib.PINN(...)) to sample from it for credible "
+                          "intervals")
             if self.pinn is not None and not self.pinn.converged:
                 advice.append(f"the PINN did not converge: {self.pinn.message}")
         else:
             for n in names:
                 if not rhat[n] < _RHAT_OK:
                     advice.append(f"R-hat of {n} is {rhat[n]:.3f} >= {_RHAT_OK}: chains "
-                                  "disagree; run more warm-up and draws (num_warmup=, "
-                                  "num_samples=)")
+                                  "disagree; run more warm-up and draws "
+                                  "(calib.NUTS(num_warmup=..., num_samples=...))")
                 if not min(ess_bulk[n], ess_tail[n]) >= _ESS_OK:
                     advice.append(f"ESS of {n} is {min(ess_bulk[n], ess_tail[n]):.0f} < "
                                   f"{_ESS_OK}: draw more samples")

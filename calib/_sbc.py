@@ -120,7 +120,7 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
         prob: the probability of the central credible interval checked.
         seed: the random seed (data sets and fits).
         progress: print a line per data set.
-        fit_options: passed to `calib.fit` (method, num_warmup, num_samples, ...).
+        fit_options: passed to `calib.fit` (method=calib.NUTS(...), ...).
     """
     from ._fit import fit
 
