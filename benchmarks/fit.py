@@ -60,8 +60,8 @@ def run_job(job: str) -> dict:
         kw = dict(infer=("A", "mu_s", "b"))
     elif job == "transient":
         data = readings(calib.Shear(), t=[0.01, 0.02, 0.05, 0.1, 0.2])
-        kw = dict(infer=("A",), known=dict(mu_s=0.205, b=1.35), num_chains=2,
-                  num_warmup=200, num_samples=300)
+        kw = dict(infer=("A",), known=dict(mu_s=0.205, b=1.35),
+                  method=calib.NUTS(num_chains=2, num_warmup=200, num_samples=300))
     else:
         raise ValueError(job)
     start = time.perf_counter()

@@ -48,8 +48,8 @@ def main(args):
         data = [calib.Data(scene, y, u + sigma * rng.standard_normal(y.size), sigma=sigma,
                            wall_stress=tau * (1 + 0.01 * rng.standard_normal()),
                            wall_stress_sigma=0.01 * tau) for _ in range(2)]
-        fit = calib.fit(data, known=KNOWN, method="map", num_chains=2, num_samples=500,
-                        seed=i, progress=False)
+        fit = calib.fit(data, known=KNOWN, method=calib.MAP(num_draws=1000), seed=i,
+                        progress=False)
         compared = [e for e in fit.tension if e.get("sd") is not None]
         rows.append(dict(A=A, p=[m["p_value"] for m in fit.misfit],
                          misfit=any(m["flagged"] for m in fit.misfit),

@@ -36,8 +36,8 @@ import numpy as np  # noqa: E402
 import calib  # noqa: E402
 
 KNOWN = dict(mu_s=0.205, b=1.35)
-BUDGETS = {"nuts": dict(num_chains=2, num_warmup=300, num_samples=500),
-           "map": dict(num_chains=2, num_samples=500)}
+BUDGETS = {"nuts": calib.NUTS(num_chains=2, num_warmup=300, num_samples=500),
+           "map": calib.MAP(num_draws=1000)}
 
 
 def run(method: str, n: int, seed: int) -> dict:
@@ -45,7 +45,7 @@ def run(method: str, n: int, seed: int) -> dict:
     y = np.linspace(0.0, float(scene.H), 32)[1:-1]
     start = time.perf_counter()
     result = calib.sbc(scene, y, known=KNOWN, n_datasets=n, prob=0.9, seed=seed,
-                       method=method, progress=False, **BUDGETS[method])
+                       method=BUDGETS[method], progress=False)
     wall = time.perf_counter() - start
     truth, rank = result.truth["A"], result.rank["A"]
     # The 50 % interval from the rank: the truth inside it iff its rank is in [0.25, 0.75].

@@ -68,8 +68,8 @@ def _solver_errors_as_nan():
     (NUTS's `forward_mode_differentiation`, `diffrax.ForwardMode`), which lineax runs
     with throw=True unconditionally (lineax/_solve.py, `_linear_solve_jvp`: "there is
     nowhere we can pipe their error to"). No public argument reaches them; equinox
-    documents `EQX_ON_ERROR` as the switch (`equinox.error_if`). Its environment variable is read once, at import,
-    so the scoped module value is the narrowest form of that switch."""
+    documents `EQX_ON_ERROR` as the switch (`equinox.error_if`). Its environment variable
+    is read once, at import, so the scoped module value is the narrowest form of it."""
     import equinox._errors as eqx_errors
 
     saved = eqx_errors.EQX_ON_ERROR

@@ -134,6 +134,24 @@ def free_compiled_if_many(limit=20000):
         calib.clear_caches()
 
 
+def method_object(method, nuts=None, pinn=None, point="map"):
+    """The `calib.fit` method object of a study's budget dicts: `nuts` holds num_warmup,
+    num_samples, num_chains (for "map": num_samples * num_chains draws), `pinn` the
+    calib.PINN options, `point` "pinn" to start from the PINN's estimate."""
+    import calib
+
+    nuts = nuts or {}
+    warmup, samples = nuts.get("num_warmup", 200), nuts.get("num_samples", 200)
+    chains = nuts.get("num_chains", 2)
+    start = calib.PINN(**(pinn or {})) if (method == "pinn" or point == "pinn") else None
+    if method == "pinn":
+        return start
+    if method == "map":
+        return calib.MAP(num_draws=samples * chains, start=start)
+    return calib.NUTS(num_warmup=warmup, num_samples=samples, num_chains=chains,
+                      start=start or calib.MAP())
+
+
 def run_method(data, method, infer=("A",), known=None, *, nuts=None, pinn=None, seed=0,
                prob=0.94, point="map"):
     """Fit with one method; return a flat row (estimate, sd, interval, seconds, status).
@@ -147,14 +165,8 @@ def run_method(data, method, infer=("A",), known=None, *, nuts=None, pinn=None, 
 
     free_compiled_if_many()
     nuts = nuts or {}
-    kw = dict(infer=infer, known=known, method=method, seed=seed, progress=False,
-              point=point)
-    if method in ("nuts", "map"):
-        kw.update(num_warmup=nuts.get("num_warmup", 200),
-                  num_samples=nuts.get("num_samples", 200),
-                  num_chains=nuts.get("num_chains", 2))
-    if method == "pinn" or point == "pinn":
-        kw["pinn_options"] = dict(pinn or {})
+    kw = dict(infer=infer, known=known, method=method_object(method, nuts, pinn, point),
+              seed=seed, progress=False)
     row = dict(method=method if point == "map" else f"{method} (from pinn)")
     start = time.perf_counter()
     try:

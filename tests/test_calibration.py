@@ -19,8 +19,9 @@ def test_simulation_based_calibration_small_budget(shear):
     """40 data sets drawn from the prior (the full 100+ in benchmarks/sbc.py): the 90 %
     intervals cover the truth as often as a calibrated posterior would (binomial 99.9 %
     range), and the truth's rank among the draws is not piled at either end."""
-    result = calib.sbc(shear, readings(shear), known=KNOWN, n_datasets=40, num_chains=2,
-                       num_warmup=200, num_samples=300, seed=3, progress=False)
+    result = calib.sbc(shear, readings(shear), known=KNOWN, n_datasets=40, seed=3,
+                       method=calib.NUTS(num_chains=2, num_warmup=200, num_samples=300),
+                       progress=False)
     covered = int(round(result.coverage["A"] * 40))
     lo, hi = result.coverage_range(0.999)
     assert lo <= covered <= hi, (covered, lo, hi)
@@ -73,7 +74,8 @@ def test_a_second_data_set_of_the_same_design_compiles_nothing(shear):
         data = calib.Data(shear, y, u + 0.01 * u.max() * rng.standard_normal(y.size),
                           sigma=0.01 * u.max())
         fits.append((case, calib.fit(data, known=dict(mu_s=case["mu_s"], b=case["b"]),
-                                     num_chains=2, num_warmup=100, num_samples=100,
+                                     method=calib.NUTS(num_chains=2, num_warmup=100,
+                                                       num_samples=100),
                                      progress=False)))
     assert fits[1][1].timings["compile"] == 0.0
     for case, fit in fits:  # each fit saw its own data and known values
@@ -113,8 +115,8 @@ scene = calib.Shear()
 y = np.linspace(0.0, float(scene.H), 12)[1:-1]
 u = np.asarray(calib.simulate(scene, dict(A=0.83, mu_s=0.205, b=1.35), y))
 data = calib.Data(scene, y, u * (1 + 0.01 * np.sin(7 * y / scene.H)), sigma=0.01 * u.max())
-fit = calib.fit(data, known=dict(mu_s=0.205, b=1.35), num_chains=2, num_warmup=50,
-                num_samples=50, progress=False)
+fit = calib.fit(data, known=dict(mu_s=0.205, b=1.35), progress=False,
+                method=calib.NUTS(num_chains=2, num_warmup=50, num_samples=50))
 origins = {k: v for p in _programs._CACHE.values() for k, v in p.origins.items()}
 print(json.dumps(dict(estimate=fit.estimate["A"], origins=origins)))
 """

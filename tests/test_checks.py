@@ -21,7 +21,7 @@ from conftest import SHEAR_CASE
 KNOWN = dict(mu_s=SHEAR_CASE["mu_s"], b=SHEAR_CASE["b"])
 # Every fit here shares these budgets (part of the compiled design): 500 Laplace draws,
 # enough to resolve the misfit level of 1 %.
-BUDGET = dict(method="map", num_chains=2, num_samples=250, progress=False)
+BUDGET = dict(method=calib.MAP(num_draws=500), progress=False)
 
 
 def heights(scene, n=30):

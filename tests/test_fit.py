@@ -39,8 +39,8 @@ def known_of(case):
 @pytest.mark.parametrize("case", TABLE1)
 def test_clean_dense_data_recover_A_to_half_a_permille(shear, case):
     data = synthetic(shear, case, n=100, noise=0.0, clean=True)
-    fit = calib.fit(data, known=known_of(case), num_chains=1, num_warmup=150,
-                    num_samples=150, progress=False)
+    fit = calib.fit(data, known=known_of(case), progress=False,
+                    method=calib.NUTS(num_chains=1, num_warmup=150, num_samples=150))
     assert fit.estimate["A"] == pytest.approx(case["A"], rel=5e-4)
 
 
@@ -120,7 +120,8 @@ def test_no_flow_data_put_A_above_the_critical_value(channel):
     data = synthetic(channel, dict(CHANNEL_CASE, A=0.9), noise=0.0)
     data = calib.Data(channel, data.y, data.u, sigma=1e-4)
     fit = calib.fit(data, known=dict(mu_s=CHANNEL_CASE["mu_s"], b=CHANNEL_CASE["b"]),
-                    num_chains=2, num_warmup=200, num_samples=300, progress=False)
+                    method=calib.NUTS(num_chains=2, num_warmup=200, num_samples=300),
+                    progress=False)
     A = np.asarray(fit.posterior["posterior"]["A"]).ravel()
     assert np.mean(A > 0.825) > 0.99
     assert fit.diagnostics["solver_failures"] == 0
@@ -154,24 +155,29 @@ def test_pinn_as_method_returns_the_pinn_point(shear):
     """method="pinn": the Fit holds the PINN's estimate, one draw, and says it has no
     uncertainty (a tiny budget: the accuracy is tested below and in test_pinn_ngf)."""
     data = synthetic(shear, SHEAR_CASE, n=30, noise=0.0, clean=True)
-    only = calib.fit(data, known=known_of(SHEAR_CASE), method="pinn",
-                     pinn_options=dict(adam_steps=20, lbfgs_steps=0), progress=False)
+    only = calib.fit(data, known=known_of(SHEAR_CASE), progress=False,
+                     method=calib.PINN(adam_steps=20, lbfgs_steps=0))
     assert only.method == "pinn" and only.pinn is not None
     assert only.estimate["A"] == pytest.approx(only.pinn.estimate["A"])
     assert only.posterior["posterior"].sizes["draw"] == 1
     assert "no uncertainty" in only.diagnostics["verdict"]
-    with pytest.raises(ValueError, match="`point`"):
-        calib.fit(data, known=known_of(SHEAR_CASE), point="laplace")
+    with pytest.raises(TypeError, match=r"calib.NUTS\(start=calib.PINN"):
+        calib.fit(data, known=known_of(SHEAR_CASE), point="pinn")
+    with pytest.raises(ValueError, match="`method`"):
+        calib.fit(data, known=known_of(SHEAR_CASE), method="laplace")
+    with pytest.raises(ValueError, match="`adam_steps`"):
+        calib.PINN(adam_steps=-1)
 
 
 @pytest.mark.slow
 def test_pinn_as_the_first_stage_of_nuts(shear):
-    """point="pinn": NUTS starts at the inverse PINN's A, and the result records it."""
+    """NUTS(start=PINN(...)): NUTS starts at the inverse PINN's A, and the result records
+    it."""
     data = synthetic(shear, SHEAR_CASE, n=30, noise=0.0, clean=True)
-    staged = calib.fit(data, known=known_of(SHEAR_CASE), point="pinn",
-                       pinn_options=dict(adam_steps=2000, lbfgs_steps=8000,
-                                         learning_rate=3e-3),
-                       num_chains=2, num_warmup=100, num_samples=100, progress=False)
+    pinn = calib.PINN(adam_steps=2000, lbfgs_steps=8000, learning_rate=3e-3)
+    staged = calib.fit(data, known=known_of(SHEAR_CASE), progress=False,
+                       method=calib.NUTS(num_chains=2, num_warmup=100, num_samples=100,
+                                         start=pinn))
     assert set(staged.point_estimates) == {"pinn"}
     assert staged.mode["A"] == pytest.approx(staged.point_estimates["pinn"]["A"])
     assert staged.point_estimates["pinn"]["A"] == pytest.approx(SHEAR_CASE["A"], rel=0.01)
@@ -195,12 +201,12 @@ def test_thinned_predictive_draws_keep_their_posterior_labels(shear):
     labelled by the posterior draw it came from, and its mean profile is that draw's
     forward solve (checked against calib.simulate)."""
     data = synthetic(shear, SHEAR_CASE, n=10, seed=3)
-    fit = calib.fit(data, known=known_of(SHEAR_CASE), method="map", num_chains=2,
-                    num_samples=40, max_predictive=20, progress=False)
+    fit = calib.fit(data, known=known_of(SHEAR_CASE), method=calib.MAP(num_draws=80),
+                    max_predictive=20, progress=False)
     draws = fit.posterior["posterior_predictive"]["u_mean_0"].draw.values
-    np.testing.assert_array_equal(draws, np.arange(0, 40, 4))
+    np.testing.assert_array_equal(draws, np.arange(0, 80, 4))
     np.testing.assert_array_equal(fit.posterior["log_likelihood"].draw.values, draws)
-    chain, draw = 1, int(draws[3])
+    chain, draw = 0, int(draws[3])
     A = float(fit.posterior["posterior"]["A"].sel(chain=chain, draw=draw))
     mean = np.asarray(fit.posterior["posterior_predictive"]["u_mean_0"].sel(chain=chain,
                                                                             draw=draw))

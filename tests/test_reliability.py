@@ -72,7 +72,8 @@ def test_all_zero_readings_with_unknown_noise_keep_a_noise_scale(shear):
     inferred noise collapsed to 1e-31."""
     y = np.linspace(0.05, 0.95, 10) * float(shear.H)
     fit = calib.fit(calib.Data(shear, y=y, u=np.zeros(10)), known={"mu_s": 0.205, "b": 1.35},
-                    num_warmup=100, num_samples=100, num_chains=2, progress=False)
+                    method=calib.NUTS(num_warmup=100, num_samples=100, num_chains=2),
+                    progress=False)
     assert np.quantile(fit.posterior["posterior"]["sigma"], 0.03) > 1e-2 * float(shear.U)
     assert "carry no noise scale" in fit.diagnostics["verdict"]
 

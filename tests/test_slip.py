@@ -67,8 +67,7 @@ def slip_fit():
                                slip=calib.InferSlip()))
         planted.append(slip)
     fit = calib.fit(data, known=dict(mu_s=SHEAR_CASE["mu_s"], b=SHEAR_CASE["b"]),
-                    method="map", num_chains=1, num_samples=400, max_predictive=200,
-                    progress=False)
+                    method=calib.MAP(num_draws=400), max_predictive=200, progress=False)
     return fit, planted
 
 
