@@ -24,12 +24,39 @@ one is set — 0, or g_loc at the wall's stress. Quasi-statically that stress de
 the wall value itself through the velocity constraint; the constraint is then solved
 for the stress scalar by Newton's method, exact in a few steps because
 g_loc(tau) tau is piecewise linear in tau. The inertial model takes zero flux and
-g = 0 (its stress stays tau = P u_y / g_eff at every node, walls included: at a g = 0
-wall the floor carries it); it refuses `LocalFluidity`: neither the wall stress
-extrapolated from the interior nor the local law written through the wall's shear rate,
-g = |u_y| / (mu_s + b I), let the stiff solver pass the start-up (NaN after ~10 ms in
-the default shear), and we ran out of time to find a form that does. The
-quasi-static channel keeps the steady solver's split at the kink of |tau| while the
+g = 0 as they stand (its stress is tau = P u_y / g_eff at every node, walls included:
+at a g = 0 wall the floor carries it). A `LocalFluidity` wall (one at most) needs more:
+
+* Its stress. Written through the wall's shear rate the condition is g_w = |u_y| /
+  (mu_s + b I), i.e. tau_w = P (mu_s + b I) sign(u_y) — a sign function of u_y,
+  regularised by the floor over |u_y| ~ mu_s g_floor (~5e-8 /s in the default shear).
+  A stuck wall sits inside that width with a stiffness P / g_floor, and the implicit
+  stage solves diverge ("Nonlinear solve diverged", at any dt above ~1e-9 s; 16384 steps
+  end before 5e-5 s; a smooth |u_y|, rtol 1e-8, a full Newton root finder or Kvaerno3
+  change nothing). So the wall stress is not taken from u_y: it is the one the momentum
+  equation gives at the wall node, the wall row of rho du/dt = d tau/dy + G solved for
+  tau_w with the wall's known acceleration. At a steady state tau is then exactly
+  tau0 - G y at every node.
+* Its fluidity. g_w = g_loc(|tau_w| / P_w) taken algebraically couples the wall value
+  to the near-wall stresses with a large gain (g_loc rises by sqrt(P / (rho_s d^2)) /
+  (b mu_s) per unit mu, and the near-wall stresses vary as 1 / g), and the stage solves
+  diverge at g_loc's yield kink (0.018 s) and, with the kink rounded, at 0.057 s
+  (n = 32; the residual stalls at round-off above the tolerance). g_w is instead an ODE
+  state relaxing to g_loc on t_w = 0.1 t0 (`_WALL_TIME`), with the kink rounded by a
+  softplus over 1e-4 mu_s (`_YIELD_WIDTH`; 1e-5 still diverges). The lag vanishes at a
+  steady state, the rounding once mu_w is more than ~10 widths from mu_s (the steady
+  wall of the default shear sits 14 widths above it). That shear, g = g_loc at the moving
+  wall, ends within 7e-10 U of the steady solution and is within 4e-6 U of the
+  quasi-static run at 0.05 s (1e-3 and 2e-3 U at 0.01 and 0.02 s, around the wall's
+  stick-slip transition); the channel with g = g_loc at its base is within 3e-8 of the
+  steady solution (relative to its peak velocity) at 2 s. (An earlier form relaxing g_w
+  to |u_y| / (mu_s + b I) ran, but a wall that had stuck had to regrow g_w from the
+  floor, exponentially, and slipped ~10 ms late.)
+* Not both walls: with both wall stresses from the momentum balance nothing restores
+  the velocity mode 1 - T_n(x) (zero shear rate at every interior node); the Jacobian
+  is singular and the run fails at once, so that case raises NotImplementedError.
+
+The quasi-static channel keeps the steady solver's split at the kink of |tau| while the
 kink moves (`solve_quasistatic_channel`); the other transients use one domain.
 """
 
@@ -192,41 +219,96 @@ def solve_quasistatic(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_
     return _at_heights(u, g, tau, scene, n, y_out, sol)
 
 
+# A LocalFluidity wall in the inertial model (module docstring): the wall fluidity relaxes
+# to g_loc on this fraction of t0, and g_loc's yield kink is rounded over this fraction of
+# mu_s. Both measured on the default shear (tests/test_boundary.py): without the rounding
+# (or with 1e-5) the implicit stage solves diverge as the wall passes yield; without the
+# relaxation (the wall value algebraic) they diverge later in the run at n = 32.
+_WALL_TIME = 0.1
+_YIELD_WIDTH = 1e-4
+
+
+def _rounded_local_fluidity(mu, P, material, scene):
+    """g_loc with its kink at mu = mu_s rounded by a softplus of width `_YIELD_WIDTH` mu_s:
+    sqrt(P / (rho_s d^2)) w softplus((mu - mu_s) / w) / (b mu). Within e^-k of g_loc
+    (relative to the excess) once mu - mu_s > k w, and below 1.5 e^-k of its value at
+    yield once mu_s - mu > k w."""
+    w = _YIELD_WIDTH * material.mu_s
+    scale = jnp.sqrt(P / (scene.rho_s * scene.d**2))
+    excess = w * jax.nn.softplus((mu - material.mu_s) / w)
+    return scale * excess / (material.b * jnp.maximum(mu, 1e-300))
+
+
+def wall_acceleration(scene, t):
+    """(du/dt at y = 0, at y = H) of the inertial model's walls: the ramped top wall of the
+    shear, U exp(-t / ramp) / ramp; 0 otherwise."""
+    if not hasattr(scene, "U"):
+        return 0.0, 0.0
+    return 0.0, scene.U * jnp.exp(-t / scene.ramp) / scene.ramp
+
+
 def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_steps, adjoint,
                    g_floor):
-    """u, g, tau at times `ts` and heights `y_out` (inertial model, one domain)."""
-    if _stress_dependent(scene):
+    """u, g, tau at times `ts` and heights `y_out` (inertial model, one domain).
+
+    At a `LocalFluidity` wall (at most one) the stress is the one the momentum equation
+    gives at the wall node and the wall fluidity is an ODE state (module docstring)."""
+    conditions = _conditions(scene)
+    stressed = [c.homogeneous() != c for c in conditions]
+    if all(stressed):
         raise NotImplementedError(
-            "calib.Inertial does not take calib.LocalFluidity() walls yet (`g_bottom` / "
-            "`g_top`): the stiff solver stalls at the start-up. Use model='quasistatic' "
-            "or 'steady', or ZeroFlux / ZeroFluidity walls.")
+            "calib.Inertial takes calib.LocalFluidity() at one wall only (`g_bottom` or "
+            "`g_top`, not both): with both wall stresses taken from the momentum balance "
+            "nothing restores the velocity mode 1 - T_n(x) (zero shear rate at every interior "
+            "node; the Jacobian's smallest singular value is 2e-17 of its largest), and the "
+            "default shear with both walls local fails before 0.01 s. Use "
+            "model='quasistatic' or 'steady', or ZeroFlux / ZeroFluidity at one wall.")
     cb, y, P, jac = _grid(scene, n)
-    values = [c.prescribes_value for c in _conditions(scene)]
+    values = [c.prescribes_value for c in conditions]
     X, Y = (jnp.asarray(a) for a in _wall_extension(n, *values))
     D = jnp.asarray(cb.D) * jac
     D2 = jnp.asarray(cb.D2) * jac**2
     g_s, u_s = _scales(scene, material)
     floor = fluidity_floor(scene, g_floor)
     m = n - 1
+    local = next((k for k in (0, 1) if stressed[k]), None)
+    if local is not None:
+        w = (0, n)[local]
+        others = np.setdiff1d(np.arange(n + 1), [w])
+        D_wall, D_others = D[w, w], D[w, others]
+        t_wall = _WALL_TIME * material.t0
 
     def fields(z, t):
+        """u, g, tau, mu at the nodes, and the local wall's target fluidity (or None)."""
         u_wall = wall_velocity(scene, t, ramp=True)
         u = u_s * jnp.concatenate([jnp.zeros(1), z[:m], jnp.full(1, u_wall / u_s)])
-        g_in = g_s * z[m:]
+        g_in = g_s * z[m:2 * m]
+        walls = jnp.zeros(2) if local is None else jnp.zeros(2).at[local].set(g_s * z[2 * m])
+        g = X @ g_in + Y @ walls  # ZeroFluidity walls: 0
         u_y = D @ u
-        g = X @ g_in  # prescribed wall values are 0 here (LocalFluidity refused above)
-        g_eff = effective_fluidity(g, floor)
-        return u, g, P * u_y / g_eff, jnp.abs(u_y) / g_eff
+        tau = P * u_y / effective_fluidity(g, floor)
+        target = None
+        if local is not None:
+            # The wall row of rho du/dt = d tau/dy + G, solved for the wall stress.
+            a_wall = wall_acceleration(scene, t)[local]
+            tau = tau.at[w].set((scene.rho * a_wall - scene.G - D_others @ tau[others]) / D_wall)
+            target = _rounded_local_fluidity(phys.stress_ratio(tau[w], P[w]), P[w], material,
+                                             scene)
+        return u, g, tau, phys.stress_ratio(tau, P), target
 
     def vector_field(t, z, args):
-        u, g, tau, mu = fields(z, t)
+        u, g, tau, mu, target = fields(z, t)
         accel = (D @ tau + scene.G) / scene.rho
         rate = phys.fluidity_rate(g, D2 @ g, mu, P, material, scene) / material.t0
-        return jnp.concatenate([accel[1:-1] / u_s, rate[1:-1] / g_s])
+        parts = [accel[1:-1] / u_s, rate[1:-1] / g_s]
+        if local is not None:
+            parts.append(((target - g[w]) / t_wall / g_s)[None])
+        return jnp.concatenate(parts)
 
-    z0 = jnp.concatenate([jnp.zeros(m), jnp.broadcast_to(g_init / g_s, (m,))])
+    k = 0 if local is None else 1
+    z0 = jnp.concatenate([jnp.zeros(m), jnp.broadcast_to(g_init / g_s, (m + k,))])
     sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
-    u, g, tau, _ = jax.vmap(fields)(sol.ys, ts)
+    u, g, tau, _, _ = jax.vmap(fields)(sol.ys, ts)
     return _at_heights(u, g, tau, scene, n, y_out, sol)
 
 

@@ -152,18 +152,28 @@ def test_zero_fluidity_wall_stops_the_channel_and_the_status_says_so():
     assert peaks[1] < 1e-3 * peaks[0]
 
 
-def test_inertial_takes_zero_fluidity_and_refuses_local_fluidity():
-    """g = 0 at the moving wall: the inertial run tends to the quasi-static one once the
-    ramp and the momentum transient are over (as with zero flux, test_transient)."""
-    scene = calib.Shear(g_top=ZERO)
-    y = jnp.linspace(0, scene.H, 17)
+def test_inertial_takes_zero_or_local_fluidity_at_one_wall():
+    """g = 0 or g = g_loc at the moving wall: the inertial run tends to the quasi-static one
+    once the ramp, the momentum transient and (g_loc) the wall's stick-slip transition near
+    0.02 s are over, as with zero flux (test_transient); with g_loc it ends on the steady
+    solution, wall stress and wall fluidity included. g_loc at both walls is refused
+    (module `calib._transient`). Measured: zero 2.6e-5 and 1.9e-8 U; local 4.4e-6 and
+    6.6e-10 U, 6.6e-10 U from the steady profile, g_w within 5e-10."""
+    y = jnp.linspace(0, calib.Shear().H, 17)
     t = jnp.array([0.05, 0.2])
-    qs = calib.simulate(scene, SHEAR_CASE, y, t, model="quasistatic")
-    inertial = calib.simulate(scene, SHEAR_CASE, y, t, model="inertial")
-    diff = np.abs(np.asarray(inertial - qs)).max(axis=1) / scene.U
-    assert diff[0] < 1e-3 and diff[1] < 1e-6
-    with pytest.raises(NotImplementedError, match="LocalFluidity"):
-        calib.simulate(calib.Shear(g_top=LOCAL), SHEAR_CASE, y, t, model="inertial")
+    for top, bounds in ((ZERO, (1e-3, 1e-6)), (LOCAL, (1e-4, 1e-8))):
+        scene = calib.Shear(g_top=top)
+        qs = calib.simulate(scene, SHEAR_CASE, y, t, model="quasistatic")
+        inertial = calib.solve(scene, SHEAR_CASE, y, t, model="inertial")
+        diff = np.abs(np.asarray(inertial.u - qs)).max(axis=1) / scene.U
+        assert diff[0] < bounds[0] and diff[1] < bounds[1]
+    steady = calib.solve(scene, SHEAR_CASE, y, model="steady")
+    assert np.abs(np.asarray(inertial.u[-1] - steady.u)).max() < 1e-8 * scene.U
+    assert float(inertial.tau[-1, -1]) == pytest.approx(float(steady.tau[-1]), rel=1e-8)
+    assert float(inertial.g[-1, -1]) == pytest.approx(float(steady.g[-1]), rel=1e-8)
+    with pytest.raises(NotImplementedError, match="one wall only"):
+        calib.simulate(calib.Shear(g_bottom=LOCAL, g_top=LOCAL), SHEAR_CASE, y, t,
+                       model="inertial")
 
 
 def test_conditions_are_validated_and_travel_in_scene_files(tmp_path):
