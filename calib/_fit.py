@@ -30,7 +30,7 @@ import numpyro.distributions as dist
 
 from ._data import Data
 from ._experiments import Experiment
-from ._methods import MAP, NUTS, PINN, as_method, first_stage
+from ._methods import MAP, NUTS, as_method, first_stage
 from ._noise import predictive_noise
 from ._params import DEFAULT_T0
 from ._priors import default_priors
@@ -220,28 +220,6 @@ _MOVED = {
 }
 
 
-def _method_from_moved(method, moved: dict):
-    """TRANSITIONAL (removed once every call site passes method objects): the method
-    object the old keywords describe."""
-    for name in moved:
-        if name not in _MOVED:
-            raise TypeError(f"calib.fit() got an unexpected keyword argument {name!r}")
-    if not moved:
-        return as_method(method)
-    name = method if isinstance(method, str) else method.name
-    pinn = PINN(**(moved.get("pinn_options") or {}))
-    start = pinn if moved.get("point") == "pinn" else None
-    if name == "pinn":
-        return pinn
-    if name == "map":
-        return MAP(num_draws=moved.get("num_samples", 1000) * moved.get("num_chains", 4),
-                   start=start)
-    return NUTS(num_warmup=moved.get("num_warmup", 500),
-                num_samples=moved.get("num_samples", 1000),
-                num_chains=moved.get("num_chains", 4),
-                target_accept=moved.get("target_accept", 0.8), start=start or MAP())
-
-
 def _refuse_moved_options(moved: dict) -> None:
     """Name the method object an old keyword moved to (or the unknown keyword)."""
     for name in moved:
@@ -288,7 +266,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         `.diagnostics`, `.plot()`, `.timings`.
     """
     require_float64("calib.fit")
-    options = _method_from_moved(method, moved)
+    _refuse_moved_options(moved)
+    options = as_method(method)
     method, point, pinn_options = options.name, "map", None
     # A MAP or PINN fit compiles no sampler: it takes the default NUTS budgets into the
     # programs' key, so that it shares their programs with default NUTS fits.
@@ -316,6 +295,13 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         raise ValueError("calib.fit: method='pinn' takes no wall slip (`calib.Data(..., "
                          "slip=...)`: its problems have no-slip walls); use method='map' or "
                          "'nuts'")
+    if method == "pinn" or point == "pinn":
+        for k, d in enumerate(datasets):
+            if not d.scene.pinn:
+                raise ValueError(
+                    f"calib.fit: the PINN (`method`) takes the planar scenes only, not "
+                    f"calib.{type(d.scene).__name__} (experiment {k}); use "
+                    "method=calib.MAP(...) or calib.NUTS(...) without a PINN start")
     infer, known, priors = _check_request(infer, known, priors, datasets)
     timings = {}
     start = time.perf_counter()

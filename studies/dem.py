@@ -116,8 +116,10 @@ def fit_row(label, datasets, *, method, draws, nuts, seed):
     import calib
 
     C.free_compiled_if_many()
-    kw = dict(infer=INFER, method=method, seed=seed, progress=False)
-    kw.update(nuts or dict(num_samples=draws // 2, num_chains=2))
+    # "map": `draws` Laplace draws; "nuts": the `nuts` budget (num_warmup, num_samples,
+    # num_chains), or draws // 2 per chain on two chains.
+    budget = nuts or dict(num_samples=draws // 2, num_chains=2)
+    kw = dict(infer=INFER, method=C.method_object(method, budget), seed=seed, progress=False)
     row = dict(fit=label, method=method)
     start = time.perf_counter()
     try:

@@ -16,7 +16,7 @@ from conftest import SHEAR_CASE
 
 KNOWN = dict(mu_s=SHEAR_CASE["mu_s"], b=SHEAR_CASE["b"])
 N = 40
-BUDGET = dict(known=KNOWN, method="map", num_chains=1, num_samples=400, max_predictive=400,
+BUDGET = dict(known=KNOWN, method=calib.MAP(num_draws=400), max_predictive=400,
               progress=False)
 
 
