@@ -42,8 +42,14 @@ Where they work (tests/test_boundary.py): the steady solver (both scenes, every
 combination; against scipy's solve_bvp to ~1e-10 of the peak velocity), the quasi-static
 transients (both scenes), implicit gradients. The inertial model takes ZeroFlux and
 ZeroFluidity and refuses LocalFluidity (NotImplementedError: its stiff start-up stalled
-in the forms we tried, `calib._transient`). The reduced PINN takes ZeroFluidity as a hard
-constraint and refuses LocalFluidity; the paper-formulation PINN takes only ZeroFlux.
+in the forms we tried, `calib._transient`). The reduced PINN builds ZeroFluidity and
+LocalFluidity into its output as hard constraints (`ReducedProblem.fields`; at the moving
+wall of a shear, 0.15 % above yield, the wall stress follows from the wall's fluidity
+through `LocalFluidity.wall_stress`): steady shear with g_loc at the moving wall within
+~2e-3 U of the spectral solver, the channel with it at both walls within 1e-3 of its peak
+(300 Adam + 700 L-BFGS); its transients take ZeroFluidity and refuse LocalFluidity
+(NotImplementedError: the start-up crosses yield at the wall, `calib._pinn._problem`).
+The paper-formulation PINN takes only ZeroFlux.
 """
 
 from __future__ import annotations
@@ -101,6 +107,14 @@ class LocalFluidity(FluidityCondition):
 
     def wall_value(self, tau, P, material, scene):
         return phys.local_fluidity(phys.stress_ratio(tau, P), P, material, scene)
+
+    def wall_stress(self, g, P, material, scene):
+        """|tau_w| at which the wall's fluidity is g > 0: the inverse of `wall_value`
+        above yield, mu_w = mu_s / (1 - b g sqrt(rho_s d^2 / P)), capped at
+        mu_w = 1e3 mu_s (b g sqrt(rho_s d^2 / P) -> 1: the local rheology has no stress
+        ratio for a fluidity beyond sqrt(P / (rho_s d^2)) / b)."""
+        x = material.b * g * jnp.sqrt(scene.rho_s * scene.d**2 / P)
+        return P * material.mu_s / (1.0 - jnp.minimum(x, 1.0 - 1e-3))
 
 
 CONDITIONS = {cls.toml_name: cls for cls in (ZeroFlux, ZeroFluidity, LocalFluidity)}

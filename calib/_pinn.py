@@ -84,19 +84,19 @@ class _NGFTerm(eqx.Module):
                 return p.wall_flux(part, x, model.material())
             return p.walls(part, x)
         if self.kind == "ic":
-            return p.initial(part, self.g_init, x)
+            return p.initial(part, self.g_init, x, model.material())
         if self.kind == "data":
             points, u, weight = x
             return weight * (p.velocity(part, points) - u) / p.scales.U
         if self.kind == "seed":
-            return p.seed_residual(part, x)
+            return p.seed_residual(part, x, model.material())
         if self.kind == "wall_stress":
             # In noise units like the velocities' (their sigma over U): one reading of
             # each counts alike. Transients: the stress at the end of the window, as
             # `calib.fit` predicts it.
             value, sigma, factor = x
             t = p.scales.T if p.transient else None
-            return factor * (p.stress(part, p.scene.H, t) - value) / sigma
+            return factor * (p.stress(part, model.material(), p.scene.H, t) - value) / sigma
         raise AssertionError(self.kind)
 
 
@@ -107,13 +107,17 @@ def _problem(formulation, scene, scales):
             "calib.pinn: the paper formulation imposes no fluidity condition at the walls "
             "(its g follows from the stresses); a scene with `g_bottom` / `g_top` other than "
             "calib.ZeroFlux() needs formulation='reduced'")
-    if any(isinstance(c, LocalFluidity) for c in (scene.g_bottom, scene.g_top)):
+    if scales.T is not None and any(isinstance(c, LocalFluidity)
+                                    for c in (scene.g_bottom, scene.g_top)):
         raise NotImplementedError(
-            "calib.pinn: calib.LocalFluidity() walls (`g_bottom` / `g_top`) are not supported "
-            "by the PINN yet: as a soft boundary term g = g_loc(tau_w) the network lowered the "
-            "trainable wall stress below yield, where g_loc = 0, and missed the profile by "
-            "86 % of U (shear, 1000 + 2000 steps). Use calib.solve / calib.fit, or ZeroFlux / "
-            "ZeroFluidity walls.")
+            "calib.pinn: a transient (`t`) with a calib.LocalFluidity() wall (`g_bottom` / "
+            "`g_top`) is not supported: on the shear start-up (A = 0.97, t <= 50 t0, 2000 "
+            "Adam + 8000 L-BFGS) the wall stress crosses yield late in the window, and with "
+            "a trainable stress tau0(t) the training diverged (residual 6e11); with the "
+            "wall's stress parametrised along the local rheology it missed the profiles by "
+            "6-60 % of U depending on the start and the time sampling (zero flux: 0.17 %). "
+            "Steady problems take it; for transients use calib.simulate(..., "
+            "model='quasistatic').")
     return cls(scene, scales, formulation)
 
 
@@ -219,14 +223,14 @@ class PinnSolution:
 
     def g(self, y, t=None) -> np.ndarray:
         points, shape = self._points(y, t)
-        return np.asarray(_fluidity(self.problem, self.model.parts[0],
-                                    jnp.asarray(points))).reshape(shape)
+        return np.asarray(_fluidity(self.problem, self.model.parts[0], jnp.asarray(points),
+                                    self.model.material())).reshape(shape)
 
     def tau(self, y, t=None) -> np.ndarray:
         """Shear stress [Pa] (tau = -sigma_xy in the paper's variables)."""
         points, shape = self._points(y, t)
-        return np.asarray(_stress(self.problem, self.model.parts[0],
-                                  jnp.asarray(points))).reshape(shape)
+        return np.asarray(_stress(self.problem, self.model.parts[0], jnp.asarray(points),
+                                  self.model.material())).reshape(shape)
 
 
 @eqx.filter_jit
@@ -235,18 +239,18 @@ def _velocity(problem, part, points):
 
 
 @eqx.filter_jit
-def _fluidity(problem, part, points):
+def _fluidity(problem, part, points, material):
     if isinstance(problem, ReducedProblem):
-        return jax.vmap(part[0])(points)[:, 1]
+        return jax.vmap(problem.fields(part, material))(points)[:, 1]
     x = jnp.concatenate([jnp.full_like(points[:, :1], problem.scales.H / 2), points], 1)
     return jax.vmap(lambda z: problem._fluidity(part[0], z))(x)
 
 
 @eqx.filter_jit
-def _stress(problem, part, points):
+def _stress(problem, part, points, material):
     if isinstance(problem, ReducedProblem):
         t = points[:, 1] if problem.transient else None
-        return jax.vmap(lambda y, tt: problem.stress(part, y, tt))(
+        return jax.vmap(lambda y, tt: problem.stress(part, material, y, tt))(
             points[:, 0], t if t is not None else jnp.zeros_like(points[:, 0]))
     x = jnp.concatenate([jnp.full_like(points[:, :1], problem.scales.H / 2), points], 1)
     return -jax.vmap(part[0])(x)[:, 5]
@@ -291,7 +295,7 @@ def _check_budget(where, name, value):
     return int(value)
 
 
-def _collapsed(problem, part, where, hint):
+def _collapsed(problem, part, material, where, hint):
     """Raise PinnCollapseError when the learned g (and u) is ~0 where flow is expected."""
     s = problem.scales
     y = np.linspace(0.0, s.H, 101)
@@ -302,7 +306,7 @@ def _collapsed(problem, part, where, hint):
     else:
         points = jnp.asarray(y[:, None])
     u = np.asarray(_velocity(problem, part, points))
-    g = np.asarray(_fluidity(problem, part, points))
+    g = np.asarray(_fluidity(problem, part, points, material))
     # The scene's own flow scale: wall speed (shear) or the expected channel speed.
     flow = float(np.max(np.abs(u))) / s.U
     gmax = float(np.nanmax(g)) / s.g if np.isfinite(g).any() else 0.0
@@ -540,6 +544,8 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
         PinnCollapseError: training ended on g ~ 0 (no flow).
         PinnBranchError: (a `PinnCollapseError`) a steady channel's flow rate is more
             than 10 % off the spectral solver's: a false branch.
+        NotImplementedError: a transient with a `calib.LocalFluidity()` wall (steady
+            problems take it, as a hard constraint of the output).
     """
     where = "calib.pinn_forward"
     require_float64(where)
@@ -563,7 +569,7 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
     model, info, _ = _train(where, (problem,), form, (g_init,), (None,), values, (), {},
                             adam_steps, lbfgs_steps, seed, progress, learning_rate, tol,
                             targets=(target,), stresses=(tau0,))
-    _collapsed(problem, model.parts[0], where, _HINT)
+    _collapsed(problem, model.parts[0], model.material(), where, _HINT)
     if check_branch:
         _check_branch(problem, model.parts[0], material, where)
     return PinnSolution(scene, values, form.name, model, problem, info)
@@ -613,6 +619,8 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         PinnBranchError: (a `PinnCollapseError`) a channel's learned velocity misses the
             data by more than 5 % of their peak (or three times their noise): a false
             branch. Elsewhere such a misfit only marks the estimate not converged.
+        NotImplementedError: a transient dataset in a scene with a
+            `calib.LocalFluidity()` wall.
     """
     where = "calib.pinn_estimate"
     require_float64(where)
@@ -695,7 +703,7 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
     hint = _HINT
     misfit = ""
     for p, part, d in zip(problems, model.parts, data, strict=True):
-        _collapsed(p, part, where, hint)
+        _collapsed(p, part, model.material(), where, hint)
         misfit += _check_data(p, part, d, where)
     estimate = {k: float(v) for k, v in pinn.values(model.scalars).items()}
     finite = np.isfinite(info.loss) and all(np.isfinite(v) for v in estimate.values())

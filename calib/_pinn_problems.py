@@ -8,9 +8,12 @@ Two formulations of the same physics (MODEL.md):
   residuals of the constitutive law du/dy = g tau / P and of the fluidity equation
   t0 dg/dt = A^2 d^2 g_yy - (mu_s - mu) g - b sqrt(rho_s d^2 / P) mu g^2, with the
   scene's fluidity condition at each wall: dg/dy = 0 (the default) as a soft boundary
-  term, g = 0 (`calib.ZeroFluidity`) as a hard constraint of the output (a factor
-  y / H or 1 - y / H). `calib.LocalFluidity` is refused (`calib._pinn._problem` says
-  why). The wall velocities are hard constraints of the output.
+  term, a prescribed value (g = 0, `calib.ZeroFluidity`; g = g_loc at the wall's
+  stress, `calib.LocalFluidity`) as a hard constraint of the output (a factor that
+  takes g to the wall value, `ReducedProblem.fields`; at a stiff wall the stress
+  follows from the wall's fluidity instead, `ReducedProblem.anchor`). Transients take
+  no `calib.LocalFluidity` wall (`calib._pinn._problem` says why). The wall velocities
+  are hard constraints of the output.
 * `Paper`: the paper's 2D system (Zolfaghari & Jamali, arXiv 2602.16081): inputs
   (x, y[, t]), outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), continuity, both
   momentum equations with gravity, the tensorial NGF closure of MODEL.md and the
@@ -40,7 +43,7 @@ import numpy as np
 import pinn
 
 from . import _physics as phys
-from ._boundary import ZeroFluidity
+from ._boundary import LocalFluidity, ZeroFluidity
 from ._scenes import Channel, Shear
 
 
@@ -283,16 +286,9 @@ class ReducedProblem(eqx.Module):
         upper = [s.H] + ([s.T] if self.transient else [])
         u_of = _wall_velocity(self.scene, s)
         positive = jnp.exp if o.positivity == "exp" else jax.nn.softplus
-        # g = 0 at a wall (calib.ZeroFluidity) is a hard constraint: a factor that vanishes
-        # there (exp or softplus cannot reach 0 at finite raw output).
-        zero = [isinstance(c, ZeroFluidity) for c in (self.scene.g_bottom, self.scene.g_top)]
-
-        def vanish(y):
-            eta = y / s.H
-            return (eta if zero[0] else 1.0) * ((1.0 - eta) if zero[1] else 1.0)
 
         def transform(x, raw):
-            return jnp.stack([u_of(x[0], raw[0]), vanish(x[0]) * s.g * positive(raw[1])])
+            return jnp.stack([u_of(x[0], raw[0]), s.g * positive(raw[1])])
 
         if self.hard_ic:
             # g(y, 0) = g_init exactly: log g = log g_init + r(t) (log(g_ref / g_init) +
@@ -302,8 +298,7 @@ class ReducedProblem(eqx.Module):
 
             def transform(x, raw):  # noqa: F811
                 r = x[1] / (x[1] + s.t0)
-                return jnp.stack([u_of(x[0], raw[0]),
-                                  vanish(x[0]) * s.g0 * jnp.exp(r * (shift + raw[1]))])
+                return jnp.stack([u_of(x[0], raw[0]), s.g0 * jnp.exp(r * (shift + raw[1]))])
 
         if self.transient:
             inputs = self.time_map
@@ -315,26 +310,137 @@ class ReducedProblem(eqx.Module):
             tmap = _TimeMap(s.H, s.T, s.t0, self.options.time_map == "log", with_y=False)
             stress = pinn.Field(tnet, tmap, lambda t, raw: s.tau * (1.0 + raw))
         else:
+            # Unused (no gradient) where a wall anchors the stress (`anchor`).
             stress = pinn.Real(s.tau, scale=s.tau)
         return (field, stress)
 
-    def tau0(self, stress, t):
-        return stress() if not self.transient else stress(jnp.atleast_1d(t))[0]
+    def _walls(self):
+        """(condition, y_wall) of each wall."""
+        return ((self.scene.g_bottom, 0.0), (self.scene.g_top, self.scales.H))
 
-    def stress(self, part, y, t=None):
+    @property
+    def anchor(self):
+        """(condition, y_wall) of the `calib.LocalFluidity` wall whose stress follows from
+        its fluidity (steady problems), or None: the top wall of a shear (its most
+        stressed), else the bottom wall of a channel, else its top wall.
+
+        g_w = g_loc(|tau_w| / P_w) is stiff in tau_w where the wall sits just above yield:
+        under the moving wall of a shear mu_w exceeds mu_s by 0.15 % (A = 0.97), and a
+        1e-3 relative change of a trainable tau0 moves g_w by ~5 g_ref. With tau0 trained
+        and g_w = g_loc(tau0) built into g (`fields`), the network drifted to tau0 at
+        yield, g_w ~ 0, onto a false state 87 % of U off (300 Adam + 700 L-BFGS; from
+        the local-rheology stress it needed 1000 Adam steps to avoid it). Inverted, |tau_w|
+        = `LocalFluidity.wall_stress`(g_n,w) = P_w mu_s / (1 - b g_n,w sqrt(rho_s d^2 /
+        P_w)) with g_n,w the network's own wall value, it is smooth (tau_w moves by 0.15 %
+        per unit of log g_n,w) and above yield, as the top wall of a flowing shear is
+        (below yield it would act as g = 0, which needs tau_w = 0.35 P_w here). Not for
+        the bottom wall of a shear (P there is 4 P_w by default: below yield, g_w = 0),
+        which keeps the trainable tau0, as does a channel's second LocalFluidity wall
+        (mu_w = 0.52 against mu_s = 0.382 in the default channel: not stiff).
+        Transients take no LocalFluidity wall (`calib._pinn._problem` says why)."""
+        if self.transient:
+            return None
+        bottom, top = self._walls()
+        order = (top,) if isinstance(self.scene, Shear) else (bottom, top)
+        for condition, y_wall in order:
+            if isinstance(condition, LocalFluidity):
+                return condition, y_wall
+        return None
+
+    def tau0(self, part, material, t=None):
+        """tau0(t) of the stress law tau = tau0(t) - G y: the trainable scalar (steady) or
+        small network of t (transient); with an `anchor`, the stress at which the local
+        rheology gives the network's fluidity at that wall."""
+        if self.anchor is None:
+            stress = part[1]
+            return stress() if not self.transient else stress(jnp.atleast_1d(t))[0]
+        condition, y_wall = self.anchor
+        scene = self.scene
+        g_wall = part[0](jnp.array([y_wall]))[1]
+        magnitude = condition.wall_stress(g_wall, scene.pressure(y_wall), material, scene)
+        # The wall stress's sign: the wall's motion (shear), the driving force (channel:
+        # tau = tau0 - G y is positive at the bottom wall, negative at the top).
+        sign = jnp.sign(scene.U) if isinstance(scene, Shear) else (
+            jnp.sign(scene.G) if y_wall == 0.0 else -jnp.sign(scene.G))
+        return sign * magnitude + scene.G * y_wall
+
+    def stress(self, part, material, y, t=None):
         """The scene's quasi-static stress law tau = tau0(t) - G y."""
-        return self.tau0(part[1], t) - self.scene.G * y
+        return self.tau0(part, material, t) - self.scene.G * y
+
+    def fields(self, part, material):
+        """x -> (u, g): the network's fields with each prescribed wall value built in.
+
+        A wall that prescribes g (calib.ZeroFluidity, calib.LocalFluidity) is a hard
+        constraint of the output: with g_n the network's fluidity, g_n,w its value at the
+        wall and g_w the condition's `wall_value` at the wall's stress tau0(t) - G y_w
+        (so it moves with the stress, and with mu_s, b when they are learned),
+
+            g = g_n(y) (1 + phi(y) (g_w / g_n,w - 1)),  phi = y / H (top) or 1 - y / H,
+
+        one factor per such wall. It is g_w at the wall and stays >= 0 everywhere (the
+        factor is (1 - phi) + phi g_w / g_n,w); g_w = 0 gives the factor 1 - phi of a
+        zero-fluidity wall. A linear lift, (1 - phi) g_n + phi g_w, would not do: with
+        g_n >= 0 it bounds g below by phi g_w, while under the moving wall of a shear
+        the fluidity falls by orders of magnitude within a fraction of the layer (g_w ~
+        7 g_ref at the top, 0.26 g_ref at mid-height for A = 0.97). The wall that
+        anchors the stress of a steady problem (`anchor`) needs no factor: its g_w is
+        g_n,w, and the stress follows from it.
+
+        In a transient (a zero-fluidity wall) phi = (y / H) exp(-(1 - y / H) t0 / t),
+        likewise at the bottom: a layer that is the wall point alone at t = 0, so that
+        the hard initial condition g(y, 0) = g_init holds everywhere else, and ~ y / H
+        for t >> t0. (With phi = y / H from t = 0 the start was (1 - y / H) g_init, and
+        the initial-condition term took the log of g = 0 at the wall: the shear start-up
+        with g = 0 at the top turned NaN; now 0.7 % of U at t = 50 t0, 3.6 % at 2 t0,
+        2000 Adam + 8000 L-BFGS.)"""
+        field = part[0]
+        walls = [(c, y_w) for c, y_w in self._walls()
+                 if c.prescribes_value and (c, y_w) != self.anchor]
+        if not walls:
+            return field
+        s, scene = self.scales, self.scene
+
+        def ratio(condition, y_wall, x_wall):
+            """g_w / g_n,w at the wall point x_wall."""
+            if isinstance(condition, ZeroFluidity):
+                return 0.0  # g_w = 0: no need to evaluate the network at the wall
+            t = x_wall[1] if self.transient else None
+            g_wall = condition.wall_value(self.stress(part, material, y_wall, t),
+                                          scene.pressure(y_wall), material, scene)
+            return g_wall / jnp.maximum(field(x_wall)[1], jnp.finfo(float).tiny)
+
+        # Steady: one wall point for all x (not one network evaluation per point).
+        steady = None if self.transient else [ratio(c, y_w, jnp.array([y_w]))
+                                              for c, y_w in walls]
+
+        def at(x):
+            out = field(x)
+            eta = x[0] / s.H
+            factor = 1.0
+            for k, (condition, y_wall) in enumerate(walls):
+                share = eta if y_wall > 0 else 1.0 - eta
+                if self.transient:
+                    # t0 / t, finite at t = 0 (1e12 there: the layer is below 1e-10 H).
+                    share = share * jnp.exp(-(1.0 - share) * s.t0 / (x[1] + 1e-12 * s.t0))
+                    r = ratio(condition, y_wall, x.at[0].set(y_wall))
+                else:
+                    r = steady[k]
+                factor = factor * (1.0 + share * (r - 1.0))
+            return out.at[1].multiply(factor)
+
+        return at
 
     # --- residuals
     def _pde(self, part, material, x):
         s, o, scene = self.scales, self.options, self.scene
-        field = part[0]
+        field = self.fields(part, material)
         y = x[0]
         _, f_y, f_yy = pinn.value_and_derivatives(field, x, 0)
         u_y, g_yy = f_y[0], f_yy[1]
         u, g = field(x)
         t = x[1] if self.transient else None
-        tau = self.stress(part, y, t)
+        tau = self.stress(part, material, y, t)
         P = scene.pressure(y)
         mu = phys.stress_ratio(tau, P)
         r_u = (u_y - phys.shear_rate(g, tau, P)) * s.H / s.U
@@ -348,46 +454,54 @@ class ReducedProblem(eqx.Module):
     def residual(self, part, material, x):
         return jax.vmap(lambda xi: self._pde(part, material, xi))(x)
 
-    def wall_flux(self, part, x, material=None):
-        """The fluidity condition of each wall at the points x (on the walls): zero flux as
-        H g_y / g (exp) or H g_y / g_ref (softplus); a prescribed value (calib.ZeroFluidity,
-        calib.LocalFluidity, at the wall's stress tau0(t) - G y_wall) as
-        (g - g_wall) / g_ref, absolute (g = 0 is also built into the output: `init`)."""
-        s, scene = self.scales, self.scene
+    def wall_flux(self, part, x, material):
+        """The fluidity condition of each wall at the points x (on the walls): zero flux
+        as H g_y / g (exp) or H g_y / g_ref (softplus). A prescribed value
+        (calib.ZeroFluidity, calib.LocalFluidity at the wall's stress) is built into the
+        output (`fields`), so its rows are 0."""
+        s = self.scales
+        field = self.fields(part, material)
 
         def point(xi):
-            g = part[0](xi)[1]
-            g_y = pinn.derivative(part[0], 0)(xi)[1]
-            # g = 0 exactly at a hard zero wall: keep that point's unused flux row finite.
+            g = field(xi)[1]
+            g_y = pinn.derivative(field, 0)(xi)[1]
+            # g = 0 at a zero-fluidity wall: keep that point's unused flux row finite.
             norm = jnp.where(g > 0, g, 1.0) if self.options.positivity == "exp" else s.g
-            rows = []
-            for condition, y_wall in ((scene.g_bottom, 0.0), (scene.g_top, s.H)):
-                if condition.prescribes_value:
-                    tau = self.stress(part, y_wall, xi[1] if self.transient else None)
-                    value = condition.wall_value(tau, scene.pressure(y_wall), material, scene)
-                    rows.append((g - value) / s.g)
-                else:
-                    rows.append(s.H * g_y / norm)
+            rows = [0.0 if c.prescribes_value else s.H * g_y / norm
+                    for c, _ in self._walls()]
             return jnp.where(xi[0] > s.H / 2, rows[1], rows[0])
 
+        if all(c.prescribes_value for c, _ in self._walls()):
+            return jnp.zeros(x.shape[0])
         return jax.vmap(point)(x)
 
-    def initial(self, part, g_init, x):
-        """g(y, 0) = g_init (a log ratio for exp, else relative to g_ref)."""
-        g = jax.vmap(part[0])(x)[:, 1]
+    def _on_prescribed_wall(self, x):
+        """Points of x on a wall whose condition prescribes g (there g may be 0, and at
+        t = 0 the condition, not g_init, holds)."""
+        mask = jnp.zeros(x.shape[0], bool)
+        for condition, y_wall in self._walls():
+            if condition.prescribes_value:
+                mask = mask | (x[:, 0] == y_wall)
+        return mask
+
+    def initial(self, part, g_init, x, material):
+        """g(y, 0) = g_init (a log ratio for exp, else relative to g_ref), except on a
+        wall that prescribes g."""
+        g = jax.vmap(self.fields(part, material))(x)[:, 1]
+        wall = self._on_prescribed_wall(x)
         if self.options.positivity == "exp":
-            return jnp.log(g / g_init)
-        return (g - g_init) / self.scales.g
+            return jnp.where(wall, 0.0, jnp.log(jnp.where(wall, g_init, g) / g_init))
+        return jnp.where(wall, 0.0, (g - g_init) / self.scales.g)
 
     def velocity(self, part, x):
         return jax.vmap(part[0])(x)[:, 0]
 
-    def seed_residual(self, part, target):
+    def seed_residual(self, part, target, material):
         """Misfit to a guess of the fields (log g, and u when given) on points: the
         pre-training that keeps a stress-driven flow off the rigid branch."""
         x, log_g, u = target
-        f = jax.vmap(part[0])(x)
-        # A hard g = 0 wall (ZeroFluidity) has no log there: those points are left out.
+        f = jax.vmap(self.fields(part, material))(x)
+        # A prescribed wall value may be g = 0, which has no log: such points are left out.
         g = f[:, 1]
         r_g = jnp.where(g > 0, jnp.log(jnp.where(g > 0, g, 1.0) / self.scales.g) - log_g, 0.0)
         return jnp.concatenate([r_g, (f[:, 0] - u) / self.scales.U])

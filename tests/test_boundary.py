@@ -230,11 +230,75 @@ def test_reduced_pinn_takes_zero_fluidity_as_a_hard_constraint():
     assert abs(g[-1]) < 1e-12 * g.max() and np.all(g[:-1] > 0)  # 1 - y / H: round-off
 
 
+def _g_loc(scene, params, tau, P):
+    mu = abs(tau) / P
+    return np.sqrt(P / (scene.rho_s * scene.d**2)) * max(mu - params["mu_s"], 0.0) / (
+        params["b"] * mu)
+
+
+# (scene, bottom, top, params, A of the spectral seed or None, measured error / peak)
+LOCAL_PINN_CASES = [
+    ("shear", FLUX, LOCAL, dict(A=0.97, mu_s=0.145, b=1.20), None, "0.9-2.9e-3 (seeds 0-3)"),
+    ("channel", LOCAL, LOCAL, CHANNEL_CASE, 0.3, "8.3e-4"),
+]
+
+
+@pytest.mark.parametrize("case", LOCAL_PINN_CASES, ids=lambda c: _id(c[:3]))
+def test_reduced_pinn_takes_local_fluidity_walls(case):
+    """g = g_loc(|tau_w| / P_w) built into the PINN's output: at the moving wall of a shear
+    (0.15 % above yield there: the wall stress follows from the network's wall fluidity,
+    `ReducedProblem.anchor`) and at both walls of a channel (the top one through its
+    factor at the stress the bottom one sets), at 300 Adam + 700 L-BFGS; the channel
+    from the spectral state at A = 0.3, not the truth (0.48). Against the spectral
+    solver: the velocity, the wall stress, and g at each wall is g_loc at the learned
+    stress."""
+    from calib._pinn import pinn_forward
+
+    name, bottom, top, params, seed_A, _ = case
+    scene = _scene(name, bottom, top)
+    # 96 heights, as the channel's flow-rate check solves on (one compiled program).
+    y = np.linspace(0.0, float(scene.H), 96)
+    warm = None if seed_A is None else calib.solve(scene, dict(params, A=seed_A),
+                                                   jnp.asarray(y))
+    sol = pinn_forward(scene, params, adam_steps=300, lbfgs_steps=700, seed=0,
+                       warm_start=warm)
+    ref = calib.solve(scene, params, jnp.asarray(y))
+    peak = float(np.abs(ref.u).max())
+    assert np.max(np.abs(sol.u(y) - np.asarray(ref.u))) <= 1e-2 * peak
+    g, tau = sol.g(y), sol.tau(y)
+    assert tau[0] == pytest.approx(float(ref.tau[0]), rel=1e-3)  # measured 2e-6, 2e-4
+    for i, condition in ((0, bottom), (-1, top)):
+        if isinstance(condition, calib.LocalFluidity):
+            g_loc = _g_loc(scene, params, tau[i], float(scene.pressure(y[i])))
+            assert g_loc > 0 and g[i] == pytest.approx(g_loc, rel=1e-9)
+            assert g[i] == pytest.approx(float(ref.g[i]), rel=2e-2)  # measured <= 1e-3
+    assert np.all(g > 0)
+
+
+def test_reduced_pinn_transient_keeps_its_start_beside_a_zero_fluidity_wall():
+    """g = 0 at the moving wall of a start-up: the hard start g(y, 0) = g_init holds but at
+    the wall point (the wall's factor enters through a layer exp(-(1 - y / H) t0 / t)),
+    g = 0 there at every t, and the loss is finite (with the factor 1 - y / H from t = 0
+    the initial-condition term took log 0 at the wall, and training turned NaN)."""
+    from calib._pinn import pinn_forward
+
+    scene = calib.Shear(g_top=ZERO)
+    sol = pinn_forward(scene, SHEAR_CASE, t=0.05, adam_steps=5, lbfgs_steps=0)
+    assert sol.history.size == 5 and np.all(np.isfinite(sol.history))
+    y = np.linspace(0.0, float(scene.H), 21)
+    g = sol.g(y, [0.0, 0.01, 0.05])
+    np.testing.assert_allclose(g[0, :-1], 1e-2 * float(scene.g_scale()), rtol=1e-12)
+    assert np.all(np.abs(g[:, -1]) < 1e-12 * g.max()) and np.all(g[:, :-1] > 0)
+
+
 def test_pinn_refuses_the_conditions_it_cannot_take():
     from calib._pinn import pinn_forward
 
+    for scene in (calib.Shear(g_bottom=ZERO), calib.Shear(g_top=LOCAL)):
+        with pytest.raises(ValueError, match="formulation='reduced'"):
+            pinn_forward(scene, SHEAR_CASE, formulation="paper", adam_steps=1, lbfgs_steps=0)
+    # Steady only: a start-up crosses yield at the wall late in the window (the message
+    # gives what was measured).
     with pytest.raises(NotImplementedError, match="LocalFluidity"):
-        pinn_forward(calib.Shear(g_top=LOCAL), SHEAR_CASE, adam_steps=1, lbfgs_steps=0)
-    with pytest.raises(ValueError, match="formulation='reduced'"):
-        pinn_forward(calib.Shear(g_bottom=ZERO), SHEAR_CASE, formulation="paper",
-                     adam_steps=1, lbfgs_steps=0)
+        pinn_forward(calib.Shear(g_top=LOCAL), SHEAR_CASE, t=0.05, adam_steps=1,
+                     lbfgs_steps=0)
