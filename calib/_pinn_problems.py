@@ -685,7 +685,9 @@ class PaperProblem(eqx.Module):
         r_p = jnp.where(top, (f[:, 2] - scene.Pw) / self.P_scale, 0.0)
         return jnp.stack([(f[:, 0] - wall_u) / s.U, f[:, 1] / s.U, r_p], 1)
 
-    def initial(self, part, g_init, x):
+    def initial(self, part, g_init, x, material=None):
+        """Start from rest (u = v = 0); g follows from the stresses, so neither g_init nor
+        the material enters (the reduced formulation's signature)."""
         f = jax.vmap(part[0])(x)
         return jnp.stack([f[:, 0] / self.scales.U, f[:, 1] / self.scales.U], 1)
 

@@ -239,10 +239,10 @@ class Fit:
 
     def plot(self, out_dir, *, prob=INTERVAL_PROB):
         """Save the data with the posterior-predictive band, the marginal posteriors (and
-        pair plot) and the traces as PNG files in `out_dir`; return their paths."""
-        import matplotlib
+        pair plot) and the traces as PNG files in `out_dir`; return their paths.
 
-        matplotlib.use("Agg")
+        The figures are saved and closed, never shown, and the backend is the caller's
+        (the library does not call `matplotlib.use`; headless, matplotlib picks Agg)."""
         import matplotlib.pyplot as plt
 
         os.makedirs(out_dir, exist_ok=True)

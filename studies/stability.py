@@ -32,7 +32,9 @@ except ImportError:  # run as a script
     import _common as C
 
 BUDGET = {
-    "tiny": dict(noise=[0.1], points=[5], window=["early"], critical=[0.8],
+    # tiny (the CI smoke test): no transient window, whose compile is most of its cost;
+    # transient fits are tested in tests/test_calibration.py.
+    "tiny": dict(noise=[0.1], points=[5], window=[], critical=[0.8],
                  wrong_mu=[0.18], joint=False, critical_nuts=False,
                  nuts=dict(num_warmup=20, num_samples=20, num_chains=2),
                  pinn=dict(adam_steps=10, lbfgs_steps=0)),

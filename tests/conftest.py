@@ -1,5 +1,7 @@
 import os
 
+os.environ.setdefault("MPLBACKEND", "Agg")  # the suite saves figures, shows none
+
 import jax
 import pytest
 

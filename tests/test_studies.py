@@ -16,7 +16,6 @@ from studies import (  # noqa: E402
     dem,
     dem_gp,
     figures,
-    model_hierarchy,
     run_all,
     speed_accuracy,
     stability,
@@ -83,27 +82,26 @@ def test_stability(tmp_path):
     stability.main(["--budget", "tiny", "--out", str(tmp_path)])
     sections = ["noise", "points", "window", "critical", "wrong_mu", "joint"]
     _exist(tmp_path, [f"stability_{s}.csv" for s in sections] + ["stability.png"])
-    for s in ("noise", "points", "window", "wrong_mu"):
+    for s in ("noise", "points", "wrong_mu"):  # the tiny budget runs no window fits
         _finite(_rows(tmp_path / f"stability_{s}.csv"), "A")
     # one steady shear profile cannot give (A, mu_s, b): reported, recorded, no crash
     joint = _rows(tmp_path / "stability_joint.csv")
     assert joint[0]["status"] == "NotIdentifiableError"
 
 
-def test_model_hierarchy(tmp_path):
-    model_hierarchy.main(["--budget", "tiny", "--out", str(tmp_path)])
-    _exist(tmp_path, ["model_hierarchy.md", "model_hierarchy.csv", "model_hierarchy.png"])
-    rows = _rows(tmp_path / "model_hierarchy.csv")
-    _finite(rows, "err_late")
-    qs = next(r for r in rows if r["model"] == "quasistatic")
-    assert float(qs["err_late"]) < 1e-4  # quasi-static = inertial once inertia is negligible
-
-
-def test_run_all_only(tmp_path):
+def test_model_hierarchy_through_run_all(tmp_path):
+    """The model-hierarchy study, run as run_all runs every study (a subprocess per
+    study, its status in run_all.md): one run checks both."""
     rows = run_all.main(["--budget", "tiny", "--out", str(tmp_path), "--only",
                          "model_hierarchy"])
     assert rows[0]["status"] == "ok"
-    _exist(tmp_path, ["run_all.md", "model_hierarchy/model_hierarchy.csv"])
+    _exist(tmp_path, ["run_all.md"])
+    out = tmp_path / "model_hierarchy"
+    _exist(out, ["model_hierarchy.md", "model_hierarchy.csv", "model_hierarchy.png"])
+    rows = _rows(out / "model_hierarchy.csv")
+    _finite(rows, "err_late")
+    qs = next(r for r in rows if r["model"] == "quasistatic")
+    assert float(qs["err_late"]) < 1e-4  # quasi-static = inertial once inertia is negligible
 
 
 def test_dem(tmp_path):
