@@ -18,6 +18,7 @@ from ._boundary import LocalFluidity as LocalFluidity
 from ._boundary import ZeroFluidity as ZeroFluidity
 from ._boundary import ZeroFlux as ZeroFlux
 from ._checks import compare as compare
+from ._couette import Couette as Couette
 from ._data import Data as Data
 from ._fit import NotIdentifiableError as NotIdentifiableError
 from ._fit import fit as fit

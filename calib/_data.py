@@ -10,7 +10,7 @@ Files: a CSV with columns y, u and optionally t, sigma (SI units), and the scene
 small TOML file beside it (same name, `.toml`)::
 
     [scene]
-    kind = "shear"        # or "channel"
+    kind = "shear"        # or "channel", "couette"
     d = 0.0008
     H = 0.016
     U = 8.86e-05          # any field of calib.Shear / calib.Channel; the rest default
@@ -68,13 +68,15 @@ class Data:
     """Velocity observations of one experiment.
 
     Args:
-        scene: the `calib.Shear` or `calib.Channel` of the experiment.
-        y: heights of the readings [m], in [0, H].
+        scene: the `calib.Shear`, `calib.Channel` or `calib.Couette` of the experiment.
+        y: heights of the readings [m], in [0, H] (`calib.Couette`: radii in [R_in, R_out];
+            `scene.domain`).
         u: velocities [m/s], one per height.
         t: times [s] of a transient, one per reading (None: a steady profile).
         sigma: noise standard deviation [m/s], a scalar or one per reading (None: unknown,
             inferred by `calib.fit`).
-        wall_stress: measured shear stress at the top wall [Pa] (optional).
+        wall_stress: measured shear stress at the top wall [Pa] (optional; the wall at
+            `scene.stress_wall`: `calib.Couette`'s inner wall).
         wall_stress_sigma: its standard deviation [Pa] (required with `wall_stress`).
         noise: the noise model of the readings (`calib._noise`): `calib.KnownNoise()` (the
             default: Gaussian with sd `sigma`), `calib.ScaledNoise()`,
@@ -104,10 +106,10 @@ class Data:
         y = _vector("y", self.y)
         if y.size == 0:
             raise ValueError("calib.Data: no points (`y` is empty)")
-        H = float(self.scene.H)
-        if y.min() < 0 or y.max() > H * (1 + 1e-12):
-            raise ValueError(f"calib.Data: `y` must lie in [0, H] = [0, {H:g}] m, got values "
-                             f"in [{y.min():g}, {y.max():g}]")
+        lo, hi = (float(v) for v in self.scene.domain)
+        if y.min() < lo * (1 - 1e-12) or y.max() > hi * (1 + 1e-12):
+            raise ValueError(f"calib.Data: `y` must lie in {self.scene.domain_label} = "
+                             f"[{lo:g}, {hi:g}] m, got values in [{y.min():g}, {y.max():g}]")
         u = _vector("u", self.u, y.size)
         t = None if self.t is None else _vector("t", self.t, y.size)
         if t is not None and t.min() < 0:

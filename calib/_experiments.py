@@ -27,15 +27,16 @@ class Experiment:
     data: Data
     model: object
     reason: str
-    y_eval: jnp.ndarray  # heights solved for; the last one is the top wall
+    y_eval: jnp.ndarray  # heights solved for; the last one is `scene.stress_wall`
     t_eval: jnp.ndarray | None
     point_index: tuple  # (time index, height index) of every observation
 
     @classmethod
     def build(cls, data: Data, material_guess) -> Experiment:
-        H = float(data.scene.H)
+        # The wall whose shear stress a `wall_stress` observes is solved for last.
+        wall = float(data.scene.stress_wall)
         if data.steady:
-            y_eval = jnp.asarray(np.append(data.y, H))
+            y_eval = jnp.asarray(np.append(data.y, wall))
             return cls(data, Steady(n=data.scene.fit_degree),
                        "steady data: the steady model", y_eval, None,
                        (None, np.arange(len(data))))
@@ -55,7 +56,7 @@ class Experiment:
         # Forward mode (NUTS's forward_mode_differentiation): a handful of material
         # parameters, long time integrations — for whichever transient model was chosen.
         model = dataclasses.replace(model, adjoint=diffrax.ForwardMode())
-        return cls(data, model, reason, jnp.asarray(np.append(y_unique, H)),
+        return cls(data, model, reason, jnp.asarray(np.append(y_unique, wall)),
                    jnp.asarray(t_unique), (t_idx, y_idx))
 
     @property
@@ -63,7 +64,8 @@ class Experiment:
         return self.t_eval is not None
 
     def predict(self, material, slip=None):
-        """(velocity at the observed points, shear stress at the top wall, ok flag, status).
+        """(velocity at the observed points, shear stress at `scene.stress_wall` (the top
+        wall of the planar scenes), ok flag, status).
 
         `slip` (traced, or None for no slip): the shear wall's speed fraction, or the
         channel's slip speed (`calib._slip`): the shear solve sees the wall at slip x U,

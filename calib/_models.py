@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 
 from . import _physics as phys
-from . import _transient as tr
 from ._chebyshev import basis
 from ._newton import root
 from ._solution import Solution
@@ -220,7 +219,7 @@ class Inertial(_Transient):
 
     def solve(self, scene, material, y, t, g_init):
         n = self.n or scene.inertial_degree
-        res = tr.solve_inertial(scene, material, t, y, g_init, n=n, rtol=self.rtol,
+        res = scene.inertial_solver()(scene, material, t, y, g_init, n=n, rtol=self.rtol,
                                 atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint,
                                 g_floor=self.g_floor)
         return self._solution(scene, material, y, t, res)
@@ -262,7 +261,7 @@ def choose(scene, material, t, *, tolerance: float = 0.1):
     """The least model the scene needs, and why (concrete parameters only)."""
     if t is None:
         return Steady(), "t is None: a steady profile needs only the steady model"
-    y = jnp.linspace(0.0, scene.H, 65)
+    y = jnp.linspace(*scene.domain, 65)
     steady = solve_compiled(Steady(), as_arrays(scene), material, y, None, None)
     status = Status(int(steady.status))
     if status not in (Status.SUCCESS, Status.NO_FLOW):

@@ -96,9 +96,14 @@ def pseudo_transient(residual, mass, z0, dt0, *, max_iter: int, tol: float, is_r
             jnp.where(jnp.isinf(dt), _DT_RETRY, 0.25 * dt),
         )
         dt_new = jnp.where(ok & (dt_new > _DT_NEWTON), jnp.inf, dt_new)
-        rel = jnp.max(jnp.abs(dz)) / jnp.maximum(jnp.max(jnp.abs(z)), 1e-300)
-        rel = jnp.where(ok & jnp.isfinite(rel), rel, 1.0)
-        stalled = jnp.isinf(dt) & (rel < _STALLED_STEP) & ~(r_new < 0.5 * r_norm)
+        size = jnp.max(jnp.abs(dz)) / jnp.maximum(jnp.max(jnp.abs(z)), 1e-300)
+        # Taken or rejected: at the round-off floor a step that doubles the noise of the
+        # residual is rejected, yet says just as well that Newton has nothing left to do
+        # (before, such a rejection switched to finite steps that wandered in the noise
+        # until dt vanished: NOT_CONVERGED for steady shear at A = 17.5, 35, 45, 55).
+        stalled = (jnp.isinf(dt) & jnp.isfinite(r_new) & (size < _STALLED_STEP)
+                   & ~(r_new < 0.5 * r_norm))
+        rel = jnp.where((ok | stalled) & jnp.isfinite(size), size, 1.0)
         return (jnp.where(ok, z_new, z), dt_new, jnp.where(ok, r_new, r_norm), it + 1, rel, J,
                 stalled)
 

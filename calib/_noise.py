@@ -433,9 +433,10 @@ class GPDiscrepancy(AbstractNoise):
 
 
 def speed_scale(data, scene) -> float:
-    """The experiment's speed scale V [m/s]: U for shear, the largest |u| for a channel."""
-    if hasattr(scene, "U"):
-        return abs(float(scene.U))
+    """The experiment's speed scale V [m/s]: the moving wall's speed (shear: U), the largest
+    |u| for a channel."""
+    if scene.moving_wall:
+        return abs(float(scene.speed_scale()))
     return max(float(np.abs(data.u).max()), 1e-30)
 
 

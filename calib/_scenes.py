@@ -10,9 +10,11 @@ kinematics `wall_velocity`, the body force `G`, the stress law `stress`), its na
 scales, whether it can stop (`can_stop`, and the growth rate of small g about the rigid
 state that tells NO_FLOW from COLLAPSED), the steady problem and Chebyshev layout it
 needs (`steady_problem`: one domain, or split at the kink of |tau|), its default
-resolutions, and its name in scene files (`kind`, `toml_fields`). The forward models,
-the experiments and the files ask the scene and do not branch on its type. Every scene
-class registers itself by `kind` (`SCENES`), which is how files find it.
+resolutions, its coordinate range (`domain`) and the wall where a measured wall stress
+is read (`stress_wall`), and its name in scene files (`kind`, `toml_fields`). The
+forward models, the experiments and the files ask the scene and do not branch on its
+type. Every scene class registers itself by `kind` (`SCENES`), which is how files find
+it; a new scene is one module that subclasses `_Scene` (e.g. `calib._couette`).
 """
 
 from __future__ import annotations
@@ -60,14 +62,16 @@ class _Scene(eqx.Module):
     Class attributes a scene sets: `kind` (its name in scene files), `toml_fields` (the
     float fields a file holds), `can_stop` (whether g = 0 can be its steady state),
     `moving_wall` (whether a wall moves: wall slip is then a fraction of its speed),
-    and its Chebyshev degrees: `steady_degree`, `fit_degree` (a fit's steady solves),
-    `quasistatic_degree`, `inertial_degree`.
+    `pinn` (whether `calib._pinn`'s problems take it), its coordinate's name in error
+    messages (`domain_label`), and its Chebyshev degrees: `steady_degree`, `fit_degree`
+    (a fit's steady solves), `quasistatic_degree`, `inertial_degree`.
     """
 
     kind: ClassVar[str] = ""
     toml_fields: ClassVar[tuple] = ()
     can_stop: ClassVar[bool] = False
     moving_wall: ClassVar[bool] = False
+    pinn: ClassVar[bool] = False
     steady_degree: ClassVar[int] = 32
     fit_degree: ClassVar[int | None] = None
     quasistatic_degree: ClassVar[int] = 24
@@ -92,6 +96,21 @@ class _Scene(eqx.Module):
     def rho(self):
         """Bulk density phi * rho_s [kg/m^3]."""
         return self.phi * self.rho_s
+
+    # The coordinate y of every position argument (heights here, radii in `calib.Couette`)
+    # and its range as error messages spell it.
+    domain_label: ClassVar[str] = "[0, H]"
+
+    @property
+    def domain(self):
+        """(lo, hi): the range of the coordinate y, here the heights [0, H] [m]."""
+        return 0.0, self.H
+
+    @property
+    def stress_wall(self):
+        """The coordinate of the wall whose shear stress `calib.Data(wall_stress=...)`
+        observes: the top wall, y = H."""
+        return self.H
 
     def pressure(self, y):
         """Lithostatic pressure P(y) = Pw + rho grav (H - y) [Pa]."""
@@ -122,6 +141,18 @@ class _Scene(eqx.Module):
     def quasistatic_solver(self):
         """The quasi-static transient solver function of `calib._transient`."""
         raise NotImplementedError
+
+    def inertial_solver(self):
+        """The inertial transient solver function (`calib._transient.solve_inertial`, which
+        takes the planar scenes)."""
+        from ._transient import solve_inertial
+
+        return solve_inertial
+
+    def with_wall_speed(self, fraction):
+        """The scene whose moving wall runs at `fraction` of its speed (wall slip,
+        `calib._slip`; scenes with `moving_wall`)."""
+        raise NotImplementedError(f"calib.{type(self).__name__} has no moving wall")
 
     def growth_rate_if(self, material, tau0, wanted):
         """Growth rate of small g about the rigid state at the stress scalar tau0 where
@@ -157,6 +188,7 @@ class Shear(_Scene):
     kind = "shear"
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "Pw", "U", "ramp")
     moving_wall = True
+    pinn = True
     # 24 nodes resolve a fit's profile to ~2e-12 of U (studies/results/speed_accuracy/
     # spectral.md), far below any noise, for less per NUTS step than the default 32.
     fit_degree = 24
@@ -190,6 +222,9 @@ class Shear(_Scene):
     def transient_scales(self, material):
         return self.U / (self.H * material.mu_s), self.U
 
+    def with_wall_speed(self, fraction):
+        return eqx.tree_at(lambda s: s.U, self, self.U * fraction)
+
     def steady_problem(self, n=None, **options):
         from ._steady import ShearSteady
 
@@ -220,6 +255,7 @@ class Channel(_Scene):
     kind = "channel"
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "Pw", "G")
     can_stop = True
+    pinn = True
     steady_degree = 24  # on each of the two pieces split at the kink of |tau|
     inertial_degree = 64  # one domain across the kink: algebraic convergence there
 

@@ -107,7 +107,7 @@ def apply_slip_to_scene(scene, slip):
     """The scene the solver sees: a shear wall at s U."""
     if slip is None or not is_shear(scene):
         return scene
-    return eqx.tree_at(lambda s: s.U, scene, scene.U * slip)
+    return scene.with_wall_speed(slip)
 
 
 def apply_slip_to_velocity(scene, u, slip):

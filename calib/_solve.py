@@ -34,11 +34,12 @@ def _check_scene(where, scene):
 
 def _check_heights(where, scene, y):
     y = finite_vector(where, "y", y)
-    if is_concrete(y) and is_concrete(scene.H):
-        H = float(scene.H)
-        if np.min(y) < 0.0 or np.max(y) > H * (1 + 1e-12):
-            raise ValueError(f"{where}: `y` must lie in [0, H] = [0, {H:g}] m, got values in "
-                             f"[{np.min(y):g}, {np.max(y):g}]")
+    lo, hi = scene.domain
+    if is_concrete(y) and is_concrete(lo) and is_concrete(hi):
+        lo, hi = float(lo), float(hi)
+        if np.min(y) < lo * (1 - 1e-12) or np.max(y) > hi * (1 + 1e-12):
+            raise ValueError(f"{where}: `y` must lie in {scene.domain_label} = [{lo:g}, "
+                             f"{hi:g}] m, got values in [{np.min(y):g}, {np.max(y):g}]")
     return jnp.asarray(y, dtype=float)
 
 
@@ -102,9 +103,10 @@ def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) ->
     """Solve the NGF model in a planar scene and return every field.
 
     Args:
-        scene: `calib.Shear` or `calib.Channel`.
+        scene: `calib.Shear`, `calib.Channel` or `calib.Couette`.
         params: mapping with keys "A", "mu_s", "b" and optionally "t0" (default 1e-3 s).
-        y: heights in [0, H] [m] where the fields are returned.
+        y: heights in [0, H] [m] where the fields are returned (`calib.Couette`: radii in
+            [R_in, R_out]; `scene.domain`).
         t: None for the steady state, or strictly increasing times >= 0 [s] of a transient
             that starts at t = 0 from g = g_init (and, inertial model, u = 0).
         model: "auto" (the least model the scene needs, see `choose_model`), "steady",
