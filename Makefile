@@ -5,7 +5,7 @@ PYTHON ?= $(shell tools/find-python)
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint typecheck clean
 
 $(BIN)/activate:
 	@test -n "$(PYTHON)" || { echo "need Python >= 3.12"; exit 1; }
@@ -31,6 +31,12 @@ bench: $(VENV)/.installed
 
 lint: $(VENV)/.installed
 	$(BIN)/ruff check calib pinn tests benchmarks studies
+
+# Pyright's standard rules (basedpyright: pyright with its Node runtime from PyPI) on calib
+# and pinn; the errors that predate the check are recorded in .basedpyright/baseline.json,
+# so new code must be clean and the recorded ones are debt to pay down.
+typecheck: $(VENV)/.installed
+	$(BIN)/basedpyright
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -42,14 +42,15 @@ Where they work (tests/test_boundary.py): the steady solver (both scenes, every
 combination; against scipy's solve_bvp to ~1e-10 of the peak velocity), the quasi-static
 transients (both scenes), implicit gradients. The inertial model takes all three, with
 LocalFluidity at one wall at most: there its wall stress comes from the momentum row at
-the wall and its fluidity relaxes to g_loc of that stress on t0 / 10 (`calib._transient`;
-the shear start-up ends within 6.6e-10 U of the steady state at 0.2 s); two local walls
-leave a velocity mode without restoring force and are refused (NotImplementedError). The reduced PINN builds ZeroFluidity and
-LocalFluidity into its output as hard constraints (`ReducedProblem.fields`; at the moving
-wall of a shear, 0.15 % above yield, the wall stress follows from the wall's fluidity
-through `LocalFluidity.wall_stress`): steady shear with g_loc at the moving wall within
-~2e-3 U of the spectral solver, the channel with it at both walls within 1e-3 of its peak
-(300 Adam + 700 L-BFGS); its transients take ZeroFluidity and refuse LocalFluidity
+the wall and its fluidity relaxes to g_loc of that stress on t0 / 10
+(`calib._transient`; the shear start-up ends within 6.6e-10 U of the steady state at 0.2
+s); two local walls leave a velocity mode without restoring force and are refused
+(NotImplementedError). The reduced PINN builds ZeroFluidity and LocalFluidity into its
+output as hard constraints (`ReducedProblem.fields`; at the moving wall of a shear, 0.15
+% above yield, the wall stress follows from the wall's fluidity through
+`LocalFluidity.wall_stress`): steady shear with g_loc at the moving wall within ~2e-3 U
+of the spectral solver, the channel with it at both walls within 1e-3 of its peak (300
+Adam + 700 L-BFGS); its transients take ZeroFluidity and refuse LocalFluidity
 (NotImplementedError: the start-up crosses yield at the wall, `calib._pinn._problem`).
 The paper-formulation PINN takes only ZeroFlux.
 """

@@ -6,6 +6,7 @@ from collections.abc import Mapping
 
 import equinox as eqx
 import jax.numpy as jnp
+from jaxtyping import Array, Float
 
 from ._validate import finite_scalar, is_concrete
 
@@ -20,10 +21,10 @@ class Material(eqx.Module):
     b: rate sensitivity [-]; t0: fluidity time scale [s].
     """
 
-    A: jnp.ndarray
-    mu_s: jnp.ndarray
-    b: jnp.ndarray
-    t0: jnp.ndarray
+    A: Float[Array, "*batch"]
+    mu_s: Float[Array, "*batch"]
+    b: Float[Array, "*batch"]
+    t0: Float[Array, "*batch"]
 
 
 def as_material(params, where: str = "params") -> Material:

@@ -219,11 +219,12 @@ class Programs:
             (self.devices,), ("chain",), axis_types=(jax.sharding.AxisType.Auto,),
             devices=jax.local_devices()[:self.devices])
         self.digest = hashlib.sha256(repr(key).encode()).hexdigest()
-        # Chains on one device run batched (vmap) only for steady shear. Batching turns the
+        # Chains on one device run batched (vmap) only for steady solves of scenes that allow it
+        # (`scene.batches_chains`: shear). Batching turns the
         # channel's `lax.cond`-guarded eigenvalue callback into one run at every step, and
         # diffrax's implicit steps (lineax LU under a batched JVP) fail to trace batched:
         # those run their chains one after another (lax.map).
-        self.batch_chains = all(type(e.data.scene).__name__ == "Shear" and not e.transient
+        self.batch_chains = all(e.data.scene.batches_chains and not e.transient
                                 for e in experiments)
 
     # -- the probabilistic model -------------------------------------------------------

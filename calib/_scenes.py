@@ -76,6 +76,9 @@ class _Scene(eqx.Module):
     fit_degree: ClassVar[int | None] = None
     quasistatic_degree: ClassVar[int] = 24
     inertial_degree: ClassVar[int] = 32
+    # Whether a fit's chains of steady solves may run batched on one device: not when a
+    # solve makes a host call (the channel's eigenvalue check) or is costly to batch.
+    batches_chains: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -134,6 +137,10 @@ class _Scene(eqx.Module):
         """(g, u) scales of a transient's ODE state, so that it is O(1)."""
         raise NotImplementedError
 
+    def wall_acceleration(self, t):
+        """(du/dt of the bottom wall, of the top wall) in the inertial model (ramped)."""
+        return 0.0, 0.0
+
     def steady_problem(self, n=None, **options):
         """The steady problem (unknowns, residual, guess; `calib._steady`) at degree n."""
         raise NotImplementedError
@@ -188,6 +195,7 @@ class Shear(_Scene):
     kind = "shear"
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "Pw", "U", "ramp")
     moving_wall = True
+    batches_chains = True
     pinn = True
     # 24 nodes resolve a fit's profile to ~2e-12 of U (studies/results/speed_accuracy/
     # spectral.md), far below any noise, for less per NUTS step than the default 32.
@@ -221,6 +229,10 @@ class Shear(_Scene):
 
     def transient_scales(self, material):
         return self.U / (self.H * material.mu_s), self.U
+
+    def wall_acceleration(self, t):
+        """The ramped top wall: d/dt U (1 - exp(-t / ramp)) = U exp(-t / ramp) / ramp."""
+        return 0.0, self.U * jnp.exp(-t / self.ramp) / self.ramp
 
     def with_wall_speed(self, fraction):
         return eqx.tree_at(lambda s: s.U, self, self.U * fraction)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import equinox as eqx
-import jax
+from jaxtyping import Array, Float, Int
 
 from ._status import Status, message
 
@@ -11,7 +11,8 @@ from ._status import Status, message
 class Solution(eqx.Module):
     """Fields at the requested heights (and times) with the outcome of the solve.
 
-    Steady fields have shape (len(y),); transient ones (len(t), len(y)).
+    Steady fields have shape (len(y),); transient ones (len(t), len(y)); a solve vmapped
+    over parameters or scenes adds leading batch axes (the "*batch" of the annotations).
 
     Attributes:
         y, t: heights [m] and times [s] (t is None for a steady state).
@@ -23,16 +24,16 @@ class Solution(eqx.Module):
         reason: why that model was used.
     """
 
-    y: jax.Array
-    t: jax.Array | None
-    u: jax.Array
-    g: jax.Array
-    tau: jax.Array
-    P: jax.Array
-    mu: jax.Array
-    inertial_number: jax.Array
-    status: jax.Array
-    iterations: jax.Array
+    y: Float[Array, "*batch ny"]
+    t: Float[Array, "*batch nt"] | None
+    u: Float[Array, "*batch ny"]  # "*batch nt ny" for a transient
+    g: Float[Array, "*batch ny"]
+    tau: Float[Array, "*batch ny"]
+    P: Float[Array, "*batch ny"]
+    mu: Float[Array, "*batch ny"]
+    inertial_number: Float[Array, "*batch ny"]
+    status: Int[Array, "*batch"]
+    iterations: Int[Array, "*batch"]
     model: str = eqx.field(static=True)
     reason: str = eqx.field(static=True)
 

@@ -143,10 +143,8 @@ def quasistatic_state(g_in, scene, material, y, P, weights, X, Y, t):
 
 
 def wall_velocity(scene, t, ramp: bool):
-    """u(H, t): U (or U (1 - exp(-t / ramp)) with the ramp) for shear; 0 for the channel."""
-    if not hasattr(scene, "U"):
-        return 0.0
-    return scene.U * (-jnp.expm1(-t / scene.ramp)) if ramp else scene.U
+    """u(H, t) of the scene's top wall (`scene.wall_velocity`)."""
+    return scene.wall_velocity(t, ramp)
 
 
 def _grid(scene, n):
@@ -165,11 +163,8 @@ def effective_fluidity(g, floor):
 
 
 def _scales(scene, material):
-    """Scales of g and u so that the ODE state is O(1)."""
-    if hasattr(scene, "U"):
-        return scene.U / (scene.H * material.mu_s), scene.U
-    g_s = scene.g_scale()
-    return g_s, g_s * material.mu_s * scene.H
+    """Scales of g and u so that the ODE state is O(1) (`scene.transient_scales`)."""
+    return scene.transient_scales(material)
 
 
 class TransientResult:
@@ -242,9 +237,7 @@ def _rounded_local_fluidity(mu, P, material, scene):
 def wall_acceleration(scene, t):
     """(du/dt at y = 0, at y = H) of the inertial model's walls: the ramped top wall of the
     shear, U exp(-t / ramp) / ramp; 0 otherwise."""
-    if not hasattr(scene, "U"):
-        return 0.0, 0.0
-    return 0.0, scene.U * jnp.exp(-t / scene.ramp) / scene.ramp
+    return scene.wall_acceleration(t)
 
 
 def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_steps, adjoint,

@@ -24,6 +24,23 @@ PAPER_SHEAR_CASES = [
 ]
 
 
+# Strict dtype promotion (no silent int32/int64 or float32/float64 mixing) where the code
+# under test is ours alone: the forward solvers, the inputs and files. Not around fits:
+# optax's L-BFGS adds its int32 step counter to int64 indices under x64 and fails
+# strict promotion inside optax (measured: every MAP fit, `optax/transforms/_combining`).
+_STRICT_MODULES = {"test_chebyshev", "test_steady", "test_properties", "test_transient",
+                   "test_input", "test_data"}
+
+
+@pytest.fixture(autouse=True)
+def _strict_dtype_promotion(request):
+    if request.module.__name__.rsplit(".", 1)[-1] in _STRICT_MODULES:
+        with jax.numpy_dtype_promotion("strict"):
+            yield
+    else:
+        yield
+
+
 @pytest.fixture(autouse=True)
 def _free_compiled_programs():
     """One process runs the whole suite: free the executables once they near a third of
