@@ -137,7 +137,7 @@ class _Scene(eqx.Module):
         """(g, u) scales of a transient's ODE state, so that it is O(1)."""
         raise NotImplementedError
 
-    def wall_acceleration(self, t):
+    def wall_acceleration(self, t) -> tuple:
         """(du/dt of the bottom wall, of the top wall) in the inertial model (ramped)."""
         return 0.0, 0.0
 
@@ -230,7 +230,7 @@ class Shear(_Scene):
     def transient_scales(self, material):
         return self.U / (self.H * material.mu_s), self.U
 
-    def wall_acceleration(self, t):
+    def wall_acceleration(self, t) -> tuple:
         """The ramped top wall: d/dt U (1 - exp(-t / ramp)) = U exp(-t / ramp) / ramp."""
         return 0.0, self.U * jnp.exp(-t / self.ramp) / self.ramp
 
