@@ -5,7 +5,7 @@ PYTHON ?= $(shell tools/find-python)
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bench lint typecheck clean
+.PHONY: demo test test-all bench lint typecheck clean
 
 $(BIN)/activate:
 	@test -n "$(PYTHON)" || { echo "need Python >= 3.12"; exit 1; }
@@ -20,8 +20,14 @@ demo: $(VENV)/.installed
 	$(BIN)/calib demo --out out/demo
 
 # Two worker processes (one per core): the suite is compile-bound and single-threaded.
+# CI runs `make test`: everything but the five heavier study smoke runs (`full_studies`:
+# their scripts' library paths are tested elsewhere; table1 and dem stay in). `make
+# test-all` runs those too (about 5 more CPU-minutes).
 test: $(VENV)/.installed
-	$(BIN)/python -m pytest -q -n 2 tests
+	$(BIN)/python -m pytest -q -n 2 --durations=15 -m "not full_studies" tests
+
+test-all: $(VENV)/.installed
+	$(BIN)/python -m pytest -q -n 2 --durations=15 tests
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/forward.py --out benchmarks/results

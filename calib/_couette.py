@@ -64,7 +64,7 @@ from . import _physics as phys
 from ._boundary import ZeroFlux
 from ._chebyshev import basis, interpolation_matrix
 from ._scenes import _D, _GRAV, _PHI, _RHO_S, _check_common, _check_given, _Scene
-from ._steady import _ground_state, _linear_row, _ScaledUnknowns, _wall_row
+from ._steady import _ground_state, _linear_row, _ScaledUnknowns, _wall_row, bisect_increasing
 from ._validate import finite_scalar, is_concrete
 
 
@@ -297,16 +297,9 @@ class CouetteSteady(_ScaledUnknowns):
         def excess(tau):
             return self._omega_in(linear_state(tau), tau, scene, cb, r, P, jac) - omega_target
 
-        def bisect(_, bracket):
-            lo, hi = bracket
-            mid = 0.5 * (lo + hi)
-            above = excess(mid) > 0
-            return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
-
         tau_yield = jnp.min(jnp.stack([material.mu_s * P[i] * (rw / scene.R_in) ** 2
                                        for i, _, rw in local]))
-        lo, hi = jax.lax.fori_loop(0, 60, bisect, (tau_yield, tau1))
-        tau = 0.5 * (lo + hi)
+        tau = bisect_increasing(excess, tau_yield, tau1, 60)
         inhomogeneous = jnp.concatenate([linear_state(tau) / g_s, (tau / tau_s)[None]])
         return jnp.where(tau_yield < tau1, inhomogeneous, ground), jnp.inf
 

@@ -9,6 +9,7 @@ import tempfile
 
 import arviz as az
 import numpy as np
+import xarray as xr
 
 from ._checks import loo_checks, misfit, misfit_message, tension_message
 
@@ -74,7 +75,7 @@ class Fit:
             checked (one experiment, or `check_tension=False`).
     """
 
-    posterior: object
+    posterior: xr.DataTree
     estimate: dict
     mode: dict
     infer: tuple
@@ -277,40 +278,44 @@ class Fit:
         paths.append(os.path.join(out_dir, "posterior_predictive.png"))
         _save_figure(fig, paths[-1])
 
-        post = self.posterior["posterior"].to_dataset()
-        names = list(self.estimate)
-        m = len(names)
-        fig, axes = plt.subplots(m, m, figsize=(3 * m, 3 * m), squeeze=False,
-                                 constrained_layout=True)
-        for i, a in enumerate(names):
-            for j, b in enumerate(names):
-                ax = axes[i, j]
-                if i == j:
-                    ax.hist(np.asarray(post[a]).ravel(), bins=40, color="C0")
-                    ax.set(xlabel=a)
-                elif i > j:
-                    ax.plot(np.asarray(post[b]).ravel(), np.asarray(post[a]).ravel(), ",",
-                            alpha=0.3)
-                    ax.set(xlabel=b, ylabel=a)
-                else:
-                    ax.axis("off")
-        fig.suptitle("marginal posteriors" + (" and pairs" if m > 1 else ""))
-        paths.append(os.path.join(out_dir, "posterior.png"))
-        _save_figure(fig, paths[-1])
+        # The posterior's own plots are ArviZ's (arviz_plots, matplotlib backend): the
+        # marginals with their pairs, the traces beside their densities, and the rank
+        # ECDFs of the chains with their simultaneous envelope (NUTS, several chains).
+        import warnings
 
-        fig, axes = plt.subplots(m, 1, figsize=(8, 2.2 * m), squeeze=False,
-                                 constrained_layout=True)
-        for i, a in enumerate(names):
-            values = np.asarray(post[a])
-            for c in range(values.shape[0]):
-                axes[i, 0].plot(values[c], lw=0.5)
-            axes[i, 0].set(ylabel=a)
-        axes[-1, 0].set(xlabel="draw")
-        fig.suptitle("traces (one line per chain)")
-        paths.append(os.path.join(out_dir, "trace.png"))
-        _save_figure(fig, paths[-1])
+        import arviz_plots as azp
+
+        names = list(self.estimate)
+        chains = int(self.posterior["posterior"].sizes["chain"])
+        draws = int(self.posterior["posterior"].sizes["draw"])
+        with warnings.catch_warnings():
+            # arviz_plots 1.x calls xarray's deprecated Dataset.to_array (its own warning,
+            # nothing the caller can act on).
+            warnings.filterwarnings("ignore", "Dataset.to_array is deprecated",
+                                    FutureWarning)
+            paths += self._plot_posterior(out_dir, azp, names, chains, draws)
         paths.append(self._plot_log_predictive(out_dir, prob))
         paths.append(self._plot_residuals(out_dir))
+        return paths
+
+    def _plot_posterior(self, out_dir, azp, names, chains, draws):
+        """ArviZ's posterior plots (see `plot`); their paths."""
+        paths = []
+        if draws > 1:
+            if len(names) > 1:
+                pc = azp.plot_pair(self.posterior, var_names=names, marginal=True,
+                                   backend="matplotlib")
+            else:
+                pc = azp.plot_dist(self.posterior, var_names=names, backend="matplotlib")
+            paths.append(os.path.join(out_dir, "posterior.png"))
+            _save_figure(_arviz_figure(pc), paths[-1])
+            pc = azp.plot_trace_dist(self.posterior, var_names=names, backend="matplotlib")
+            paths.append(os.path.join(out_dir, "trace.png"))
+            _save_figure(_arviz_figure(pc), paths[-1])
+            if chains > 1:
+                pc = azp.plot_rank(self.posterior, var_names=names, backend="matplotlib")
+                paths.append(os.path.join(out_dir, "rank.png"))
+                _save_figure(_arviz_figure(pc), paths[-1])
         return paths
 
     def _plot_log_predictive(self, out_dir, prob):
@@ -420,6 +425,11 @@ class Fit:
         with atomic_path(js) as tmp, open(tmp, "w") as f:
             json.dump(doc, f, indent=2, default=float)
         return nc, js
+
+
+def _arviz_figure(plot_collection):
+    """The matplotlib figure an arviz_plots plot drew into."""
+    return plot_collection.viz["figure"].item()
 
 
 def _save_figure(fig, path):

@@ -98,6 +98,19 @@ def _largest_eigenvalues(L, B, wanted):
     return out.reshape(batch)
 
 
+def bisect_increasing(f, lo, hi, steps):
+    """The midpoint of [lo, hi] after `steps` bisections for the root of f, which is
+    increasing with f(lo) < 0 < f(hi) (traceable: a fixed number of steps)."""
+    def step(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        above = f(mid) > 0
+        return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
+
+    lo, hi = jax.lax.fori_loop(0, steps, step, (lo, hi))
+    return 0.5 * (lo + hi)
+
+
 def _wall_row(condition, value, slope, tau, P, g_s, material, scene):
     """The residual row of one wall, scaled like the unknowns: the scaled slope (zero
     flux) or the scaled value minus the prescribed one."""
@@ -218,15 +231,8 @@ class ShearSteady(_ScaledUnknowns):
             g = linear_state(tau)
             return tau * (scene.H / 2) * jnp.dot(cb.weights, g / P) - scene.U
 
-        def bisect(_, bracket):
-            lo, hi = bracket
-            mid = 0.5 * (lo + hi)
-            above = excess(mid) > 0
-            return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
-
         tau_yield = jnp.min(jnp.stack([material.mu_s * P[i] for i, _ in local]))
-        lo, hi = jax.lax.fori_loop(0, 60, bisect, (tau_yield, tau1))
-        tau = 0.5 * (lo + hi)
+        tau = bisect_increasing(excess, tau_yield, tau1, 60)
         inhomogeneous = jnp.concatenate([linear_state(tau) / g_s, (tau / tau_s)[None]])
         return jnp.where(tau_yield < tau1, inhomogeneous, ground), jnp.inf
 
@@ -353,16 +359,11 @@ class ChannelSteady(_ScaledUnknowns):
             tau0 = 0.5 * scene.G * scene.H
             return jnp.concatenate([g / g_s, (tau0 / tau_s)[None]]), dt
 
-        def bisect(_, bracket):
-            lo, hi = bracket
-            mid = 0.5 * (lo + hi)
-            g = self._local_state(scene, material, mid)
-            too_high = mid > self._tau0_from(g, scene, mid)
-            return jnp.where(too_high, lo, mid), jnp.where(too_high, mid, hi)
+        def imbalance(tau0):
+            return tau0 - self._tau0_from(self._local_state(scene, material, tau0), scene, tau0)
 
         GH = scene.G * scene.H
-        lo, hi = jax.lax.fori_loop(0, 40, bisect, (0.02 * GH, 0.98 * GH))
-        tau0 = 0.5 * (lo + hi)
+        tau0 = bisect_increasing(imbalance, 0.02 * GH, 0.98 * GH, 40)
         g = self._local_state(scene, material, tau0)
         return jnp.concatenate([g / g_s, (tau0 / tau_s)[None]]), dt
 

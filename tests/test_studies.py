@@ -56,6 +56,7 @@ def test_table1(tmp_path):
             assert abs(float(r["A"]) - float(r["true_A"])) < 0.05
 
 
+@pytest.mark.full_studies
 def test_figures(tmp_path):
     figures.main(["--budget", "tiny", "--out", str(tmp_path)])
     _exist(tmp_path, ["figures.md", "figures.csv", "forward_A0.97.png", "inverse_A0.83.png",
@@ -63,6 +64,7 @@ def test_figures(tmp_path):
     _finite(_rows(tmp_path / "figures.csv"), "rel_max_err")
 
 
+@pytest.mark.full_studies
 def test_speed_accuracy(tmp_path):
     speed_accuracy.main(["--budget", "tiny", "--out", str(tmp_path)])
     _exist(tmp_path, ["speed_accuracy.md", "speed_accuracy.csv", "spectral.csv",
@@ -78,6 +80,7 @@ def test_pareto():
     assert speed_accuracy.pareto([(1, 1), (2, 0.5), (3, 2), (0.5, 3)]) == [0, 1, 3]
 
 
+@pytest.mark.full_studies
 def test_stability(tmp_path):
     stability.main(["--budget", "tiny", "--out", str(tmp_path)])
     sections = ["noise", "points", "window", "critical", "wrong_mu", "joint"]
@@ -89,6 +92,7 @@ def test_stability(tmp_path):
     assert joint[0]["status"] == "NotIdentifiableError"
 
 
+@pytest.mark.full_studies
 def test_model_hierarchy_through_run_all(tmp_path):
     """The model-hierarchy study, run as run_all runs every study (a subprocess per
     study, its status in run_all.md): one run checks both."""
@@ -119,6 +123,7 @@ def test_dem(tmp_path):
     assert ranked[0]["choice"] == "noise: scaled"
 
 
+@pytest.mark.full_studies
 def test_dem_gp(tmp_path):
     """The GP-discrepancy study on one shipped profile (MAP at this budget): the discrepancy
     takes up the misfit the batch-means errors leave (the baseline's p = 0; here p = 0.37,
