@@ -20,9 +20,9 @@ demo: $(VENV)/.installed
 	$(BIN)/calib demo --out out/demo
 
 # Two worker processes (one per core): the suite is compile-bound and single-threaded.
-# CI runs `make test`: everything but the five heavier study smoke runs (`full_studies`:
-# their scripts' library paths are tested elsewhere; table1 and dem stay in). `make
-# test-all` runs those too (about 5 more CPU-minutes).
+# CI runs `make test`: everything but the study smoke runs (`full_studies`: the scripts'
+# library paths have their own tests; test_pareto stays). `make test-all` runs them too
+# (about 7 more CPU-minutes).
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest -q -n 2 --durations=15 -m "not full_studies" tests
 

@@ -43,6 +43,7 @@ def _exist(out, names):
         assert os.path.isfile(path) and os.path.getsize(path) > 0, n
 
 
+@pytest.mark.full_studies
 def test_table1(tmp_path):
     table1.main(["--budget", "tiny", "--out", str(tmp_path)])
     _exist(tmp_path, ["table1.md", "table1.csv", "table1_errors.png"])
@@ -108,6 +109,7 @@ def test_model_hierarchy_through_run_all(tmp_path):
     assert float(qs["err_late"]) < 1e-4  # quasi-static = inertial once inertia is negligible
 
 
+@pytest.mark.full_studies
 def test_dem(tmp_path):
     """The DEM study on one shipped LAMMPS profile: two model choices, ranked by LOO."""
     dem.main(["--budget", "tiny", "--out", str(tmp_path)])
