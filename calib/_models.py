@@ -136,10 +136,10 @@ class Steady(eqx.Module):
         # Under-resolution first: ringing between the nodes can look like a wrong branch.
         flow = jnp.where(rigid | _resolved(g_nodes, problem.n), flow, Status.UNDERRESOLVED)
         status = jnp.where(converged, flow, Status.NOT_CONVERGED)
-        mu = phys.stress_ratio(tau, P)
+        mu = scene.stress_ratio(tau, P)
         return Solution(
             y=y, t=None, u=u, g=g, tau=tau, P=P, mu=mu,
-            inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
+            inertial_number=phys.inertial_number(scene.shear_rate(g, tau, P), P, scene),
             status=_finish(status, z, u, g), iterations=info.steps.astype(jnp.int32),
             model=self.name, reason="",
         )

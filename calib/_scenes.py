@@ -24,6 +24,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
+from . import _physics as phys
 from ._boundary import FluidityCondition, ZeroFlux, check_condition
 from ._validate import finite_scalar, is_concrete
 
@@ -118,6 +119,15 @@ class _Scene(eqx.Module):
     def pressure(self, y):
         """Lithostatic pressure P(y) = Pw + rho grav (H - y) [Pa]."""
         return self.Pw + self.rho * self.grav * (self.H - y)
+
+    def stress_ratio(self, tau, P):
+        """mu = |tau| / P (a scene whose stress and pressure vanish together, the
+        incline's free surface, gives the limit)."""
+        return phys.stress_ratio(tau, P)
+
+    def shear_rate(self, g, tau, P):
+        """The constitutive law du/dy = g tau / P."""
+        return phys.shear_rate(g, tau, P)
 
     def g_scale(self):
         """The fluidity scale sqrt(Pw / (rho_s d^2)) [1/s] of the local rheology."""
