@@ -20,6 +20,7 @@ from ._boundary import ZeroFlux as ZeroFlux
 from ._checks import compare as compare
 from ._couette import Couette as Couette
 from ._data import Data as Data
+from ._hstop import HStopData as HStopData
 from ._incline import Incline as Incline
 from ._incline import h_stop as h_stop
 from ._fit import NotIdentifiableError as NotIdentifiableError

@@ -30,6 +30,7 @@ import numpyro.distributions as dist
 
 from ._data import Data
 from ._experiments import Experiment
+from ._hstop import HStopData
 from ._methods import MAP, NUTS, as_method, first_stage
 from ._noise import predictive_noise
 from ._params import DEFAULT_T0
@@ -45,12 +46,17 @@ class NotIdentifiableError(ValueError):
     """The data cannot separate the parameters asked for."""
 
 
-def _experiments_of(data) -> list[Data]:
-    if isinstance(data, Data):
+def _is_data(d) -> bool:
+    return isinstance(d, Data | HStopData)
+
+
+def _experiments_of(data) -> list:
+    if _is_data(data):
         return [data]
-    if isinstance(data, Sequence) and data and all(isinstance(d, Data) for d in data):
+    if isinstance(data, Sequence) and data and all(_is_data(d) for d in data):
         return list(data)
-    raise ValueError("calib.fit: `data` must be a calib.Data or a non-empty list of them")
+    raise ValueError("calib.fit: `data` must be a calib.Data (or calib.HStopData) or a "
+                     "non-empty list of them")
 
 
 def _check_request(infer, known, priors, experiments):
@@ -159,13 +165,17 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     direction = direction / direction[np.argmax(np.abs(direction))]
     moves = ", ".join(f"lambda^{c:.2f} {n}" for n, c in zip(names, direction, strict=True))
     experiments = programs.experiments
+    # What would break the symmetry: each scene names what breaks its own (the planar
+    # and annular scenes: a stress-driven scene, the wall stress, a transient; the
+    # incline: a second angle, H_stop data), less what the data already have.
+    have = {"stress_driven": any(e.data.scene.can_stop for e in experiments),
+            "wall_stress": any(e.data.wall_stress is not None for e in experiments),
+            "transient": any(e.transient for e in experiments)}
     hint = []
-    if not any(e.data.scene.can_stop for e in experiments):
-        hint.append("a channel (stress-driven) experiment")
-    if not any(e.data.wall_stress is not None for e in experiments):
-        hint.append("a measured wall shear stress")
-    if not any(e.transient for e in experiments):
-        hint.append("transient data")
+    for e in experiments:
+        for key, text in type(e.data.scene).identifiability_hints:
+            if not have.get(key, False) and text not in hint:
+                hint.append(text)
     hint.append("or fixing some of them in `known`")
     raise NotIdentifiableError(
         f"calib.fit: the data cannot separate {names}: the predictions do not change (to "
@@ -310,7 +320,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     # checked at, and the mode searched from.
     medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
                for p in infer}
-    experiments = [Experiment.build(d, _material(medians, known)) for d in datasets]
+    experiments = [d.build_experiment(_material(medians, known)) if isinstance(d, HStopData)
+                   else Experiment.build(d, _material(medians, known)) for d in datasets]
     programs = programs_for(experiments, infer, known, priors, **programs_budget)
     compiled_before = programs.compile_seconds
     obs = observations(experiments, known)

@@ -98,6 +98,12 @@ class Incline(_Scene):
     kind = "incline"
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "theta")
     can_stop = True
+    # One profile's shape fixes H / H_stop, i.e. A^2 / (tan(theta) - mu_s), and its
+    # amplitude (tan(theta) - mu_s) / b: (A^2, tan(theta) - mu_s, b) -> lambda (...) is
+    # exact. The base stress is tan(theta) Pw whatever the material.
+    identifiability_hints = (
+        ("angles", "a profile at a second inclination"),
+        ("h_stop", "H_stop data at several angles (calib.HStopData)"))
     # Measured (tests/test_incline.py, against degree 80): the default layer's velocity is
     # off by 2.6e-6, 2.6e-9 and 1.2e-12 of its surface speed at degrees 24, 32 and 48.
     steady_degree = 40

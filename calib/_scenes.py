@@ -77,6 +77,13 @@ class _Scene(eqx.Module):
     fit_degree: ClassVar[int | None] = None
     quasistatic_degree: ClassVar[int] = 24
     inertial_degree: ClassVar[int] = 32
+    # What would identify the parameters where this scene's data alone leave a ridge
+    # (`calib.fit`'s identifiability check): (key, advice) pairs; the keys
+    # "stress_driven", "wall_stress" and "transient" are dropped when the data have one.
+    identifiability_hints: ClassVar[tuple] = (
+        ("stress_driven", "a channel (stress-driven) experiment"),
+        ("wall_stress", "a measured wall shear stress"),
+        ("transient", "transient data"))
     # Whether a fit's chains of steady solves may run batched on one device: not when a
     # solve makes a host call (the channel's eigenvalue check) or is costly to batch.
     batches_chains: ClassVar[bool] = False

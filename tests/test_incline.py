@@ -154,3 +154,65 @@ def test_incline_refuses_transients_and_bad_input(layer):
         calib.h_stop(GLASS, 0.4, d=-1.0)
     with pytest.raises(ValueError, match="y"):
         calib.simulate(layer, GLASS, jnp.array([0.0, 2.0 * layer.H]))
+
+
+def _profile(scene, params, sd_fraction, seed, k=12):
+    y = np.linspace(0.05, 0.95, k) * float(scene.H)
+    u = np.asarray(calib.simulate(scene, params, jnp.asarray(y), model="steady"))
+    sd = sd_fraction * float(u.max())
+    rng = np.random.default_rng(seed)
+    return calib.Data(scene, y, u + sd * rng.standard_normal(u.size), sigma=sd)
+
+
+def _h_stop_data(params, seed, degrees=(22.0, 24.0, 26.0, 28.0, 30.0), rel=0.03):
+    theta = np.radians(degrees)
+    hs = np.asarray(calib.h_stop(params, theta, d=0.8e-3))
+    rng = np.random.default_rng(seed)
+    return calib.HStopData(theta, hs * (1 + rel * rng.standard_normal(hs.size)), rel * hs,
+                           d=0.8e-3)
+
+
+def test_one_profile_leaves_a_ridge_that_h_stop_data_remove(layer):
+    """One profile's shape fixes H / H_stop ~ A^2 / (tan(theta) - mu_s) and its amplitude
+    (tan(theta) - mu_s) / b, so (A^2, tan(theta) - mu_s, b) -> lambda (...) leaves it
+    unchanged: the identifiability check says so and names the incline's remedies (not
+    the wall stress: the base stress is tan(theta) Pw whatever the material). H_stop at
+    five angles (3 % error) pins A and mu_s; with the profile, b follows."""
+    prof = _profile(layer, GLASS, 0.01, 0)
+    with pytest.raises(calib.NotIdentifiableError, match="second inclination") as err:
+        calib.fit(prof, infer=("A", "mu_s", "b"), method="map", progress=False)
+    assert "wall shear stress" not in str(err.value)
+    hs = _h_stop_data(GLASS, 1)
+    fit = calib.fit([prof, hs], infer=("A", "mu_s", "b"), method="map", progress=False)
+    for name, true in GLASS.items():
+        draws = np.asarray(fit.posterior["posterior"][name]).ravel()
+        lo, hi = np.quantile(draws, [0.003, 0.997])
+        assert lo < true < hi, (name, lo, hi)
+        assert np.std(draws) < 0.1 * true, name  # identified, not prior-wide
+    # H_stop alone: A and mu_s, with b given (it does not enter).
+    alone = calib.fit(hs, infer=("A", "mu_s"), known=dict(b=2.0), method="map",
+                      progress=False)
+    for name in ("A", "mu_s"):
+        draws = np.asarray(alone.posterior["posterior"][name]).ravel()
+        assert np.quantile(draws, 0.003) < GLASS[name] < np.quantile(draws, 0.997), name
+
+
+def test_h_stop_data_check_their_input():
+    with pytest.raises(ValueError, match="theta"):
+        calib.HStopData([30.0], [5e-3], 1e-4, d=1e-3)  # degrees, not radians
+    with pytest.raises(ValueError, match="h_stop"):
+        calib.HStopData([0.5, 0.6], [5e-3], 1e-4, d=1e-3)
+    with pytest.raises(ValueError, match="sigma"):
+        calib.HStopData([0.5], [5e-3], 0.0, d=1e-3)
+    with pytest.raises(ValueError, match="`d`"):
+        calib.HStopData([0.5], [5e-3], 1e-4, d=0.0)
+
+
+def test_an_incline_round_trips_through_its_files(layer, tmp_path):
+    prof = _profile(calib.Incline(theta=0.45, H=30 * 0.8e-3), GLASS, 0.01, 2, k=6)
+    path = prof.to_csv(tmp_path / "incline.csv")
+    back = calib.Data.read(path)
+    assert type(back.scene) is calib.Incline
+    assert float(back.scene.theta) == 0.45 and float(back.scene.H) == pytest.approx(0.024)
+    assert type(back.scene.g_bottom) is calib.ZeroFluidity
+    np.testing.assert_allclose(back.u, prof.u, rtol=1e-15)
