@@ -105,9 +105,10 @@ class Incline(_Scene):
         ("angles", "a profile at a second inclination"),
         ("h_stop", "H_stop data at several angles (calib.HStopData)"))
     # Measured (tests/test_incline.py, against degree 80): the default layer's velocity is
-    # off by 2.6e-6, 2.6e-9 and 1.2e-12 of its surface speed at degrees 24, 32 and 48.
+    # off by 2.5e-6, 2.1e-8 and 1.3e-12 of its surface speed at degrees 24, 32 and 48: a
+    # fit's 24 nodes are 1/4000 of a 1 % noise off.
     steady_degree = 40
-    fit_degree = 32
+    fit_degree = 24
 
     def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, H=None, theta=_THETA,
                  g_bottom=ZeroFluidity(), g_top=ZeroFlux()):

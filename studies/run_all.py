@@ -25,6 +25,7 @@ from studies import (  # noqa: E402
     dem,
     dem_gp,
     figures,
+    incline,
     model_hierarchy,
     speed_accuracy,
     stability,
@@ -34,7 +35,7 @@ from studies import (  # noqa: E402
 # Cheapest first, so that a run cut short still leaves the quick studies behind.
 STUDIES = {"model_hierarchy": model_hierarchy, "speed_accuracy": speed_accuracy,
            "stability": stability, "figures": figures, "table1": table1, "dem": dem,
-           "dem_gp": dem_gp}
+           "dem_gp": dem_gp, "incline": incline}
 # Studies that write beside another's tables (their --out folder, by study name).
 _FOLDER = {"dem_gp": "dem"}
 

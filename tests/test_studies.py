@@ -137,3 +137,14 @@ def test_dem_gp(tmp_path):
         _finite([row], column)
     assert float(row["p_value"]) > 0.05 and "misfit" not in row["verdict"], row
     assert 0.005 < float(row["eta_over_U"]) < 0.1 and 1.5 < float(row["l_over_d"]) < 10, row
+
+
+@pytest.mark.full_studies
+def test_incline(tmp_path):
+    from studies import incline
+
+    incline.main(["--budget", "tiny", "--out", str(tmp_path)])
+    for name in ("incline_h_stop.md", "incline_h_stop.png", "incline_identifiability.md"):
+        assert (tmp_path / name).exists()
+    text = (tmp_path / "incline_h_stop.md").read_text()
+    assert "Largest relative gap" in text
