@@ -261,6 +261,7 @@ def choose(scene, material, t, *, tolerance: float = 0.1):
     """The least model the scene needs, and why (concrete parameters only)."""
     if t is None:
         return Steady(), "t is None: a steady profile needs only the steady model"
+    scene.quasistatic_solver()  # a scene without transient models says why (it raises)
     y = jnp.linspace(*scene.domain, 65)
     steady = solve_compiled(Steady(), as_arrays(scene), material, y, None, None)
     status = Status(int(steady.status))

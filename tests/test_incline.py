@@ -144,6 +144,8 @@ def test_a_local_fluidity_base_always_flows():
 def test_incline_refuses_transients_and_bad_input(layer):
     with pytest.raises(NotImplementedError, match="free surface"):
         calib.simulate(layer, GLASS, jnp.linspace(0.0, layer.H, 3), jnp.array([0.01]))
+    with pytest.raises(NotImplementedError, match="free surface"):
+        calib.choose_model(layer, GLASS, jnp.array([0.01]))
     with pytest.raises(ValueError, match="theta"):
         calib.Incline(theta=2.0)
     with pytest.raises(ValueError, match="theta"):
