@@ -22,6 +22,7 @@ if os.path.dirname(_HERE) not in sys.path:
 
 from studies import (  # noqa: E402
     _common,
+    couette,
     dem,
     dem_gp,
     figures,
@@ -35,7 +36,8 @@ from studies import (  # noqa: E402
 # Cheapest first, so that a run cut short still leaves the quick studies behind.
 STUDIES = {"model_hierarchy": model_hierarchy, "speed_accuracy": speed_accuracy,
            "stability": stability, "figures": figures, "table1": table1, "dem": dem,
-           "dem_gp": dem_gp, "incline": incline}
+           "dem_gp": dem_gp, "incline": incline,
+           "couette": couette}
 # Studies that write beside another's tables (their --out folder, by study name).
 _FOLDER = {"dem_gp": "dem"}
 

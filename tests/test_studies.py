@@ -148,3 +148,12 @@ def test_incline(tmp_path):
         assert (tmp_path / name).exists()
     text = (tmp_path / "incline_h_stop.md").read_text()
     assert "Largest relative gap" in text
+
+
+@pytest.mark.full_studies
+def test_couette(tmp_path):
+    from studies import couette
+
+    couette.main(["--budget", "tiny", "--out", str(tmp_path)])
+    for name in ("couette_creep.md", "couette_creep.png", "couette_identifiability.md"):
+        assert (tmp_path / name).exists()
