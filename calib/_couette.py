@@ -64,7 +64,7 @@ from . import _physics as phys
 from ._boundary import ZeroFlux
 from ._chebyshev import basis, interpolation_matrix
 from ._scenes import _D, _GRAV, _PHI, _RHO_S, _check_common, _check_given, _Scene
-from ._steady import _ground_state, _linear_row, _ScaledUnknowns, _wall_row, bisect_increasing
+from ._steady import _linear_row, _wall_row, _WallDrivenSteady
 from ._validate import finite_scalar, is_concrete
 
 
@@ -201,7 +201,7 @@ def _interpolate(scene, n, r):
 
 
 @dataclasses.dataclass(frozen=True)
-class CouetteSteady(_ScaledUnknowns):
+class CouetteSteady(_WallDrivenSteady):
     """Steady annular Couette flow: unknowns z = (g / g_s at n + 1 nodes, tau_in / tau_s),
     node 0 at the inner wall (module `calib._couette`)."""
 
@@ -238,18 +238,9 @@ class CouetteSteady(_ScaledUnknowns):
         return jnp.concatenate([walls[0][None], rate[1:-1], walls[1][None],
                                 (omega * scene.R_in / scene.V - 1.0)[None]])
 
-    def guess(self, theta):
-        """The positive ground state ("auto"; plain Newton), or a poor guess: "flat"
-        (g uniform at g_s) or "local" (the local rheology at tau_in = 1.2 mu_s Pw, floored
-        at 1e-2 g_s), each with the tau_in that meets the wall speed; those start with a
-        pseudo-time step of 1 unless `first_step`."""
-        if self.start == "auto":
-            z, dt = self._ground_guess(theta)
-        else:
-            z, dt = self._poor_guess(theta)
-        return z, dt if self.first_step is None else jnp.asarray(self.first_step, float)
-
     def _poor_guess(self, theta):
+        """"flat" (g uniform at g_s) or "local" (the local rheology at tau_in = 1.2 mu_s Pw,
+        floored at 1e-2 g_s), each with the tau_in that meets the wall speed."""
         scene, material = theta
         cb, r, P, jac = _grid(scene, self.n)
         g_s, tau_s = self._scales(scene, material)
@@ -266,7 +257,6 @@ class CouetteSteady(_ScaledUnknowns):
         scene, material = theta
         n = self.n
         cb, r, P, jac = _grid(scene, n)
-        g_s, tau_s = self._scales(scene, material)
         # Linearised about g = 0: (-A^2 d^2 Lap + mu_s) g = tau_in (R_in / r)^2 / P g, a
         # generalised eigenproblem whose smallest eigenvalue has the positive ground state.
         eye = jnp.eye(n + 1)
@@ -274,41 +264,9 @@ class CouetteSteady(_ScaledUnknowns):
         K = K.at[0].set(_linear_row(scene.g_bottom, eye[0], cb.D[0]))
         K = K.at[-1].set(_linear_row(scene.g_top, eye[-1], cb.D[-1]))
         M = jnp.diag((scene.R_in / r) ** 2 / P).at[0, 0].set(0.0).at[-1, -1].set(0.0)
-        tau1, shape = _ground_state(K, M)
-        omega_target = scene.V / scene.R_in
-        c = omega_target / self._omega_in(shape, tau1, scene, cb, r, P, jac)
-        ground = jnp.concatenate([c * shape / g_s, (tau1 / tau_s)[None]])
-        walls = ((0, scene.g_bottom, scene.R_in), (n, scene.g_top, scene.R_out))
-        local = [(i, cond, rw) for i, cond, rw in walls if cond.homogeneous() != cond]
-        if not local:
-            return ground, jnp.inf
-
-        # A wall with g = g_loc(its stress) flows once its stress exceeds mu_s Pw, i.e.
-        # tau_in > mu_s Pw (r_wall / R_in)^2; between the first such yield and tau1 the
-        # linear problem (K - tau M) g = (g_loc at those walls) has a positive solution,
-        # and the wall speed picks tau_in (bisection), as in the planar shear.
-        def linear_state(tau):
-            rhs = jnp.zeros(n + 1)
-            for i, cond, rw in local:
-                rhs = rhs.at[i].set(cond.wall_value(scene.stress(tau, rw), P[i], material,
-                                                    scene))
-            return jnp.linalg.solve(K - tau * M, rhs)
-
-        def excess(tau):
-            return self._omega_in(linear_state(tau), tau, scene, cb, r, P, jac) - omega_target
-
-        tau_yield = jnp.min(jnp.stack([material.mu_s * P[i] * (rw / scene.R_in) ** 2
-                                       for i, _, rw in local]))
-        tau = bisect_increasing(excess, tau_yield, tau1, 60)
-        inhomogeneous = jnp.concatenate([linear_state(tau) / g_s, (tau / tau_s)[None]])
-        return jnp.where(tau_yield < tau1, inhomogeneous, ground), jnp.inf
-
-    def mass(self):
-        return jnp.zeros(self.n + 2).at[1:self.n].set(1.0)
-
-    def is_rigid(self, z, theta):
-        # The moving wall keeps the cell flowing: g = 0 cannot meet omega(R_in) = V / R_in.
-        return jnp.asarray(False)
+        return self._wall_driven_start(
+            theta, K, M, r, P, lambda g, tau: self._omega_in(g, tau, scene, cb, r, P, jac),
+            scene.V / scene.R_in)
 
     def fields(self, z, theta, y):
         """v, g, tau, P at radii y."""

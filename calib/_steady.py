@@ -136,8 +136,85 @@ class _ScaledUnknowns:
         return self._scales(scene, material)[0] * z[:-1]
 
 
+class _WallDrivenSteady(_ScaledUnknowns):
+    """What the steady problems of the wall-driven scenes share (this module's planar
+    shear, `calib._couette`'s annular cell): the unknowns z = (g / g_s at nodes 0..n,
+    the stress scalar / tau_s), the residual rows in that order (wall, interior, wall,
+    the wall-speed constraint), the start from the positive ground state of the
+    fluidity operator linearised about g = 0, and a flow that cannot stop.
+
+    A subclass gives `_scales`, `_ground_guess` (which builds the linearised problem
+    and calls `_wall_driven_start`), `_poor_guess`, `residual` and `fields`.
+    """
+
+    def guess(self, theta):
+        """The positive ground state ("auto"; plain Newton), or a poor guess for studying
+        the iteration, "flat" or "local" (`_poor_guess`), with the stress scalar that
+        meets the wall speed; those start with a pseudo-time step of 1 unless
+        `first_step`."""
+        if self.start == "auto":
+            z, dt = self._ground_guess(theta)
+        else:
+            z, dt = self._poor_guess(theta)
+        return z, dt if self.first_step is None else jnp.asarray(self.first_step, float)
+
+    def _wall_driven_start(self, theta, K, M, nodes, P, wall_speed, target):
+        """The Newton start from the linearised problem K g = tau M g (wall rows in K,
+        zero rows in M), and its pseudo-time step (inf: plain Newton).
+
+        Homogeneous walls: the ground state, whose eigenvalue tau1 is the stress scalar,
+        scaled so that `wall_speed(g, tau1) = target` (the wall speed is linear in g). A wall
+        with g = g_loc(its stress) (`calib.LocalFluidity`) flows once its stress exceeds
+        mu_s P there; between the first such yield and tau1 the linear problem
+        (K - tau M) g = (g_loc at those walls) has a positive solution, and the wall speed
+        picks tau by bisection. The stress at a wall is `scene.stress(tau, node)`,
+        linear in the stress scalar tau.
+
+        Args:
+            nodes, P: coordinates and pressure at the nodes 0..n (node 0 is `g_bottom`'s).
+            wall_speed: (g at the nodes, tau) -> the wall speed this profile gives (any
+                measure of it: the planar shear's u(H), the cell's angular velocity),
+                increasing in tau along the linear states.
+            target: the scene's value of that wall speed.
+        """
+        scene, material = theta
+        n = self.n
+        g_s, tau_s = self._scales(scene, material)
+        tau1, shape = _ground_state(K, M)
+        c = target / wall_speed(shape, tau1)
+        ground = jnp.concatenate([c * shape / g_s, (tau1 / tau_s)[None]])
+        local = [(i, cond) for i, cond in ((0, scene.g_bottom), (n, scene.g_top))
+                 if cond.homogeneous() != cond]
+        if not local:
+            return ground, jnp.inf
+
+        def linear_state(tau):
+            rhs = jnp.zeros(n + 1)
+            for i, cond in local:
+                rhs = rhs.at[i].set(cond.wall_value(scene.stress(tau, nodes[i]), P[i],
+                                                    material, scene))
+            return jnp.linalg.solve(K - tau * M, rhs)
+
+        def excess(tau):
+            return wall_speed(linear_state(tau), tau) - target
+
+        # The stress scalar at which each such wall yields (the stress law is linear).
+        tau_yield = jnp.min(jnp.stack([material.mu_s * P[i] / scene.stress(1.0, nodes[i])
+                                       for i, _ in local]))
+        tau = bisect_increasing(excess, tau_yield, tau1, 60)
+        inhomogeneous = jnp.concatenate([linear_state(tau) / g_s, (tau / tau_s)[None]])
+        return jnp.where(tau_yield < tau1, inhomogeneous, ground), jnp.inf
+
+    def mass(self):
+        return jnp.zeros(self.n + 2).at[1:self.n].set(1.0)
+
+    def is_rigid(self, z, theta):
+        # The moving wall keeps the scene flowing: g = 0 cannot meet its speed.
+        return jnp.asarray(False)
+
+
 @dataclasses.dataclass(frozen=True)
-class ShearSteady(_ScaledUnknowns):
+class ShearSteady(_WallDrivenSteady):
     """Steady wall-driven shear: unknowns z = (g / g_s at n + 1 nodes, tau_w / tau_s)."""
 
     n: int = 32
@@ -167,24 +244,15 @@ class ShearSteady(_ScaledUnknowns):
         dg = (cb.D[[0, -1]] @ z[:-1]) / self.n**2
         walls = [_wall_row(c, z[:-1][i], dg[k], tau, P[i], g_s, material, scene)
                  for k, (i, c) in enumerate(((0, scene.g_bottom), (-1, scene.g_top)))]
-        u_top = (scene.H / 2) * jnp.dot(cb.weights, phys.shear_rate(g, tau, P))
+        u_top = self._u_top(g, tau, scene, cb, P)
         # Rows line up with the unknowns (see `mass`): wall, interior, wall, constraint.
         return jnp.concatenate([walls[0][None], rate[1:-1], walls[1][None],
                                 (u_top / scene.U - 1.0)[None]])
 
-    def guess(self, theta):
-        """The positive ground state ("auto"; plain Newton), or a poor guess for studying
-        the iteration: "flat" (g uniform at g_s) or "local" (the local rheology at a stress
-        1.2 times the top wall's yield stress mu_s Pw, floored at 1e-2 g_s), each with
-        the tau_w that makes u(H) = U; they start with a pseudo-time step of 1 unless
-        `first_step`."""
-        if self.start == "auto":
-            z, dt = self._ground_guess(theta)
-        else:
-            z, dt = self._poor_guess(theta)
-        return z, dt if self.first_step is None else jnp.asarray(self.first_step, float)
-
     def _poor_guess(self, theta):
+        """"flat" (g uniform at g_s) or "local" (the local rheology at a stress 1.2 times
+        the top wall's yield stress mu_s Pw, floored at 1e-2 g_s), each with the tau_w
+        that makes u(H) = U."""
         scene, material = theta
         cb, y, P, _ = self._grid(scene)
         g_s, tau_s = self._scales(scene, material)
@@ -197,10 +265,13 @@ class ShearSteady(_ScaledUnknowns):
         tau = scene.U / ((scene.H / 2) * jnp.dot(cb.weights, g / P))
         return jnp.concatenate([g / g_s, (tau / tau_s)[None]]), jnp.asarray(1.0)
 
+    def _u_top(self, g, tau, scene, cb, P):
+        """u(H) = int_0^H g tau / P dy: the top wall's speed the profile gives."""
+        return (scene.H / 2) * jnp.dot(cb.weights, phys.shear_rate(g, tau, P))
+
     def _ground_guess(self, theta):
         scene, material = theta
         cb, y, P, jac = self._grid(scene)
-        g_s, tau_s = self._scales(scene, material)
         # Linearised about g = 0 the fluidity equation reads
         # (-A^2 d^2 D^2 + mu_s) g = tau (1/P) g: tau is the eigenvalue, the smallest
         # one belongs to the positive ground state.
@@ -209,39 +280,8 @@ class ShearSteady(_ScaledUnknowns):
         K = K.at[0].set(_linear_row(scene.g_bottom, eye[0], cb.D[0]))
         K = K.at[-1].set(_linear_row(scene.g_top, eye[-1], cb.D[-1]))
         M = jnp.diag(1.0 / P).at[0, 0].set(0.0).at[-1, -1].set(0.0)
-        tau1, phi = _ground_state(K, M)
-        # Amplitude from the wall velocity: U = c int phi tau1 / P dy.
-        c = scene.U / (tau1 * (scene.H / 2) * jnp.dot(cb.weights, phi / P))
-        ground = jnp.concatenate([c * phi / g_s, (tau1 / tau_s)[None]])
-        local = [(i, cond) for i, cond in ((0, scene.g_bottom), (self.n, scene.g_top))
-                 if cond.homogeneous() != cond]
-        if not local:
-            return ground, jnp.inf
-
-        # A wall with g = g_loc(tau / P_w) flows once tau > mu_s P_w; below tau1 the
-        # linearised problem (K - tau M) g = (g_loc at those walls) then has a positive
-        # solution, and u(H) = U picks tau between the first yield and tau1.
-        def linear_state(tau):
-            r = jnp.zeros(self.n + 1)
-            for i, cond in local:
-                r = r.at[i].set(cond.wall_value(tau, P[i], material, scene))
-            return jnp.linalg.solve(K - tau * M, r)
-
-        def excess(tau):
-            g = linear_state(tau)
-            return tau * (scene.H / 2) * jnp.dot(cb.weights, g / P) - scene.U
-
-        tau_yield = jnp.min(jnp.stack([material.mu_s * P[i] for i, _ in local]))
-        tau = bisect_increasing(excess, tau_yield, tau1, 60)
-        inhomogeneous = jnp.concatenate([linear_state(tau) / g_s, (tau / tau_s)[None]])
-        return jnp.where(tau_yield < tau1, inhomogeneous, ground), jnp.inf
-
-    def mass(self):
-        return jnp.zeros(self.n + 2).at[1:self.n].set(1.0)
-
-    def is_rigid(self, z, theta):
-        # The wall velocity keeps the shear scene flowing: g = 0 violates u(H) = U.
-        return jnp.asarray(False)
+        return self._wall_driven_start(
+            theta, K, M, y, P, lambda g, tau: self._u_top(g, tau, scene, cb, P), scene.U)
 
     def fields(self, z, theta, y):
         """u, g, tau, P at heights y."""
