@@ -35,7 +35,8 @@ driven and cannot stop (`can_stop = False`).
 Quasi-static transient (`solve_quasistatic_couette`): the method of lines of
 `calib._transient.solve_quasistatic` on the same grid, tau_in(t) algebraic from the
 velocity constraint. The inertial model is not implemented for this scene (the scene
-refuses it with a NotImplementedError), nor is the PINN (it takes the planar scenes only).
+refuses it with a NotImplementedError), nor is the PINN (`pinn = False`: its problems
+are planar; `Couette.pinn_refusal` says what the cell would need).
 
 Defaults (in grain diameters d = 0.8 mm): R_in = 30 d, R_out = 55 d (a gap of 25 d,
 Henann & Kamrin's cell had an inner radius and a gap of a few tens of grains);
@@ -96,7 +97,14 @@ class Couette(_Scene):
     kind = "couette"
     toml_fields = ("d", "rho_s", "phi", "grav", "R_in", "R_out", "Pw", "V")
     moving_wall = True
+    coordinate: ClassVar[str] = "r"
     domain_label: ClassVar[str] = "[R_in, R_out]"
+    example_params: ClassVar[dict] = dict(A=0.48, mu_s=0.382, b=0.938)  # glass beads
+    pinn_refusal: ClassVar[str] = (
+        "its problems are written in planar coordinates (du/dy = g tau / P, the Laplacian "
+        "g'', tau = tau0 - G y, heights in [0, H]), while the cell needs the polar forms "
+        "(-r d(v/r)/dr = g tau / P, g'' + g'/r, tau = tau_in (R_in / r)^2 on [R_in, R_out]); "
+        "use method=calib.MAP(...) or calib.NUTS(...) without a PINN start")
     # Measured (tests/test_couette.py, glass beads): degree 32 resolves the default cell's
     # profile to 2e-13 of V, a fit's 24 nodes to 1.7e-9 of V (far below any noise).
     steady_degree = 32
@@ -151,6 +159,14 @@ class Couette(_Scene):
     def speed_scale(self):
         """The scene's velocity scale [m/s]: the inner wall's speed V."""
         return self.V
+
+    def wall_speeds(self) -> tuple:
+        """(V, 0): the inner wall moves, the outer one is fixed."""
+        return self.V, 0.0
+
+    def stress_scale(self, mu):
+        """mu Pw: the yield stress at the inner wall, where the band sits."""
+        return mu * self.Pw
 
     def wall_velocity(self, t, ramp: bool):
         """V at the inner wall (the outer one is fixed); no ramp (no inertial model)."""

@@ -297,11 +297,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
                          "'nuts'")
     if method == "pinn" or point == "pinn":
         for k, d in enumerate(datasets):
-            if not d.scene.pinn:
-                raise ValueError(
-                    f"calib.fit: the PINN (`method`) takes the planar scenes only, not "
-                    f"calib.{type(d.scene).__name__} (experiment {k}); use "
-                    "method=calib.MAP(...) or calib.NUTS(...) without a PINN start")
+            d.scene.check_pinn(f"calib.fit (`method`, experiment {k})")
     infer, known, priors = _check_request(infer, known, priors, datasets)
     timings = {}
     start = time.perf_counter()

@@ -29,7 +29,7 @@ from ._data import Data
 from ._params import DEFAULT_T0, Material, as_material
 from ._pinn_problems import Paper, PaperProblem, Reduced, ReducedProblem, as_formulation
 from ._pinn_problems import scene_scales as _scene_scales
-from ._scenes import Channel, Shear
+from ._scenes import Scene, check_scene
 from ._solution import Solution
 from ._solve import require_float64
 
@@ -96,7 +96,8 @@ class _NGFTerm(eqx.Module):
             # `calib.fit` predicts it.
             value, sigma, factor = x
             t = p.scales.T if p.transient else None
-            return factor * (p.stress(part, model.material(), p.scene.H, t) - value) / sigma
+            wall = p.scene.stress_wall
+            return factor * (p.stress(part, model.material(), wall, t) - value) / sigma
         raise AssertionError(self.kind)
 
 
@@ -185,7 +186,7 @@ class PinnSolution:
     engine's `pinn.TrainInfo` (loss history, steps, steps per second, why it stopped).
     """
 
-    scene: Shear | Channel
+    scene: Scene
     params: dict
     formulation: str
     model: NGFModel
@@ -307,12 +308,13 @@ def _collapsed(problem, part, material, where, hint):
         points = jnp.asarray(y[:, None])
     u = np.asarray(_velocity(problem, part, points))
     g = np.asarray(_fluidity(problem, part, points, material))
-    # The scene's own flow scale: wall speed (shear) or the expected channel speed.
+    # The scene's own flow scale: its moving wall's speed (built into u, so a scene a wall
+    # drives never fails this) or the expected speed of a body-force driven flow.
     flow = float(np.max(np.abs(u))) / s.U
     gmax = float(np.nanmax(g)) / s.g if np.isfinite(g).any() else 0.0
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(g))):
         raise PinnCollapseError(f"{where}: the PINN produced NaN/inf fields. {hint}")
-    if gmax < 1e-3 or (isinstance(problem.scene, Channel) and flow < 1e-3):
+    if gmax < 1e-3 or flow < 1e-3:
         raise PinnCollapseError(
             f"{where}: the PINN converged to the trivial solution g ~ 0 (no flow): max g "
             f"is {gmax:.1e} of its scale {s.g:.3g} 1/s and max |u| {flow:.1e} of "
@@ -348,12 +350,13 @@ def _flow_rate(problem, part):
 
 
 def _check_branch(problem, part, material, where):
-    """Raise PinnBranchError when a steady channel PINN's flow rate is not the spectral
-    solver's. The stress-driven channel has, besides g = 0, slow states of small g
-    where the fluidity equation is nearly linear and its relative residual barely
-    depends on the amplitude of g: training from a poor guess can stall on one at a
-    few per cent of the true speed with a residual that looks merely unconverged."""
-    if not (isinstance(problem.scene, Channel) and not problem.transient):
+    """Raise PinnBranchError when a steady PINN of a scene no wall drives (a channel)
+    has a flow rate that is not the spectral solver's. A stress-driven scene has,
+    besides g = 0, slow states of small g where the fluidity equation is nearly linear
+    and its relative residual barely depends on the amplitude of g: training from a
+    poor guess can stall on one at a few per cent of the true speed with a residual
+    that looks merely unconverged. A moving wall's speed fixes that amplitude."""
+    if problem.scene.moving_wall or problem.transient:
         return
     ref, A = _spectral_seed(problem.scene, material, tries=1)
     if ref is None:
@@ -375,8 +378,8 @@ def _check_branch(problem, part, material, where):
 def _check_data(problem, part, d, where):
     """The data misfit as a message when the learned velocity misses the data it was
     trained on by far more than their noise (else ""); raise PinnBranchError for a
-    channel, whose slow false branches make that misfit a wrong state, not merely an
-    unconverged one, and the estimate meaningless."""
+    scene no wall drives (a channel), whose slow false branches make that misfit a wrong
+    state, not merely an unconverged one, and the estimate meaningless."""
     points = d.y[:, None] if d.t is None else np.stack([d.y, d.t], 1)
     u = np.asarray(_velocity(problem, part, jnp.asarray(points)))
     scale = float(np.max(np.abs(d.u)))
@@ -384,7 +387,7 @@ def _check_data(problem, part, d, where):
     noise = 0.0 if d.sigma is None else float(np.sqrt(np.mean(np.square(d.sigma))))
     if not rms > max(0.05 * scale, 3 * noise):
         return ""
-    if isinstance(problem.scene, Channel):
+    if not problem.scene.moving_wall:
         raise PinnBranchError(
             f"{where}: the learned velocity misses the data by {rms:.3e} m/s rms "
             f"({rms / scale:.1%} of their peak {scale:.3e} m/s): the fields settled on "
@@ -470,8 +473,9 @@ def _warm_target(where, warm_start, problem, material):
                                                           "none"):
         raise ValueError(f"{where}: `warm_start` must be {_WARM}, got {warm_start!r}")
     if warm_start == "auto":
-        channel = isinstance(problem.scene, Channel) and not problem.transient
-        warm_start = "spectral" if channel and isinstance(problem, ReducedProblem) \
+        # A steady stress-driven flow (no wall drives it) falls onto g = 0 from a flat start.
+        stress_driven = not problem.scene.moving_wall and not problem.transient
+        warm_start = "spectral" if stress_driven and isinstance(problem, ReducedProblem) \
             else "none"
     if warm_start == "none":
         return None, None
@@ -507,7 +511,7 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
     """Solve the NGF model in a planar scene with a PINN (no data).
 
     Args:
-        scene: `calib.Shear` or `calib.Channel`.
+        scene: a scene the PINN takes (`scene.pinn`: `calib.Shear`, `calib.Channel`).
         params: mapping with A, mu_s, b (and t0), or a `calib.Material`.
         formulation: "reduced" (default; outputs u, g), "paper" (the paper's 2D system)
             or a configured `Reduced(...)` / `Paper(...)`.
@@ -549,9 +553,8 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
     """
     where = "calib.pinn_forward"
     require_float64(where)
-    if not isinstance(scene, Shear | Channel):
-        raise ValueError(f"{where}: `scene` must be calib.Shear or calib.Channel, got "
-                         f"{type(scene).__name__}")
+    check_scene(where, scene)
+    scene.check_pinn(where)
     values = _as_params(where, params)
     form = as_formulation(formulation)
     adam_steps = _check_budget(where, "adam_steps", adam_steps)
@@ -628,6 +631,8 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
     if not data or not all(isinstance(d, Data) for d in data):
         raise ValueError(f"{where}: `datasets` must be a calib.Data or a non-empty list of "
                          "them")
+    for d in data:
+        d.scene.check_pinn(where)
     infer = (infer,) if isinstance(infer, str) else tuple(infer)
     bad = [k for k in infer if k not in _INFERABLE]
     if bad or not infer or len(set(infer)) != len(infer):
@@ -685,10 +690,11 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         raise ValueError(f"{where}: `warm_start` lists {len(seeds)} seeds for {len(data)} "
                          "datasets")
     if "A" in infer and "A" not in init:
-        # A default start above a channel's critical A_c is a rigid state: start A where
-        # the seed flows (lowered by 0.8 until it does), so fields and A agree.
+        # A default start above a channel's critical A_c is a rigid state (a scene that
+        # can stop): start A where the seed flows (lowered by 0.8 until it does), so
+        # fields and A agree.
         for w, d in zip(seeds, data, strict=True):
-            if w in ("auto", "spectral") and isinstance(d.scene, Channel) and d.t is None:
+            if w in ("auto", "spectral") and d.scene.can_stop and d.t is None:
                 flowing, A_flow = _spectral_seed(d.scene, guess)
                 # No flowing state within the tries: keep the start (no seed follows).
                 if flowing is not None and A_flow < start["A"]:

@@ -22,7 +22,12 @@ Two formulations of the same physics (MODEL.md):
 
 Every residual is made of the functions of `calib._physics` (one source of truth with
 the spectral solver) and divided by a scale taken from the scene, so that each loss
-term is O(1). The choice of scales decides whether A is identifiable at all: with g
+term is O(1). The problems ask the scene for its physics and never branch on its type:
+its stress law (`scene.stress`, `stress_scalar`, `stress_scale`), its closure
+(`moving_wall`: a wall's speed or a body force fixes the stress), its wall speeds and
+pressure. They take the planar scenes whose `pinn` is True: heights y in [0, H], the
+Laplacian g'' and du/dy = g tau / P (`calib._scenes`; other scenes say why not in
+`pinn_refusal`). The choice of scales decides whether A is identifiable at all: with g
 measured in sqrt(Pw / (rho_s d^2)) (the local-rheology scale) the fluidity residual of
 a slow shear flow is ~1e-8 of the loss and its gradient with respect to A vanishes.
 Here g is measured relative to the flow's own shear rate (U / H for the shear scene),
@@ -44,7 +49,7 @@ import pinn
 
 from . import _physics as phys
 from ._boundary import LocalFluidity, ZeroFluidity
-from ._scenes import Channel, Shear
+from ._scenes import Scene
 
 
 class Reduced(eqx.Module):
@@ -180,11 +185,12 @@ class Scales:
 
 
 def local_speed(scene, material) -> float:
-    """Peak speed of the local rheology (A = 0) with the quasi-static stress: an upper
-    bound on the nonlocal flow, used only as a velocity scale of the channel."""
+    """Peak speed of the local rheology (A = 0) with the quasi-static stress at its scale
+    (`scene.stress_scale`: the channel's symmetric G (H/2 - y)): an upper bound on the
+    nonlocal flow, used only as the velocity scale of a scene no wall drives."""
     y = np.linspace(0.0, float(scene.H), 401)
     P = np.asarray(scene.pressure(y))
-    tau = float(scene.G) * (float(scene.H) / 2 - y)
+    tau = np.asarray(scene.stress(float(scene.stress_scale(material.mu_s)), y))
     g = np.asarray(phys.local_fluidity(np.abs(tau) / P, P, material, scene))
     rate = g * tau / P
     u = np.concatenate([[0.0], np.cumsum((rate[1:] + rate[:-1]) / 2 * np.diff(y))])
@@ -194,13 +200,12 @@ def local_speed(scene, material) -> float:
 def scene_scales(scene, material, T=None, u_data=None, g_scale=None) -> Scales:
     """Scales from the scene (and, in an inverse problem, from the data's speed)."""
     H, mu = float(scene.H), max(float(material.mu_s), 0.05)
-    if isinstance(scene, Shear):
-        U = float(scene.U)
-        tau = mu * float(scene.Pw)
-    else:
+    tau = float(scene.stress_scale(mu))
+    if scene.moving_wall:  # the wall's speed is the flow's
+        U = max(abs(float(w)) for w in scene.wall_speeds())
+    else:  # a body force drives it: the data's speed, else the local rheology's bound
         U = float(np.max(np.abs(u_data))) if u_data is not None else local_speed(
             scene, material)
-        tau = float(scene.G) * H / 2
         if not U > 0:
             U = 1e-3 * float(np.sqrt(float(scene.grav) * float(scene.d)))
     g = U / (H * mu) if g_scale is None else float(g_scale)
@@ -214,15 +219,25 @@ def scene_scales(scene, material, T=None, u_data=None, g_scale=None) -> Scales:
 # ------------------------------------------------------------------ reduced formulation
 
 def _wall_velocity(scene, s: Scales):
-    """Hard Dirichlet conditions through the output: u(0) = 0 and u(H) = U (shear) or 0."""
-    shear = isinstance(scene, Shear)
+    """Hard Dirichlet conditions through the output: u = the scene's wall speeds at y = 0
+    and y = H (`scene.wall_speeds`), their linear lift plus a bubble eta (1 - eta) times
+    the network. Beside a moving wall's lift the bubble is a correction on the scale U;
+    between fixed walls it carries the whole profile and is scaled to peak at U
+    (4 eta (1 - eta) <= 1)."""
+    u_lo, u_hi = (float(w) for w in scene.wall_speeds())
+    gain = s.U if scene.moving_wall else 4 * s.U
 
     def u_of(y, raw):
         eta = y / s.H
-        bubble = eta * (1 - eta)
-        return s.U * (eta + bubble * raw) if shear else 4 * s.U * bubble * raw
+        return u_lo * (1 - eta) + u_hi * eta + gain * eta * (1 - eta) * raw
 
     return u_of
+
+
+def _moves(speed) -> bool:
+    """Whether a wall speed of `scene.wall_speeds` is a moving wall's: a fixed wall's is a
+    literal 0 (a scene field, possibly traced here, is the moving one)."""
+    return not (isinstance(speed, int | float) and speed == 0.0)
 
 
 class _TimeMap(eqx.Module):
@@ -258,7 +273,7 @@ class _TimeMap(eqx.Module):
 class ReducedProblem(eqx.Module):
     """One experiment in the reduced formulation: its scene, scales and options."""
 
-    scene: Shear | Channel
+    scene: Scene
     scales: Scales = eqx.field(static=True)
     options: Reduced = eqx.field(static=True)
 
@@ -321,8 +336,9 @@ class ReducedProblem(eqx.Module):
     @property
     def anchor(self):
         """(condition, y_wall) of the `calib.LocalFluidity` wall whose stress follows from
-        its fluidity (steady problems), or None: the top wall of a shear (its most
-        stressed), else the bottom wall of a channel, else its top wall.
+        its fluidity (steady problems), or None: a moving wall (the top wall of a shear,
+        its most stressed), else, between fixed walls (a channel), the bottom wall, else
+        the top one.
 
         g_w = g_loc(|tau_w| / P_w) is stiff in tau_w where the wall sits just above yield:
         under the moving wall of a shear mu_w exceeds mu_s by 0.15 % (A = 0.97), and a
@@ -340,9 +356,11 @@ class ReducedProblem(eqx.Module):
         Transients take no LocalFluidity wall (`calib._pinn._problem` says why)."""
         if self.transient:
             return None
-        bottom, top = self._walls()
-        order = (top,) if isinstance(self.scene, Shear) else (bottom, top)
-        for condition, y_wall in order:
+        walls = self._walls()
+        if self.scene.moving_wall:  # only a moving wall sits just above yield
+            walls = tuple(w for w, v in zip(walls, self.scene.wall_speeds(), strict=True)
+                          if _moves(v))
+        for condition, y_wall in walls:
             if isinstance(condition, LocalFluidity):
                 return condition, y_wall
         return None
@@ -358,15 +376,15 @@ class ReducedProblem(eqx.Module):
         scene = self.scene
         g_wall = part[0](jnp.array([y_wall]))[1]
         magnitude = condition.wall_stress(g_wall, scene.pressure(y_wall), material, scene)
-        # The wall stress's sign: the wall's motion (shear), the driving force (channel:
+        # The wall stress's sign: that of the scene's stress law there at the scale of
+        # the stress scalar (positive under a shear's moving wall; a channel's
         # tau = tau0 - G y is positive at the bottom wall, negative at the top).
-        sign = jnp.sign(scene.U) if isinstance(scene, Shear) else (
-            jnp.sign(scene.G) if y_wall == 0.0 else -jnp.sign(scene.G))
-        return sign * magnitude + scene.G * y_wall
+        sign = jnp.sign(scene.stress(self.scales.tau, y_wall))
+        return scene.stress_scalar(sign * magnitude, y_wall)
 
     def stress(self, part, material, y, t=None):
-        """The scene's quasi-static stress law tau = tau0(t) - G y."""
-        return self.tau0(part, material, t) - self.scene.G * y
+        """The scene's quasi-static stress law (`scene.stress`: tau = tau0(t) - G y)."""
+        return self.scene.stress(self.tau0(part, material, t), y)
 
     def fields(self, part, material):
         """x -> (u, g): the network's fields with each prescribed wall value built in.
@@ -507,21 +525,21 @@ class ReducedProblem(eqx.Module):
         return jnp.concatenate([r_g, (f[:, 0] - u) / self.scales.U])
 
     def local_guess(self, material, n=64):
-        """Fields of the local rheology (A = 0) with the symmetric stress tau0 = G H / 2,
-        floored at 1e-3 of their peak: a scene-only starting guess of log g and u."""
+        """Fields of the local rheology (A = 0) with the stress scalar at its scale (the
+        shear's mu_s Pw, the channel's symmetric G H / 2), floored at 1e-3 of their peak:
+        a scene-only starting guess of log g and u, which meets the wall speeds."""
         s, scene = self.scales, self.scene
         y = np.linspace(0.0, s.H, n)
         P = np.asarray(scene.pressure(y))
-        tau = (s.tau if isinstance(scene, Shear) else float(scene.G) * s.H / 2) - float(
-            scene.G) * y
+        tau = np.asarray(scene.stress(s.tau, y))
         g = np.asarray(phys.local_fluidity(np.abs(tau) / P, P, material, scene))
         g = np.maximum(g, 1e-3 * max(float(g.max()), s.g))
         rate = g * tau / P
         u = np.concatenate([[0.0], np.cumsum((rate[1:] + rate[:-1]) / 2 * np.diff(y))])
-        if isinstance(scene, Channel):
+        if scene.moving_wall:  # the wall's speed fixes the stress: scale to meet it
+            u = u * float(scene.wall_speeds()[1]) / max(u[-1], 1e-300)
+        else:  # fixed walls: u(H) = 0 by a linear correction
             u = u - u[-1] * y / s.H
-        else:
-            u = u * float(scene.U) / max(u[-1], 1e-300)
         points = y[:, None] if not self.transient else np.stack([y, np.zeros_like(y)], 1)
         return points, np.log(g / s.g), u
 
@@ -585,7 +603,7 @@ class PaperProblem(eqx.Module):
     from rest (u = v = 0, w_ic), as in the paper, with the moving wall ramped up.
     """
 
-    scene: Shear | Channel
+    scene: Scene
     scales: Scales = eqx.field(static=True)
     options: Paper = eqx.field(static=True)
 
@@ -595,7 +613,7 @@ class PaperProblem(eqx.Module):
 
     @property
     def P_scale(self):
-        return float(self.scene.Pw + self.scene.rho * self.scene.grav * self.scene.H)
+        return float(self.scene.pressure(0.0))  # the largest, at the bottom
 
     def init(self, key):
         s, o = self.scales, self.options
@@ -608,9 +626,10 @@ class PaperProblem(eqx.Module):
             inputs = _PeriodicInputs(s.H, pinn.Affine.from_bounds(lower[1:], upper[1:]))
         out = jnp.array([s.U, s.U, self.P_scale, s.tau, s.tau, s.tau])
 
-        # sigma_xy = -tau: the shear scene's shear stress starts at -tau_ref (raw = 0)
-        # rather than at 0, where g = P gamma_dot / tau_eq is unbounded.
-        offset = -1.0 if isinstance(self.scene, Shear) else 0.0
+        # sigma_xy = -tau starts (raw = 0) at the scene's stress law mid-layer with the
+        # stress scalar at its scale: -tau_ref in the shear's uniform stress rather than
+        # 0, where g = P gamma_dot / tau_eq is unbounded; 0 at the channel's centre line.
+        offset = -float(self.scene.stress(s.tau, s.H / 2)) / s.tau
 
         def transform(x, raw):
             # P > 0 through the output (sqrt(rho_s d^2 / P) in the fluidity equation).
@@ -674,14 +693,14 @@ class PaperProblem(eqx.Module):
         return jax.vmap(lambda xi: self._pde(part, material, xi))(x)
 
     def walls(self, part, x):
-        """No slip (u = 0 or the ramped wall speed, v = 0) and P = Pw at the top."""
+        """No slip (u = 0 at the bottom, the top wall's speed, ramped in a transient, at the
+        top; v = 0) and P = Pw at the top."""
         s, scene = self.scales, self.scene
         f = jax.vmap(part[0])(x)
         top = x[:, 1] > s.H / 2
-        wall_u = 0.0
-        if isinstance(scene, Shear):
-            ramp = 1.0 if not self.transient else 1 - jnp.exp(-x[:, 2] / scene.ramp)
-            wall_u = jnp.where(top, scene.U * ramp, 0.0)
+        # The scene's wall speeds (a moving wall ramped up in a transient from rest).
+        t = x[:, 2] if self.transient else 0.0
+        wall_u = jnp.where(top, scene.wall_velocity(t, self.transient), 0.0)
         r_p = jnp.where(top, (f[:, 2] - scene.Pw) / self.P_scale, 0.0)
         return jnp.stack([(f[:, 0] - wall_u) / s.U, f[:, 1] / s.U, r_p], 1)
 

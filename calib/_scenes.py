@@ -10,11 +10,15 @@ kinematics `wall_velocity`, the body force `G`, the stress law `stress`), its na
 scales, whether it can stop (`can_stop`, and the growth rate of small g about the rigid
 state that tells NO_FLOW from COLLAPSED), the steady problem and Chebyshev layout it
 needs (`steady_problem`: one domain, or split at the kink of |tau|), its default
-resolutions, its coordinate range (`domain`) and the wall where a measured wall stress
-is read (`stress_wall`), and its name in scene files (`kind`, `toml_fields`). The
-forward models, the experiments and the files ask the scene and do not branch on its
-type. Every scene class registers itself by `kind` (`SCENES`), which is how files find
-it; a new scene is one module that subclasses `_Scene` (e.g. `calib._couette`).
+resolutions, its coordinate (`coordinate`, `domain`) and the wall where a measured wall
+stress is read (`stress_wall`), its momentum closure (`moving_wall`: a wall's speed fixes
+the stress, or a body force does; `wall_speeds`, `stress_scale`, `stress_scalar`),
+whether the PINN problems take it (`pinn`, `check_pinn`), an example material for its
+defaults (`example_params`), and its name in scene files (`kind`, `toml_fields`). The
+forward models, the experiments, the PINN problems, the plots, the command line and the
+files ask the scene and do not branch on its type. Every scene class registers itself
+by `kind` (`SCENES`), which is how files and the command line find it; a new scene is one
+module that subclasses `_Scene` (e.g. `calib._couette`).
 """
 
 from __future__ import annotations
@@ -61,9 +65,13 @@ class _Scene(eqx.Module):
 
     Class attributes a scene sets: `kind` (its name in scene files), `toml_fields` (the
     float fields a file holds), `can_stop` (whether g = 0 can be its steady state),
-    `moving_wall` (whether a wall moves: wall slip is then a fraction of its speed),
-    `pinn` (whether `calib._pinn`'s problems take it), its coordinate's name in error
-    messages (`domain_label`), and its Chebyshev degrees: `steady_degree`, `fit_degree`
+    `moving_wall` (its momentum closure: True when a moving wall drives the flow, whose
+    speed then fixes the stress scalar tau0 and wall slip is a fraction of that speed;
+    False when a body force drives it between fixed walls, tau0 then fixed by u = 0 at
+    both), `pinn` (whether `calib._pinn`'s problems take it; `pinn_refusal` says why not),
+    its coordinate's name (`coordinate`: "y" for a height) and range in error messages
+    (`domain_label`), `example_params` (a material its defaults were chosen for: what
+    `calib forward` shows), and its Chebyshev degrees: `steady_degree`, `fit_degree`
     (a fit's steady solves), `quasistatic_degree`, `inertial_degree`.
     """
 
@@ -72,6 +80,11 @@ class _Scene(eqx.Module):
     can_stop: ClassVar[bool] = False
     moving_wall: ClassVar[bool] = False
     pinn: ClassVar[bool] = False
+    # Why `calib._pinn` refuses a scene whose `pinn` is False (ends a sentence).
+    pinn_refusal: ClassVar[str] = ("calib's PINN problems are not written for it; use "
+                                   "method=calib.MAP(...) or calib.NUTS(...)")
+    coordinate: ClassVar[str] = "y"
+    example_params: ClassVar[dict] = {}
     steady_degree: ClassVar[int] = 32
     fit_degree: ClassVar[int | None] = None
     quasistatic_degree: ClassVar[int] = 24
@@ -118,6 +131,29 @@ class _Scene(eqx.Module):
     def pressure(self, y):
         """Lithostatic pressure P(y) = Pw + rho grav (H - y) [Pa]."""
         return self.Pw + self.rho * self.grav * (self.H - y)
+
+    def wall_speeds(self) -> tuple:
+        """(speed of the wall at `domain[0]`, of the wall at `domain[1]`) in the steady
+        state [m/s]: u(0) = 0 and the top wall's `wall_velocity` in the planar scenes."""
+        return 0.0, self.wall_velocity(0.0, False)
+
+    def stress_scale(self, mu):
+        """The scale of the stress scalar tau0 [Pa] for a material of friction `mu`
+        (mu_s): the scene's `stress` law with tau0 at this scale is its typical stress."""
+        raise NotImplementedError
+
+    def stress_scalar(self, tau, y):
+        """The stress scalar tau0 whose `stress` law gives the shear stress `tau` at `y`
+        (the law is affine in tau0 in every scene: solved exactly)."""
+        offset = self.stress(0.0, y)
+        return (tau - offset) / (self.stress(1.0, y) - offset)
+
+    def check_pinn(self, where: str) -> None:
+        """Raise a ValueError from `where` unless `calib._pinn`'s problems take this scene
+        (`pinn`), saying why not (`pinn_refusal`)."""
+        if not self.pinn:
+            raise ValueError(f"{where}: the PINN takes the planar scenes only, not "
+                             f"calib.{type(self).__name__}: {self.pinn_refusal}")
 
     def g_scale(self):
         """The fluidity scale sqrt(Pw / (rho_s d^2)) [1/s] of the local rheology."""
@@ -197,6 +233,7 @@ class Shear(_Scene):
     moving_wall = True
     batches_chains = True
     pinn = True
+    example_params: ClassVar[dict] = dict(A=0.83, mu_s=0.205, b=1.35)  # the paper's case 1
     # 24 nodes resolve a fit's profile to ~2e-12 of U (studies/results/speed_accuracy/
     # spectral.md), far below any noise, for less per NUTS step than the default 32.
     fit_degree = 24
@@ -222,6 +259,10 @@ class Shear(_Scene):
     def speed_scale(self):
         """The scene's velocity scale [m/s]: the wall speed U."""
         return self.U
+
+    def stress_scale(self, mu):
+        """mu Pw: the yield stress under the moving wall, where the band sits."""
+        return mu * self.Pw
 
     def wall_velocity(self, t, ramp: bool):
         """U, or U (1 - exp(-t / ramp)) with the ramp (the inertial model)."""
@@ -268,6 +309,7 @@ class Channel(_Scene):
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "Pw", "G")
     can_stop = True
     pinn = True
+    example_params: ClassVar[dict] = dict(A=0.48, mu_s=0.382, b=0.938)  # glass beads
     steady_degree = 24  # on each of the two pieces split at the kink of |tau|
     inertial_degree = 64  # one domain across the kink: algebraic convergence there
 
@@ -292,6 +334,11 @@ class Channel(_Scene):
     def wall_velocity(self, t, ramp: bool):
         """0: both walls are fixed."""
         return 0.0
+
+    def stress_scale(self, mu):
+        """G H / 2: the wall stress of a flow symmetric about mid-height (tau0 = G H / 2
+        puts the kink of |tau| there)."""
+        return self.G * self.H / 2
 
     def transient_scales(self, material):
         g_s = self.g_scale()

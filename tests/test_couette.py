@@ -216,12 +216,16 @@ def test_models_it_lacks_refuse_by_name(cell):
     r = jnp.asarray(_radii(cell, 5))
     with pytest.raises(NotImplementedError, match="calib.Couette"):
         calib.solve(cell, GLASS, r, jnp.array([0.0, 0.01]), model="inertial")
-    with pytest.raises(ValueError, match="must be calib.Shear or calib.Channel, got Couette"):
+    # The refusal and its reason come from the scene (`pinn`, `pinn_refusal`).
+    with pytest.raises(ValueError, match=r"planar scenes only, not calib.Couette: .*polar"):
         calib.pinn_forward(cell, GLASS)
     data = calib.Data(cell, np.asarray(r), np.zeros(5), sigma=1e-6)
-    with pytest.raises(ValueError, match="planar scenes only, not calib.Couette"):
+    with pytest.raises(ValueError, match=r"experiment 0\): the PINN takes the planar scenes "
+                                         r"only, not calib.Couette: .*calib.MAP"):
         calib.fit(data, known=dict(mu_s=GLASS["mu_s"], b=GLASS["b"]),
                   method=calib.PINN(adam_steps=2, lbfgs_steps=2), progress=False)
+    with pytest.raises(ValueError, match="not calib.Couette"):
+        calib.pinn_estimate(data, ("A",), dict(mu_s=GLASS["mu_s"], b=GLASS["b"]))
 
 
 def test_bad_input_names_the_argument(cell):
@@ -242,3 +246,50 @@ def test_bad_input_names_the_argument(cell):
         calib.Data(cell, outside, np.zeros(2), sigma=1e-6)
     with pytest.raises(ValueError, match=r"`y` must lie in \[R_in, R_out\]"):
         calib.Data(cell, [float(cell.R_out) * 1.01], [0.0], sigma=1e-6)
+
+
+def test_nuts_interval_holds_the_truth(cell):
+    """NUTS (a small budget) on one profile, A inferred: the truth lies in the 94 % HDI,
+    with no divergences or failed solves and a misfit check that stays quiet."""
+    data = _synthetic(cell, GLASS, seed=3)
+    fit = calib.fit(data, known=dict(mu_s=GLASS["mu_s"], b=GLASS["b"]),
+                    method=calib.NUTS(num_warmup=150, num_samples=150, num_chains=2),
+                    progress=False)
+    lo, hi = fit.interval("A")
+    # Measured: [0.4749, 0.4837] around 0.48 (seed 3).
+    assert lo < GLASS["A"] < hi and hi - lo < 0.1 * GLASS["A"], (lo, hi)
+    diag = fit.diagnostics
+    assert diag["divergences"] == 0 and diag["solver_failures"] == 0
+    assert diag["rhat"]["A"] < 1.05
+    assert not fit.misfit[0]["flagged"]
+
+
+def test_inner_wall_slip_is_recovered(cell):
+    """Slip at the moving (inner) wall, `calib.InferSlip()`: the first layer moves at a
+    fraction s of V. Readings made by a cell whose wall turns at 0.85 V (built anew, not
+    by the slip code), fitted with the no-slip cell: s and A come back."""
+    made = calib.Couette(V=0.85 * float(cell.V))
+    data = _synthetic(made, GLASS, seed=4)
+    data = calib.Data(cell, data.y, data.u, sigma=data.sigma, slip=calib.InferSlip())
+    fit = calib.fit(data, known=dict(mu_s=GLASS["mu_s"], b=GLASS["b"]),
+                    method=calib.MAP(num_draws=400), progress=False)
+    # Measured: slip [0.8467, 0.8563], A [0.4746, 0.4859].
+    lo, hi = fit.interval("slip")
+    assert lo < 0.85 < hi and hi - lo < 0.05, (lo, hi)
+    lo, hi = fit.interval("A")
+    assert lo < GLASS["A"] < hi, (lo, hi)
+
+
+def test_sbc_in_the_radial_coordinate(cell):
+    """calib.sbc on radii in [R_in, R_out] (it used to solve at H, the gap, which is not a
+    radius of the cell): a few data sets from the prior, each interval checked."""
+    r = np.linspace(float(cell.R_in), float(cell.R_in) + 12 * float(cell.d), 16)[1:]
+    result = calib.sbc(cell, r, known=dict(mu_s=GLASS["mu_s"], b=GLASS["b"]), n_datasets=4,
+                       method=calib.MAP(num_draws=200), seed=1, progress=False)
+    assert result.seconds.size == 4 and result.skipped == 0
+    ranks = result.rank["A"]
+    assert np.all((ranks >= 0) & (ranks <= 1))
+    covered = round(result.coverage["A"] * 4)
+    lo, hi = result.coverage_range(0.999)
+    assert lo <= covered <= hi, result.truth
+    assert result.misfit_flagged.sum() <= 1, result.misfit_p
