@@ -35,7 +35,8 @@ driven and cannot stop (`can_stop = False`).
 Quasi-static transient (`solve_quasistatic_couette`): the method of lines of
 `calib._transient.solve_quasistatic` on the same grid, tau_in(t) algebraic from the
 velocity constraint. The inertial model is not implemented for this scene (the scene
-refuses it with a NotImplementedError), nor is the PINN (it takes the planar scenes only).
+refuses it with a NotImplementedError), nor is the PINN (`pinn = False`: its problems
+are planar; `Couette.pinn_refusal` says what the cell would need).
 
 Defaults (in grain diameters d = 0.8 mm): R_in = 30 d, R_out = 55 d (a gap of 25 d,
 Henann & Kamrin's cell had an inner radius and a gap of a few tens of grains);
@@ -64,7 +65,7 @@ from . import _physics as phys
 from ._boundary import ZeroFlux
 from ._chebyshev import basis, interpolation_matrix
 from ._scenes import _D, _GRAV, _PHI, _RHO_S, _check_common, _check_given, _Scene
-from ._steady import _ground_state, _linear_row, _ScaledUnknowns, _wall_row, bisect_increasing
+from ._steady import _linear_row, _wall_row, _WallDrivenSteady
 from ._validate import finite_scalar, is_concrete
 
 
@@ -96,7 +97,14 @@ class Couette(_Scene):
     kind = "couette"
     toml_fields = ("d", "rho_s", "phi", "grav", "R_in", "R_out", "Pw", "V")
     moving_wall = True
+    coordinate: ClassVar[str] = "r"
     domain_label: ClassVar[str] = "[R_in, R_out]"
+    example_params: ClassVar[dict] = dict(A=0.48, mu_s=0.382, b=0.938)  # glass beads
+    pinn_refusal: ClassVar[str] = (
+        "its problems are written in planar coordinates (du/dy = g tau / P, the Laplacian "
+        "g'', tau = tau0 - G y, heights in [0, H]), while the cell needs the polar forms "
+        "(-r d(v/r)/dr = g tau / P, g'' + g'/r, tau = tau_in (R_in / r)^2 on [R_in, R_out]); "
+        "use method=calib.MAP(...) or calib.NUTS(...) without a PINN start")
     # Measured (tests/test_couette.py, glass beads): degree 32 resolves the default cell's
     # profile to 2e-13 of V, a fit's 24 nodes to 1.7e-9 of V (far below any noise).
     steady_degree = 32
@@ -152,6 +160,14 @@ class Couette(_Scene):
         """The scene's velocity scale [m/s]: the inner wall's speed V."""
         return self.V
 
+    def wall_speeds(self) -> tuple:
+        """(V, 0): the inner wall moves, the outer one is fixed."""
+        return self.V, 0.0
+
+    def stress_scale(self, mu):
+        """mu Pw: the yield stress at the inner wall, where the band sits."""
+        return mu * self.Pw
+
     def wall_velocity(self, t, ramp: bool):
         """V at the inner wall (the outer one is fixed); no ramp (no inertial model)."""
         if ramp:
@@ -201,7 +217,7 @@ def _interpolate(scene, n, r):
 
 
 @dataclasses.dataclass(frozen=True)
-class CouetteSteady(_ScaledUnknowns):
+class CouetteSteady(_WallDrivenSteady):
     """Steady annular Couette flow: unknowns z = (g / g_s at n + 1 nodes, tau_in / tau_s),
     node 0 at the inner wall (module `calib._couette`)."""
 
@@ -238,18 +254,9 @@ class CouetteSteady(_ScaledUnknowns):
         return jnp.concatenate([walls[0][None], rate[1:-1], walls[1][None],
                                 (omega * scene.R_in / scene.V - 1.0)[None]])
 
-    def guess(self, theta):
-        """The positive ground state ("auto"; plain Newton), or a poor guess: "flat"
-        (g uniform at g_s) or "local" (the local rheology at tau_in = 1.2 mu_s Pw, floored
-        at 1e-2 g_s), each with the tau_in that meets the wall speed; those start with a
-        pseudo-time step of 1 unless `first_step`."""
-        if self.start == "auto":
-            z, dt = self._ground_guess(theta)
-        else:
-            z, dt = self._poor_guess(theta)
-        return z, dt if self.first_step is None else jnp.asarray(self.first_step, float)
-
     def _poor_guess(self, theta):
+        """"flat" (g uniform at g_s) or "local" (the local rheology at tau_in = 1.2 mu_s Pw,
+        floored at 1e-2 g_s), each with the tau_in that meets the wall speed."""
         scene, material = theta
         cb, r, P, jac = _grid(scene, self.n)
         g_s, tau_s = self._scales(scene, material)
@@ -266,7 +273,6 @@ class CouetteSteady(_ScaledUnknowns):
         scene, material = theta
         n = self.n
         cb, r, P, jac = _grid(scene, n)
-        g_s, tau_s = self._scales(scene, material)
         # Linearised about g = 0: (-A^2 d^2 Lap + mu_s) g = tau_in (R_in / r)^2 / P g, a
         # generalised eigenproblem whose smallest eigenvalue has the positive ground state.
         eye = jnp.eye(n + 1)
@@ -274,41 +280,9 @@ class CouetteSteady(_ScaledUnknowns):
         K = K.at[0].set(_linear_row(scene.g_bottom, eye[0], cb.D[0]))
         K = K.at[-1].set(_linear_row(scene.g_top, eye[-1], cb.D[-1]))
         M = jnp.diag((scene.R_in / r) ** 2 / P).at[0, 0].set(0.0).at[-1, -1].set(0.0)
-        tau1, shape = _ground_state(K, M)
-        omega_target = scene.V / scene.R_in
-        c = omega_target / self._omega_in(shape, tau1, scene, cb, r, P, jac)
-        ground = jnp.concatenate([c * shape / g_s, (tau1 / tau_s)[None]])
-        walls = ((0, scene.g_bottom, scene.R_in), (n, scene.g_top, scene.R_out))
-        local = [(i, cond, rw) for i, cond, rw in walls if cond.homogeneous() != cond]
-        if not local:
-            return ground, jnp.inf
-
-        # A wall with g = g_loc(its stress) flows once its stress exceeds mu_s Pw, i.e.
-        # tau_in > mu_s Pw (r_wall / R_in)^2; between the first such yield and tau1 the
-        # linear problem (K - tau M) g = (g_loc at those walls) has a positive solution,
-        # and the wall speed picks tau_in (bisection), as in the planar shear.
-        def linear_state(tau):
-            rhs = jnp.zeros(n + 1)
-            for i, cond, rw in local:
-                rhs = rhs.at[i].set(cond.wall_value(scene.stress(tau, rw), P[i], material,
-                                                    scene))
-            return jnp.linalg.solve(K - tau * M, rhs)
-
-        def excess(tau):
-            return self._omega_in(linear_state(tau), tau, scene, cb, r, P, jac) - omega_target
-
-        tau_yield = jnp.min(jnp.stack([material.mu_s * P[i] * (rw / scene.R_in) ** 2
-                                       for i, _, rw in local]))
-        tau = bisect_increasing(excess, tau_yield, tau1, 60)
-        inhomogeneous = jnp.concatenate([linear_state(tau) / g_s, (tau / tau_s)[None]])
-        return jnp.where(tau_yield < tau1, inhomogeneous, ground), jnp.inf
-
-    def mass(self):
-        return jnp.zeros(self.n + 2).at[1:self.n].set(1.0)
-
-    def is_rigid(self, z, theta):
-        # The moving wall keeps the cell flowing: g = 0 cannot meet omega(R_in) = V / R_in.
-        return jnp.asarray(False)
+        return self._wall_driven_start(
+            theta, K, M, r, P, lambda g, tau: self._omega_in(g, tau, scene, cb, r, P, jac),
+            scene.V / scene.R_in)
 
     def fields(self, z, theta, y):
         """v, g, tau, P at radii y."""

@@ -98,6 +98,11 @@ class Incline(_Scene):
     kind = "incline"
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "theta")
     can_stop = True
+    coordinate = "z"
+    pinn_refusal = ("its problems have no free surface: at z = H the pressure vanishes and "
+                    "the fluidity equation's rate term diverges, which the planar problems' "
+                    "collocation in y does not resolve; fit it with calib.fit's steady "
+                    "solver (method='nuts' or 'map')")
     # One profile's shape fixes H / H_stop, i.e. A^2 / (tan(theta) - mu_s), and its
     # amplitude (tan(theta) - mu_s) / b: (A^2, tan(theta) - mu_s, b) -> lambda (...) is
     # exact. The base stress is tan(theta) Pw whatever the material.
