@@ -20,11 +20,11 @@ from ._boundary import ZeroFlux as ZeroFlux
 from ._checks import compare as compare
 from ._couette import Couette as Couette
 from ._data import Data as Data
+from ._fit import NotIdentifiableError as NotIdentifiableError
+from ._fit import fit as fit
 from ._hstop import HStopData as HStopData
 from ._incline import Incline as Incline
 from ._incline import h_stop as h_stop
-from ._fit import NotIdentifiableError as NotIdentifiableError
-from ._fit import fit as fit
 from ._methods import MAP as MAP
 from ._methods import NUTS as NUTS
 from ._methods import PINN as PINN

@@ -33,13 +33,14 @@ class HStopData:
     Args:
         theta: inclinations [rad], in (0, pi/2).
         h_stop: the thickness [m] below which the layer stopped at each angle.
-        sigma: their standard deviation [m], a scalar or one per angle.
+        sigma: their standard deviation [m], a scalar or one per angle (stored as an
+            array, one per angle).
         d: grain diameter [m].
     """
 
     theta: np.ndarray
     h_stop: np.ndarray
-    sigma: np.ndarray | float
+    sigma: np.ndarray
     d: float
 
     def __post_init__(self):

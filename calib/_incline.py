@@ -62,9 +62,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+
 import jax.numpy as jnp
 
-from ._boundary import ZeroFlux, ZeroFluidity
+from ._boundary import ZeroFluidity, ZeroFlux
 from ._chebyshev import basis, interpolation_matrix
 from ._scenes import _D, _GRAV, _PHI, _RHO_S, _check_common, _check_given, _Scene
 from ._validate import finite_scalar, is_concrete
@@ -128,7 +129,7 @@ class Incline(_Scene):
                              f"in (0, pi/2), got {float(theta)!r}")
         # Stored, not a property: the base class declares Pw a field.
         cos = math.cos(float(theta)) if is_concrete(theta) else jnp.cos(theta)
-        self.Pw = phi * rho_s * grav * cos * self.H
+        self.Pw = phi * rho_s * grav * cos * self.H  # pyright: ignore[reportAttributeAccessIssue]
         _check_common("Incline", self)
 
     @property
