@@ -4,8 +4,12 @@
   paper's first case, A = 0.83, mu_s = 0.205, b = 1.35) it simulates 30 velocity
   readings with 1 % noise, calibrates A (mu_s and b known), prints the summary beside
   the truth and writes the plots and the posterior to a folder.
-* `calib forward`: solve a built-in scene and plot the profile and its start-up.
-* `calib simulate`: write synthetic data (CSV + scene TOML).
+* `calib forward --scene KIND`: solve a scene with its defaults and plot the profile and
+  its start-up.
+* `calib simulate --scene KIND`: write synthetic data (CSV + scene TOML).
+
+KIND is any scene's name in scene files (`kind`: shear, channel, couette, ...); the
+positions of a scene are its own coordinate (heights y, or radii r in the Couette cell).
 * `calib fit DATA.csv --scene SCENE.toml --infer A --known mu_s=0.205 b=1.35 --out DIR`:
   calibrate and write summary.json, posterior.nc and the plots. There are no hidden
   material values: every parameter of A, mu_s, b is either inferred (`--infer`) or given
@@ -70,6 +74,16 @@ def _setup_jax():
     return jax
 
 
+def _scene_class(kind):
+    """The scene class of a `--scene` kind (after JAX is set up: calib imports it)."""
+    from calib._scenes import SCENES
+
+    if kind not in SCENES:
+        raise UsageError(f"--scene {kind!r} is not a scene kind; give one of "
+                         + ", ".join(sorted(SCENES)))
+    return SCENES[kind]
+
+
 def forward(args) -> int:
     _check_out_dir(args.out)
     _setup_jax()
@@ -82,14 +96,16 @@ def forward(args) -> int:
 
     import calib
 
-    if args.scene == "shear":
-        scene, params = calib.Shear(), dict(A=0.83, mu_s=0.205, b=1.35)
-        u_unit, u_label = float(calib.Shear().U), "u / U"
-    else:
-        scene, params = calib.Channel(), dict(A=0.48, mu_s=0.382, b=0.938)
-        u_unit, u_label = 1.0, "u [m/s]"
-    d = float(scene.d)
-    y = jnp.linspace(0.0, float(scene.H), 81)
+    scene = _scene_class(args.scene)()
+    params = dict(scene.example_params)
+    if not params:
+        raise UsageError(f"--scene {args.scene}: the scene names no example material")
+    # A moving wall's speed is the velocity unit; a body-force driven flow shows m/s.
+    u_unit, u_label = ((float(scene.speed_scale()), "u / wall speed") if scene.moving_wall
+                       else (1.0, "u [m/s]"))
+    d, x = float(scene.d), scene.coordinate
+    lo, hi = (float(v) for v in scene.domain)
+    y = jnp.linspace(lo, hi, 81)
     times = jnp.array([0.002, 0.005, 0.01, 0.02, 0.05, 0.2])
 
     _progress(f"steady {args.scene} profile, parameters {params} (compiling, ~2 s)")
@@ -106,9 +122,9 @@ def forward(args) -> int:
               f"{int(transient.iterations)} time steps")
 
     print(f"\nNGF {args.scene} scene, {params}")
-    print(f"{'y/d':>6} {u_label:>12} {'g [1/s]':>12} {'mu':>8}")
+    print(f"{x + '/d':>6} {u_label:>14} {'g [1/s]':>12} {'mu':>8}")
     for k in range(0, len(y), 8):
-        print(f"{float(y[k]) / d:6.2f} {float(steady.u[k]) / u_unit:12.4e} "
+        print(f"{float(y[k]) / d:6.2f} {float(steady.u[k]) / u_unit:14.4e} "
               f"{float(steady.g[k]):12.4e} {float(steady.mu[k]):8.4f}")
     print(f"\nsteady model: {steady.reason}\ntransient model: {reason}")
 
@@ -120,7 +136,7 @@ def forward(args) -> int:
         axes[0].plot(np.asarray(transient.u[k]) / u_unit, yd, color=c, lw=1,
                      label=f"t = {float(times[k]) * 1e3:g} ms")
     axes[0].plot(np.asarray(steady.u) / u_unit, yd, "k--", lw=2, label="steady")
-    axes[0].set(xlabel=u_label, ylabel="y / d", title="velocity")
+    axes[0].set(xlabel=u_label, ylabel=f"{x} / d", title="velocity")
     axes[0].legend(fontsize=7)
     axes[1].semilogx(np.maximum(np.asarray(steady.g), 1e-300), yd, "k")
     axes[1].set(xlabel="g [1/s]", title="fluidity (steady)")
@@ -140,12 +156,14 @@ _DEFAULT = dict(A=0.83, mu_s=0.205, b=1.35)
 
 
 def _synthetic(calib, scene, params, n, noise, seed, t=None):
-    """n readings at evenly spaced heights (and times), Gaussian noise of `noise` x peak."""
+    """n readings at evenly spaced positions inside the scene's domain (and times),
+    Gaussian noise of `noise` x peak."""
     import jax.numpy as jnp
     import numpy as np
 
     rng = np.random.default_rng(seed)
-    y = np.linspace(0.0, float(scene.H), n + 2)[1:-1]
+    lo, hi = (float(v) for v in scene.domain)
+    y = np.linspace(lo, hi, n + 2)[1:-1]
     if t is None:
         u = np.asarray(calib.simulate(scene, params, jnp.asarray(y)))
         times = None
@@ -159,6 +177,8 @@ def _synthetic(calib, scene, params, n, noise, seed, t=None):
 
 
 def _report(calib, fit, out, truth=None):
+    from calib._results import INTERVAL_PROB
+
     summary = fit.summary()
     print(summary.to_string())
     if truth:
@@ -166,7 +186,7 @@ def _report(calib, fit, out, truth=None):
             lo, hi = fit.interval(name)
             inside = "inside" if lo <= truth[name] <= hi else "OUTSIDE"
             print(f"{name}: truth {truth[name]:.6g}, posterior mean {fit.estimate[name]:.6g}, "
-                  f"94% HDI [{lo:.6g}, {hi:.6g}] ({inside})")
+                  f"{INTERVAL_PROB:.0%} HDI [{lo:.6g}, {hi:.6g}] ({inside})")
     diag = fit.diagnostics
     print(f"diagnostics: {diag['verdict']}")
     print("timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in fit.timings.items()))
@@ -199,7 +219,7 @@ def simulate(args) -> int:
     _setup_jax()
     import calib
 
-    scene = calib.Shear() if args.scene == "shear" else calib.Channel()
+    scene = _scene_class(args.scene)()
     params = dict(A=args.A, mu_s=args.mu_s, b=args.b)
     data = _synthetic(calib, scene, params, args.points, args.noise, args.seed, t=args.t)
     path = data.to_csv(args.out)
@@ -265,15 +285,18 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="out/demo", help="output folder (out/demo)")
     p.set_defaults(func=demo)
 
-    p = sub.add_parser("forward", help="solve a built-in scene and plot it")
-    p.add_argument("--scene", choices=["shear", "channel"], default="shear",
-                   help="which built-in scene (default: shear, the paper's first case)")
+    p = sub.add_parser("forward", help="solve a scene with its defaults and plot it")
+    p.add_argument("--scene", default="shear",
+                   help="scene kind as in scene files, e.g. shear, channel, couette, with "
+                        "its defaults and example material (default: shear, the paper's "
+                        "first case)")
     p.add_argument("--out", default="out/forward", help="output folder (out/forward)")
     p.set_defaults(func=forward)
 
     p = sub.add_parser("simulate", help="write synthetic data (CSV + scene TOML)")
-    p.add_argument("--scene", choices=["shear", "channel"], default="shear",
-                   help="built-in scene with MODEL.md defaults (shear)")
+    p.add_argument("--scene", default="shear",
+                   help="scene kind as in scene files, e.g. shear, channel, couette, with "
+                        "its defaults (shear)")
     p.add_argument("--A", type=float, default=_DEFAULT["A"], help="nonlocal amplitude (0.83)")
     p.add_argument("--mu-s", dest="mu_s", type=float, default=_DEFAULT["mu_s"],
                    help="static friction (0.205)")

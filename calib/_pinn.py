@@ -491,7 +491,7 @@ def _warm_target(where, warm_start, problem, material):
         y = np.asarray(warm_start.y)
         g = np.maximum(np.asarray(warm_start.g), 1e-12 * float(np.max(warm_start.g)))
         points = y[:, None] if not problem.transient else np.stack([y, 0 * y], 1)
-        tau0 = float(np.asarray(warm_start.tau)[0] + problem.scene.G * y[0])
+        tau0 = float(problem.scene.stress_scalar(np.asarray(warm_start.tau)[0], y[0]))
         return (points, np.log(g / problem.scales.g), np.asarray(warm_start.u)), tau0
     raise ValueError(f"{where}: `warm_start` must be {_WARM}, got "
                      f"{type(warm_start).__name__}")

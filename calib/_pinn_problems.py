@@ -665,7 +665,9 @@ class PaperProblem(eqx.Module):
             return (d(k, 2) if self.transient else 0.0) + u * d(k, 0) + v * d(k, 1)
 
         rho = scene.rho
-        mom_x = rho * acc(0) + d(2, 0) + d(3, 0) + d(5, 1) - scene.G
+        # The body force along x balances the planar stress law's slope: G = -d tau / dy.
+        body_force = scene.stress(0.0, 0.0) - scene.stress(0.0, 1.0)
+        mom_x = rho * acc(0) + d(2, 0) + d(3, 0) + d(5, 1) - body_force
         mom_y = rho * acc(1) + d(2, 1) + d(5, 0) + d(4, 1) + rho * scene.grav
         cont = d(0, 0) + d(1, 1)
         gfun = lambda z: self._fluidity(field, z)  # noqa: E731

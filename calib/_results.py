@@ -11,13 +11,29 @@ import arviz as az
 import numpy as np
 import xarray as xr
 
-from ._checks import loo_checks, misfit, misfit_message, tension_message
+from ._checks import MISFIT_LEVEL, loo_checks, misfit, misfit_message, tension_message
 
 _RHAT_OK = 1.01
 _ESS_OK = 400
-# One interval convention everywhere (summary, interval, plots, the command line): the
-# 94 % highest-density interval, ArviZ's long-standing default.
+# One interval convention everywhere (summary, interval, the plots' marginals and
+# predictive bands, the command line): the 94 % highest-density interval, ArviZ's
+# long-standing default (ArviZ 1.x's own default is an 89 % equal-tailed interval, so
+# every ArviZ call here is told).
 INTERVAL_PROB = 0.94
+INTERVAL_KIND = "hdi"
+
+
+def _hdi_band(draws, prob):
+    """The pointwise highest-density band (lower, upper) of draws (draws x points)."""
+    from arviz_stats.base.array import array_stats
+
+    band = np.asarray(array_stats.hdi(np.asarray(draws), prob, axis=0))
+    return band[:, 0], band[:, 1]
+
+
+def _position_label(scene):
+    """The axis label of a scene's coordinate in grain diameters: y / d, r / d."""
+    return f"{scene.coordinate} / d"
 
 
 @contextlib.contextmanager
@@ -157,7 +173,7 @@ class Fit:
         """ArviZ's summary table (mean, sd, highest-density interval, MCSE, ESS, R-hat) of
         the parameters; the interval is the 94 % HDI, as in `interval` and the plots."""
         return az.summary(self.posterior, var_names=list(self.estimate), ci_prob=prob,
-                          ci_kind="hdi")
+                          ci_kind=INTERVAL_KIND)
 
     @property
     def diagnostics(self) -> dict:
@@ -232,6 +248,51 @@ class Fit:
                                    independent=self.method == "map")
         return [dict(e, loo=loo) for e, loo in zip(self.misfit, self._loo, strict=True)]
 
+    def pit(self, level=MISFIT_LEVEL) -> list[dict | None]:
+        """The LOO-PIT of every experiment's velocity readings and the test of their
+        uniformity, as `plot` draws them in pit.png.
+
+        The LOO-PIT value of reading i is p(u_rep,i <= u_i | the other readings) under
+        the posterior predictive (PSIS-weighted draws, Pareto-smoothed tails: ArviZ's
+        `loo_pit(pareto_pit=True)`, as `arviz_plots.plot_loo_pit` computes it); for a
+        model that could have made the readings they are uniform on [0, 1]. The test is
+        ArviZ's pointwise-order test with a Cauchy combination ("pot_c", Tesso et al.,
+        arXiv:2603.02928, 2026; valid for the dependent LOO-PIT values, unlike the
+        simultaneous envelope it replaced), whose p-value the plot prints; below `level`
+        (the misfit check's 1 %) the ECDF leaves its band and `flagged` is True. A noise
+        level declared too small piles the values at 0 and 1, a profile the model
+        cannot make puts them at one end where it misses.
+
+        Returns, per experiment: {"pit": values per reading, "p_value", "level",
+        "flagged"}, or None without draws to weigh (the PINN's point) or where ArviZ
+        cannot form them (readings no draw changes).
+        """
+        import warnings
+
+        from arviz_stats.base.array import array_stats
+
+        from ._checks import _loo_tree
+
+        sub = _loo_tree(self.posterior)
+        out = []
+        for k in range(len(self.experiments)):
+            if sub is None:
+                out.append(None)
+                continue
+            try:
+                with warnings.catch_warnings():
+                    # ArviZ warns on large Pareto k; `misfit_checks` reports those.
+                    warnings.simplefilter("ignore")
+                    values = az.loo_pit(sub, var_names=[f"u_{k}"], pareto_pit=True,
+                                        random_state=0)
+            except ValueError:
+                out.append(None)
+                continue
+            pit = np.asarray(values[f"u_{k}"], dtype=float).ravel()
+            p = float(array_stats.uniformity_test(pit, method="pot_c")[0])
+            out.append({"pit": pit, "p_value": p, "level": level, "flagged": p < level})
+        return out
+
     def interval(self, name, prob=INTERVAL_PROB):
         """Highest-density interval of a parameter."""
         hdi = az.hdi(self.posterior, prob=prob, var_names=[name])
@@ -239,8 +300,10 @@ class Fit:
                                                    hdi else hdi[name]).ravel())
 
     def plot(self, out_dir, *, prob=INTERVAL_PROB):
-        """Save the data with the posterior-predictive band, the marginal posteriors (and
-        pair plot) and the traces as PNG files in `out_dir`; return their paths.
+        """Save the data with the posterior-predictive band, the LOO-PIT ECDF of the
+        readings (pit.png, `pit`), the marginal posteriors (and pair plot) and the traces
+        as PNG files in `out_dir`; return their paths. Every interval drawn is the
+        `prob` highest-density one, as in `summary` and `interval`.
 
         The figures are saved and closed, never shown, and the backend is the caller's
         (the library does not call `matplotlib.use`; headless, matplotlib picks Agg)."""
@@ -252,7 +315,6 @@ class Fit:
         n = len(self.experiments)
         fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False,
                                  constrained_layout=True)
-        lo_q, hi_q = 0.5 - prob / 2, 0.5 + prob / 2
         for k, exp in enumerate(self.experiments):
             ax = axes[0, k]
             mean = np.asarray(ppc[f"u_mean_{k}"]).reshape(-1, len(exp.data))
@@ -267,14 +329,14 @@ class Fit:
                 idx = idx[np.argsort(exp.data.y[idx])]
                 yd = exp.data.y[idx] / d
                 first = j == 0
-                ax.fill_betweenx(yd, *np.quantile(noisy[:, idx], [lo_q, hi_q], axis=0),
+                ax.fill_betweenx(yd, *_hdi_band(noisy[:, idx], prob),
                                  alpha=0.2, color="C0",
-                                 label=f"{prob:.0%} predictive" if first else None)
-                ax.fill_betweenx(yd, *np.quantile(mean[:, idx], [lo_q, hi_q], axis=0),
+                                 label=f"{prob:.0%} HDI predictive" if first else None)
+                ax.fill_betweenx(yd, *_hdi_band(mean[:, idx], prob),
                                  alpha=0.5, color="C0",
-                                 label=f"{prob:.0%} model velocity" if first else None)
+                                 label=f"{prob:.0%} HDI model velocity" if first else None)
                 ax.plot(exp.data.u[idx], yd, "k.", ms=4, label="data" if first else None)
-            ax.set(xlabel="u [m/s]", ylabel="y / d",
+            ax.set(xlabel="u [m/s]", ylabel=_position_label(exp.data.scene),
                    title=f"experiment {k}: {type(exp.data.scene).__name__}")
         axes[0, 0].legend(fontsize=7)
         fig.suptitle("posterior predictive", fontsize=10)
@@ -291,15 +353,50 @@ class Fit:
         names = list(self.estimate)
         chains = int(self.posterior["posterior"].sizes["chain"])
         draws = int(self.posterior["posterior"].sizes["draw"])
-        with warnings.catch_warnings():
+        from arviz_base import rc_context
+
+        with warnings.catch_warnings(), rc_context({"stats.ci_prob": prob,
+                                                    "stats.ci_kind": INTERVAL_KIND}):
             # arviz_plots 1.x calls xarray's deprecated Dataset.to_array (its own warning,
             # nothing the caller can act on).
             warnings.filterwarnings("ignore", "Dataset.to_array is deprecated",
                                     FutureWarning)
+            pit = self._plot_pit(out_dir, azp)
+            if pit is not None:
+                paths.insert(1, pit)
             paths += self._plot_posterior(out_dir, azp, names, chains, draws)
         paths.append(self._plot_log_predictive(out_dir, prob))
         paths.append(self._plot_residuals(out_dir))
         return paths
+
+    def _plot_pit(self, out_dir, azp):
+        """The LOO-PIT ECDF of each experiment's readings against the uniform one
+        (arviz_plots' `plot_ecdf_pit`, the Delta-ECDF with the "pot_c" test's p-value;
+        the values and the test are `pit`'s); its path, or None without values."""
+        checks = self.pit()
+        values = {f"u_{k}": xr.DataArray(c["pit"], dims=[f"point_{k}"])
+                  for k, c in enumerate(checks) if c is not None}
+        if not values:
+            return None
+        level = next(c["level"] for c in checks if c is not None)
+        tree = xr.DataTree.from_dict({"loo_pit": xr.Dataset(values)})
+        dims = [f"point_{k}" for k, c in enumerate(checks) if c is not None]
+        pc = azp.plot_ecdf_pit(tree, group="loo_pit", sample_dims=dims, method="pot_c",
+                               envelope_prob=1.0 - level, backend="matplotlib",
+                               visuals={"xlabel": {"text": "LOO-PIT"}})
+        for k, c in enumerate(checks):
+            if c is not None:
+                scene = type(self.experiments[k].data.scene).__name__
+                flag = " FLAGGED" if c["flagged"] else ""
+                pc.viz["title"][f"u_{k}"].item().set_text(f"experiment {k}: {scene}{flag}")
+                pc.viz["plot"][f"u_{k}"].item().set_ylabel("ECDF - uniform CDF")
+        fig = _arviz_figure(pc)
+        fig.set_layout_engine("constrained")
+        fig.suptitle(f"LOO-PIT of the velocity readings (uniform if the model made them; "
+                     f"flagged at p < {level:g})", fontsize=9)
+        path = os.path.join(out_dir, "pit.png")
+        _save_figure(fig, path)
+        return path
 
     def _plot_posterior(self, out_dir, azp, names, chains, draws):
         """ArviZ's posterior plots (see `plot`); their paths."""
@@ -332,7 +429,6 @@ class Fit:
         n = len(self.experiments)
         fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False,
                                  constrained_layout=True)
-        lo_q, hi_q = 0.5 - prob / 2, 0.5 + prob / 2
         for k, exp in enumerate(self.experiments):
             ax, data = axes[0, k], exp.data
             mean = np.asarray(ppc[f"u_mean_{k}"]).reshape(-1, len(data))
@@ -348,12 +444,12 @@ class Fit:
                 idx = idx[np.argsort(data.y[idx])]
                 yd, first = data.y[idx] / d, j == 0
                 color = "C0" if tv is None else f"C{j % 10}"
-                band = np.maximum(np.quantile(noisy[:, idx], [lo_q, hi_q], axis=0), floor)
+                band = np.maximum(_hdi_band(noisy[:, idx], prob), floor)
                 ax.fill_betweenx(yd, *band, alpha=0.2, color=color,
-                                 label=f"{prob:.0%} predictive" if first else None)
-                model = np.maximum(np.quantile(mean[:, idx], [lo_q, hi_q], axis=0), floor)
+                                 label=f"{prob:.0%} HDI predictive" if first else None)
+                model = np.maximum(_hdi_band(mean[:, idx], prob), floor)
                 ax.fill_betweenx(yd, *model, alpha=0.5, color=color,
-                                 label=(f"{prob:.0%} model velocity" if tv is None else
+                                 label=(f"{prob:.0%} HDI model velocity" if tv is None else
                                         f"t = {tv:.3g} s"))
                 u = data.u[idx]
                 up = u > 0
@@ -363,7 +459,7 @@ class Fit:
                             ms=5, label="u <= 0 (at the floor)")
             ax.set_xscale("log")
             ax.set_xlim(left=floor)
-            ax.set(xlabel="u [m/s]", ylabel="y / d",
+            ax.set(xlabel="u [m/s]", ylabel=_position_label(data.scene),
                    title=f"experiment {k}: {type(data.scene).__name__}")
             ax.legend(fontsize=7)
         fig.suptitle("posterior predictive, logarithmic velocity", fontsize=10)
@@ -373,8 +469,9 @@ class Fit:
 
     def _plot_residuals(self, out_dir):
         """Standardized residuals (reading minus the posterior-mean model, over the noise
-        sd) against height, with the misfit check's chi^2 and p-value; the wall stress's
-        residual at the top wall."""
+        sd) against the position, with the misfit check's chi^2 and p-value; the wall
+        stress's residual at the wall it is read at (`scene.stress_wall`: the top wall
+        of a planar scene, the Couette cell's inner wall)."""
         import matplotlib.pyplot as plt
 
         n = len(self.experiments)
@@ -395,10 +492,10 @@ class Fit:
                     ax.plot(resid[idx], data.y[idx] / d, "o-", ms=3, lw=0.6,
                             color=f"C{j % 10}", label=f"t = {tv:.3g} s")
             if entry["wall_stress_residual"] is not None:
-                ax.plot(entry["wall_stress_residual"], float(data.scene.H) / d, "rs", ms=7,
-                        label="wall stress")
+                ax.plot(entry["wall_stress_residual"], float(data.scene.stress_wall) / d,
+                        "rs", ms=7, label="wall stress")
             flag = " FLAGGED" if entry["flagged"] else ""
-            ax.set(xlabel="(reading - model) / noise sd", ylabel="y / d",
+            ax.set(xlabel="(reading - model) / noise sd", ylabel=_position_label(data.scene),
                    title=f"experiment {k}: chi^2 = {entry['chi2']:.1f} / {entry['n']}, "
                          f"p = {entry['p_value']:.2g}{flag}")
             ax.title.set_fontsize(9)

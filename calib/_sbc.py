@@ -109,8 +109,11 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
     """Simulation-based calibration of `calib.fit` on one experimental design.
 
     Args:
-        scene: the `calib.Shear` or `calib.Channel` of every data set.
-        y: heights of the readings [m] (with `t`: their times [s], one per reading).
+        scene: the scene of every data set (any: `calib.Shear`, `calib.Channel`,
+            `calib.Couette`, ...).
+        y: positions of the readings [m] in the scene's coordinate, inside
+            `scene.domain` (heights; the Couette cell's radii) (with `t`: their times
+            [s], one per reading).
         infer, known, priors: as for `calib.fit`; the truths are drawn from `priors`
             (the defaults when None).
         n_datasets: how many data sets.
@@ -135,10 +138,12 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
     infer, known, priors = _check_request(infer, known, priors, [probe])
     rng = np.random.default_rng(seed)
     key = jax.random.PRNGKey(seed)
-    H = float(scene.H)
+    # The far end of the domain: solved with the readings (the top wall of a planar
+    # scene, the outer wall of the Couette cell; not H, which is a radius there).
+    end = float(scene.domain[1])
     medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
                for p in infer}
-    reference = _simulate(scene, known | medians, y, t, H)
+    reference = _simulate(scene, known | medians, y, t, end)
     if reference is None or not np.abs(reference).max() > 0:
         raise ValueError("calib.sbc: the design shows no flow at the prior medians; give "
                          "`noise` relative to a flowing case through a flowing design")
@@ -150,7 +155,7 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
         key, k_draw = jax.random.split(key)
         draws = {p: float(priors[p].sample(jax.random.fold_in(k_draw, j)))
                  for j, p in enumerate(infer)}
-        u = _simulate(scene, known | draws, y, t, H)
+        u = _simulate(scene, known | draws, y, t, end)
         if u is None:
             skipped += 1
             if skipped > n_datasets:
@@ -186,11 +191,12 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
                        misfit_level=MISFIT_LEVEL, **arrays)
 
 
-def _simulate(scene, truth, y, t, H):
+def _simulate(scene, truth, y, t, end):
     """Noise-free velocities of a truth at the readings; zero where the scene is rigid
-    (a valid prediction, as in `calib.fit`), None when the solve failed."""
+    (a valid prediction, as in `calib.fit`), None when the solve failed. A steady solve
+    is asked for the domain's far wall `end` too (inside the domain in every scene)."""
     if t is None:
-        sol = solve(scene, truth, jnp.asarray(np.append(y, H)), throw=False)
+        sol = solve(scene, truth, jnp.asarray(np.append(y, end)), throw=False)
         u = np.asarray(sol.u[:-1])
     else:
         t = np.asarray(t, dtype=float)

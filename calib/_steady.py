@@ -145,7 +145,28 @@ class _WallDrivenSteady(_ScaledUnknowns):
 
     A subclass gives `_scales`, `_ground_guess` (which builds the linearised problem
     and calls `_wall_driven_start`), `_poor_guess`, `residual` and `fields`.
+
+    Options (dataclass fields of the subclasses): the degree n, Newton's budget
+    `max_iter` and tolerance `tol`, the `start` ("auto", "flat", "local") and the first
+    pseudo-time step `first_step` (`calib.Steady`).
     """
+
+    n: int = 32
+    max_iter: int = 60
+    tol: float = 1e-13
+    start: str = "auto"
+    first_step: float | None = None
+
+    @staticmethod
+    def _scales(scene, material) -> tuple:
+        """(g_s, tau_s): the fluidity and stress scales of the unknowns."""
+        raise NotImplementedError
+
+    def _ground_guess(self, theta):
+        raise NotImplementedError
+
+    def _poor_guess(self, theta):
+        raise NotImplementedError
 
     def guess(self, theta):
         """The positive ground state ("auto"; plain Newton), or a poor guess for studying

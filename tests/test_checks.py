@@ -220,18 +220,81 @@ def test_the_posterior_predictive_p_value_and_the_worst_reading():
     assert "cannot resolve" in misfit([exp], few, method="map")[0]["note"]
 
 
+@pytest.fixture(scope="module")
+def pit_fits():
+    """The profile design with the noise the fit is told ("right"), and with readings
+    three times noisier than declared ("noise 3x"): a model that could not have made them
+    (its predictive is three times too narrow)."""
+    shear = calib.Shear()
+    return {name: calib.fit(data(shear, SHEAR_CASE, seed=4, noise=noise, declared=0.01),
+                            known=KNOWN, **BUDGET)
+            for name, noise in (("right", 0.01), ("noise 3x", 0.03))}
+
+
+def _captured(monkeypatch, name, function):
+    """Record what `calib._results.<name>` is called with (it still runs)."""
+    import calib._results as results
+
+    calls = []
+    original = getattr(results, name)
+
+    def record(*args, **kwargs):
+        calls.append(function(*args, **kwargs))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(results, name, record)
+    return calls
+
+
 @pytest.mark.slow
-def test_plots_for_real_data(shear, tmp_path):
-    """The log-velocity predictive (readings at or below zero drawn at the floor) and the
-    standardized residuals against height."""
-    d = data(shear, SHEAR_CASE, seed=4)
+def test_pit_ecdf_flags_the_wrong_model_and_not_the_right_one(pit_fits, tmp_path, monkeypatch):
+    """A diagnostic tested on a case built to fail it: the LOO-PIT of readings three times
+    noisier than declared piles at 0 and 1, and the uniformity test pit.png prints
+    (ArviZ's "pot_c") falls below the 1 % level; on the right noise it does not. The
+    p-value tested is the one drawn on the plot. (Measured: p = 0.44 right, 7e-14 for
+    noise 3x; 8e-7 for noise 2x.)"""
+    checks = {name: fit.pit()[0] for name, fit in pit_fits.items()}
+    right, wrong = checks["right"], checks["noise 3x"]
+    for c in (right, wrong):
+        assert c["pit"].shape == (30,) and np.all((c["pit"] >= 0) & (c["pit"] <= 1))
+        assert c["level"] == 0.01
+    assert right["p_value"] > 0.01 and not right["flagged"], right["p_value"]
+    assert wrong["p_value"] < 0.01 and wrong["flagged"], wrong["p_value"]
+    # The cause, in the values themselves: ~40 % beyond [0.005, 0.995] when the
+    # predictive is 3x too narrow (P(|z| > 2.58 / 3) for z ~ N(0, 1)); ~1 % when right.
+    tails = {n: np.mean((c["pit"] < 0.005) | (c["pit"] > 0.995)) for n, c in checks.items()}
+    assert tails["noise 3x"] > 0.2 and tails["right"] < 0.1, tails
+    # What pit.png shows: arviz_plots computes its printed p-value from the same values.
+    texts = _captured(monkeypatch, "_save_figure",
+                      lambda fig, path: [t.get_text() for ax in fig.axes for t in ax.texts])
+    for name, fit in pit_fits.items():
+        path = fit._plot_pit(str(tmp_path), __import__("arviz_plots"))
+        assert path.endswith("pit.png")
+        assert any(t.startswith(f"p={checks[name]['p_value']:.2f}") for t in texts[-1]), \
+            texts[-1]
+
+
+@pytest.mark.slow
+def test_plots_for_real_data(pit_fits, tmp_path, monkeypatch):
+    """The log-velocity predictive (readings at or below zero drawn at the floor), the
+    standardized residuals against height, the LOO-PIT, and one interval convention: the
+    marginal's credible interval is the 94 % HDI of `fit.interval` and `fit.summary()`
+    (ArviZ 1.x would draw its default 89 % equal-tailed one)."""
+    fit = pit_fits["right"]
+    d = fit.experiments[0].data
     assert np.any(d.u <= 0)  # noise around the creeping zone
-    fit = calib.fit(d, known=KNOWN, **BUDGET)
+    drawn = _captured(monkeypatch, "_arviz_figure", lambda pc: pc)
     paths = fit.plot(tmp_path)
     names = [p.rsplit("/", 1)[-1] for p in paths]
+    assert names[:2] == ["posterior_predictive.png", "pit.png"]
     assert names[-2:] == ["posterior_predictive_log.png", "residuals.png"]
     for p in paths:
         assert (tmp_path / p.rsplit("/", 1)[-1]).stat().st_size > 1000
+    marginal = next(pc for pc in drawn if "credible_interval" in pc.viz.children)
+    lo, hi = marginal.viz["credible_interval"]["A"].item().get_xdata()
+    assert (lo, hi) == pytest.approx(fit.interval("A"), rel=1e-12)
+    row = fit.summary().loc["A"]
+    assert (row["hdi94_lb"], row["hdi94_ub"]) == pytest.approx((lo, hi), rel=1e-12)
 
 
 def test_a_transients_worst_readings_name_their_times():

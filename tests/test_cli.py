@@ -2,20 +2,25 @@
 
 import errno
 import json
+import os
 
 import jax
 import matplotlib.figure
+import numpy as np
 import pytest
 from jax.experimental.compilation_cache import compilation_cache
 
+import calib
 from calib._cli import EXIT_FAILED, EXIT_NOT_OK, EXIT_OK, EXIT_USAGE, main
 
 
 @pytest.fixture(autouse=True)
 def _private_cache(tmp_path, monkeypatch):
     """The command line turns on JAX's persistent cache: keep it in this test's folder and
-    switch it off again, so the rest of the suite neither reads nor fills ~/.cache."""
+    switch it off again, so the rest of the suite neither reads nor fills ~/.cache. It
+    also sets XLA_FLAGS (host devices), restored here for any later subprocess."""
     monkeypatch.setenv("NGF_CALIB_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
     saved = {name: getattr(jax.config, name) for name in (
         "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")}
     yield
@@ -36,7 +41,8 @@ def test_simulate_then_fit_writes_summary_posterior_and_plots(tmp_path, capsys, 
     lo, hi = summary["intervals_94"]["A"]
     assert lo < 0.83 < hi
     assert summary["method"] == "map" and set(summary["timings"]) >= {"sampling", "total"}
-    for name in ("posterior.nc", "posterior_predictive.png", "posterior.png", "trace.png"):
+    for name in ("posterior.nc", "posterior_predictive.png", "pit.png", "posterior.png",
+                 "trace.png"):
         assert (out / name).stat().st_size > 1000
     # One interval convention: the printed summary shows the same 94 % HDI.
     printed = capsys.readouterr().out
@@ -59,7 +65,7 @@ def test_simulate_then_fit_writes_summary_posterior_and_plots(tmp_path, capsys, 
         == EXIT_FAILED
     assert not (full / "trace.png").exists()
     assert sorted(p.name for p in full.iterdir()) == [
-        "posterior.nc", "posterior.png", "posterior_predictive.png", "summary.json"]
+        "pit.png", "posterior.nc", "posterior.png", "posterior_predictive.png", "summary.json"]
     assert "No space left" in capsys.readouterr().err
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", original)
 
@@ -69,6 +75,40 @@ def test_simulate_then_fit_writes_summary_posterior_and_plots(tmp_path, capsys, 
                  *known]) == EXIT_NOT_OK
     assert (short / "summary.json").exists()
     assert not json.loads((short / "summary.json").read_text())["diagnostics"]["ok"]
+
+
+@pytest.mark.slow
+def test_couette_cell_round_trip(tmp_path):
+    """Simulate readings of the annular Couette cell (radii across the gap), fit them from
+    the files: the scene comes back from its TOML and the 94 % interval holds the truth;
+    the plots take the radius and the inner wall."""
+    csv = tmp_path / "cell.csv"
+    truth = ["--A", "0.48", "--mu-s", "0.382", "--b", "0.938"]
+    assert main(["simulate", "--scene", "couette", "--points", "12", *truth,
+                 "--out", str(csv)]) == EXIT_OK
+    assert 'kind = "couette"' in csv.with_suffix(".toml").read_text()
+    data = calib.Data.read(csv)
+    cell = data.scene
+    assert isinstance(cell, calib.Couette)
+    assert float(cell.R_in) < data.y.min() and data.y.max() < float(cell.R_out)
+    assert np.argmax(data.u) == np.argmin(data.y)  # the band hugs the moving inner wall
+    out = tmp_path / "fit"
+    assert main(["fit", str(csv), "--method", "map", "--samples", "100", "--chains", "2",
+                 "--known", "mu_s=0.382", "b=0.938", "--out", str(out)]) == EXIT_OK
+    summary = json.loads((out / "summary.json").read_text())
+    lo, hi = summary["intervals_94"]["A"]
+    assert lo < 0.48 < hi, (lo, hi)
+    for name in ("posterior.nc", "posterior_predictive.png", "pit.png", "residuals.png",
+                 "posterior_predictive_log.png"):
+        assert (out / name).stat().st_size > 1000
+
+
+def test_an_unknown_scene_kind_is_a_usage_error(tmp_path, capsys):
+    assert main(["simulate", "--scene", "annulus", "--out", str(tmp_path / "d.csv")]) \
+        == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "--scene 'annulus' is not a scene kind" in err and "couette" in err
+    assert err.count("\n") == 1
 
 
 @pytest.mark.parametrize("args, message", [
