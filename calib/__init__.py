@@ -13,13 +13,21 @@ raises a `RuntimeError` that says the above when float64 is off.
 import importlib.metadata
 
 from . import dem as dem
+from ._belief import Belief as Belief
 from ._boundary import FluidityCondition as FluidityCondition
 from ._boundary import LocalFluidity as LocalFluidity
 from ._boundary import ZeroFluidity as ZeroFluidity
 from ._boundary import ZeroFlux as ZeroFlux
+from ._candidates import Candidate as Candidate
+from ._candidates import design_grid as design_grid
+from ._candidates import read_candidates as read_candidates
 from ._checks import compare as compare
 from ._couette import Couette as Couette
 from ._data import Data as Data
+from ._design import DesignTable as DesignTable
+from ._design import Fisher as Fisher
+from ._design import NestedMC as NestedMC
+from ._design import design as design
 from ._fit import NotIdentifiableError as NotIdentifiableError
 from ._fit import fit as fit
 from ._methods import MAP as MAP

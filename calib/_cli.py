@@ -10,6 +10,9 @@
   calibrate and write summary.json, posterior.nc and the plots. There are no hidden
   material values: every parameter of A, mu_s, b is either inferred (`--infer`) or given
   (`--known`).
+* `calib design FIT_DIR --candidates CANDIDATES.toml --out DIR`: rank planned
+  experiments by expected information gain against a saved fit's posterior (or the
+  priors, `--prior --infer A mu_s b`); writes design.md/.csv/.json and design.png.
 
 Exit codes: 0 success (for `fit` and `demo`: the fit's diagnostics are ok); 1 the fit ran
 and wrote its outputs but its diagnostics are not ok (the verdict is printed: sampler
@@ -252,6 +255,47 @@ def fit_command(args) -> int:
     return _report(calib, fit, args.out)
 
 
+def design_command(args) -> int:
+    """Rank the candidates of a TOML file by expected information gain (`calib.design`)
+    against a saved fit's posterior, or the priors (`--prior`)."""
+    if (args.belief is None) == (not args.prior):
+        raise UsageError("give the folder of a saved fit (written by `calib fit --out`) or "
+                         "--prior (with --infer and --known), not both or neither")
+    if args.belief is not None and not os.path.isdir(args.belief):
+        raise UsageError(f"saved fit {args.belief!r} not found (a folder written by "
+                         "`calib fit --out`)")
+    if not os.path.isfile(args.candidates):
+        raise UsageError(f"candidates file {args.candidates!r} not found")
+    known = _parse_known(args.known)
+    _check_out_dir(args.out)
+    _setup_jax()
+    import calib
+
+    candidates = calib.read_candidates(args.candidates)
+    if args.prior:
+        if not args.infer:
+            raise UsageError("--prior needs --infer (the parameters the prior is over)")
+        belief = calib.Belief.from_prior(args.infer, known, draws=args.draws or 1000,
+                                         seed=args.seed)
+    else:
+        belief = calib.Belief.load(args.belief)
+    options = {} if args.draws is None else {"draws": args.draws}
+    method = calib.Fisher(**options) if args.method == "fisher" else calib.NestedMC(
+        **options, seed=args.seed)
+    _progress(f"{len(candidates)} candidates against {len(belief)} draws of "
+              f"{list(belief.names)} ({belief.source})")
+    table = calib.design(candidates, belief, infer=args.infer or None, method=method,
+                         rank_by=args.rank_by, progress=True)
+    print(table.to_markdown())
+    paths = table.save(args.out)
+    _progress(f"wrote {', '.join(paths)} (compile {table.timings['compile']:.1f} s, solves "
+              f"{table.timings['solve']:.1f} s)")
+    if all(row["rank"] is None for row in table.rows):
+        _progress("no candidate could be scored (exit code 3): read the status column")
+        return EXIT_FAILED
+    return EXIT_OK
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="calib", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -299,6 +343,29 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
     p.add_argument("--out", default="out/fit", help="output folder (out/fit)")
     p.set_defaults(func=fit_command)
+
+    p = sub.add_parser("design", help="rank candidate experiments by expected information "
+                                      "gain")
+    p.add_argument("belief", nargs="?", default=None,
+                   help="folder of a saved fit (`calib fit --out`): its posterior is the belief")
+    p.add_argument("--prior", action="store_true",
+                   help="start from the priors of --infer instead of a fit")
+    p.add_argument("--candidates", required=True,
+                   help="TOML of candidates ([defaults], [[candidate]], [[grid]]; see "
+                        "calib._candidates)")
+    p.add_argument("--infer", nargs="*", default=[],
+                   help="parameters whose information counts (default: the belief's)")
+    p.add_argument("--known", nargs="*", default=[],
+                   help="with --prior: NAME=VALUE for the parameters not inferred")
+    p.add_argument("--method", choices=["fisher", "nmc"], default="fisher",
+                   help="Fisher information (fast) or nested Monte Carlo (fisher)")
+    p.add_argument("--draws", type=int, default=None,
+                   help="belief draws to average over (fisher 256, nmc 2000)")
+    p.add_argument("--rank-by", dest="rank_by", choices=["gain", "gain_per_cost"],
+                   default="gain", help="ranking (gain)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--out", default="out/design", help="output folder (out/design)")
+    p.set_defaults(func=design_command)
 
     args = parser.parse_args(argv)
     try:

@@ -63,7 +63,7 @@ class Experiment:
     def transient(self) -> bool:
         return self.t_eval is not None
 
-    def predict(self, material, slip=None):
+    def predict(self, material, slip=None, *, scene=None, y_eval=None):
         """(velocity at the observed points, shear stress at `scene.stress_wall` (the top
         wall of the planar scenes), ok flag, status).
 
@@ -71,10 +71,16 @@ class Experiment:
         channel's slip speed (`calib._slip`): the shear solve sees the wall at slip x U,
         the channel's velocity is shifted by the slip speed along the flow (its stress and
         fluidity are unchanged).
+
+        `scene`, `y_eval` (possibly traced): a scene of the same type and the positions to
+        solve at (the readings', then the stress wall's), in place of the data's, so that
+        planned experiments of one shape share one compiled program (`calib._design`).
         """
-        g_init = 1e-2 * self.data.scene.g_scale()
-        scene = apply_slip_to_scene(as_arrays(self.data.scene), slip)
-        sol = solve_compiled(self.model, scene, material, self.y_eval, self.t_eval,
+        scene = self.data.scene if scene is None else scene
+        y_eval = self.y_eval if y_eval is None else y_eval
+        g_init = 1e-2 * scene.g_scale()
+        scene = apply_slip_to_scene(as_arrays(scene), slip)
+        sol = solve_compiled(self.model, scene, material, y_eval, self.t_eval,
                              jnp.asarray(g_init))
         if self.transient:
             t_idx, y_idx = self.point_index

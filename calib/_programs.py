@@ -551,13 +551,17 @@ def programs_for(experiments, infer, known, priors, **settings) -> Programs:
 
 
 def clear_caches() -> None:
-    """Free every compiled program this process holds: `calib.fit`'s (per design) and
-    JAX's own. A long session that fits many designs, or trains many PINNs, otherwise
-    accumulates executables until the kernel's limit on memory maps (vm.max_map_count)
-    stops LLVM ("Unable to allocate section memory"). Stored programs on disk stay."""
+    """Free every compiled program this process holds: `calib.fit`'s (per design),
+    `calib.design`'s (per candidate shape) and JAX's own. A long session that fits many
+    designs, or trains many PINNs, otherwise accumulates executables until the kernel's
+    limit on memory maps (vm.max_map_count) stops LLVM ("Unable to allocate section
+    memory"). Stored programs on disk stay."""
     import gc
 
+    from ._sensitivities import _PROGRAMS  # calib.design's programs
+
     _CACHE.clear()
+    _PROGRAMS.clear()
     jax.clear_caches()
     gc.collect()
 
