@@ -5,7 +5,7 @@ PYTHON ?= $(shell tools/find-python)
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-all bench lint typecheck clean
+.PHONY: demo test test-all bench lint typecheck clean docs
 
 $(BIN)/activate:
 	@test -n "$(PYTHON)" || { echo "need Python >= 3.12"; exit 1; }
@@ -43,6 +43,19 @@ lint: $(VENV)/.installed
 # so new code must be clean and the recorded ones are debt to pay down.
 typecheck: $(VENV)/.installed
 	$(BIN)/basedpyright
+
+# The documentation site (docs/, mkdocs.yml) as static HTML in site/: the docs extra
+# (MkDocs, Material, mkdocstrings), then every tutorial in docs/tutorials/ run at its
+# real budget (figures and outputs in build/docs-tutorials/; ~20 CPU-minutes), then
+# `mkdocs build --strict` (any warning fails) and a check of every link of the result.
+$(VENV)/.docs-installed: pyproject.toml $(VENV)/.installed
+	$(BIN)/pip install --quiet -e ".[dev,docs]"
+	touch $@
+
+docs: $(VENV)/.docs-installed
+	MPLBACKEND=Agg $(BIN)/python docs/run_tutorials.py --out build/docs-tutorials
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+	$(BIN)/python tools/check_links.py site
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,29 @@
+"""Griffe extension for the API pages: keep units in brackets from becoming links.
+
+The docstrings write units and ranges in square brackets, and sometimes one after the
+other ("heights in [0, H] [m]"). Markdown reads `[0, H] [m]` as a reference-style link
+to a target "m", which mkdocs-autorefs then reports as a missing cross-reference. Here a
+bracket that follows a closing bracket (outside code spans) is escaped, so it renders as
+written. Loaded by mkdocs.yml (mkdocstrings' `extensions` option); nothing else uses it.
+"""
+
+from __future__ import annotations
+
+import re
+
+import griffe
+
+_PAIR = re.compile(r"\]( ?)\[")
+
+
+def escape_bracket_pairs(text: str) -> str:
+    """`] [` -> `] \\[` outside backtick code spans."""
+    parts = text.split("`")
+    parts[::2] = [_PAIR.sub(r"]\1\\[", p) for p in parts[::2]]  # even parts: not code
+    return "`".join(parts)
+
+
+class UnitBrackets(griffe.Extension):
+    def on_object(self, *, obj, **kwargs) -> None:
+        if obj.docstring is not None:
+            obj.docstring.value = escape_bracket_pairs(obj.docstring.value)
