@@ -107,6 +107,7 @@ nav:
       - The PINN route: how-to/pinn.md
       - Real particle data: how-to/particle-data.md
       - The Couette cell: how-to/couette.md
+      - The inclined plane and H_stop: how-to/incline.md
       - The command line: how-to/command-line.md
       - Speed and compilation: how-to/speed.md
   - Reference:

@@ -131,15 +131,16 @@ class HStopExperiment:
         status = jnp.where(ok, Status.SUCCESS, Status.NO_FLOW).astype(jnp.int32)
         return jnp.where(jnp.isfinite(hs), hs, 0.0), jnp.asarray(0.0), ok, status
 
-    def plot(self, ax, mean, noisy, lo_q, hi_q, prob):
-        """H_stop / d against the angle in degrees, with the predictive bands."""
+    def plot(self, ax, mean, noisy, prob, band):
+        """H_stop / d against the angle in degrees, with the `prob` predictive bands
+        (`band(draws, prob)`: the fit's interval convention)."""
         order = np.argsort(self.data.theta)
         deg = np.degrees(self.data.theta[order])
         d = self.data.d
-        ax.fill_between(deg, *np.quantile(noisy[:, order], [lo_q, hi_q], axis=0) / d,
-                        alpha=0.2, color="C0", label=f"{prob:.0%} predictive")
-        ax.fill_between(deg, *np.quantile(mean[:, order], [lo_q, hi_q], axis=0) / d,
-                        alpha=0.5, color="C0", label=f"{prob:.0%} model H_stop")
+        ax.fill_between(deg, *(band(noisy[:, order], prob) / d), alpha=0.2, color="C0",
+                        label=f"{prob:.0%} HDI predictive")
+        ax.fill_between(deg, *(band(mean[:, order], prob) / d), alpha=0.5, color="C0",
+                        label=f"{prob:.0%} HDI model H_stop")
         ax.errorbar(deg, self.data.h_stop[order] / d, self.data.sigma[order] / d, fmt="k.",
                     ms=4, label="data")
         ax.set(xlabel="theta [deg]", ylabel="H_stop / d", title="H_stop data")

@@ -320,7 +320,7 @@ class Fit:
             mean = np.asarray(ppc[f"u_mean_{k}"]).reshape(-1, len(exp.data))
             noisy = np.asarray(ppc[f"u_{k}"]).reshape(-1, len(exp.data))
             if hasattr(exp, "plot"):  # an experiment that draws itself (H_stop data)
-                exp.plot(ax, mean, noisy, lo_q, hi_q, prob)
+                exp.plot(ax, mean, noisy, prob, _hdi_band)
                 continue
             d = float(exp.data.scene.d)
             groups = [(None, np.arange(len(exp.data)))] if exp.data.t is None else [
