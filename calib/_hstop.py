@@ -137,10 +137,10 @@ class HStopExperiment:
         order = np.argsort(self.data.theta)
         deg = np.degrees(self.data.theta[order])
         d = self.data.d
-        ax.fill_between(deg, *(band(noisy[:, order], prob) / d), alpha=0.2, color="C0",
-                        label=f"{prob:.0%} HDI predictive")
-        ax.fill_between(deg, *(band(mean[:, order], prob) / d), alpha=0.5, color="C0",
-                        label=f"{prob:.0%} HDI model H_stop")
+        ax.fill_between(deg, *(np.asarray(band(noisy[:, order], prob)) / d), alpha=0.2,
+                        color="C0", label=f"{prob:.0%} HDI predictive")
+        ax.fill_between(deg, *(np.asarray(band(mean[:, order], prob)) / d), alpha=0.5,
+                        color="C0", label=f"{prob:.0%} HDI model H_stop")
         ax.errorbar(deg, self.data.h_stop[order] / d, self.data.sigma[order] / d, fmt="k.",
                     ms=4, label="data")
         ax.set(xlabel="theta [deg]", ylabel="H_stop / d", title="H_stop data")

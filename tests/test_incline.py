@@ -218,3 +218,12 @@ def test_an_incline_round_trips_through_its_files(layer, tmp_path):
     assert float(back.scene.theta) == 0.45 and float(back.scene.H) == pytest.approx(0.024)
     assert type(back.scene.g_bottom) is calib.ZeroFluidity
     np.testing.assert_allclose(back.u, prof.u, rtol=1e-15)
+
+
+def test_h_stop_fit_plots_against_the_angle(tmp_path):
+    hs = _h_stop_data(GLASS, 4)
+    fit = calib.fit(hs, infer=("A", "mu_s"), known=dict(b=1.0),
+                    method=calib.MAP(num_draws=200), progress=False)
+    paths = fit.plot(tmp_path)
+    assert any(p.endswith("posterior_predictive.png") for p in paths)
+    assert list(fit.summary().index) == ["A", "mu_s"]
