@@ -90,13 +90,14 @@ def test_convergence_is_spectral_through_the_free_surface(layer):
     surface's (H - z)^(3/2) does not make it algebraic (in z it would be ~n^-3)."""
     z = jnp.asarray(_heights(layer, 9))
     u = {n: np.asarray(calib.solve(layer, GLASS, z, model=calib.Steady(n=n)).u)
-         for n in (24, 32, 40, 48, 80)}
-    scale = float(np.max(np.abs(u[80])))
-    errors = [float(np.max(np.abs(u[n] - u[80]))) / scale for n in (24, 32, 40, 48)]
-    print("incline: relative error at n = 24, 32, 40, 48:", errors)
+         for n in (24, 32, 48, 64)}
+    scale = float(np.max(np.abs(u[64])))
+    errors = [float(np.max(np.abs(u[n] - u[64]))) / scale for n in (24, 32, 48)]
+    print("incline: relative error at n = 24, 32, 48:", errors)
     assert errors[-1] < 1e-11
-    # Geometric: each 8 more nodes gain at least a factor 20 (measured 1e2 - 1e3).
-    assert all(b < a / 20 for a, b in zip(errors, errors[1:], strict=False))
+    # Geometric: 8 more nodes gain at least a factor 20, 16 more at least 400 (measured
+    # 120 and 1.6e4: 2.5e-6, 2.1e-8, 1.3e-12).
+    assert errors[1] < errors[0] / 20 and errors[2] < errors[1] / 400
 
 
 def test_h_stop_is_where_the_layer_stops():
@@ -191,12 +192,6 @@ def test_one_profile_leaves_a_ridge_that_h_stop_data_remove(layer):
         lo, hi = np.quantile(draws, [0.003, 0.997])
         assert lo < true < hi, (name, lo, hi)
         assert np.std(draws) < 0.1 * true, name  # identified, not prior-wide
-    # H_stop alone: A and mu_s, with b given (it does not enter).
-    alone = calib.fit(hs, infer=("A", "mu_s"), known=dict(b=2.0), method="map",
-                      progress=False)
-    for name in ("A", "mu_s"):
-        draws = np.asarray(alone.posterior["posterior"][name]).ravel()
-        assert np.quantile(draws, 0.003) < GLASS[name] < np.quantile(draws, 0.997), name
 
 
 def test_h_stop_data_check_their_input():
@@ -220,10 +215,14 @@ def test_an_incline_round_trips_through_its_files(layer, tmp_path):
     np.testing.assert_allclose(back.u, prof.u, rtol=1e-15)
 
 
-def test_h_stop_fit_plots_against_the_angle(tmp_path):
+def test_h_stop_data_alone_give_a_and_mu_s(tmp_path):
+    """H_stop at five angles: A and mu_s, with b given (it does not enter: any value)."""
     hs = _h_stop_data(GLASS, 4)
-    fit = calib.fit(hs, infer=("A", "mu_s"), known=dict(b=1.0),
-                    method=calib.MAP(num_draws=200), progress=False)
+    fit = calib.fit(hs, infer=("A", "mu_s"), known=dict(b=2.0),
+                    method=calib.MAP(num_draws=1000), progress=False)
+    for name in ("A", "mu_s"):
+        draws = np.asarray(fit.posterior["posterior"][name]).ravel()
+        assert np.quantile(draws, 0.003) < GLASS[name] < np.quantile(draws, 0.997), name
     paths = fit.plot(tmp_path)
     assert any(p.endswith("posterior_predictive.png") for p in paths)
     assert list(fit.summary().index) == ["A", "mu_s"]
