@@ -24,7 +24,7 @@ demo: $(VENV)/.installed
 # library paths have their own tests; test_pareto stays). `make test-all` runs them too
 # (about 7 more CPU-minutes).
 test: $(VENV)/.installed
-	$(BIN)/python -m pytest -q -n 2 --durations=15 -m "not full_studies" tests
+	$(BIN)/python -m pytest -q -n 2 --durations=15 -m "not full_studies and not heavy" tests
 
 test-all: $(VENV)/.installed
 	$(BIN)/python -m pytest -q -n 2 --durations=15 tests

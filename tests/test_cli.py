@@ -78,6 +78,7 @@ def test_simulate_then_fit_writes_summary_posterior_and_plots(tmp_path, capsys, 
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_couette_cell_round_trip(tmp_path):
     """Simulate readings of the annular Couette cell (radii across the gap), fit them from
     the files: the scene comes back from its TOML and the 94 % interval holds the truth;

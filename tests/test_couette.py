@@ -248,6 +248,7 @@ def test_bad_input_names_the_argument(cell):
         calib.Data(cell, [float(cell.R_out) * 1.01], [0.0], sigma=1e-6)
 
 
+@pytest.mark.heavy
 def test_nuts_interval_holds_the_truth(cell):
     """NUTS (a small budget) on one profile, A inferred: the truth lies in the 94 % HDI,
     with no divergences or failed solves and a misfit check that stays quiet."""
@@ -264,6 +265,7 @@ def test_nuts_interval_holds_the_truth(cell):
     assert not fit.misfit[0]["flagged"]
 
 
+@pytest.mark.heavy
 def test_inner_wall_slip_is_recovered(cell):
     """Slip at the moving (inner) wall, `calib.InferSlip()`: the first layer moves at a
     fraction s of V. Readings made by a cell whose wall turns at 0.85 V (built anew, not

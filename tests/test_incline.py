@@ -175,6 +175,7 @@ def _h_stop_data(params, seed, degrees=(22.0, 24.0, 26.0, 28.0, 30.0), rel=0.03)
                            d=0.8e-3)
 
 
+@pytest.mark.heavy
 def test_one_profile_leaves_a_ridge_that_h_stop_data_remove(layer):
     """One profile's shape fixes H / H_stop ~ A^2 / (tan(theta) - mu_s) and its amplitude
     (tan(theta) - mu_s) / b, so (A^2, tan(theta) - mu_s, b) -> lambda (...) leaves it
