@@ -36,7 +36,7 @@ _sigma = 0.01 * _u.max()
 _u = _u + _sigma * np.random.default_rng(1).standard_normal(_u.size)
 with open("experiment.csv", "w") as f:
     f.write("y,u,sigma\n")
-    f.writelines(f"{a!r},{b:.6e},{_sigma:.3e}\n" for a, b in zip(_y, _u, strict=True))
+    f.writelines(f"{float(a)!r},{b:.6e},{_sigma:.3e}\n" for a, b in zip(_y, _u, strict=True))
 
 # --8<-- [start:files]
 # experiment.csv: one reading per row, SI units. Columns y (height above the fixed
