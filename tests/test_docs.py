@@ -26,8 +26,8 @@ import check_links  # noqa: E402
 import run_tutorials  # noqa: E402
 
 TUTORIALS = {p.stem: p for p in run_tutorials.tutorials()}
-# One design between them (the default shear scene, 20 heights, A only): the second
-# compiles nothing. Measured cost in the suite: see the report of the docs branch.
+# One design between them (one shear scene, 20 heights, A only): the second compiles
+# nothing. Measured on the shared 2-core machine: 57 + 11 CPU-seconds.
 IN_CI = ("own_data", "diagnostics")
 
 
