@@ -392,7 +392,7 @@ class Fit:
                 pc.viz["plot"][f"u_{k}"].item().set_ylabel("ECDF - uniform CDF")
         fig = _arviz_figure(pc)
         fig.set_layout_engine("constrained")
-        fig.suptitle(f"LOO-PIT of the velocity readings (uniform if the model made them; "
+        fig.suptitle(f"LOO-PIT of the readings (uniform if the model made them; "
                      f"flagged at p < {level:g})", fontsize=9)
         path = os.path.join(out_dir, "pit.png")
         _save_figure(fig, path)
