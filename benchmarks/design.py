@@ -34,6 +34,33 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]  # not ./pinn.py
 
 
+# The quiet-machine medians of the same two solves in benchmarks/results/forward.md (one
+# steady solve, 30 heights): the shared machine's slowdown is measured against them.
+_QUIET_MS = {"shear": 0.218, "channel": 0.609}
+
+
+def _reference_ms(calib, jax, jnp, np):
+    """Median ms of one jitted steady solve of each default scene, as forward.py times it."""
+    import time as _time
+
+    out = {}
+    for name, scene, params in (("shear", calib.Shear(), dict(A=0.83, mu_s=0.205, b=1.35)),
+                                ("channel", calib.Channel(),
+                                 dict(A=0.48, mu_s=0.382, b=0.938))):
+        y = jnp.linspace(0.0, scene.H, 30)
+        fn = jax.jit(lambda A, scene=scene, params=params, y=y: calib.simulate(
+            scene, dict(params, A=A), y, model="steady"))
+        A = jnp.asarray(params["A"])
+        jax.block_until_ready(fn(A))
+        times = []
+        for _ in range(60):
+            start = _time.perf_counter()
+            jax.block_until_ready(fn(A))
+            times.append(_time.perf_counter() - start)
+        out[name] = 1e3 * float(np.median(times))
+    return out
+
+
 def _spearman(a, b):
     import numpy as np
 
@@ -79,6 +106,7 @@ def main(argv=None):
         Pw=[Pw_channel, 0.5 * Pw_channel], points=[10, 30], noise=0.01)
     assert len(candidates) == 100
 
+    reference = [_reference_ms(calib, jax, jnp, np)]
     runs = {}
     for name, method in (("default (256 draws)", calib.Fisher()),
                          ("all 1000 draws", calib.Fisher(draws=None)),
@@ -91,6 +119,10 @@ def main(argv=None):
         runs[name] = (table, wall)
         print(f"{name}: {wall:.1f} s ({table.timings})", flush=True)
 
+    reference.append(_reference_ms(calib, jax, jnp, np))
+    # How much slower than quiet this shared machine ran the reference solves, before and
+    # after (the mean over both scenes and both times).
+    slowdown = float(np.mean([r[k] / _QUIET_MS[k] for r in reference for k in _QUIET_MS]))
     default, full = runs["default (256 draws)"][0], runs["all 1000 draws"][0]
 
     def gains(table):
@@ -109,6 +141,8 @@ def main(argv=None):
         "same_best": default.rows[0]["index"] == full.rows[0]["index"],
         "max_abs_diff": float(np.max(np.abs(g_def - g_full)[scored])),
         "max_diff_over_se": float(np.max((np.abs(g_def - g_full) / se)[scored])),
+        # What the thinned choice loses, judged by all draws.
+        "regret": float(np.nanmax(g_full) - g_full[default.rows[0]["index"]]),
         "unscored": int(np.sum(~np.isfinite(g_def))),
     }
     doc = {
@@ -120,6 +154,7 @@ def main(argv=None):
         "runs": {name: {"wall": wall, **table.timings, "used_draws": table.belief["used"]}
                  for name, (table, wall) in runs.items()},
         "agreement": agreement,
+        "reference_ms": reference, "quiet_reference_ms": _QUIET_MS, "slowdown": slowdown,
         "best": [{k: r[k] for k in ("label", "gain", "gain_se", "status")}
                  for r in default.rows[:5]],
     }
@@ -133,22 +168,29 @@ def main(argv=None):
         f"posterior of (A, mu_s, b) from one shear profile, {len(belief)} draws (fit "
         f"{fit_seconds:.1f} s, not timed). 64 shear + 36 channel candidates.",
         "",
+        "The machine is shared: the same process timed one steady solve of each default "
+        "scene before and after, as `benchmarks/forward.py` does, at "
+        + ", ".join(f"{k} {r[k]:.3f} ms" for r in reference for k in r)
+        + f" against the quiet medians {_QUIET_MS} ms: {slowdown:.1f} x slower. The last "
+        "column divides the wall time by that factor (an estimate of a quiet machine).",
+        "",
         "| run | draws used | wall [s] | compile [s] | solve [s] | score [s] | CPU [s] | "
-        "load average |",
-        "|---|---|---|---|---|---|---|---|",
+        "load average | wall / slowdown [s] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, (table, wall) in runs.items():
         tm = table.timings
         lines.append(f"| {name} | {table.belief['used']} | {wall:.1f} | {tm['compile']:.1f} "
                      f"| {tm['solve']:.1f} | {tm['score']:.2f} | {tm['cpu']:.1f} | "
-                     f"{tm['load_average']:.1f} |")
+                     f"{tm['load_average']:.1f} | {wall / slowdown:.1f} |")
     lines += [
         "",
         f"Thinned (256) against all 1000 draws: Spearman {agreement['spearman']:.4f} over the "
         f"scored candidates, {agreement['top5_shared']} of the top 5 shared, same best: "
         f"{agreement['same_best']}; largest gain difference {agreement['max_abs_diff']:.3f} "
         f"nats ({agreement['max_diff_over_se']:.1f} of its Monte Carlo se); "
-        f"{agreement['unscored']} candidates unscored (no flow at every draw).",
+        f"{agreement['unscored']} candidates unscored (no flow at every draw); the thinned "
+        f"best loses {agreement['regret']:.3f} nats against the best by all draws.",
         "",
         "Best five (default):",
         "",

@@ -150,10 +150,16 @@ class DesignTable:
         return keys
 
     def to_dict(self) -> dict:
-        """Column name -> NumPy array (object arrays for text), in rank order."""
-        return {k: np.asarray([row.get(k) for row in self.rows],
-                              dtype=None if k in _NUMERIC else object)
-                for k in self.columns()}
+        """Column name -> NumPy array in rank order: floats (NaN where a value is missing,
+        e.g. the rank of an unscored candidate) for numbers, objects for text."""
+        out = {}
+        for k in self.columns():
+            values = [row.get(k) for row in self.rows]
+            numeric = all(v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+                          for v in values)
+            out[k] = (np.array([np.nan if v is None else v for v in values], dtype=float)
+                      if numeric else np.asarray(values, dtype=object))
+        return out
 
     def to_dataframe(self):
         """The table as a pandas DataFrame (pandas comes with ArviZ)."""
@@ -224,9 +230,6 @@ class DesignTable:
         from ._design_plot import plot_table
 
         return plot_table(self, path, top=top)
-
-
-_NUMERIC = {"gain", "gain_se", "lower", "cost", "gain_per_cost", "no_flow", "failed"}
 
 
 def _finite(row: dict) -> dict:

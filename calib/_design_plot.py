@@ -7,20 +7,21 @@ import os
 import numpy as np
 
 
-def _numeric_axes(table) -> list:
-    """Settings that vary over the candidates and are numbers (not flags)."""
+def _numeric_axes(table, limit=4) -> list:
+    """Grid settings that vary and are numbers (not flags), among the candidates that
+    have them (a shear's U, a channel's G); at most `limit`, the most varied first."""
     axes = []
     for key in table.columns():
         if key in ("rank", "index", "gain", "gain_se", "lower", "cost", "gain_per_cost",
                    "no_flow", "failed", "wall_stress", "heights") or key.startswith(
                        ("sd_", "rel_sd_")):
             continue
-        values = [row.get(key) for row in table.rows]
+        values = [row[key] for row in table.rows if key in row]
         numbers = [v for v in values if isinstance(v, int | float) and not isinstance(
             v, bool)]
         if len(numbers) == len(values) and len(set(numbers)) > 1:
-            axes.append(key)
-    return axes
+            axes.append((len(set(numbers)), key))
+    return [key for _, key in sorted(axes, key=lambda a: -a[0])[:limit]]
 
 
 def plot_table(table, path, *, top: int = 30):

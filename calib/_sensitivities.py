@@ -77,7 +77,7 @@ class Evaluator:
         self.solve_seconds = 0.0
 
     def _program(self, kind: str, exp: Experiment, names: tuple, known: dict, args):
-        devices = jax.local_device_count()
+        devices = _devices(exp)
         shapes = tuple((np.shape(a), str(a.dtype)) for a in jax.tree.leaves(args))
         key = (kind, shape_key(exp), names, tuple(sorted(known)), shapes, devices)
         if key in _PROGRAMS:
@@ -129,7 +129,7 @@ class Evaluator:
         n = log_draws.shape[0]
         # Draws go in chunks of a fixed size, so that one program serves any number of
         # them; the last chunk is filled up with copies of the last draw.
-        per_call = CHUNK * jax.local_device_count()
+        per_call = CHUNK * _devices(exp)
         pad = -n % per_call
         logs = np.concatenate([log_draws, np.repeat(log_draws[-1:], pad, axis=0)])
         fixed = ({p: jnp.asarray(v, dtype=float) for p, v in known.items()},
@@ -149,3 +149,9 @@ class Evaluator:
             out[1] = out[1][:, rows]
         return tuple(out)
 
+
+def _devices(exp: Experiment) -> int:
+    """Devices the draws are split over: all local ones, but one for a transient, whose
+    forward-mode derivatives through diffrax's implicit steps fail to trace when split
+    (lineax "pytree does not match out_structure", as under `calib.fit`'s pmap)."""
+    return 1 if exp.transient else jax.local_device_count()

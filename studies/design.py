@@ -128,17 +128,16 @@ def summary(fit_result, truth):
     return row
 
 
-def loop(strategy, truth, candidates, budget, seed):
-    """One run: the first shear profile, then `steps` experiments chosen by `strategy`
-    ("designed", "grid" or "random"); returns the rows of every step and the picks."""
+def loop(strategy, truth, candidates, budget, start, seed):
+    """One run from `start` (the first shear profile and its fit, shared by every
+    strategy), then `steps` experiments chosen by `strategy` ("designed", "grid" or
+    "random", whose picks follow `seed`); returns the rows of every step and the picks."""
     import numpy as np
 
     import calib
 
     rng = np.random.default_rng(1000 * seed + 7)
-    first = C.synthetic(calib.Shear(), truth, n=30, noise=NOISE, seed=seed)
-    datasets = [first]
-    current = fit(datasets, budget["draws"], seed)
+    datasets, current = [start[0]], start[1]
     rows = [dict(step=0, experiment="shear profile (start)", **summary(current, truth))]
     picks = []
     order = {"grid": np.linspace(0, len(candidates) - 1, budget["steps"]).round().astype(int),
@@ -158,7 +157,7 @@ def loop(strategy, truth, candidates, budget, seed):
         before = rows[-1]["log_volume"]
         datasets.append(run_experiment(candidates[choice], truth, rng))
         try:
-            current = fit(datasets, budget["draws"], seed)
+            current = fit(datasets, budget["draws"], step)
         except C.reported_errors() as err:
             C.say(f"{strategy}: refit failed at step {step}: {type(err).__name__}")
             break
@@ -190,6 +189,7 @@ def plot(rows, out, truths):
                     ms=4, label=r_key[0] if r_key[1] == 0 else None)
         ax.set(xlabel="experiments", ylabel="1/2 log det cov(log theta) [nats]",
                title=", ".join(f"{k} = {v:g}" for k, v in truth.items()))
+        ax.xaxis.get_major_locator().set_params(integer=True)
         ax.title.set_fontsize(9)
         ax.legend(fontsize=7)
     C.savefig(fig, out, "design_volume")
@@ -209,6 +209,7 @@ def plot(rows, out, truths):
                     "range)")
         ax.set_yscale("log")
         ax.set(xlabel="experiments", ylabel=f"posterior sd of log {p}", title=p)
+        ax.xaxis.get_major_locator().set_params(integer=True)
         ax.legend(fontsize=7)
     C.savefig(fig, out, "design_sd")
 
@@ -222,11 +223,15 @@ def main(argv=None):
     C.say(f"design: {len(candidates)} candidates, {len(truths)} truths, "
           f"{budget['steps']} steps ({C.machine()})")
     rows, picks = [], []
+    import calib
+
     for j, truth in enumerate(truths):
+        first = C.synthetic(calib.Shear(), truth, n=30, noise=NOISE, seed=args.seed + j)
+        start = (first, fit([first], budget["draws"], 0))
         runs = [("designed", 0), ("grid", 0)] + [("random", s) for s in range(budget["seeds"])]
         for strategy, seed in runs:
             C.say(f"truth {j} ({truth}), {strategy}, seed {seed}")
-            got, chosen = loop(strategy, truth, candidates, budget, args.seed + seed)
+            got, chosen = loop(strategy, truth, candidates, budget, start, args.seed + seed)
             rows += [dict(truth=j, strategy=strategy, seed=seed, **r) for r in got]
             picks += [dict(truth=j, **r) for r in chosen]
     step_cols = ["truth", "strategy", "seed", "step", "experiment", "log_volume",

@@ -13,11 +13,12 @@ import json
 
 import arviz as az
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import calib
+from calib._experiments import Experiment
+from calib._sensitivities import Evaluator
 
 TRUTH = dict(A=0.83, mu_s=0.205, b=1.35)
 NAMES = ("A", "mu_s", "b")
@@ -29,21 +30,21 @@ PRIOR_LOG_SD = 0.5  # the default log-normal priors
 def seen():
     """The profile already measured: the default shear scene, 12 interior readings at
     1 % of U, and its Jacobian (velocities / sigma, then wall stress / sigma_tau) in the
-    log parameters by central differences of `calib.solve` (independent of the implicit
-    derivatives `calib.design` uses)."""
+    log parameters by central differences of the forward model (independent of the
+    implicit derivatives `calib.design` uses; through the design's prediction program,
+    which the nested Monte Carlo test needs anyway, so that nothing more is compiled)."""
     scene = calib.Shear()
     y = np.linspace(0.0, float(scene.H), 14)[1:-1]
     sigma, sigma_tau = 0.01 * float(scene.U), 0.05
-
-    def whitened(logs):
-        params = dict(zip(NAMES, np.exp(logs), strict=True))
-        sol = calib.solve(scene, params, jnp.append(jnp.asarray(y), scene.H),
-                          model=calib.Steady(n=24))
-        return np.append(np.asarray(sol.u[:-1]) / sigma, float(sol.tau[-1]) / sigma_tau)
-
+    candidate = calib.Candidate(scene, y, sigma=sigma)
+    exp = Experiment.build(candidate.template(), None)
     x0, h = np.log([TRUTH[p] for p in NAMES]), 1e-4
-    J = np.stack([(whitened(x0 + h * e) - whitened(x0 - h * e)) / (2 * h)
-                  for e in np.eye(3)], axis=1)
+    steps = np.concatenate([x0 + h * np.eye(3), x0 - h * np.eye(3)])
+    out, ok, _ = Evaluator().run("predict", exp, scene, exp.y_eval, NAMES, {"t0": 1e-3},
+                                 steps, len(y))
+    assert ok.all()
+    whitened = out / np.append(np.full(len(y), sigma), sigma_tau)
+    J = ((whitened[:3] - whitened[3:]) / (2 * h)).T
     return dict(scene=scene, y=y, sigma=sigma, sigma_tau=sigma_tau, J=J, x0=x0)
 
 
@@ -103,7 +104,7 @@ def after_one_profile(seen):
     return belief, {row["label"]: row for row in table.rows}, table
 
 
-def test_symmetry_breaking_experiments_rank_above_a_repeat(after_one_profile):
+def test_symmetry_breaking_experiments_rank_above_a_repeat(after_one_profile, seen):
     # One steady shear profile sees mu_s / A^2 and b / A^2 only; a repeat halves the noise
     # on those, while a wall stress or a stress-driven scene fixes the scale lambda of
     # (A, mu_s, b) -> (lambda A, lambda^2 mu_s, lambda^2 b).
@@ -115,9 +116,13 @@ def test_symmetry_breaking_experiments_rank_above_a_repeat(after_one_profile):
     now = table.belief["rel_sd"]["A"]
     assert repeat["rel_sd_A"] > 0.7 * now
     assert wall["rel_sd_A"] < 0.3 * now and channel["rel_sd_A"] < 0.3 * now
-    # A repeat of an experiment already seen gains 1/2 log det(I + C F): about log 2 per
-    # direction it sees well (two of them), never more than that.
-    assert 0.3 < repeat["gain"] < 2 * np.log(2) + 0.1
+    # A repeat of the profile gains 1/2 log det(I + C1 F), C1 the belief's covariance and F
+    # the profile's Fisher information (finite differences at the truth; the design
+    # averages over the draws): at most 1/2 log 2 per direction the profile sees.
+    Ju = seen["J"][:-1]
+    exact = 0.5 * np.linalg.slogdet(np.eye(3) + belief.covariance @ Ju.T @ Ju)[1]
+    assert repeat["gain"] == pytest.approx(exact, rel=0.05)
+    assert repeat["gain"] < 1.5 * np.log(2)
 
 
 def test_failed_and_no_flow_candidates_are_reported_not_scored_zero(after_one_profile):
@@ -189,6 +194,7 @@ def test_candidate_files_and_refused_requests(tmp_path):
     with pytest.raises(ValueError, match="write ranges in a \\[\\[grid\\]\\]"):
         calib.read_candidates(path)
     belief = calib.Belief.from_prior("A", known={"mu_s": 0.2, "b": 1.3}, draws=20)
+    assert len(belief) == 20 and belief.covariance[0, 0] == pytest.approx(0.25)
     one = [calib.Candidate(calib.Shear(), [0.008], noise=0.01)]
     with pytest.raises(ValueError, match="which the belief holds fixed"):
         calib.design(one, belief, infer=("A", "mu_s"))
@@ -196,9 +202,11 @@ def test_candidate_files_and_refused_requests(tmp_path):
         calib.design(one, belief, rank_by="gain_per_cost")
     with pytest.raises(ValueError, match="`method` must be"):
         calib.design(one, belief, method="bayes")
+    three = _gaussian_belief(np.zeros(3), np.eye(3), 20)
     with pytest.raises(ValueError, match="for a subset `infer`"):
-        calib.design(one, calib.Belief.from_prior(NAMES, draws=20), infer="A",
-                     method=calib.NestedMC())
+        calib.design(one, three, infer="A", method=calib.NestedMC())
+    with pytest.raises(ValueError, match="not positive definite"):
+        calib.Belief({"A": np.ones(5)}, {"mu_s": 0.2, "b": 1.0})
     with pytest.raises(ValueError, match="`draws` must be an integer"):
         calib.Fisher(draws=0)
 
@@ -244,3 +252,23 @@ def test_command_line_ranks_candidates_from_a_saved_fit(tmp_path, after_one_prof
     assert "wall stress" in capsys.readouterr().out
     assert main(["design", str(tmp_path / "nowhere"), "--candidates", str(toml)]) == EXIT_USAGE
     assert "not found" in capsys.readouterr().err
+
+
+@pytest.mark.full_studies
+def test_design_study_smoke(tmp_path):
+    """studies/design.py at its tiny budget writes its tables and figures."""
+    import csv
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from studies import design as study
+
+    study.main(["--budget", "tiny", "--out", str(tmp_path)])
+    for name in ("design_steps.csv", "design_picks.md", "design_final.md",
+                 "design_volume.png", "design_sd.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    with open(tmp_path / "design_steps.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["strategy"] for r in rows} == {"designed", "grid", "random"}
+    assert all(np.isfinite(float(r["log_volume"])) for r in rows)
