@@ -39,8 +39,10 @@ checks do:
   Statistics and Computing 27, 2017) and LOO-PIT values where there are draws.
 
 * **Tension** (`tension`): with several experiments sharing parameters, each one alone
-  (same priors and known values) gives a MAP and a Laplace covariance in the prior's
-  unconstrained coordinates (log A, log mu_s, ... for the default log-normal priors).
+  (same priors and known values; the joint fit's programs with the other experiments'
+  likelihoods weighted by 0, so nothing new compiles) gives a MAP and a Laplace
+  covariance in the prior's unconstrained coordinates (log A, log mu_s, ... for the
+  default log-normal priors).
   Two experiments are compared on what both of them identify: a quantity whose
   posterior variance is at most `IDENTIFIED` (2 %) of its prior variance in each, i.e.
   data that beat the prior at least 49-fold in that direction (the prior's pull on the
@@ -60,6 +62,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import jax.numpy as jnp
 import numpy as np
 
 MISFIT_LEVEL = 0.01
@@ -299,23 +302,23 @@ def _prior_precision(prior, z):
     return float(jax.hessian(negative_log_density)(jnp.asarray(float(z))))
 
 
-def _alone(exp, k, K, infer, known, priors, start, settings):
-    """(unconstrained MAP of the shared parameters, their Laplace covariance) of one
-    experiment alone, or a string saying why there is none."""
-    from ._priors import noise_prior
+def _alone(experiments, k, infer, known, priors, start, settings):
+    """(unconstrained MAP of the shared parameters, their Laplace covariance) of
+    experiment k alone, or a string saying why there is none.
+
+    The joint fit's own programs, with every other experiment's likelihood weighted by
+    0 (`observations`' "weight"): their latent sites (noise level, slip) then feel their
+    priors only and decouple from the shared parameters, so the shared block of the
+    inverse Hessian is that of experiment k alone; nothing new is compiled."""
     from ._programs import observations, programs_for
 
-    programs = programs_for([exp], infer, known, priors, **settings)
-    obs = observations([exp], known)
-    # The joint mode's values; an experiment's own latents (noise level, noise model,
-    # slip: `name_k` there, `name` alone) where it has them, else their usual starts.
-    values = dict(programs.start_values(obs)) if hasattr(programs, "start_values") else {}
-    for name in programs.supports:
-        joint = name if name in infer or K == 1 else f"{name}_{k}"
-        if joint in start:
-            values[name] = start[joint]
-    if "sigma" in programs.supports and "sigma" not in values:
-        values["sigma"] = float(noise_prior(obs["data"][0]["u_max"]).icdf(0.5))
+    programs = programs_for(experiments, infer, known, priors, **settings)
+    obs = observations(experiments, known)
+    for j, entry in enumerate(obs["data"]):
+        entry["weight"] = jnp.asarray(float(j == k))
+    # From the joint mode; sites it lacks (none, normally) at their usual starts.
+    values = dict(programs.start_values(obs))
+    values |= {name: start[name] for name in programs.supports if name in start}
     x, _, _, _ = programs.find_mode(obs, values)
     x = np.asarray(x)
     if not np.all(np.isfinite(x)):
@@ -359,8 +362,8 @@ def tension(experiments, infer, known, priors, start, settings, *, threshold=TEN
         experiments: the fit's `Experiment`s (two or more).
         infer, known, priors: as the joint fit's (checked).
         start: the joint fit's point estimate (each experiment's MAP search starts there).
-        settings: the joint fit's program settings (shared with a later one-experiment
-            fit of the same design).
+        settings: the joint fit's program settings (its programs serve each
+            experiment alone, `_alone`).
     """
     from numpyro.distributions.transforms import biject_to
 
@@ -372,8 +375,8 @@ def tension(experiments, infer, known, priors, start, settings, *, threshold=TEN
                           for p, z in zip(infer, z0, strict=True)])
     L = np.sqrt(precision)  # whitened coordinates: the prior has unit variance there
     alone, skipped = {}, []
-    for k, exp in enumerate(experiments):
-        result = _alone(exp, k, K, infer, known, priors, start, settings)
+    for k in range(K):
+        result = _alone(experiments, k, infer, known, priors, start, settings)
         if isinstance(result, str):
             skipped.append({"quantity": "all", "experiments": [k], "sd": None,
                             "skipped": f"experiment {k} alone: {result}"})

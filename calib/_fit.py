@@ -460,10 +460,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
 
         _progress(progress, "tension: each experiment alone (MAP + Laplace)")
         t = time.perf_counter()
-        tension_entries = tension(
-            experiments, infer, known, priors, mode,
-            dict(num_warmup=int(num_warmup), num_samples=int(num_samples),
-                 num_chains=int(num_chains), target_accept=float(target_accept)))
+        tension_entries = tension(experiments, infer, known, priors, mode, programs_budget)
         timings["tension"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - start
     return Fit.build(

@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import time
+import weakref
 
 import jax
 import jax.flatten_util
@@ -100,7 +101,9 @@ def observations(experiments, known: dict) -> dict:
     obs = []
     for exp in experiments:
         data = exp.data
-        entry = {"u": jnp.asarray(data.u)}
+        # The weight of this experiment's likelihood (1): the tension check sets the
+        # others' to 0 to see what one experiment alone says, with these programs.
+        entry = {"u": jnp.asarray(data.u), "weight": jnp.asarray(1.0)}
         if data.sigma is None:
             # The unknown noise level's prior scale: the data's largest speed, but never
             # below the scene's speed scale (all-zero readings would make it vanish).
@@ -138,8 +141,11 @@ def _describe(obj, depth=0):
     if isinstance(obj, dict):
         return tuple((k, _describe(v, depth + 1)) for k, v in sorted(obj.items()))
     if hasattr(obj, "__dict__"):
-        return (type(obj).__module__, type(obj).__qualname__,
-                _describe(dict(vars(obj)), depth + 1))
+        # Weak references are caches, not parameters: NumPyro's transforms keep their
+        # inverse as `_inv` once it is used, and a prior whose transform has been inverted
+        # (by the fit itself) must still key the same programs.
+        fields = {k: v for k, v in vars(obj).items() if not isinstance(v, weakref.ref)}
+        return (type(obj).__module__, type(obj).__qualname__, _describe(fields, depth + 1))
     return (type(obj).__module__, type(obj).__qualname__)
 
 
@@ -252,11 +258,15 @@ class Programs:
             noise = exp.data.noise
             own = {base: numpyro.sample(site_name(base, k, n), noise.prior(base, o))
                    for base in noise.latent(exp.data)}
-            numpyro.sample(f"u_{k}", noise.likelihood(u, sigma, own, o), obs=o["u"])
-            if "wall_stress" in o:
-                numpyro.sample(f"wall_stress_{k}",
-                               dist.Normal(jnp.where(ok, tau_top, 0.0), o["wall_stress_sigma"]),
-                               obs=o["wall_stress"])
+            # Scaled by the experiment's weight (a traced observation, so weighing one
+            # experiment alone reuses the joint programs; `calib._checks.tension`).
+            with numpyro.handlers.scale(scale=o["weight"]):
+                numpyro.sample(f"u_{k}", noise.likelihood(u, sigma, own, o), obs=o["u"])
+                if "wall_stress" in o:
+                    numpyro.sample(f"wall_stress_{k}",
+                                   dist.Normal(jnp.where(ok, tau_top, 0.0),
+                                               o["wall_stress_sigma"]),
+                                   obs=o["wall_stress"])
 
     def _slips(self, obs, latent):
         """Per experiment: its given slip (an observation), its inferred one (from
