@@ -108,6 +108,7 @@ nav:
       - Real particle data: how-to/particle-data.md
       - The Couette cell: how-to/couette.md
       - The inclined plane and H_stop: how-to/incline.md
+      - Choose the next experiment: how-to/design.md
       - The command line: how-to/command-line.md
       - Speed and compilation: how-to/speed.md
   - Reference:
@@ -116,6 +117,7 @@ nav:
       - "API: forward solves": reference/api/solve.md
       - "API: data, noise and slip": reference/api/data.md
       - "API: calibration": reference/api/fit.md
+      - "API: experiment design": reference/api/design.md
       - "API: PINN": reference/api/pinn.md
       - "API: particle data": reference/api/dem.md
       - How it solves: reference/numerics.md

@@ -36,7 +36,7 @@ TUTORIALS = pathlib.Path(__file__).resolve().parent / "tutorials"
 ROOT = TUTORIALS.parent.parent
 # The order the pages are read in; a tutorial missing here runs after these.
 ORDER = ("forward", "own_data", "diagnostics", "joint", "transient", "noise_slip_walls",
-         "pinn", "particle_data", "couette")
+         "pinn_route", "particle_data", "couette", "incline", "design")
 
 _MARKER = re.compile(r"^\s*#\s*--8<--\s*\[(start|end):([\w-]+)\]\s*$")
 

@@ -2,8 +2,8 @@
 paper, beside the spectral solver and the Bayesian fit.
 
 Tutorial of the docs site (docs/how-to/pinn.md). Run it as it is,
-`python docs/tutorials/pinn.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/pinn). Reference: Zolfaghari & Jamali, "Non-local physics-informed neural
+`python docs/tutorials/pinn_route.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
+out/tutorials/pinn_route). Reference: Zolfaghari & Jamali, "Non-local physics-informed neural
 networks for forward and inverse solutions of granular flows", arXiv 2602.16081.
 """
 
@@ -22,7 +22,7 @@ jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib ne
 # The CI smoke run (tests/test_docs.py) sets the budget to "tiny": a few training steps
 # (the networks learn nothing; the calls are the same).
 TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/pinn"))
+OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/pinn_route"))
 OUT.mkdir(parents=True, exist_ok=True)
 ADAM, LBFGS = (20, 20) if TINY else (2000, 10000)
 # --8<-- [end:setup]
