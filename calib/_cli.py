@@ -116,13 +116,17 @@ def forward(args) -> int:
     steady = calib.solve(scene, params, y)
     _progress(f"steady state in {time.perf_counter() - start:.2f} s, "
               f"{int(steady.iterations)} Newton/PTC iterations")
-    model, reason = calib.choose_model(scene, params, times)
-    _progress(f"start-up transient 0-{float(times[-1]):g} s with the {model.name} model "
-              f"({reason}); compiling, ~5 s")
-    start = time.perf_counter()
-    transient = calib.solve(scene, params, y, times, model=model)
-    _progress(f"transient in {time.perf_counter() - start:.2f} s, "
-              f"{int(transient.iterations)} time steps")
+    try:
+        model, reason = calib.choose_model(scene, params, times)
+    except NotImplementedError as err:  # a scene with no transient model (the incline)
+        transient, reason = None, f"none ({err})"
+    else:
+        _progress(f"start-up transient 0-{float(times[-1]):g} s with the {model.name} model "
+                  f"({reason}); compiling, ~5 s")
+        start = time.perf_counter()
+        transient = calib.solve(scene, params, y, times, model=model)
+        _progress(f"transient in {time.perf_counter() - start:.2f} s, "
+                  f"{int(transient.iterations)} time steps")
 
     print(f"\nNGF {args.scene} scene, {params}")
     print(f"{x + '/d':>6} {u_label:>14} {'g [1/s]':>12} {'mu':>8}")
@@ -135,7 +139,7 @@ def forward(args) -> int:
     fig, axes = plt.subplots(1, 3, figsize=(12, 4), constrained_layout=True)
     yd = np.asarray(y) / d
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(times)))
-    for k, c in enumerate(colours):
+    for k, c in enumerate(colours if transient is not None else []):
         axes[0].plot(np.asarray(transient.u[k]) / u_unit, yd, color=c, lw=1,
                      label=f"t = {float(times[k]) * 1e3:g} ms")
     axes[0].plot(np.asarray(steady.u) / u_unit, yd, "k--", lw=2, label="steady")

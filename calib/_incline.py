@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 import jax.numpy as jnp
 
@@ -98,6 +99,8 @@ class Incline(_Scene):
     theta: float
     kind = "incline"
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "theta")
+    # Glass beads (Henann & Kamrin): tan(25 deg) = 0.466 > mu_s, H_stop = 2.6 d < H.
+    example_params: ClassVar[dict] = dict(A=0.48, mu_s=0.382, b=0.938)
     can_stop = True
     coordinate = "z"
     pinn_refusal = ("its problems have no free surface: at z = H the pressure vanishes and "

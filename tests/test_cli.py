@@ -150,3 +150,14 @@ def test_help_documents_every_command(capsys):
             main([command, "--help"])
         assert exit_info.value.code == 0
         assert "--out" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_forward_solves_a_scene_without_a_transient_model(tmp_path, capsys):
+    """`calib forward --scene incline`: the steady layer with its example material (glass
+    beads at 25 deg), and the start-up said to be missing, with the scene's reason."""
+    assert main(["forward", "--scene", "incline", "--out", str(tmp_path)]) == EXIT_OK
+    printed = capsys.readouterr().out
+    assert "NGF incline scene" in printed and "transient model: none" in printed
+    assert "free surface" in printed
+    assert (tmp_path / "incline_profile.png").stat().st_size > 1000
