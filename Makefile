@@ -20,9 +20,9 @@ demo: $(VENV)/.installed
 	$(BIN)/calib demo --out out/demo
 
 # Two worker processes (one per core): the suite is compile-bound and single-threaded.
-# CI runs `make test`: everything but the study smoke runs (`full_studies`: the scripts'
-# library paths have their own tests; test_pareto stays). `make test-all` runs them too
-# (about 7 more CPU-minutes).
+# CI runs `make test`: everything but the study and tutorial smoke runs (`full_studies`)
+# and the `heavy` end-to-end fits and PINN trainings (one per library path stays in CI).
+# `make test-all` runs everything (about 90 CPU-minutes on these 2-core machines).
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest -q -n 2 --durations=15 -m "not full_studies and not heavy" tests
 

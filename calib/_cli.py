@@ -139,9 +139,10 @@ def forward(args) -> int:
     fig, axes = plt.subplots(1, 3, figsize=(12, 4), constrained_layout=True)
     yd = np.asarray(y) / d
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(times)))
-    for k, c in enumerate(colours if transient is not None else []):
-        axes[0].plot(np.asarray(transient.u[k]) / u_unit, yd, color=c, lw=1,
-                     label=f"t = {float(times[k]) * 1e3:g} ms")
+    if transient is not None:
+        for k, c in enumerate(colours):
+            axes[0].plot(np.asarray(transient.u[k]) / u_unit, yd, color=c, lw=1,
+                         label=f"t = {float(times[k]) * 1e3:g} ms")
     axes[0].plot(np.asarray(steady.u) / u_unit, yd, "k--", lw=2, label="steady")
     axes[0].set(xlabel=u_label, ylabel=f"{x} / d", title="velocity")
     axes[0].legend(fontsize=7)

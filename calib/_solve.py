@@ -99,7 +99,8 @@ def _as_model(where, model, scene, material, t):
     return model, f"requested: {model.name}"
 
 
-def solve(scene, params, y, t=None, *, model="auto", g_init=None, throw=True) -> Solution:
+def solve(scene, params, y, t=None, *, model: str | Model = "auto", g_init=None,
+          throw=True) -> Solution:
     """Solve the NGF model in a planar scene and return every field.
 
     Args:

@@ -71,7 +71,10 @@ def test_conditions_change_the_solution():
     assert np.abs(u[1] - u[2]).max() > 1e-2 * U
 
 
-@pytest.mark.parametrize("case", [CASES[0], CASES[1], CASES[2]], ids=_id)
+# The channel case (a transient of its own compile, ~85 s) runs in `make test-all`.
+@pytest.mark.parametrize("case", [CASES[0], CASES[1], pytest.param(CASES[2],
+                                                                   marks=pytest.mark.heavy)],
+                         ids=_id)
 def test_quasistatic_transient_ends_on_the_steady_state(case):
     name, bottom, top, params = case
     scene = _scene(name, bottom, top)
@@ -152,6 +155,7 @@ def test_zero_fluidity_wall_stops_the_channel_and_the_status_says_so():
     assert peaks[1] < 1e-3 * peaks[0]
 
 
+@pytest.mark.heavy
 def test_inertial_takes_zero_or_local_fluidity_at_one_wall():
     """g = 0 or g = g_loc at the moving wall: the inertial run tends to the quasi-static one
     once the ramp, the momentum transient and (g_loc) the wall's stick-slip transition near
@@ -215,6 +219,7 @@ def test_compiled_programs_are_keyed_by_the_conditions():
     assert repr(key(calib.Shear())) == repr(keys[0])
 
 
+@pytest.mark.heavy
 def test_reduced_pinn_takes_zero_fluidity_as_a_hard_constraint():
     """g = 0 at the moving wall, built into the PINN's output: the forward shear matches the
     spectral solver (measured 9.7e-4 U at this budget) and g vanishes at the wall."""
@@ -243,6 +248,7 @@ LOCAL_PINN_CASES = [
 ]
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("case", LOCAL_PINN_CASES, ids=lambda c: _id(c[:3]))
 def test_reduced_pinn_takes_local_fluidity_walls(case):
     """g = g_loc(|tau_w| / P_w) built into the PINN's output: at the moving wall of a shear

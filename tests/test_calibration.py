@@ -14,6 +14,7 @@ def readings(scene, n=30):
     return np.linspace(0.0, float(scene.H), n + 2)[1:-1]
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_simulation_based_calibration_small_budget(shear):
     """40 data sets drawn from the prior (the full 100+ in benchmarks/sbc.py): the 90 %
@@ -83,6 +84,7 @@ def test_a_second_data_set_of_the_same_design_compiles_nothing(shear):
         assert lo <= case["A"] <= hi, (case, lo, hi)
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_transient_data_recover_A(shear):
     """30 readings with 1 % noise over the start-up (0.01-0.2 s): the quasi-static model
@@ -122,6 +124,7 @@ print(json.dumps(dict(estimate=fit.estimate["A"], origins=origins)))
 """
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_a_second_process_loads_the_stored_programs_instead_of_tracing(tmp_path):
     """With the persistent cache on, the first process stores every program it traces;

@@ -45,6 +45,7 @@ def data(scene, truth, *, seed=0, noise=0.01, declared=None, wall=None, fit_scen
                       sigma=(declared or noise) * peak, **kw)
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_false_alarms_on_model_made_data_match_the_level(shear):
     """30 data sets made by the model with the sigma the fit is told (the SBC design):

@@ -69,7 +69,15 @@ def test_simulate_then_fit_writes_summary_posterior_and_plots(tmp_path, capsys, 
     assert "No space left" in capsys.readouterr().err
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", original)
 
-    # Diagnostics not ok (a NUTS run far too short for its ESS): outputs written, exit 1.
+
+@pytest.mark.slow
+@pytest.mark.heavy
+def test_a_fit_whose_diagnostics_fail_writes_its_outputs_and_exits_1(tmp_path):
+    """A NUTS run far too short for its ESS: outputs written, exit 1 (a NUTS design of its
+    own, so `make test-all` runs it)."""
+    csv = tmp_path / "data.csv"
+    assert main(["simulate", "--points", "12", "--out", str(csv)]) == EXIT_OK
+    known = ["--known", "mu_s=0.205", "b=1.35"]
     short = tmp_path / "short"
     assert main(["fit", str(csv), "--samples", "20", "--chains", "2", "--out", str(short),
                  *known]) == EXIT_NOT_OK

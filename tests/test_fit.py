@@ -94,7 +94,8 @@ def test_one_steady_shear_profile_cannot_separate_A_from_mu_s(shear):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("second", ["channel", "wall stress"])
+@pytest.mark.parametrize("second", ["channel", pytest.param("wall stress",
+                                                          marks=pytest.mark.heavy)])
 def test_a_second_kind_of_experiment_identifies_all_three(shear, second):
     truth = dict(A=0.83, mu_s=0.3, b=1.35)
     first = synthetic(shear, truth, seed=1)
@@ -169,6 +170,7 @@ def test_pinn_as_method_returns_the_pinn_point(shear):
         calib.PINN(adam_steps=-1)
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_pinn_as_the_first_stage_of_nuts(shear):
     """NUTS(start=PINN(...)): NUTS starts at the inverse PINN's A, and the result records
@@ -184,6 +186,7 @@ def test_pinn_as_the_first_stage_of_nuts(shear):
     assert staged.estimate["A"] == pytest.approx(SHEAR_CASE["A"], rel=1e-3)
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_map_reaches_a_sharp_channel_mode_from_far_away(channel):
     """Precise channel data (sigma 1e-4 of peak) make the potential ~1e9 with a well only
@@ -196,6 +199,7 @@ def test_map_reaches_a_sharp_channel_mode_from_far_away(channel):
     assert not fit.notes
 
 
+@pytest.mark.heavy
 def test_thinned_predictive_draws_keep_their_posterior_labels(shear):
     """max_predictive thins the draws that get a predictive solve; each predictive draw is
     labelled by the posterior draw it came from, and its mean profile is that draw's
@@ -214,6 +218,7 @@ def test_thinned_predictive_draws_keep_their_posterior_labels(shear):
     np.testing.assert_allclose(mean, expected, rtol=1e-6, atol=1e-9 * float(shear.U))
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_a_sharp_mode_is_not_flagged_for_an_immaterial_gradient(shear):
     """Clean dense data (sigma 1e-4 of peak): L-BFGS stops with a gradient of ~15 per

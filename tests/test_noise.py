@@ -44,6 +44,7 @@ def scaled_and_floor(profile):
     return calib.fit(data, **BUDGET), floor
 
 
+@pytest.mark.heavy
 def test_scaled_noise_recovers_a_planted_factor(scaled_and_floor):
     fit, _ = scaled_and_floor
     lo, hi = fit.interval("noise_scale_0")
@@ -83,6 +84,7 @@ def outlier_fits(profile):
             for noise in (calib.KnownNoise(), calib.StudentT(nu=4))}
 
 
+@pytest.mark.heavy
 def test_student_t_is_robust_to_an_outlier(outlier_fits):
     shift = {}
     for name, fit in outlier_fits.items():

@@ -24,7 +24,7 @@ from conftest import PAPER_SHEAR_CASES
 FORWARD = {0.97: dict(A=0.97, mu_s=0.145, b=1.20), 1.05: dict(A=1.05, mu_s=0.106, b=1.25)}
 
 
-@pytest.mark.parametrize("A", sorted(FORWARD))
+@pytest.mark.parametrize("A", [0.97, pytest.param(1.05, marks=pytest.mark.heavy)])
 def test_reduced_forward_shear_matches_spectral(A):
     scene, params = calib.Shear(), FORWARD[A]
     sol = pinn_forward(scene, params, adam_steps=1000, lbfgs_steps=2000, seed=0)
@@ -45,6 +45,7 @@ def _shear_data(params, n=30):
     return calib.Data(scene, y, np.asarray(calib.simulate(scene, params, jnp.asarray(y))))
 
 
+@pytest.mark.heavy
 def test_reduced_inverse_recovers_A_on_a_paper_case():
     truth = PAPER_SHEAR_CASES[0]  # A = 0.83, mu_s = 0.205, b = 1.35
     est = pinn_estimate([_shear_data(truth)], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]),
@@ -78,6 +79,7 @@ def test_noisy_data_weigh_less_than_clean_data():
     assert weight(Reduced(w_data=7.0), sigma=1e-2 * U) == 7.0
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 @pytest.mark.parametrize("truth", [PAPER_SHEAR_CASES[4]], ids=lambda c: f"A={c['A']}")
 def test_reduced_inverse_paper_case_at_the_default_budget(truth):
@@ -92,6 +94,7 @@ def test_reduced_inverse_paper_case_at_the_default_budget(truth):
 CHANNEL = dict(A=0.48, mu_s=0.382, b=0.938)
 
 
+@pytest.mark.heavy
 def test_channel_forward_from_a_spectral_guess_matches_spectral():
     # Seeded from the spectral state at A = 0.3 (not the truth, 0.48): the PINN itself
     # finds the A = 0.48 flow, whose peak speed is 0.0873 m/s (MODEL.md).
@@ -104,6 +107,7 @@ def test_channel_forward_from_a_spectral_guess_matches_spectral():
     assert error <= 1e-2, f"max velocity error {error:.2%} of the peak"
 
 
+@pytest.mark.heavy
 def test_channel_false_branch_is_reported():
     # From the local rheology the channel PINN stalls on a slow state (~2 % of the true
     # flow rate) with a modest residual; the flow-rate check against calib.solve says so.
@@ -112,6 +116,7 @@ def test_channel_false_branch_is_reported():
                      warm_start="local")
 
 
+@pytest.mark.heavy
 def test_channel_inverse_recovers_A_within_one_percent():
     # The paper reports 0.476 for 0.48. Default warm start: the spectral state at the
     # starting guess (A = 1.0 is rigid, so A starts where the seed flows, 0.8).
@@ -161,6 +166,7 @@ def test_paper_formulation_runs_and_its_loss_decreases():
     assert sol.u(np.linspace(0, float(calib.Shear().H), 5)).shape == (5,)
 
 
+@pytest.mark.heavy
 def test_paper_fields_are_periodic_in_the_dummy_direction():
     """Paper(periodic_x=True) (default): x enters through (cos, sin)(2 pi x / H), so no
     field can grow along x (a pressure gradient along x would balance a non-uniform
@@ -196,6 +202,7 @@ def test_bad_arguments_name_the_argument():
         pinn_estimate([data], ("A",), dict(mu_s=0.2, b=1.3), warm_start=["auto", "auto"])
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_reduced_transient_shear_startup_matches_quasistatic():
     """Shear start-up over 50 t0 (quasi-static) against calib.simulate: with the

@@ -24,6 +24,7 @@ def _shear_data(scene, n=20, noise=0.01, seed=0, **params):
 
 # -- silent wrong answers -------------------------------------------------------------------
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_map_at_the_edge_of_no_flow_is_not_ok(channel):
     """No-flow channel readings: the mode sits at the critical A, on the edge of the flat
@@ -66,6 +67,7 @@ def test_steady_shear_at_large_A_converges(shear):
     assert float(jnp.max(jnp.abs(sol.u - ref.u))) < 1e-10 * float(shear.U)
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_all_zero_readings_with_unknown_noise_keep_a_noise_scale(shear):
     """sigma=None and u = 0 everywhere: the noise prior's scale was 0.1 max|u| = 0 and the
@@ -78,6 +80,7 @@ def test_all_zero_readings_with_unknown_noise_keep_a_noise_scale(shear):
     assert "carry no noise scale" in fit.diagnostics["verdict"]
 
 
+@pytest.mark.heavy
 def test_a_reading_at_the_fixed_wall_carries_no_information(shear):
     """One point at y = 0, where u = 0 by the boundary condition: the posterior is the
     prior, and the fit must say so."""
@@ -87,6 +90,7 @@ def test_a_reading_at_the_fixed_wall_carries_no_information(shear):
     assert not diag["ok"] and "no information about A" in diag["verdict"]
 
 
+@pytest.mark.heavy
 def test_posterior_piled_against_a_prior_bound_is_noted(shear):
     y, u, sigma = _shear_data(shear)
     data = calib.Data(shear, y=y, u=u, sigma=sigma)

@@ -71,6 +71,7 @@ def slip_fit():
     return fit, planted
 
 
+@pytest.mark.heavy
 def test_inferred_slip_recovers_the_planted_slip(slip_fit):
     fit, (fraction, speed) = slip_fit
     lo, hi = fit.interval("slip_0")

@@ -57,6 +57,7 @@ def test_inertial_tends_to_quasistatic_when_inertia_is_negligible(shear):
     assert np.ptp(tau) < 1e-4 * np.abs(tau).mean()
 
 
+@pytest.mark.heavy
 def test_inertial_channel_start_up_lags_the_quasistatic_one(channel):
     """The channel's flow needs ~ rho u / G = 1.6 ms to accelerate: inertia matters here and
     `choose_model` says so."""
