@@ -20,14 +20,16 @@ demo: $(VENV)/.installed
 	$(BIN)/calib demo --out out/demo
 
 # Two worker processes (one per core): the suite is compile-bound and single-threaded.
+# --dist loadfile keeps each test file on one worker, so a file's module fixtures (fits
+# shared by several tests) and its compiled designs are built once, not on both.
 # CI runs `make test`: everything but the study and tutorial smoke runs (`full_studies`)
 # and the `heavy` end-to-end fits and PINN trainings (one per library path stays in CI).
 # `make test-all` runs everything (about 90 CPU-minutes on these 2-core machines).
 test: $(VENV)/.installed
-	$(BIN)/python -m pytest -q -n 2 --durations=15 -m "not full_studies and not heavy" tests
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15 -m "not full_studies and not heavy" tests
 
 test-all: $(VENV)/.installed
-	$(BIN)/python -m pytest -q -n 2 --durations=15 tests
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15 tests
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/forward.py --out benchmarks/results

@@ -63,6 +63,7 @@ def test_false_alarms_on_model_made_data_match_the_level(shear):
     assert np.sum(p < 0.1) <= 8, p  # binomial(30, 0.1): P(>= 9) = 0.2 %
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_noise_declared_30_times_too_small_is_a_misfit(shear):
     """The reliability issue's case: 30 % noise declared as 1 % gave a tight wrong A and

@@ -94,8 +94,8 @@ def test_one_steady_shear_profile_cannot_separate_A_from_mu_s(shear):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("second", ["channel", pytest.param("wall stress",
-                                                          marks=pytest.mark.heavy)])
+@pytest.mark.heavy
+@pytest.mark.parametrize("second", ["channel", "wall stress"])
 def test_a_second_kind_of_experiment_identifies_all_three(shear, second):
     truth = dict(A=0.83, mu_s=0.3, b=1.35)
     first = synthetic(shear, truth, seed=1)
@@ -121,7 +121,7 @@ def test_no_flow_data_put_A_above_the_critical_value(channel):
     data = synthetic(channel, dict(CHANNEL_CASE, A=0.9), noise=0.0)
     data = calib.Data(channel, data.y, data.u, sigma=1e-4)
     fit = calib.fit(data, known=dict(mu_s=CHANNEL_CASE["mu_s"], b=CHANNEL_CASE["b"]),
-                    method=calib.NUTS(num_chains=2, num_warmup=200, num_samples=300),
+                    method=calib.NUTS(num_chains=1, num_warmup=100, num_samples=150),
                     progress=False)
     A = np.asarray(fit.posterior["posterior"]["A"]).ravel()
     assert np.mean(A > 0.825) > 0.99

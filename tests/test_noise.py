@@ -52,6 +52,7 @@ def test_scaled_noise_recovers_a_planted_factor(scaled_and_floor):
     assert fit.estimate["A"] == pytest.approx(SHEAR_CASE["A"], rel=0.05)
 
 
+@pytest.mark.heavy
 def test_noise_floor_recovers_a_planted_floor(scaled_and_floor):
     """The floor [m/s] is found, and the predictive's log-likelihood is Gaussian with sd
     sqrt(sigma^2 + s^2) per draw."""
@@ -94,6 +95,7 @@ def test_student_t_is_robust_to_an_outlier(outlier_fits):
     assert abs(shift["StudentT"]) < 1.0, shift
 
 
+@pytest.mark.heavy
 def test_student_t_predictive_groups(outlier_fits):
     """Pointwise log-likelihood: Student-t with nu = 4 and scale sigma; the replicated
     readings have the t's heavy tails (kurtosis far above a Gaussian's)."""
@@ -120,7 +122,7 @@ def test_default_noise_keeps_the_design(profile):
                   calib.StudentT(nu=4), calib.StudentT(nu=5)):
         exp = Experiment.build(calib.Data(scene, y, u, sigma=sigma, noise=noise), None)
         keys.append(design_key([exp], ("A",), KNOWN, calib._priors.default_priors(), {}))
-        assert set(observations([exp], KNOWN)["data"][0]) == {"u", "sigma"}
+        assert set(observations([exp], KNOWN)["data"][0]) == {"u", "sigma", "weight"}
     assert keys[0] == keys[1]
     assert len(set(keys[1:])) == 5
 

@@ -144,6 +144,7 @@ def test_no_flow_data_is_a_collapse():
                       lbfgs_steps=250)
 
 
+@pytest.mark.heavy
 def test_bad_scaling_warns_negligible_A_gradient():
     # g measured in sqrt(Pw / (rho_s d^2)) with an absolute fluidity residual: the
     # residual that carries A is ~1e-8 of the loss (the new-user experiment).

@@ -95,7 +95,7 @@ def test_slip_designs():
 
     (k_none, o_none), (k_given, o_given), (k_other, o_other), (k_infer, o_infer) = (
         key_and_obs(s) for s in (None, 0.9, 0.7, calib.InferSlip()))
-    assert set(o_none) == {"u", "sigma"} and float(o_given["slip"]) == 0.9
+    assert set(o_none) == {"u", "sigma", "weight"} and float(o_given["slip"]) == 0.9
     assert k_given == k_other and len({k_none, k_given, k_infer}) == 3
     assert "slip" not in o_infer
 

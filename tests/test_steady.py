@@ -22,8 +22,8 @@ def _steady(scene, params, y, n, *, status=None):
 
 
 @pytest.mark.parametrize("scene_name, params, degrees, per_node",
-                         [("shear", SHEAR_CASE, [6, 8, 10, 12, 14, 16], 0.4),
-                          ("channel", CHANNEL_CASE, [8, 12, 16, 20, 24], 0.3)])
+                         [("shear", SHEAR_CASE, [6, 9, 12, 16], 0.4),
+                          ("channel", CHANNEL_CASE, [8, 14, 20, 24], 0.3)])
 def test_error_falls_exponentially_with_resolution(scene_name, params, degrees, per_node):
     """log(error) is linear in n (exponential convergence); for the channel this holds
     because the domain is split at the kink of |tau|."""

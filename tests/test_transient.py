@@ -27,8 +27,9 @@ def test_quasistatic_agrees_with_finite_differences(scene_name, params):
     assert np.abs(np.asarray(sol.u) - ref).max() < 1e-6 * np.abs(ref).max()
 
 
-@pytest.mark.parametrize("scene_name, params, t_end", [("shear", SHEAR_CASE, 0.5),
-                                                        ("channel", CHANNEL_CASE, 3.0)])
+@pytest.mark.parametrize("scene_name, params, t_end", [
+    ("shear", SHEAR_CASE, 0.5),
+    pytest.param("channel", CHANNEL_CASE, 3.0, marks=pytest.mark.heavy)])
 def test_transient_tends_to_the_steady_state(scene_name, params, t_end):
     scene = calib.Shear() if scene_name == "shear" else calib.Channel()
     y = jnp.linspace(0, scene.H, 41)
