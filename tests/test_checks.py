@@ -165,6 +165,27 @@ def test_two_experiments_with_different_A_are_in_tension(pair_fits):
     # Switched off: no tension entry.
     quiet = calib.fit(datasets, known=KNOWN, check_tension=False, **BUDGET)
     assert quiet.diagnostics["tension"] is None
+    # Each experiment alone is the joint design's programs with the other's likelihood
+    # weighted by 0: a fit with the check on adds no design and compiles nothing (it used
+    # to compile one single-experiment design per experiment), and finds the same entry.
+    designs = set(calib._programs._CACHE)
+    again = calib.fit(datasets, known=KNOWN, **BUDGET)
+    assert set(calib._programs._CACHE) == designs
+    assert again.timings["compile"] == 0.0 and again.timings["tension"] > 0
+    assert next(e for e in again.diagnostics["tension"]
+                if e["quantity"] == "A")["sd"] == pytest.approx(entry["sd"], rel=1e-9)
+
+
+def test_a_design_key_survives_the_prior_caching_its_inverse():
+    """NumPyro's transforms keep their inverse as a weak reference once used; a prior whose
+    transform has been inverted (as a fit does) keys the same programs as before."""
+    from calib._programs import _prior_key
+
+    prior = calib._priors.default_priors()["A"]
+    before = _prior_key(prior)
+    prior.transforms[0].inv  # noqa: B018 (caches `_inv` on the transform)
+    assert prior.transforms[0].__dict__.get("_inv") is not None
+    assert _prior_key(prior) == before
 
 
 @pytest.mark.slow
