@@ -33,6 +33,7 @@ from ._fit import fit as fit
 from ._hstop import HStopData as HStopData
 from ._incline import Incline as Incline
 from ._incline import h_stop as h_stop
+from ._many import fit_many as fit_many
 from ._methods import MAP as MAP
 from ._methods import NUTS as NUTS
 from ._methods import PINN as PINN

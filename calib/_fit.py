@@ -19,6 +19,7 @@ raises `NotIdentifiableError` naming it and what would identify it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -277,15 +278,67 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     """
     require_float64("calib.fit")
     _refuse_moved_options(moved)
+    plan = plan_for(method, max_predictive=max_predictive,
+                    check_identifiability=check_identifiability, check_tension=check_tension,
+                    progress=progress)
+    job = _job(data, infer, known, priors, plan, seed)
+    return run_jobs([job], plan)[0]
+
+
+@dataclasses.dataclass
+class _Plan:
+    """What every fit of a `calib.fit` or `calib.fit_many` call does (its method and
+    budgets), apart from the data."""
+
+    options: object
+    method: str
+    point: str
+    pinn_options: dict | None
+    searches: bool
+    num_chains: int
+    num_samples: int
+    num_warmup: int
+    budget: dict
+    max_predictive: int
+    check_identifiability: bool
+    check_tension: bool
+    progress: bool
+
+
+@dataclasses.dataclass
+class _Job:
+    """One fit: its data, prepared experiments and observations, and what its stages
+    found so far."""
+
+    datasets: list
+    infer: tuple
+    known: dict
+    priors: dict
+    seed: int
+    experiments: list
+    programs: object
+    obs: dict
+    start_values: dict
+    timings: dict
+    notes: list = dataclasses.field(default_factory=list)
+    points: dict = dataclasses.field(default_factory=dict)
+    pinn_result: object = None
+    mode: dict | None = None
+    x: object = None  # the flat unconstrained mode
+    hess: object = None
+
+
+def plan_for(method, *, max_predictive=1000, check_identifiability=True,
+             check_tension=True, progress=True) -> _Plan:
+    """The `_Plan` of a method (object or shorthand), as `fit` makes it."""
     options = as_method(method)
     method, point, pinn_options = options.name, "map", None
     # A MAP or PINN fit compiles no sampler: it takes the default NUTS budgets into the
     # programs' key, so that it shares their programs with default NUTS fits.
     sampler = options if isinstance(options, NUTS) else NUTS()
-    num_warmup, num_chains = sampler.num_warmup, sampler.num_chains
-    num_samples, target_accept = sampler.num_samples, sampler.target_accept
-    programs_budget = dict(num_warmup=num_warmup, num_samples=num_samples,
-                           num_chains=num_chains, target_accept=float(target_accept))
+    budget = dict(num_warmup=sampler.num_warmup, num_samples=sampler.num_samples,
+                  num_chains=sampler.num_chains, target_accept=float(sampler.target_accept))
+    num_chains, num_samples = sampler.num_chains, sampler.num_samples
     first = first_stage(options)
     if first is not None:
         point, pinn_options = "pinn", first.options()
@@ -300,176 +353,290 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     if int(max_predictive) != max_predictive or max_predictive < 1:
         raise ValueError(f"calib.fit: `max_predictive` must be a positive integer, got "
                          f"{max_predictive}")
+    return _Plan(options=options, method=method, point=point, pinn_options=pinn_options,
+                 searches=searches, num_chains=num_chains, num_samples=num_samples,
+                 num_warmup=sampler.num_warmup, budget=budget,
+                 max_predictive=int(max_predictive),
+                 check_identifiability=check_identifiability, check_tension=check_tension,
+                 progress=progress)
+
+
+def _job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
+    """Check a fit's request and prepare its experiments, programs and observations."""
+    start = time.perf_counter()
     datasets = _experiments_of(data)
-    if method == "pinn" and any(d.slip is not None for d in datasets):
+    if plan.method == "pinn" and any(d.slip is not None for d in datasets):
         raise ValueError("calib.fit: method='pinn' takes no wall slip (`calib.Data(..., "
                          "slip=...)`: its problems have no-slip walls); use method='map' or "
                          "'nuts'")
-    if method == "pinn" or point == "pinn":
+    if plan.method == "pinn" or plan.point == "pinn":
         for k, d in enumerate(datasets):
             d.scene.check_pinn(f"calib.fit (`method`, experiment {k})")
     infer, known, priors = _check_request(infer, known, priors, datasets)
-    timings = {}
-    start = time.perf_counter()
-
     # Prior medians: the point the forward model is chosen at, the identifiability
     # checked at, and the mode searched from.
     medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
                for p in infer}
     experiments = [d.build_experiment(_material(medians, known)) if isinstance(d, HStopData)
                    else Experiment.build(d, _material(medians, known)) for d in datasets]
-    programs = programs_for(experiments, infer, known, priors, **programs_budget)
-    compiled_before = programs.compile_seconds
+    programs = programs_for(experiments, infer, known, priors, **plan.budget)
     obs = observations(experiments, known)
     # Noise levels, noise models' own parameters and slips: see Programs.start_values.
     start_values = dict(medians) | programs.start_values(obs)
-    timings["setup"] = time.perf_counter() - start
-    notes = []
+    return _Job(datasets=datasets, infer=infer, known=known, priors=priors, seed=int(seed),
+                experiments=experiments, programs=programs, obs=obs,
+                start_values=start_values,
+                timings={"setup": time.perf_counter() - start})
 
-    k_sample = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
-    points, pinn_result = {}, None
-    if method == "pinn" or point == "pinn":
+
+def _stack(trees):
+    """Per-fit pytrees of one structure -> one pytree with a leading batch axis."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def _share(jobs, name, seconds):
+    """Charge each fit of a batch an equal share of a batched stage's wall time."""
+    for job in jobs:
+        job.timings[name] = job.timings.get(name, 0.0) + seconds / len(jobs)
+
+
+def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
+    """Run the fits `jobs` (one design: they share `jobs[0].programs`) stage by stage.
+
+    One fit runs each program on its own data; several run each program once on all of
+    them (`Programs.find_modes`, ...: the same computation with a leading data-set axis),
+    except the PINN and the per-fit checks, which run one fit after another.
+    """
+    programs = jobs[0].programs
+    batched = len(jobs) > 1
+    progress = plan.progress and not batched
+    compiled_before = programs.compile_seconds
+    start = time.perf_counter()
+    obs_batch = _stack([j.obs for j in jobs]) if batched else None
+    infer = jobs[0].infer
+
+    if plan.method == "pinn" or plan.point == "pinn":
         from ._pinn import pinn_estimate
 
-        _progress(progress, f"point estimate (inverse PINN) of {list(infer)}")
-        t = time.perf_counter()
-        pinn_result = pinn_estimate(datasets, infer, known, seed=seed, progress=progress,
-                                    **(pinn_options or {}))
-        timings["pinn"] = time.perf_counter() - t
-        points["pinn"] = dict(pinn_result.estimate)
-        _progress(progress, "PINN " + ", ".join(f"{p} = {v:.6g}" for p, v in
-                                                points["pinn"].items())
-                  + f" ({pinn_result.iterations} steps, {timings['pinn']:.1f} s)")
-        start_values.update(points["pinn"])
-    hess = None  # the MAP's Hessian, when the convergence check needed it (Laplace reuses it)
-    if method == "pinn":
-        mode = _with_noise(programs, obs, points["pinn"])
-    elif not searches:
-        mode = dict(start_values)
+        for job in jobs:
+            _progress(progress, f"point estimate (inverse PINN) of {list(infer)}")
+            t = time.perf_counter()
+            job.pinn_result = pinn_estimate(job.datasets, infer, job.known, seed=job.seed,
+                                            progress=progress, **(plan.pinn_options or {}))
+            job.timings["pinn"] = time.perf_counter() - t
+            job.points["pinn"] = dict(job.pinn_result.estimate)
+            _progress(progress, "PINN " + ", ".join(f"{p} = {v:.6g}" for p, v in
+                                                    job.points["pinn"].items())
+                      + f" ({job.pinn_result.iterations} steps, {job.timings['pinn']:.1f} s)")
+            job.start_values.update(job.points["pinn"])
+
+    if plan.method == "pinn":
+        for job in jobs:
+            job.mode = _with_noise(programs, job.obs, job.points["pinn"])
+    elif not plan.searches:
+        for job in jobs:
+            job.mode = dict(job.start_values)
     else:
-        _progress(progress, f"point estimate (MAP) of {list(infer)} from {len(datasets)} "
-                            f"experiment(s), {sum(len(d) for d in datasets)} points")
+        first = jobs[0]
+        _progress(progress, f"point estimate (MAP) of {list(infer)} from "
+                            f"{len(first.datasets)} experiment(s), "
+                            f"{sum(len(d) for d in first.datasets)} points")
         t = time.perf_counter()
-        x, map_iters, _, g_max = programs.find_mode(obs, start_values)
-        mode = {k: float(v) for k, v in programs.values(x).items()}
-        timings["point_estimate"] = time.perf_counter() - t
-        points["map"] = dict(mode)
-        _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
-                  + f" ({map_iters} L-BFGS steps, {timings['point_estimate']:.1f} s)")
-        # A gradient g (per unit of log-parameter) shifts the potential by g w across a
-        # posterior of width w <= ~0.5 (the priors' log-sd): below 0.01 it is immaterial.
-        # A larger one may still be: the distance to the mode, in posterior sd, is the
-        # Newton step sqrt(g^T H^-1 g) <= sqrt(n) g_max / sqrt(lambda_min(H)); a sharp
-        # posterior (clean data) makes a gradient of 10 a step of 1e-3 sd.
-        if not g_max <= 1e-2:
-            hess = _symmetric(programs.hessian(obs, x))
-            lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) \
-                else -1.0
-            step = math.sqrt(x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
-            if not step <= 1e-2:
-                notes.append(
-                    f"the MAP search stopped after {map_iters} L-BFGS steps with gradient "
-                    f"{g_max:.1e}" + (f" (up to {step:.1e} posterior sd from the mode)"
-                                      if math.isfinite(step) else "")
-                    + ": the mode may be inexact"
-                    + (" (the Laplace approximation with it)" if method == "map" else ""))
-    if not all(np.isfinite(v) for v in mode.values()):
-        raise RuntimeError("calib.fit: the point estimate is not finite: every solve near "
-                           "the prior medians failed; give priors closer to the data")
-    # At the point estimate rather than the prior medians: there a scene may be rigid
-    # (a channel above its critical A) and blind to parameters the data do fix.
-    if check_identifiability:
-        note = _check_identifiability(programs, obs, mode)
-        if note:
-            notes.append(note)
+        if batched:
+            xs, steps, _, g_maxes = programs.find_modes(obs_batch,
+                                                        [j.start_values for j in jobs])
+            values = programs.values(xs)
+            found = [(xs[i], int(steps[i]), float(g_maxes[i]),
+                      {k: float(v[i]) for k, v in values.items()}) for i in range(len(jobs))]
+        else:
+            x, steps, _, g_max = programs.find_mode(first.obs, first.start_values)
+            found = [(x, steps, g_max, {k: float(v) for k, v in programs.values(x).items()})]
+        _share(jobs, "point_estimate", time.perf_counter() - t)
+        if batched and plan.method == "map":
+            # Every Laplace approximation needs its Hessian: one batched call.
+            t = time.perf_counter()
+            hessians = programs.hessians(obs_batch, np.stack([f[0] for f in found]))
+            _share(jobs, "sampling", time.perf_counter() - t)
+            for job, h in zip(jobs, hessians, strict=True):
+                job.hess = _symmetric(h)
+        for job, (x, map_iters, g_max, mode) in zip(jobs, found, strict=True):
+            job.x, job.mode = x, mode
+            job.points["map"] = dict(mode)
+            _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
+                      + f" ({map_iters} L-BFGS steps, {job.timings['point_estimate']:.1f} s)")
+            _check_convergence(programs, job, map_iters, g_max, plan.method)
+    for job in jobs:
+        if not all(np.isfinite(v) for v in job.mode.values()):
+            raise RuntimeError("calib.fit: the point estimate is not finite: every solve "
+                               "near the prior medians failed; give priors closer to the "
+                               "data")
+        # At the point estimate rather than the prior medians: there a scene may be rigid
+        # (a channel above its critical A) and blind to parameters the data do fix.
+        if plan.check_identifiability:
+            note = _check_identifiability(programs, job.obs, job.mode)
+            if note:
+                job.notes.append(note)
 
     t = time.perf_counter()
-    sample_stats = {}
-    if method == "pinn":
-        num_chains = num_samples = 1
-        samples = {k: np.full((1, 1), v) for k, v in mode.items()}
-    elif method == "map":
-        if hess is None:
-            hess = _symmetric(programs.hessian(obs, x))
+    stats = [{} for _ in jobs]
+    num_chains, num_samples = plan.num_chains, plan.num_samples
+    if plan.method == "pinn":
+        samples = [{k: np.full((1, 1), v) for k, v in job.mode.items()} for job in jobs]
+    elif plan.method == "map":
+        samples = _laplace(programs, jobs, obs_batch, num_samples)
+    else:
+        layout = ("batched" if programs.batch_chains else "in turn") + (
+            f", split over {programs.devices} devices" if programs.devices > 1 else "")
+        _progress(progress, f"NUTS: {num_chains} chains ({layout}), {plan.num_warmup} "
+                            f"warm-up + {num_samples} draws each")
+
+        def report(done, total, seconds):
+            phase = "warm-up" if done <= plan.num_warmup else "sampling"
+            _progress(progress, f"  NUTS {done}/{total} transitions ({phase}), "
+                                f"{seconds:.1f} s")
+
+        keys = [jax.random.fold_in(jax.random.PRNGKey(job.seed), 1) for job in jobs]
+        if batched and programs.batch_chains and programs.devices == 1:
+            draws, out = programs.nuts_batch(obs_batch, [j.mode for j in jobs], keys)
+            samples = [{k: v[i] for k, v in draws.items()} for i in range(len(jobs))]
+            stats = [{k: v[i] for k, v in out.items()} for i in range(len(jobs))]
+        else:
+            runs = [programs.nuts(job.obs, job.mode, key, report=report)
+                    for job, key in zip(jobs, keys, strict=True)]
+            samples, stats = [r[0] for r in runs], [r[1] for r in runs]
+    _share(jobs, "sampling", time.perf_counter() - t)
+
+    t = time.perf_counter()
+    # The predictive needs a solve per draw: thin the draws of each chain to at most
+    # `max_predictive` in all (ArviZ keeps the groups' draw axes apart).
+    thin = max(1, -(-num_chains * num_samples // plan.max_predictive))
+    ppc = [{k: v[:, ::thin] for k, v in s.items()} for s in samples]
+    ppc_draws = ppc[0][infer[0]].shape[1]
+    flat = [{k: v.reshape(-1, *v.shape[2:]) for k, v in p.items()} for p in ppc]
+    _progress(progress, f"posterior predictive of {flat[0][infer[0]].shape[0]} draws")
+    if batched:
+        out = programs.predict_batch(obs_batch, {k: np.stack([f[k] for f in flat])
+                                                 for k in flat[0]})
+        predictions = [jax.tree.map(lambda a, i=i: np.asarray(a)[i], out)
+                       for i in range(len(jobs))]
+    else:
+        predictions = [programs.predict(jobs[0].obs, flat[0])]
+    _share(jobs, "posterior_predictive", time.perf_counter() - t)
+    compiled = programs.compile_seconds - compiled_before
+
+    fits = []
+    for job, s, st, f, pred in zip(jobs, samples, stats, flat, predictions, strict=True):
+        t = time.perf_counter()
+        predictive, loglik = _predictive_groups(job.experiments, f, pred,
+                                                np.random.default_rng(job.seed + 1))
+        failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in pred))
+        rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
+                 for _, _, _, status in pred]
+        _posterior_notes(job, plan, s, rigid)
+        job.timings["posterior_predictive"] = (job.timings.get("posterior_predictive", 0.0)
+                                               + time.perf_counter() - t)
+        job.timings["compile"] = compiled / len(jobs)
+        job.timings["total"] = (job.timings["setup"] + (time.perf_counter() - start)
+                                / len(jobs))
+        if batched:
+            job.timings["batch"] = len(jobs)
+        tension_entries = None
+        if plan.check_tension and len(job.experiments) > 1:
+            from ._checks import tension
+
+            _progress(progress, "tension: each experiment alone (MAP + Laplace)")
+            t = time.perf_counter()
+            tension_entries = tension(job.experiments, infer, job.known, job.priors,
+                                      job.mode, plan.budget)
+            job.timings["tension"] = time.perf_counter() - t
+            job.timings["total"] += job.timings["tension"]
+        fits.append(Fit.build(
+            samples=s, sample_stats=st, predictive=predictive, loglik=loglik,
+            experiments=job.experiments, infer=infer, known=job.known, method=plan.method,
+            mode=job.mode, timings=job.timings, num_chains=num_chains,
+            num_samples=num_samples, ppc_draws=ppc_draws, ppc_thin=thin,
+            predictive_failures=failures, point_estimates=job.points, pinn=job.pinn_result,
+            rigid_shares=rigid, notes=job.notes, tension=tension_entries))
+    return fits
+
+
+def _check_convergence(programs, job: _Job, map_iters, g_max, method):
+    """A note when the mode search stopped short of the mode by a material distance."""
+    # A gradient g (per unit of log-parameter) shifts the potential by g w across a
+    # posterior of width w <= ~0.5 (the priors' log-sd): below 0.01 it is immaterial.
+    # A larger one may still be: the distance to the mode, in posterior sd, is the
+    # Newton step sqrt(g^T H^-1 g) <= sqrt(n) g_max / sqrt(lambda_min(H)); a sharp
+    # posterior (clean data) makes a gradient of 10 a step of 1e-3 sd.
+    if g_max <= 1e-2:
+        return
+    if job.hess is None:
+        job.hess = _symmetric(programs.hessian(job.obs, job.x))
+    hess = job.hess
+    lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) else -1.0
+    step = math.sqrt(job.x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
+    if not step <= 1e-2:
+        job.notes.append(
+            f"the MAP search stopped after {map_iters} L-BFGS steps with gradient "
+            f"{g_max:.1e}" + (f" (up to {step:.1e} posterior sd from the mode)"
+                              if math.isfinite(step) else "")
+            + ": the mode may be inexact"
+            + (" (the Laplace approximation with it)" if method == "map" else ""))
+
+
+def _laplace(programs, jobs, obs_batch, num_draws):
+    """Each fit's Laplace draws (chains x draws by site, one chain), with a note where
+    they misdescribe the posterior (`_laplace_check`)."""
+    draws_all, normals = [], []
+    for job in jobs:
+        if job.hess is None:
+            job.hess = _symmetric(programs.hessian(job.obs, job.x))
         try:
-            chol = np.linalg.cholesky(hess)
+            chol = np.linalg.cholesky(job.hess)
         except np.linalg.LinAlgError:
             raise RuntimeError(
                 "calib.fit: the Laplace approximation needs a positive-definite Hessian at "
                 "the mode, and this one is not (a saddle, a ridge, or an inexact mode); "
                 "use method='nuts'") from None
         # Draws x + L^-T z have covariance H^-1.
-        normal = np.random.default_rng(seed).standard_normal((num_chains * num_samples,
-                                                              x.size))
-        draws = np.asarray(x) + np.linalg.solve(chol.T, normal.T).T
-        samples = {k: v.reshape(num_chains, num_samples)
-                   for k, v in programs.values(draws).items()}
-        note = _laplace_check(programs, obs, draws, normal)
-        if note:
-            notes.append(note)
+        normal = np.random.default_rng(job.seed).standard_normal((num_draws, job.x.size))
+        draws_all.append(np.asarray(job.x) + np.linalg.solve(chol.T, normal.T).T)
+        normals.append(normal)
+    m = min(num_draws, _LAPLACE_CHECK_DRAWS)
+    if obs_batch is not None:
+        log_post = -programs.potentials_batch(obs_batch, np.stack([d[:m] for d in draws_all]))
+        values = programs.values(np.concatenate(draws_all))
+        samples = [{k: v[i * num_draws:(i + 1) * num_draws].reshape(1, num_draws)
+                    for k, v in values.items()} for i in range(len(jobs))]
     else:
-        layout = ("batched" if programs.batch_chains else "in turn") + (
-            f", split over {programs.devices} devices" if programs.devices > 1 else "")
-        _progress(progress, f"NUTS: {num_chains} chains ({layout}), {num_warmup} warm-up "
-                            f"+ {num_samples} draws each")
+        log_post = [-programs.potentials(jobs[0].obs, draws_all[0][:m])]
+        samples = [{k: v.reshape(1, num_draws)
+                    for k, v in programs.values(draws_all[0]).items()}]
+    for job, lp, normal in zip(jobs, log_post, normals, strict=True):
+        note = _laplace_check(lp, normal[:m])
+        if note:
+            job.notes.append(note)
+    return samples
 
-        def report(done, total, seconds):
-            phase = "warm-up" if done <= num_warmup else "sampling"
-            _progress(progress, f"  NUTS {done}/{total} transitions ({phase}), "
-                                f"{seconds:.1f} s")
 
-        samples, sample_stats = programs.nuts(obs, mode, k_sample, report=report)
-    timings["sampling"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    # The predictive needs a solve per draw: thin the draws of each chain to at most
-    # `max_predictive` in all (ArviZ keeps the groups' draw axes apart).
-    thin = max(1, -(-num_chains * num_samples // max_predictive))
-    ppc_samples = {k: v[:, ::thin] for k, v in samples.items()}
-    ppc_draws = ppc_samples[infer[0]].shape[1]
-    flat_samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in ppc_samples.items()}
-    _progress(progress, f"posterior predictive of {flat_samples[infer[0]].shape[0]} draws")
-    predictions = programs.predict(obs, flat_samples)
-    predictive, loglik = _predictive_groups(experiments, flat_samples, predictions,
-                                            np.random.default_rng(seed + 1))
-    failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in predictions))
-    rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
-             for _, _, _, status in predictions]
-    if method == "map":
+def _posterior_notes(job: _Job, plan: _Plan, samples, rigid):
+    """Notes on a fit's posterior: a Laplace approximation across the flow threshold,
+    prior-driven posteriors, all-zero readings without a noise scale."""
+    if plan.method == "map":
         edge = [k for k, share in enumerate(rigid) if _RIGID_EDGE < share < 1 - _RIGID_EDGE]
         if edge:
-            notes.append(
+            job.notes.append(
                 f"the Laplace approximation straddles the flow/no-flow threshold: in "
                 f"experiment(s) {edge} {', '.join(f'{rigid[k]:.0%}' for k in edge)} of its "
                 "draws are rigid (no flow) and the rest flow, so the mode sits on the edge of a "
                 "region where the likelihood is flat and a Gaussian there is not the "
                 "posterior; use method='nuts'")
-    notes.extend(_prior_notes(samples, priors, infer))
-    for k, d in enumerate(datasets):
+    job.notes.extend(_prior_notes(samples, job.priors, job.infer))
+    for k, d in enumerate(job.datasets):
         if d.sigma is None and not np.any(d.u):
-            notes.append(
+            job.notes.append(
                 f"experiment {k}: every reading is 0 and no `sigma` is given, so the data "
                 "carry no noise scale: the unknown noise level's prior is set by the scene's "
                 f"speed scale ({float(d.scene.speed_scale()):.3g} m/s); give `sigma` if known")
-    timings["posterior_predictive"] = time.perf_counter() - t
-    timings["compile"] = programs.compile_seconds - compiled_before
-    timings["total"] = time.perf_counter() - start
-    tension_entries = None
-    if check_tension and len(experiments) > 1:
-        from ._checks import tension
-
-        _progress(progress, "tension: each experiment alone (MAP + Laplace)")
-        t = time.perf_counter()
-        tension_entries = tension(experiments, infer, known, priors, mode, programs_budget)
-        timings["tension"] = time.perf_counter() - t
-        timings["total"] = time.perf_counter() - start
-    return Fit.build(
-        samples=samples, sample_stats=sample_stats, predictive=predictive, loglik=loglik,
-        experiments=experiments, infer=infer, known=known, method=method, mode=mode,
-        timings=timings, num_chains=num_chains, num_samples=num_samples, ppc_draws=ppc_draws,
-        ppc_thin=thin,
-        predictive_failures=failures, point_estimates=points, pinn=pinn_result,
-        rigid_shares=rigid, notes=notes, tension=tension_entries)
 
 
 # A share of no-flow predictions strictly between these bounds means the draws straddle the
@@ -482,7 +649,7 @@ _LAPLACE_CHECK_DRAWS = 400
 _LAPLACE_ESS = 0.5  # importance-sampling efficiency below which the Gaussian is off
 
 
-def _laplace_check(programs, obs, draws, normal):
+def _laplace_check(log_post, normal):
     """A note when the Laplace approximation misdescribes the posterior, else None.
 
     The Gaussian's draws are weighted by the exact posterior over the Gaussian's density
@@ -493,9 +660,8 @@ def _laplace_check(programs, obs, draws, normal):
     """
     from arviz_stats.base import array_stats
 
-    m = min(len(draws), _LAPLACE_CHECK_DRAWS)
-    log_post = -programs.potentials(obs, draws[:m])
-    log_q = -0.5 * np.sum(normal[:m] ** 2, axis=1)
+    m = len(normal)
+    log_q = -0.5 * np.sum(normal ** 2, axis=1)
     log_ratio = log_post - log_q
     finite = np.isfinite(log_ratio)
     if not finite.any():

@@ -219,7 +219,7 @@ class Programs:
         self.compile_seconds = 0.0
         self.compile_log: dict[str, float] = {}  # seconds per program
         self.origins: dict[str, str] = {}  # per program: loaded, traced (and stored)
-        self._prepare_chunk = None
+        self._prepare_chunk = self._prepare_chunk_batch = None
         self.devices = self._chain_devices()
         self._mesh = None if self.devices == 1 else jax.make_mesh(
             (self.devices,), ("chain",), axis_types=(jax.sharding.AxisType.Auto,),
@@ -323,7 +323,8 @@ class Programs:
                 kw = dict(mesh=self._mesh, out_shardings=chains,
                           in_shardings=(NamedSharding(self._mesh, PartitionSpec()),)
                           + (chains,) * (len(args) - 1))
-            prepare = self._prepare_chunk if name == "nuts_chunk" else None
+            prepare = {"nuts_chunk": self._prepare_chunk,
+                       "nuts_chunk_batch": self._prepare_chunk_batch}.get(name)
             with _solver_errors_as_nan():
                 self._compiled[key], self.origins[name] = compile_program(
                     fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
@@ -419,6 +420,80 @@ class Programs:
         batched = jnp.ndim(x) == 2
         out = self._run("values", jax.vmap(one) if batched else one, jnp.asarray(x))
         return {k: np.asarray(v) for k, v in out.items()}
+
+    # -- many data sets of this design at once (`calib.fit_many`) ---------------------
+    #
+    # The same programs with a leading data-set axis on the observations and on every
+    # per-fit argument (`jax.vmap`): a batch of B fits is one call of each program,
+    # compiled once per batch size. Under vmap a while loop (L-BFGS) runs until its last
+    # member stops; the others' states are frozen by the loop's predicate, so each fit's
+    # result equals its own run's.
+
+    def find_modes(self, obs_batch, starts: list[dict]):
+        """`find_mode` of a batch: (modes (B, dim), steps, potentials, largest gradients),
+        each an array over the batch."""
+        x0 = jnp.stack([jax.flatten_util.ravel_pytree(self.unconstrain(s))[0]
+                        for s in starts])
+        x, it, value, g_max = self._run("map_batch", jax.vmap(self._map), obs_batch, x0)
+        return np.asarray(x), np.asarray(it), np.asarray(value), np.asarray(g_max)
+
+    def hessians(self, obs_batch, x):
+        """`hessian` at each of a batch of modes x (B, dim): (B, dim, dim)."""
+        def hess(obs, x):
+            return jax.jacfwd(jax.jacfwd(self._flat_potential(obs)))(x)
+
+        return np.asarray(self._run("hessian_batch", jax.vmap(hess), obs_batch,
+                                    jnp.asarray(x)))
+
+    def potentials_batch(self, obs_batch, xs):
+        """`potentials` of a batch: xs (B, draws, dim) -> (B, draws)."""
+        def many(obs, xs):
+            return jax.vmap(self._flat_potential(obs))(xs)
+
+        return np.asarray(self._run("potentials_batch", jax.vmap(many), obs_batch,
+                                    jnp.asarray(xs)))
+
+    def predict_batch(self, obs_batch, draws: dict):
+        """`predict` of a batch: `draws` by site, each (B, draws); every output gains the
+        leading batch axis."""
+        values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
+        given = [{"slip": o["slip"]} if "slip" in o else {} for o in obs_batch["data"]]
+        per_fit = jax.vmap(self._predict, in_axes=(None, None, 0, 0))
+        return self._run("predict_batch", jax.vmap(per_fit), obs_batch["known"], given,
+                         values, self._slip_draws(draws))
+
+    def nuts_batch(self, obs_batch, starts: list[dict], rng_keys, report=None):
+        """`nuts` of a batch: B fits' chains advanced together, one call per chunk; the
+        draws and stats gain a leading batch axis. Only for designs whose chains run
+        batched on one device (`batch_chains`, one device)."""
+        if not self.batch_chains or self.devices != 1:
+            raise ValueError("nuts_batch: this design runs its chains in turn or over "
+                             "several devices; fit its data sets one after another")
+        z0s, keys = [], []
+        for start, key in zip(starts, rng_keys, strict=True):
+            k_start, k_chains = jax.random.split(key)
+            keys.append(jax.random.split(k_chains, self.num_chains))
+            z0s.append({name: v + 0.05 * jax.random.normal(jax.random.fold_in(k_start, i),
+                                                           (self.num_chains,))
+                        for i, (name, v) in enumerate(self.unconstrain(start).items())})
+        z0, keys = jax.tree.map(lambda *xs: jnp.stack(xs), *z0s), jnp.stack(keys)
+        state = self._run("nuts_init_batch", jax.vmap(self._nuts_init), obs_batch, z0, keys)
+        one = jax.tree.map(lambda a: a[0], (obs_batch, z0, keys))
+        self._prepare_chunk_batch = lambda: jax.eval_shape(self._nuts_init, *one)
+        total = self.num_warmup + self.num_samples
+        kept, done, start_time = [], 0, time.perf_counter()
+        while done < total:
+            state, out = self._run("nuts_chunk_batch", jax.vmap(self._nuts_chunk),
+                                   obs_batch, state)
+            jax.block_until_ready(state)
+            kept.append(jax.tree.map(np.asarray, out))
+            done += self.chunk
+            if report is not None:
+                report(min(done, total), total, time.perf_counter() - start_time)
+        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=2)[
+            :, :, self.num_warmup:total], *kept)
+        draws = {k: np.asarray(v) for k, v in self.constrain(out.pop("z")).items()}
+        return draws, out
 
     # -- NUTS --------------------------------------------------------------------------
 

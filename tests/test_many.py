@@ -1,0 +1,97 @@
+"""`calib.fit_many`: batched fits equal one-by-one fits, on Dask workers too."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.experimental.compilation_cache import compilation_cache
+
+import calib
+
+KNOWN = dict(mu_s=0.205, b=1.35)
+METHOD = calib.MAP(num_draws=200)
+OPTIONS = dict(known=KNOWN, method=METHOD, max_predictive=100)
+
+
+def _datasets(n, seed=0):
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), 12)[1:-1]
+    u = np.asarray(calib.simulate(scene, dict(A=0.83, **KNOWN), jnp.asarray(y)))
+    sigma = 0.01 * float(u.max())
+    rng = np.random.default_rng(seed)
+    return [calib.Data(scene, y, u + sigma * rng.standard_normal(u.shape), sigma=sigma)
+            for _ in range(n)]
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A persistent compilation cache (and stored programs) private to this module,
+    switched off again afterwards so the rest of the suite neither reads nor fills it."""
+    saved = {name: getattr(jax.config, name) for name in (
+        "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")}
+    folder = tmp_path_factory.mktemp("jax-cache")
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    compilation_cache.reset_cache()
+    yield folder
+    for name, value in saved.items():
+        jax.config.update(name, value)
+    compilation_cache.reset_cache()
+
+
+@pytest.fixture(scope="module")
+def batched(store):
+    """Four data sets in batches of two: both batches run the same compiled programs."""
+    return calib.fit_many(_datasets(4), batch_size=2, progress=False, **OPTIONS)
+
+
+@pytest.mark.slow
+def test_batched_fits_equal_fits_one_by_one(batched):
+    # Three of the four, one by one (the single-fit programs), with the seeds fit_many
+    # gives them (seed + index).
+    for i, data in enumerate(_datasets(4)[:3]):
+        alone = calib.fit(data, seed=i, progress=False, **OPTIONS)
+        fit = batched[i]
+        assert fit.mode["A"] == pytest.approx(alone.mode["A"], rel=1e-10)
+        draws = np.asarray(fit.posterior["posterior"]["A"])
+        np.testing.assert_allclose(draws, np.asarray(alone.posterior["posterior"]["A"]),
+                                   rtol=1e-9)
+        assert fit.diagnostics["ok"] == alone.diagnostics["ok"]
+        assert fit.misfit[0]["p_value"] == pytest.approx(alone.misfit[0]["p_value"],
+                                                         abs=1e-9)
+        assert fit.timings["batch"] == 2
+    # Different data, different posteriors (the batch axis is not broadcast).
+    assert len({round(f.mode["A"], 9) for f in batched}) == 4
+
+
+@pytest.mark.slow
+def test_dask_workers_give_the_same_fits_from_the_shared_store(batched, store, capsys):
+    """Two worker processes on a LocalCluster, pointed at this process's compilation
+    cache by fit_many, load the programs the batched fits stored and give the same
+    posteriors."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        fits = calib.fit_many(_datasets(4), batch_size=2, executor=client, **OPTIONS)
+    assert "4/4 fits" in capsys.readouterr().out  # progress per finished batch
+    for fit, local in zip(fits, batched, strict=True):
+        assert fit.mode["A"] == pytest.approx(local.mode["A"], rel=1e-10)
+        np.testing.assert_allclose(np.asarray(fit.posterior["posterior"]["A"]),
+                                   np.asarray(local.posterior["posterior"]["A"]), rtol=1e-9)
+    # Loaded, not traced: both workers' compile time together is a fraction of the one
+    # trace and compile here.
+    seconds = [sum(f.timings["compile"] for f in run) for run in (fits, batched)]
+    assert seconds[0] < 0.5 * seconds[1], seconds
+
+
+def test_bad_requests_name_the_argument():
+    data = _datasets(1)
+    with pytest.raises(ValueError, match="`datasets` must be a non-empty sequence"):
+        calib.fit_many([], **OPTIONS)
+    with pytest.raises(ValueError, match=r"`datasets\[1\]` must be a calib.Data"):
+        calib.fit_many([data[0], "profile.csv"], **OPTIONS)
+    with pytest.raises(ValueError, match="`batch_size` must be a positive integer"):
+        calib.fit_many(data, batch_size=0, **OPTIONS)
+    with pytest.raises(ValueError, match="`executor` must be a dask.distributed.Client"):
+        calib.fit_many(data, executor=object(), **OPTIONS)
