@@ -109,6 +109,7 @@ nav:
       - The Couette cell: how-to/couette.md
       - The inclined plane and H_stop: how-to/incline.md
       - Choose the next experiment: how-to/design.md
+      - "Many fits: batches, Dask, SBC": how-to/many-fits.md
       - The command line: how-to/command-line.md
       - Speed and compilation: how-to/speed.md
   - Reference:

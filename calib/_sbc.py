@@ -7,7 +7,8 @@ inference is exact, the truth lies inside the central q credible interval a frac
 of the time and its rank among the posterior draws is uniform (S. Talts, M. Betancourt,
 D. Simpson, A. Vehtari & A. Gelman, "Validating Bayesian inference algorithms with
 simulation-based calibration", arXiv:1804.06788, 2018). Every data set shares one design,
-so every fit after the first reuses the first's compiled programs.
+so they are fitted together in batches (`calib.fit_many`): each program is compiled
+once and runs once per batch.
 
 The same data sets, made by the model with the noise the fit is told, measure the misfit
 check's false alarms (`calib._checks`): the share of fits whose posterior-predictive
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +41,7 @@ class Calibration:
         rank: the fraction of posterior draws below the truth (uniform on [0, 1] when
             the posterior is calibrated).
         prob: the interval's probability.
-        seconds: wall time of each fit.
+        seconds: wall time of each fit (its share of its batch's, `calib.fit_many`).
         skipped: draws whose simulation failed (neither flowing nor rigid), left out.
         misfit_p: each fit's posterior-predictive p-value (`diagnostics["misfit"]`).
         misfit_flagged: whether each fit's misfit check fired (a false alarm: the model
@@ -122,10 +122,11 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
             truth would carry information the fit is not told about).
         prob: the probability of the central credible interval checked.
         seed: the random seed (data sets and fits).
-        progress: print a line per data set.
-        fit_options: passed to `calib.fit` (method=calib.NUTS(...), ...).
+        progress: print a line per batch and per data set.
+        fit_options: passed to `calib.fit_many` (method=calib.NUTS(...), batch_size=...,
+            executor=... for a Dask client, ...).
     """
-    from ._fit import fit
+    from ._many import fit_many
 
     if int(n_datasets) != n_datasets or n_datasets < 1:
         raise ValueError(f"calib.sbc: `n_datasets` must be a positive integer, got {n_datasets}")
@@ -149,9 +150,8 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
                          "`noise` relative to a flowing case through a flowing design")
     sigma = noise * float(np.abs(reference).max())
     out = {name: {p: [] for p in infer} for name in ("truth", "lower", "upper", "rank")}
-    seconds, skipped, i = [], 0, 0
-    misfit_p, misfit_flagged = [], []
-    while len(seconds) < int(n_datasets):
+    truths, datasets, skipped = [], [], 0
+    while len(datasets) < int(n_datasets):
         key, k_draw = jax.random.split(key)
         draws = {p: float(priors[p].sample(jax.random.fold_in(k_draw, j)))
                  for j, p in enumerate(infer)}
@@ -162,12 +162,18 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
                 raise RuntimeError(f"calib.sbc: {skipped} simulations from the prior failed; "
                                    "narrow the priors")
             continue
-        i += 1
-        data = Data(scene, y, u + sigma * rng.standard_normal(u.shape), t=t, sigma=sigma)
-        start = time.perf_counter()
-        result = fit(data, infer=infer, known={p: known[p] for p in known if p not in infer},
-                     priors=priors, seed=seed + i - 1, progress=False, **fit_options)
-        seconds.append(time.perf_counter() - start)
+        truths.append(draws)
+        datasets.append(Data(scene, y, u + sigma * rng.standard_normal(u.shape), t=t,
+                             sigma=sigma))
+    # Every data set shares one design: one batched fit (`calib.fit_many`), on this
+    # process or on the `executor` given.
+    fit_options.setdefault("method", "nuts")  # calib.fit's default
+    fits = fit_many(datasets, infer=infer,
+                    known={p: known[p] for p in known if p not in infer}, priors=priors,
+                    seed=seed, progress=progress, **fit_options)
+    seconds, misfit_p, misfit_flagged = [], [], []
+    for i, (draws, result) in enumerate(zip(truths, fits, strict=True), start=1):
+        seconds.append(result.timings["total"])
         misfit_p.append(result.misfit[0]["p_value"])
         misfit_flagged.append(result.misfit[0]["flagged"])
         post = result.posterior["posterior"].to_dataset()
@@ -183,8 +189,7 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
             print(f"[calib.sbc] data set {i}/{n_datasets}: "
                   + ", ".join(f"{p} = {draws[p]:.4g}" for p in infer)
                   + f" {'inside' if inside else 'OUTSIDE'} its {prob:.0%} interval "
-                  + (", misfit FLAGGED" if misfit_flagged[-1] else "")
-                  + f" ({seconds[-1]:.1f} s)", flush=True)
+                  + (", misfit FLAGGED" if misfit_flagged[-1] else ""), flush=True)
     arrays = {name: {p: np.asarray(v) for p, v in d.items()} for name, d in out.items()}
     return Calibration(prob=prob, seconds=np.asarray(seconds), skipped=skipped,
                        misfit_p=np.asarray(misfit_p), misfit_flagged=np.asarray(misfit_flagged),

@@ -1,0 +1,208 @@
+"""Many fits: batched fits on one device, Dask fan-out, and SBC (`calib.fit_many`).
+
+Jobs (each in a fresh process; compile time reported apart from run time):
+  * map: 1000 data sets of one design (the paper's first shear case, 30 readings with 1 %
+    noise, A only, `calib.MAP()` defaults) by `calib.fit_many` in batches of 64, against
+    the serial loop of `calib.fit` (its rate over 100 warm fits).
+  * dask: 256 such data sets on a Dask LocalCluster of 1 and of 2 worker processes (one
+    thread each), batches of 32, after a warm-up call that compiles each worker's
+    programs (the second worker loads them from the shared compilation cache); against
+    the same 256 in this process: throughput and the per-fit overhead of the fan-out.
+  * sbc: `calib.sbc` of 300 data sets (NUTS, 2 chains x 500 draws after 300 warm-up,
+    steady shear, A only; the design of benchmarks/sbc.py), batched (batches of 100)
+    against one fit after another (batch_size=1: today's serial run); same seeds, so the
+    same data sets; coverage of both.
+
+Run: `python benchmarks/many.py [--jobs map dask sbc] [--out DIR]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+# This folder holds benchmarks/pinn.py, which would shadow the `pinn` package.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+KNOWN = dict(mu_s=0.205, b=1.35)
+
+
+def _datasets(n, seed=0):
+    import jax.numpy as jnp
+    import numpy as np
+
+    import calib
+
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), 32)[1:-1]
+    u = np.asarray(calib.simulate(scene, dict(A=0.83, **KNOWN), jnp.asarray(y)))
+    sigma = 0.01 * float(u.max())
+    rng = np.random.default_rng(seed)
+    return [calib.Data(scene, y, u + sigma * rng.standard_normal(u.shape), sigma=sigma)
+            for _ in range(n)]
+
+
+def _timed(fn):
+    start = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - start
+
+
+def job_map() -> dict:
+    import calib
+
+    data = _datasets(1000)
+    batch = 64
+    _, first_batched = _timed(lambda: calib.fit_many(data[:batch], known=KNOWN,
+                                                     batch_size=batch, progress=False))
+    fits, batched = _timed(lambda: calib.fit_many(data, known=KNOWN, batch_size=batch,
+                                                  progress=False))
+    _, first_serial = _timed(lambda: calib.fit(data[0], known=KNOWN, method="map",
+                                               progress=False))
+    n_serial = 100
+    serial_fits, serial = _timed(lambda: [calib.fit(d, known=KNOWN, method="map", seed=i,
+                                                    progress=False)
+                                          for i, d in enumerate(data[:n_serial])])
+    gap = max(abs(f.mode["A"] - s.mode["A"]) / s.mode["A"]
+              for f, s in zip(fits, serial_fits, strict=False))
+    return dict(job="map", datasets=len(data), batch=batch,
+                batched_first_call_s=first_batched, batched_s=batched,
+                batched_fits_per_s=len(data) / batched,
+                serial_first_fit_s=first_serial, serial_fits=n_serial, serial_s=serial,
+                serial_fits_per_s=n_serial / serial,
+                speedup=(len(data) / batched) / (n_serial / serial),
+                max_relative_mode_gap=gap)
+
+
+def job_dask() -> dict:
+    import distributed
+
+    import calib
+
+    data = _datasets(256)
+    batch = 32
+    out = dict(job="dask", datasets=len(data), batch=batch)
+    calib.fit_many(data[:batch], known=KNOWN, batch_size=batch, progress=False)
+    _, out["in_process_s"] = _timed(lambda: calib.fit_many(data, known=KNOWN,
+                                                           batch_size=batch, progress=False))
+    for workers in (1, 2):
+        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                      processes=True, dashboard_address=None) as cluster, \
+                distributed.Client(cluster) as client:
+            _, warm_up = _timed(lambda: calib.fit_many(  # noqa: B023
+                data[:batch * workers], known=KNOWN, batch_size=batch, executor=client,  # noqa: B023
+                progress=False))
+            _, wall = _timed(lambda: calib.fit_many(  # noqa: B023
+                data, known=KNOWN, batch_size=batch, executor=client, progress=False))  # noqa: B023
+        out[f"workers_{workers}"] = dict(warm_up_s=warm_up, wall_s=wall,
+                                         fits_per_s=len(data) / wall)
+    out["two_over_one"] = out["workers_2"]["fits_per_s"] / out["workers_1"]["fits_per_s"]
+    out["overhead_per_fit_s"] = (out["workers_1"]["wall_s"] - out["in_process_s"]) / len(data)
+    return out
+
+
+def job_sbc() -> dict:
+    import numpy as np
+
+    import calib
+
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), 32)[1:-1]
+    method = calib.NUTS(num_chains=2, num_warmup=300, num_samples=500)
+    out = dict(job="sbc", datasets=300)
+    for name, batch in (("batched", 100), ("serial", 1)):
+        result, wall = _timed(lambda: calib.sbc(  # noqa: B023
+            scene, y, known=KNOWN, n_datasets=300, prob=0.9, seed=0, method=method,
+            batch_size=batch, progress=False))  # noqa: B023
+        out[name] = dict(batch=batch, wall_s=wall, coverage90=result.coverage["A"],
+                         rank_uniformity_p=result.rank_uniformity()["A"],
+                         false_alarms=int(result.misfit_flagged.sum()))
+    out["speedup"] = out["serial"]["wall_s"] / out["batched"]["wall_s"]
+    return out
+
+
+JOBS = {"map": job_map, "dask": job_dask, "sbc": job_sbc}
+
+
+def _markdown(rows) -> str:
+    lines = []
+    for r in rows:
+        if r["job"] == "map":
+            lines += ["| batched MAP | value |", "|---|---|",
+                      f"| data sets | {r['datasets']} (batches of {r['batch']}) |",
+                      f"| first batched call (compiles; {r['batch']} fits) | "
+                      f"{r['batched_first_call_s']:.1f} s |",
+                      f"| batched, warm | {r['batched_s']:.1f} s, "
+                      f"{r['batched_fits_per_s']:.0f} fits/s |",
+                      f"| serial first fit (compiles) | {r['serial_first_fit_s']:.1f} s |",
+                      f"| serial, warm ({r['serial_fits']} fits) | {r['serial_s']:.1f} s, "
+                      f"{r['serial_fits_per_s']:.1f} fits/s |",
+                      f"| speed-up (target >= 20x) | {r['speedup']:.1f}x |",
+                      f"| largest relative gap of a mode to its serial fit | "
+                      f"{r['max_relative_mode_gap']:.1e} |", ""]
+        elif r["job"] == "dask":
+            lines += ["| Dask LocalCluster | warm-up call | 256 fits | fits/s |",
+                      "|---|---|---|---|",
+                      f"| this process | | {r['in_process_s']:.1f} s | "
+                      f"{r['datasets'] / r['in_process_s']:.1f} |"]
+            for w in (1, 2):
+                e = r[f"workers_{w}"]
+                lines.append(f"| {w} worker(s) | {e['warm_up_s']:.1f} s | {e['wall_s']:.1f} s "
+                             f"| {e['fits_per_s']:.1f} |")
+            lines += ["", f"2 workers / 1 worker: {r['two_over_one']:.2f}x (target >= 1.7x); "
+                      f"fan-out overhead {1e3 * r['overhead_per_fit_s']:.1f} ms per fit.", ""]
+        elif r["job"] == "sbc":
+            lines += ["| SBC, 300 data sets, NUTS | wall | 90 % coverage | rank uniformity p |"
+                      " misfit false alarms |", "|---|---|---|---|---|"]
+            for name in ("serial", "batched"):
+                e = r[name]
+                lines.append(f"| {name} (batch {e['batch']}) | {e['wall_s']:.0f} s | "
+                             f"{e['coverage90']:.1%} | {e['rank_uniformity_p']:.2f} | "
+                             f"{e['false_alarms']} |")
+            lines += ["", f"speed-up {r['speedup']:.1f}x", ""]
+    return "\n".join(lines)
+
+
+def main(args):
+    rows = []
+    for job in args.jobs:
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=cache,
+                       JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
+            out = subprocess.run([sys.executable, __file__, "--worker", job], env=env,
+                                 capture_output=True, text=True)
+            if out.returncode:
+                print(out.stderr[-3000:], file=sys.stderr)
+                raise SystemExit(f"job {job} failed")
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+    md = _markdown(rows)
+    print(md)
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "many.json"), "w") as f:
+            json.dump(rows, f, indent=2)
+        with open(os.path.join(args.out, "many.md"), "w") as f:
+            f.write(md + "\n")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", nargs="+", default=list(JOBS))
+    parser.add_argument("--out", default=None)
+    parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    a = parser.parse_args()
+    if a.worker:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        print(json.dumps(JOBS[a.worker](), default=float))
+    else:
+        main(a)
