@@ -319,7 +319,7 @@ def _alone(experiments, k, infer, known, priors, start, settings):
     # From the joint mode; sites it lacks (none, normally) at their usual starts.
     values = dict(programs.start_values(obs))
     values |= {name: start[name] for name in programs.supports if name in start}
-    x, _, _, _ = programs.find_mode(obs, values)
+    x, *_ = programs.find_mode(obs, values)
     x = np.asarray(x)
     if not np.all(np.isfinite(x)):
         return "its MAP search failed (solves failed near the joint mode)"

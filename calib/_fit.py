@@ -5,8 +5,9 @@ solver of each experiment (`_experiments`), and a Gaussian likelihood of the obs
 velocities (and of a measured wall stress, where given). Inference:
 
 * "map": the posterior mode by L-BFGS (optax) in NumPyro's unconstrained space, and a
-  Laplace approximation there (the inverse Hessian of the potential), sampled and
-  mapped back to the constrained space.
+  Laplace approximation there (the inverse Hessian of the potential), corrected to the
+  exact posterior by Pareto-smoothed importance sampling (`_corrected`; NUTS where the
+  correction cannot be trusted), mapped back to the constrained space.
 * "nuts": the mode first, then NUTS (NumPyro) from it; chains run in parallel on the
   available devices (see the README for turning the CPU's cores into devices), and on
   each device batched (steady shear) or one after another (see `calib._programs`).
@@ -254,13 +255,14 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
             to 1e-3 s).
         priors: NumPyro distributions replacing the defaults of `calib._priors`.
         method: the inference method and its options (`calib._methods`):
-            `calib.NUTS(num_warmup=500, num_samples=1000, num_chains=4,
-            target_accept=0.8, start=calib.MAP())` (a point estimate, then NUTS from
-            it), `calib.MAP(num_draws=4000, start=None)` (the mode and a Laplace
-            approximation) or `calib.PINN(calib.Reduced(...), adam_steps=...,
-            lbfgs_steps=...)` (the inverse PINN's point estimate only, no uncertainty).
-            The strings "nuts", "map" and "pinn" name their defaults. A PINN as the
-            `start` of NUTS or MAP makes it the first stage.
+            `calib.NUTS(num_warmup=500, num_samples=1000, num_chains=4, target_accept=0.8,
+            start=calib.MAP())` (a point estimate, then NUTS from it),
+            `calib.MAP(num_draws=700, importance=True, fallback="nuts", start=None)` (the
+            mode and its Laplace approximation, corrected by importance sampling; NUTS where
+            that cannot be trusted) or `calib.PINN(calib.Reduced(...), adam_steps=...,
+            lbfgs_steps=...)` (the inverse PINN's point estimate only, no uncertainty). The
+            strings "nuts", "map" and "pinn" name their defaults. A PINN as the `start` of
+            NUTS or MAP makes it the first stage.
         seed: the random seed.
         check_identifiability: refuse (NotIdentifiableError), before sampling, parameter
             sets the data cannot separate.
@@ -326,6 +328,11 @@ class _Job:
     mode: dict | None = None
     x: object = None  # the flat unconstrained mode
     hess: object = None
+    # Potential evaluations per stage (`Fit.solves`), the MAP's importance correction
+    # (`Fit.importance`), and the method the fit ends as (a MAP that fell back: "nuts").
+    solves: dict = dataclasses.field(default_factory=dict)
+    importance: dict | None = None
+    method: str | None = None
 
 
 def plan_for(method, *, max_predictive=1000, check_identifiability=True,
@@ -334,8 +341,10 @@ def plan_for(method, *, max_predictive=1000, check_identifiability=True,
     options = as_method(method)
     method, point, pinn_options = options.name, "map", None
     # A MAP or PINN fit compiles no sampler: it takes the default NUTS budgets into the
-    # programs' key, so that it shares their programs with default NUTS fits.
-    sampler = options if isinstance(options, NUTS) else NUTS()
+    # programs' key, so that it shares their programs with default NUTS fits (a MAP that
+    # may fall back to NUTS: that sampler's budgets).
+    fallback = options.fallback_sampler() if isinstance(options, MAP) else None
+    sampler = options if isinstance(options, NUTS) else fallback or NUTS()
     budget = dict(num_warmup=sampler.num_warmup, num_samples=sampler.num_samples,
                   num_chains=sampler.num_chains, target_accept=float(sampler.target_accept))
     num_chains, num_samples = sampler.num_chains, sampler.num_samples
@@ -433,6 +442,8 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
     if plan.method == "pinn":
         for job in jobs:
             job.mode = _with_noise(programs, job.obs, job.points["pinn"])
+            if len(programs.supports) > len(infer):  # the noise levels from one solve
+                job.solves["noise_levels"] = 1
     elif not plan.searches:
         for job in jobs:
             job.mode = dict(job.start_values)
@@ -443,13 +454,16 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
                             f"{sum(len(d) for d in first.datasets)} points")
         t = time.perf_counter()
         if batched:
-            xs, steps, _, g_maxes = programs.find_modes(obs_batch,
-                                                        [j.start_values for j in jobs])
+            xs, steps, _, g_maxes, evaluations = programs.find_modes(
+                obs_batch, [j.start_values for j in jobs])
             values = programs.values(xs)
             found = [(xs[i], int(steps[i]), float(g_maxes[i]),
                       {k: float(v[i]) for k, v in values.items()}) for i in range(len(jobs))]
+            for job, n in zip(jobs, evaluations, strict=True):
+                job.solves["mode"] = int(n)
         else:
-            x, steps, _, g_max = programs.find_mode(first.obs, first.start_values)
+            x, steps, _, g_max, first.solves["mode"] = programs.find_mode(first.obs,
+                                                                          first.start_values)
             found = [(x, steps, g_max, {k: float(v) for k, v in programs.values(x).items()})]
         _share(jobs, "point_estimate", time.perf_counter() - t)
         if batched and plan.method == "map":
@@ -459,6 +473,7 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
             _share(jobs, "sampling", time.perf_counter() - t)
             for job, h in zip(jobs, hessians, strict=True):
                 job.hess = _symmetric(h)
+                job.solves["hessian"] = 1
         for job, (x, map_iters, g_max, mode) in zip(jobs, found, strict=True):
             job.x, job.mode = x, mode
             job.points["map"] = dict(mode)
@@ -473,66 +488,84 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
         # At the point estimate rather than the prior medians: there a scene may be rigid
         # (a channel above its critical A) and blind to parameters the data do fix.
         if plan.check_identifiability:
+            if len(infer) > 1:  # one forward-mode Jacobian of the predictions
+                job.solves["identifiability"] = 1
             note = _check_identifiability(programs, job.obs, job.mode)
             if note:
                 job.notes.append(note)
 
     t = time.perf_counter()
-    stats = [{} for _ in jobs]
-    num_chains, num_samples = plan.num_chains, plan.num_samples
+    for job in jobs:
+        job.method = plan.method
+    samples: list = [None] * len(jobs)
+    stats: list = [{} for _ in jobs]
     if plan.method == "pinn":
         samples = [{k: np.full((1, 1), v) for k, v in job.mode.items()} for job in jobs]
     elif plan.method == "map":
-        samples = _laplace(programs, jobs, obs_batch, num_samples)
-    else:
+        samples = _laplace(programs, jobs, obs_batch, plan, progress)
+    keys = {i: jax.random.fold_in(jax.random.PRNGKey(job.seed), 1)
+            for i, job in enumerate(jobs) if job.method == "nuts"}
+    if keys:
         layout = ("batched" if programs.batch_chains else "in turn") + (
             f", split over {programs.devices} devices" if programs.devices > 1 else "")
-        _progress(progress, f"NUTS: {num_chains} chains ({layout}), {plan.num_warmup} "
-                            f"warm-up + {num_samples} draws each")
+        _progress(progress, f"NUTS: {programs.num_chains} chains ({layout}), "
+                            f"{programs.num_warmup} warm-up + {programs.num_samples} draws "
+                            "each")
 
         def report(done, total, seconds):
-            phase = "warm-up" if done <= plan.num_warmup else "sampling"
+            phase = "warm-up" if done <= programs.num_warmup else "sampling"
             _progress(progress, f"  NUTS {done}/{total} transitions ({phase}), "
                                 f"{seconds:.1f} s")
 
-        keys = [jax.random.fold_in(jax.random.PRNGKey(job.seed), 1) for job in jobs]
-        if batched and programs.batch_chains and programs.devices == 1:
-            draws, out = programs.nuts_batch(obs_batch, [j.mode for j in jobs], keys)
-            samples = [{k: v[i] for k, v in draws.items()} for i in range(len(jobs))]
-            stats = [{k: v[i] for k, v in out.items()} for i in range(len(jobs))]
+        order = list(keys)
+        if len(order) > 1 and programs.batch_chains and programs.devices == 1:
+            draws, out, steps = programs.nuts_batch(_stack([jobs[i].obs for i in order]),
+                                                    [jobs[i].mode for i in order],
+                                                    [keys[i] for i in order])
+            runs = [({k: v[n] for k, v in draws.items()}, {k: v[n] for k, v in out.items()},
+                     tuple(int(c) for c in steps[n])) for n in range(len(order))]
         else:
-            runs = [programs.nuts(job.obs, job.mode, key, report=report)
-                    for job, key in zip(jobs, keys, strict=True)]
-            samples, stats = [r[0] for r in runs], [r[1] for r in runs]
+            runs = [programs.nuts(jobs[i].obs, jobs[i].mode, keys[i], report=report)
+                    for i in order]
+        for i, (draws, out, (warm, sampled)) in zip(order, runs, strict=True):
+            samples[i], stats[i] = draws, out
+            jobs[i].solves["nuts_warmup"], jobs[i].solves["nuts"] = warm, sampled
+    for job in jobs:
+        job.solves["inference"] = sum(job.solves.values())
     _share(jobs, "sampling", time.perf_counter() - t)
 
     t = time.perf_counter()
     # The predictive needs a solve per draw: thin the draws of each chain to at most
     # `max_predictive` in all (ArviZ keeps the groups' draw axes apart).
-    thin = max(1, -(-num_chains * num_samples // plan.max_predictive))
-    ppc = [{k: v[:, ::thin] for k, v in s.items()} for s in samples]
-    ppc_draws = ppc[0][infer[0]].shape[1]
+    shapes = [np.shape(s_[infer[0]]) for s_ in samples]
+    thins = [max(1, -(-c * n // plan.max_predictive)) for c, n in shapes]
+    ppc = [{k: v[:, ::thin] for k, v in s_.items()} for s_, thin in zip(samples, thins,
+                                                                         strict=True)]
     flat = [{k: v.reshape(-1, *v.shape[2:]) for k, v in p.items()} for p in ppc]
     _progress(progress, f"posterior predictive of {flat[0][infer[0]].shape[0]} draws")
-    if batched:
+    if batched and len(set(shapes)) == 1:
         out = programs.predict_batch(obs_batch, {k: np.stack([f[k] for f in flat])
                                                  for k in flat[0]})
         predictions = [jax.tree.map(lambda a, i=i: np.asarray(a)[i], out)
                        for i in range(len(jobs))]
-    else:
-        predictions = [programs.predict(jobs[0].obs, flat[0])]
+    else:  # one fit, or fits whose draws differ in number (a MAP that fell back)
+        predictions = [programs.predict(job.obs, f) for job, f in zip(jobs, flat,
+                                                                       strict=True)]
+    for job, f in zip(jobs, flat, strict=True):
+        job.solves["posterior_predictive"] = len(f[infer[0]])
     _share(jobs, "posterior_predictive", time.perf_counter() - t)
     compiled = programs.compile_seconds - compiled_before
 
     fits = []
-    for job, s, st, f, pred in zip(jobs, samples, stats, flat, predictions, strict=True):
+    for job, s, st, f, pred, thin in zip(jobs, samples, stats, flat, predictions, thins,
+                                         strict=True):
         t = time.perf_counter()
         predictive, loglik = _predictive_groups(job.experiments, f, pred,
                                                 np.random.default_rng(job.seed + 1))
         failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in pred))
         rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
                  for _, _, _, status in pred]
-        _posterior_notes(job, plan, s, rigid)
+        _posterior_notes(job, s, rigid)
         job.timings["posterior_predictive"] = (job.timings.get("posterior_predictive", 0.0)
                                                + time.perf_counter() - t)
         job.timings["compile"] = compiled / len(jobs)
@@ -550,13 +583,15 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
                                       job.mode, plan.budget)
             job.timings["tension"] = time.perf_counter() - t
             job.timings["total"] += job.timings["tension"]
+        num_chains, num_samples = np.shape(s[infer[0]])
         fits.append(Fit.build(
             samples=s, sample_stats=st, predictive=predictive, loglik=loglik,
-            experiments=job.experiments, infer=infer, known=job.known, method=plan.method,
+            experiments=job.experiments, infer=infer, known=job.known, method=job.method,
             mode=job.mode, timings=job.timings, num_chains=num_chains,
-            num_samples=num_samples, ppc_draws=ppc_draws, ppc_thin=thin,
-            predictive_failures=failures, point_estimates=job.points, pinn=job.pinn_result,
-            rigid_shares=rigid, notes=job.notes, tension=tension_entries))
+            num_samples=num_samples, ppc_draws=np.shape(f[infer[0]])[0] // num_chains,
+            ppc_thin=thin, predictive_failures=failures, point_estimates=job.points,
+            pinn=job.pinn_result, rigid_shares=rigid, notes=job.notes,
+            tension=tension_entries, solves=job.solves, importance=job.importance))
     return fits
 
 
@@ -571,6 +606,7 @@ def _check_convergence(programs, job: _Job, map_iters, g_max, method):
         return
     if job.hess is None:
         job.hess = _symmetric(programs.hessian(job.obs, job.x))
+        job.solves["hessian"] = 1
     hess = job.hess
     lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) else -1.0
     step = math.sqrt(job.x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
@@ -583,45 +619,152 @@ def _check_convergence(programs, job: _Job, map_iters, g_max, method):
             + (" (the Laplace approximation with it)" if method == "map" else ""))
 
 
-def _laplace(programs, jobs, obs_batch, num_draws):
-    """Each fit's Laplace draws (chains x draws by site, one chain), with a note where
-    they misdescribe the posterior (`_laplace_check`)."""
-    draws_all, normals = [], []
+def _laplace(programs, jobs, obs_batch, plan, progress):
+    """Each fit's draws from its Laplace approximation (chains x draws by site, one
+    chain): importance-corrected (`_corrected`), or plain and checked
+    (`MAP(importance=False)`). A fit whose correction cannot be trusted is marked to run
+    NUTS instead (`job.method`), or keeps its plain draws with a note."""
+    options, num_draws = plan.options, plan.num_samples
+    chols = []
     for job in jobs:
         if job.hess is None:
             job.hess = _symmetric(programs.hessian(job.obs, job.x))
+            job.solves["hessian"] = 1
         try:
-            chol = np.linalg.cholesky(job.hess)
+            chols.append(np.linalg.cholesky(job.hess))
         except np.linalg.LinAlgError:
             raise RuntimeError(
                 "calib.fit: the Laplace approximation needs a positive-definite Hessian at "
                 "the mode, and this one is not (a saddle, a ridge, or an inexact mode); "
                 "use method='nuts'") from None
-        # Draws x + L^-T z have covariance H^-1.
-        normal = np.random.default_rng(job.seed).standard_normal((num_draws, job.x.size))
-        draws_all.append(np.asarray(job.x) + np.linalg.solve(chol.T, normal.T).T)
-        normals.append(normal)
-    m = min(num_draws, _LAPLACE_CHECK_DRAWS)
-    if obs_batch is not None:
-        log_post = -programs.potentials_batch(obs_batch, np.stack([d[:m] for d in draws_all]))
-        values = programs.values(np.concatenate(draws_all))
-        samples = [{k: v[i * num_draws:(i + 1) * num_draws].reshape(1, num_draws)
-                    for k, v in values.items()} for i in range(len(jobs))]
+
+    def potentials(points):  # per fit, (draws, dim) each -> log posterior densities
+        if obs_batch is not None:
+            return list(-programs.potentials_batch(obs_batch, np.stack(points)))
+        return [-programs.potentials(jobs[0].obs, points[0])]
+
+    # Draws x + L^-T z have covariance H^-1.
+    normals = [np.random.default_rng(job.seed).standard_normal((num_draws, job.x.size))
+               for job in jobs]
+    plain = [np.asarray(job.x) + np.linalg.solve(chol.T, z.T).T
+             for job, chol, z in zip(jobs, chols, normals, strict=True)]
+    if options.importance:
+        _progress(progress, f"importance sampling: {num_draws} proposals about the mode "
+                            "weighed against the exact posterior (PSIS)")
+        draws, records = _corrected(jobs, chols, potentials, num_draws)
     else:
-        log_post = [-programs.potentials(jobs[0].obs, draws_all[0][:m])]
-        samples = [{k: v.reshape(1, num_draws)
-                    for k, v in programs.values(draws_all[0]).items()}]
-    for job, lp, normal in zip(jobs, log_post, normals, strict=True):
-        note = _laplace_check(lp, normal[:m])
-        if note:
-            job.notes.append(note)
-    return samples
+        m = min(num_draws, _LAPLACE_CHECK_DRAWS)
+        log_post = potentials([d[:m] for d in plain])
+        records = [_importance(lp, -0.5 * np.sum(z[:m] ** 2, axis=1))
+                   for lp, z in zip(log_post, normals, strict=True)]
+        draws = [None] * len(jobs)
+    fallback = options.fallback_sampler()
+    for i, (job, record) in enumerate(zip(jobs, records, strict=True)):
+        job.solves["importance"] = record["proposals"]
+        if options.importance:
+            job.importance = {k: v for k, v in record.items() if k != "weights"}
+        if record["trusted"]:
+            continue
+        if options.importance and fallback is not None:
+            job.importance["fallback"] = "nuts"
+            job.method = "nuts"
+            _progress(progress, f"the Laplace approximation cannot be trusted here "
+                                f"({record['reason']}): NUTS from the mode instead")
+            continue
+        if options.importance:
+            job.importance["fallback"] = "warn"
+        job.notes.append(_laplace_note(record))
+        draws[i] = None  # the plain draws, with the note
+    stacked = [plain[i] if d is None else d for i, d in enumerate(draws)]
+    values = programs.values(np.concatenate(stacked))
+    return [None if job.method == "nuts" else
+            {k: v[i * num_draws:(i + 1) * num_draws].reshape(1, num_draws)
+             for k, v in values.items()} for i, job in enumerate(jobs)]
 
 
-def _posterior_notes(job: _Job, plan: _Plan, samples, rigid):
+def _t_proposal(rng, center, scale, n):
+    """n draws of a multivariate Student-t (`_PROPOSAL_DF` degrees of freedom) about
+    `center` with scale matrix `scale` (lower triangular; the scale of the t's shape is
+    scale scale^T), and the function giving its log density at any points (up to a
+    constant shared by every t of these degrees of freedom and dimension)."""
+    d = len(center)
+    z = rng.standard_normal((n, d)) * np.sqrt(_PROPOSAL_DF
+                                              / rng.chisquare(_PROPOSAL_DF, n))[:, None]
+    points = center + z @ scale.T
+    log_det = float(np.sum(np.log(np.abs(np.diag(scale)))))
+
+    def log_density(x):
+        w = np.linalg.solve(scale, (x - center).T).T
+        return -0.5 * (_PROPOSAL_DF + d) * np.log1p(np.sum(w**2, axis=1) / _PROPOSAL_DF) \
+            - log_det
+
+    return points, log_density
+
+
+def _corrected(jobs, chols, potentials, num_draws):
+    """Adaptive importance sampling from each fit's Laplace approximation: (equal-weight
+    draws per fit, the importance records).
+
+    Two rounds of num_draws / 2 proposals each. The first: a Student-t (3 degrees of
+    freedom, heavier tails than the posterior's) about the mode with `_PROPOSAL_SCALE`
+    times the Laplace scale. Its Pareto-smoothed weights give the posterior's mean and
+    covariance, where the second round's t is centred and scaled: a posterior wider or
+    more skewed than the Laplace Gaussian (measured on the joint shear + channel
+    posterior: one round's weighted sds came out 7-10 % short of NUTS's, the first
+    round's tails too thin) gets proposals where its mass is. Both rounds are weighed
+    together against their mixture (deterministic-mixture weights, Owen & Zhou, JASA 95,
+    2000), Pareto-smoothed (PSIS, Vehtari et al., JMLR 25, 2024), and systematically
+    resampled to `num_draws` equal-weight draws.
+    """
+    half = -(-num_draws // 2)
+    rngs = [np.random.default_rng(job.seed + 2) for job in jobs]
+    first = []
+    for job, chol, rng in zip(jobs, chols, rngs, strict=True):
+        # The Laplace covariance H^-1 = (L L^T)^-1 = L^-T L^-1: scale matrix L^-T.
+        scale = _PROPOSAL_SCALE * np.linalg.inv(chol).T
+        first.append(_t_proposal(rng, np.asarray(job.x), scale, half))
+    log_post_1 = potentials([p for p, _ in first])
+    second = []
+    for (points, log_q), lp, rng, (job, chol) in zip(first, log_post_1, rngs,
+                                                     zip(jobs, chols, strict=True),
+                                                     strict=True):
+        record = _importance(lp, log_q(points))
+        w = record["weights"]
+        center = w @ points
+        cov = (points - center).T @ ((points - center) * w[:, None])
+        try:
+            scale = _PROPOSAL_SCALE * np.linalg.cholesky(_symmetric(cov))
+        except np.linalg.LinAlgError:  # too few distinct weights: keep the first round's
+            center, scale = np.asarray(job.x), _PROPOSAL_SCALE * np.linalg.inv(chol).T
+        second.append(_t_proposal(rng, center, scale, half))
+    log_post_2 = potentials([p for p, _ in second])
+    draws, records = [], []
+    for (p1, q1), (p2, q2), lp1, lp2, rng in zip(first, second, log_post_1, log_post_2,
+                                                 rngs, strict=True):
+        points = np.concatenate([p1, p2])
+        log_mix = np.logaddexp(q1(points), q2(points)) - np.log(2.0)
+        record = _importance(np.concatenate([lp1, lp2]), log_mix)
+        draws.append(points[rng.permutation(_systematic_resample(record["weights"],
+                                                                 num_draws, rng))])
+        records.append(record)
+    return draws, records
+
+
+def _systematic_resample(weights, n, rng) -> np.ndarray:
+    """Indices of n equal-weight draws, each point repeated about weights x n times
+    (systematic resampling: one uniform offset, n evenly spaced positions through the
+    weights' cumulative sum; less noise than independent draws: Douc, Cappe & Moulines,
+    ISPA 2005)."""
+    positions = (rng.uniform() + np.arange(n)) / n
+    cumulative = np.cumsum(weights)
+    cumulative[-1] = 1.0  # round-off must not leave the last position past the end
+    return np.searchsorted(cumulative, positions)
+
+
+def _posterior_notes(job: _Job, samples, rigid):
     """Notes on a fit's posterior: a Laplace approximation across the flow threshold,
     prior-driven posteriors, all-zero readings without a noise scale."""
-    if plan.method == "map":
+    if job.method == "map" and not (job.importance and job.importance["trusted"]):
         edge = [k for k, share in enumerate(rigid) if _RIGID_EDGE < share < 1 - _RIGID_EDGE]
         if edge:
             job.notes.append(
@@ -647,44 +790,72 @@ _RIGID_EDGE = 0.01
 _PARETO_K = 0.7
 _LAPLACE_CHECK_DRAWS = 400
 _LAPLACE_ESS = 0.5  # importance-sampling efficiency below which the Gaussian is off
+# The importance correction's Student-t proposals: degrees of freedom, and the scale over
+# the Laplace (first round) or weighted (second round) one.
+_PROPOSAL_DF = 3.0
+_PROPOSAL_SCALE = 1.3
 
 
-def _laplace_check(log_post, normal):
-    """A note when the Laplace approximation misdescribes the posterior, else None.
+def _importance(log_post, log_q) -> dict:
+    """Pareto-smoothed importance weights of draws from a proposal against the exact
+    posterior, and whether they can be trusted.
 
-    The Gaussian's draws are weighted by the exact posterior over the Gaussian's density
-    (both in the unconstrained space, up to constants) and the Pareto k of those
-    importance ratios is estimated (PSIS, ArviZ): k > 0.7 means the exact posterior has
-    mass or tails the Gaussian does not (a mode on the edge of a flat region, a skewed
-    or multi-modal posterior).
+    Each draw is weighed by the exact posterior density `log_post` over the proposal's
+    `log_q` (both in the unconstrained space, up to constants). PSIS (Vehtari, Simpson,
+    Gelman, Yao & Gabry, JMLR 25, 2024; ArviZ's `psislw`) fits a generalized Pareto
+    distribution to the largest ratios, replaces them by its quantiles, and reports the
+    shape k of that tail: k <= 0.7 means the weighted draws estimate posterior
+    expectations reliably; k > 0.7 means the exact posterior has mass or tails the
+    proposal does not (a mode on the edge of a flat region, a skewed or multi-modal
+    posterior).
+
+    Returns {"proposals", "pareto_k", "efficiency" (the weights' effective sample size
+    over the proposals), "failed" (proposals whose solve failed: weight ~0), "trusted",
+    "reason" (why not, else None), "fallback" (None), "weights" (normalized)}.
     """
     from arviz_stats.base import array_stats
 
-    m = len(normal)
-    log_q = -0.5 * np.sum(normal ** 2, axis=1)
-    log_ratio = log_post - log_q
+    m = len(log_post)
+    log_ratio = np.asarray(log_post) - np.asarray(log_q)
     finite = np.isfinite(log_ratio)
+    record = {"proposals": m, "pareto_k": float("nan"), "efficiency": 0.0,
+              "failed": int(np.sum(~finite)), "trusted": False, "reason": None,
+              "fallback": None, "weights": np.full(m, 1.0 / m)}
     if not finite.any():
-        return ("the Laplace approximation could not be checked: the posterior density is "
-                "not finite at any of its draws (every solve there failed); use method='nuts'")
+        record["reason"] = ("the posterior density is not finite at any of its draws "
+                            "(every solve there failed)")
+        return record
     # A failed solve is a point of zero posterior density: weight (almost) zero.
     log_ratio = np.where(finite, log_ratio, log_ratio[finite].min() - 100.0)
-    if np.ptp(log_ratio) < 1e-6:  # equal weights: the Gaussian is the posterior
-        return None
+    if np.ptp(log_ratio) < 1e-6:  # equal weights: the proposal is the posterior
+        record.update(pareto_k=0.0, efficiency=1.0, trusted=True)
+        return record
     # ArviZ's psislw takes LOO's log-likelihoods and weights by their negatives.
     log_w, k = array_stats.psislw(-(log_ratio - log_ratio.max()))
     k = float(k)
-    w = np.exp(log_w - np.max(log_w))
-    ess = float(np.sum(w) ** 2 / np.sum(w**2) / m)  # relative effective sample size
+    w = np.exp(np.asarray(log_w) - np.max(log_w))
+    w = w / w.sum()
+    ess = float(1.0 / np.sum(w**2) / m)  # relative effective sample size
     # k measures the shape of the weights' tail, not its size: a near-Gaussian posterior
     # with slightly skewed weights (all within 10 % of each other) can have k > 0.7 and
     # an importance-sampling efficiency of 0.99. Both must be poor.
-    if k <= _PARETO_K or ess >= _LAPLACE_ESS:
-        return None
-    return (f"the Laplace approximation does not describe this posterior: importance "
-            f"weights of its draws against the exact posterior have Pareto k = {k:.2f} > "
-            f"{_PARETO_K} and an efficiency of {ess:.0%} (the posterior is skewed, bounded "
-            "or flat on one side of the mode); use method='nuts'")
+    trusted = bool(k <= _PARETO_K or ess >= _LAPLACE_ESS)
+    record.update(pareto_k=k, efficiency=ess, trusted=trusted, weights=w)
+    if not trusted:
+        record["reason"] = (f"importance weights of its draws against the exact posterior "
+                            f"have Pareto k = {k:.2f} > {_PARETO_K} and an efficiency of "
+                            f"{ess:.0%}")
+    return record
+
+
+def _laplace_note(record) -> str:
+    """The note on a Laplace approximation whose importance weights cannot be trusted."""
+    if record["pareto_k"] != record["pareto_k"]:  # NaN: nothing could be weighed
+        return (f"the Laplace approximation could not be checked: {record['reason']}; use "
+                "method='nuts'")
+    return (f"the Laplace approximation does not describe this posterior: "
+            f"{record['reason']} (the posterior is skewed, bounded or flat on one side of "
+            "the mode); use method='nuts' or calib.MAP(fallback='nuts')")
 
 
 _NO_INFORMATION = 0.95  # posterior sd / prior sd (of log values) above this: nothing learned

@@ -9,7 +9,8 @@ The strings "nuts", "map" and "pinn" stay as shorthands for the defaults.
   (Hoffman & Gelman, JMLR 15, 1593, 2014; NumPyro's implementation) from it.
 * `MAP`: the posterior mode by L-BFGS and the Laplace approximation (a Gaussian with the
   inverse Hessian of the negative log posterior as covariance, in the unconstrained
-  parameters), weighed against the exact posterior by PSIS (`calib._fit`).
+  parameters) as the proposal of Pareto-smoothed importance sampling against the exact
+  posterior (`calib._fit`), with NUTS as the fallback where that cannot be trusted.
 * `PINN`: the inverse PINN's point estimate only (no uncertainty), with the formulation
   (`calib.Reduced(...)` or `calib.Paper(...)`) and training budgets.
 """
@@ -82,26 +83,67 @@ class PINN(eqx.Module):
 
 
 class MAP(eqx.Module):
-    """The posterior mode (L-BFGS) and its Laplace approximation.
+    """The posterior mode (L-BFGS) and its Laplace approximation, corrected by Pareto-
+    smoothed importance sampling (PSIS).
+
+    The Laplace approximation (the inverse Hessian of the potential at the mode, in
+    NumPyro's unconstrained parameters) gives the first *proposal*: a Student-t with 3
+    degrees of freedom and 1.3 times that scale (tails heavier than the posterior's).
+    Half of the `num_draws` proposals come from it; their weights (exact posterior
+    density over the proposal's) give the posterior's mean and covariance, about which
+    a second Student-t draws the other half. All are weighed against the two rounds'
+    mixture, the weights are Pareto-smoothed (Vehtari, Simpson, Gelman, Yao & Gabry,
+    "Pareto smoothed importance sampling", JMLR 25, 2024; ArviZ's `psislw`), and the
+    posterior draws are a systematic resample of the proposals with those weights:
+    equal-weight draws of the exact posterior, at one potential evaluation per proposal.
+    The estimated Pareto k of the weights' tail says whether that can be trusted: k <=
+    0.7 (or an efficiency of 50 % or more) yes; above, the proposals miss mass the
+    posterior has (skewed, bounded or flat on one side of the mode), and `fallback`
+    decides (`calib._fit._corrected`).
 
     Args:
-        num_draws: draws from the Gaussian (4000, as many as NUTS's default 4 x 1000;
-            they are weighed against the exact posterior by PSIS, and up to
+        num_draws: proposals, and posterior draws (700: with the mode search's ~215 and
+            the Hessian, a 3-parameter fit stays under 1000 potential evaluations; up to
             `calib.fit(max_predictive=...)` of them give the posterior predictive).
+        importance: weigh and resample the proposals (True); False gives the plain
+            Laplace approximation, checked on 400 of its draws (a note when it
+            misdescribes the posterior).
+        fallback: what a correction that cannot be trusted (Pareto k > 0.7 and an
+            efficiency below 50 %) leads to: "nuts" (default) runs NUTS from the mode
+            with its default budgets, a `calib.NUTS(...)` with that one's (its `start` is
+            ignored: it starts at this mode); the fit is then a NUTS fit (`method`
+            "nuts") and its diagnostics say why. "warn": keep the plain Laplace draws,
+            with a note.
         start: where the mode search starts: None (the prior medians) or a `PINN(...)`
             (its estimate).
     """
 
-    num_draws: int = 4000
+    num_draws: int = 700
+    importance: bool = True
+    fallback: str | NUTS = "nuts"
     start: PINN | None = None
 
     def __check_init__(self):
         _integer("MAP", "num_draws", self.num_draws, 1)
+        if not isinstance(self.importance, bool):
+            raise ValueError(f"calib.MAP: `importance` must be True or False, got "
+                             f"{self.importance!r}")
+        # The string first: NUTS's default `start=MAP()` is built before NUTS exists.
+        if not ((isinstance(self.fallback, str) and self.fallback in ("nuts", "warn"))
+                or isinstance(self.fallback, NUTS)):
+            raise ValueError(f"calib.MAP: `fallback` must be 'nuts', 'warn' or "
+                             f"calib.NUTS(...), got {self.fallback!r}")
         if self.start is not None and not isinstance(self.start, PINN):
             raise ValueError(f"calib.MAP: `start` must be None or calib.PINN(...), got "
                              f"{self.start!r}")
 
     name = "map"
+
+    def fallback_sampler(self) -> NUTS | None:
+        """The NUTS that replaces an untrusted correction (None: "warn")."""
+        if isinstance(self.fallback, NUTS):
+            return self.fallback
+        return NUTS() if self.fallback == "nuts" else None
 
 
 class NUTS(eqx.Module):

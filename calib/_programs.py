@@ -371,31 +371,36 @@ class Programs:
         # Each inlined solve costs compile time: one value-and-gradient per step, plus the
         # line search's values, and the value carried to the stopping test.
         def body(carry):
-            x, state, it, value, g = carry
+            x, state, it, value, g, evaluations = carry
             updates, state = solver.update(g, state, x, value=value, grad=g,
                                            value_fn=potential)
             x = optax.apply_updates(x, updates)
             value, g = value_and_grad(x)
-            return x, state, it + 1, value, g
+            # The line search's trial points (each a value, or a value and gradient), then
+            # the step's own value and gradient.
+            trials = optax.tree_utils.tree_get(state, "num_linesearch_steps")
+            return x, state, it + 1, value, g, evaluations + 1 + jnp.asarray(trials, int)
 
         def cond(carry):
-            _, _, it, value, g = carry
+            _, _, it, value, g, _ = carry
             # The potential is O(number of points); its gradient stalls at round-off.
             return (it < self.max_iter) & (jnp.max(jnp.abs(g)) > 1e-8 * (scale + jnp.abs(value)))
 
-        init = (x0, solver.init(x0), 0, scale * value0, scale * g0)
-        x, _, it, value, g = jax.lax.while_loop(cond, body, init)
-        return x, it, value / scale, jnp.max(jnp.abs(g)) / scale
+        init = (x0, solver.init(x0), 0, scale * value0, scale * g0, jnp.asarray(1, int))
+        x, _, it, value, g, evaluations = jax.lax.while_loop(cond, body, init)
+        return x, it, value / scale, jnp.max(jnp.abs(g)) / scale, evaluations
 
     def _flat_potential(self, obs):
         energy = self._potential_fn(obs)
         return lambda x: energy(self._unravel(x))
 
     def find_mode(self, obs, start: dict):
-        """(flat unconstrained mode, L-BFGS steps, potential there, largest gradient)."""
+        """(flat unconstrained mode, L-BFGS steps, potential there, largest gradient,
+        potential evaluations: the start's, the line searches' trial points and each
+        step's; with or without a gradient, each is one solve of every experiment)."""
         x0, _ = jax.flatten_util.ravel_pytree(self.unconstrain(start))
-        x, it, value, g_max = self._run("map", self._map, obs, x0)
-        return x, int(it), float(value), float(g_max)
+        x, it, value, g_max, evaluations = self._run("map", self._map, obs, x0)
+        return x, int(it), float(value), float(g_max), int(evaluations)
 
     def hessian(self, obs, x):
         def hess(obs, x):
@@ -430,12 +435,12 @@ class Programs:
     # result equals its own run's.
 
     def find_modes(self, obs_batch, starts: list[dict]):
-        """`find_mode` of a batch: (modes (B, dim), steps, potentials, largest gradients),
-        each an array over the batch."""
+        """`find_mode` of a batch: (modes (B, dim), steps, potentials, largest gradients,
+        potential evaluations), each an array over the batch."""
         x0 = jnp.stack([jax.flatten_util.ravel_pytree(self.unconstrain(s))[0]
                         for s in starts])
-        x, it, value, g_max = self._run("map_batch", jax.vmap(self._map), obs_batch, x0)
-        return np.asarray(x), np.asarray(it), np.asarray(value), np.asarray(g_max)
+        out = self._run("map_batch", jax.vmap(self._map), obs_batch, x0)
+        return tuple(np.asarray(a) for a in out)
 
     def hessians(self, obs_batch, x):
         """`hessian` at each of a batch of modes x (B, dim): (B, dim, dim)."""
@@ -464,7 +469,8 @@ class Programs:
 
     def nuts_batch(self, obs_batch, starts: list[dict], rng_keys, report=None):
         """`nuts` of a batch: B fits' chains advanced together, one call per chunk; the
-        draws and stats gain a leading batch axis. Only for designs whose chains run
+        draws and stats gain a leading batch axis, the leapfrog steps are (B, 2) (warm-up,
+        sampling). Only for designs whose chains run
         batched on one device (`batch_chains`, one device)."""
         if not self.batch_chains or self.devices != 1:
             raise ValueError("nuts_batch: this design runs its chains in turn or over "
@@ -490,10 +496,13 @@ class Programs:
             done += self.chunk
             if report is not None:
                 report(min(done, total), total, time.perf_counter() - start_time)
-        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=2)[
-            :, :, self.num_warmup:total], *kept)
+        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=2)[:, :, :total], *kept)
+        n_steps = np.asarray(out["n_steps"], dtype=np.int64)
+        steps = np.stack([n_steps[:, :, :self.num_warmup].sum(axis=(1, 2)),
+                          n_steps[:, :, self.num_warmup:].sum(axis=(1, 2))], axis=1)
+        out = jax.tree.map(lambda v: v[:, :, self.num_warmup:], out)
         draws = {k: np.asarray(v) for k, v in self.constrain(out.pop("z")).items()}
-        return draws, out
+        return draws, out, steps
 
     # -- NUTS --------------------------------------------------------------------------
 
@@ -548,8 +557,9 @@ class Programs:
                                  state)
 
     def nuts(self, obs, start: dict, rng_key, report=None):
-        """Run the chains from `start`; return (draws by site, sample stats), each shaped
-        (chains, draws). `report(done, total, seconds)` is called after every chunk."""
+        """Run the chains from `start`; return (draws by site, sample stats, each shaped
+        (chains, draws); leapfrog steps of all chains, warm-up included: (warm-up,
+        sampling)). `report(done, total, seconds)` is called after every chunk."""
         k_start, k_chains = jax.random.split(rng_key)
         keys = jax.random.split(k_chains, self.num_chains)
         # The starts are arguments (not constants), so the program serves every fit. Each
@@ -571,10 +581,15 @@ class Programs:
             done += self.chunk
             if report is not None:
                 report(min(done, total), total, time.perf_counter() - start_time)
-        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=1)[
-            :, self.num_warmup:total], *kept)
+        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=1)[:, :total], *kept)
+        # Each leapfrog step is one value and gradient of the potential; the warm-up's,
+        # dropped from the draws, count too.
+        n_steps = np.asarray(out["n_steps"], dtype=np.int64)
+        steps = (int(n_steps[:, :self.num_warmup].sum()),
+                 int(n_steps[:, self.num_warmup:].sum()))
+        out = jax.tree.map(lambda v: v[:, self.num_warmup:], out)
         draws = {k: np.asarray(v) for k, v in self.constrain(out.pop("z")).items()}
-        return draws, out
+        return draws, out, steps
 
     # -- predictions -------------------------------------------------------------------
 

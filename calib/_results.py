@@ -72,7 +72,8 @@ class Fit:
         pinn: the `calib._pinn.PinnEstimate` record (wall time, iterations, loss
             history) when the PINN ran.
         infer, known: what was inferred and what was held fixed.
-        method: "nuts", "map" or "pinn".
+        method: "nuts", "map" or "pinn" (a MAP whose importance correction could not be
+            trusted and fell back to NUTS is "nuts"; `importance` says so).
         timings: seconds per stage (setup, point_estimate, sampling,
             posterior_predictive, total), compilation included in each; `compile` is
             the part of the total spent compiling (0 when this process had compiled the
@@ -89,6 +90,26 @@ class Fit:
         tension: with several experiments, what each alone says about the shared
             parameters, compared pairwise (`calib._checks.tension`); None when not
             checked (one experiment, or `check_tension=False`).
+        solves: the forward solves the fit spent, per stage, in evaluations of the joint
+            potential: one evaluation solves every experiment once, with or without the
+            gradient (or the forward-mode tangents) riding along. "mode": the L-BFGS
+            search (its start, every line-search trial point, every step); "hessian": 1
+            (the Hessian at the mode, one forward-over-forward pass: the solve carries
+            dim^2 tangents); "identifiability": 1 (the forward-mode Jacobian of the
+            predictions; two or more inferred parameters); "importance": the Laplace
+            proposals weighed against the exact posterior (400 at most for the plain
+            Laplace check); "nuts_warmup", "nuts": leapfrog steps (value and gradient) of
+            all chains in warm-up and in sampling; "noise_levels": 1 (a PINN's point's
+            noise levels); "inference": their sum; "posterior_predictive": the draws
+            solved for the predictive (not in "inference"). The tension check's
+            single-experiment fits are not counted. `diagnostics["solves"]` repeats it.
+        importance: a MAP fit's importance correction (None for plain Laplace, NUTS and
+            the PINN): "proposals" (Laplace draws weighed), "pareto_k" (the shape of the
+            weights' tail, PSIS: <= 0.7 reliable), "efficiency" (the weights' effective
+            sample size over the proposals), "failed" (proposals whose solve failed),
+            "trusted", "reason" (why not), "fallback" (None; "nuts": NUTS was run
+            instead; "warn": the plain Laplace draws were kept, with a note).
+            `diagnostics["importance"]` repeats it.
     """
 
     posterior: xr.DataTree
@@ -107,13 +128,15 @@ class Fit:
     pinn: object = dataclasses.field(default=None, repr=False)
     misfit: list = dataclasses.field(default_factory=list, repr=False)
     tension: list | None = dataclasses.field(default=None, repr=False)
+    solves: dict = dataclasses.field(default_factory=dict)
+    importance: dict | None = dataclasses.field(default=None, repr=False)
     _loo: list | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @classmethod
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
               method, mode, timings, num_chains, num_samples, ppc_draws, ppc_thin=1,
               predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
-              notes=None, tension=None):
+              notes=None, tension=None, solves=None, importance=None):
         checks = misfit(experiments, predictive, method=method)
         shape = (num_chains, ppc_draws)
         posterior = dict(samples)
@@ -167,7 +190,9 @@ class Fit:
                    experiments=list(experiments), solver_failures=int(predictive_failures),
                    point_estimates=dict(point_estimates or {}), pinn=pinn,
                    rigid_shares=list(rigid_shares or []), notes=list(notes or []),
-                   misfit=checks, tension=None if tension is None else list(tension))
+                   misfit=checks, tension=None if tension is None else list(tension),
+                   solves=dict(solves or {}),
+                   importance=None if importance is None else dict(importance))
 
     def summary(self, prob=INTERVAL_PROB):
         """ArviZ's summary table (mean, sd, highest-density interval, MCSE, ESS, R-hat) of
@@ -177,7 +202,9 @@ class Fit:
 
     @property
     def diagnostics(self) -> dict:
-        """R-hat, bulk and tail ESS, divergences and solver failures; the misfit of every
+        """R-hat, bulk and tail ESS, divergences and solver failures; the forward solves
+        spent (`solves`) and a MAP's importance correction (`importance`); the misfit of
+        every
         experiment (`misfit`: chi^2, posterior-predictive p-value, residuals, PSIS-LOO
         and LOO-PIT) and the tension between experiments (`tension`; see
         `calib._checks`); with a verdict. `ok` is False on a significant misfit (1 %
@@ -195,7 +222,14 @@ class Fit:
         failures = self.solver_failures
         # A physical no-flow prediction is information, not a failure of the fit.
         advice = []
-        if self.method == "map":
+        corrected = self.importance is not None and self.importance["trusted"]
+        if self.method == "map" and corrected:
+            imp = self.importance
+            assert imp is not None
+            advice.append(f"MAP + importance sampling (PSIS: Pareto k = {imp['pareto_k']:.2f}"
+                          f", efficiency {imp['efficiency']:.0%} of {imp['proposals']} "
+                          "Laplace draws): no chain diagnostics")
+        elif self.method == "map":
             advice.append("Laplace approximation: no chain diagnostics; check with "
                           "method='nuts' when the posterior may be skewed")
         elif self.method == "pinn":
@@ -234,10 +268,14 @@ class Fit:
         ok = not problems or (self.method in ("map", "pinn") and len(problems) == 1)
         # Cautions that do not fail the fit: the verdict names them.
         advice.extend(e["note"] for e in misfit if e["note"] and not e["flagged"])
+        if self.importance is not None and self.importance.get("fallback") == "nuts":
+            advice.append(f"MAP fell back to NUTS: the Laplace approximation cannot be "
+                          f"trusted here ({self.importance['reason']})")
         return {"rhat": rhat, "ess_bulk": ess_bulk, "ess_tail": ess_tail,
                 "divergences": divergences, "solver_failures": failures,
-                "misfit": misfit, "tension": self.tension,
-                "ok": ok, "verdict": "all checks passed" if not advice else "; ".join(advice)}
+                "misfit": misfit, "tension": self.tension, "solves": dict(self.solves),
+                "importance": self.importance, "ok": ok,
+                "verdict": "all checks passed" if not advice else "; ".join(advice)}
 
     def misfit_checks(self) -> list[dict]:
         """`misfit` with each experiment's PSIS-LOO and LOO-PIT added ("loo": per

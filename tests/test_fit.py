@@ -232,3 +232,88 @@ def test_a_sharp_mode_is_not_flagged_for_an_immaterial_gradient(shear):
     fit = calib.fit(data, known=known_of(case), method="map", progress=False)
     assert fit.mode["A"] == pytest.approx(case["A"], rel=1e-5)
     assert not [n for n in fit.notes if "MAP search" in n], fit.notes
+
+
+def test_map_options_are_checked():
+    with pytest.raises(ValueError, match="`importance`"):
+        calib.MAP(importance="yes")
+    with pytest.raises(ValueError, match="`fallback`"):
+        calib.MAP(fallback="laplace")
+    with pytest.raises(ValueError, match="`fallback`"):
+        calib.MAP(fallback=calib.MAP())
+    with pytest.raises(ValueError, match="`num_draws`"):
+        calib.MAP(num_draws=0)
+    assert calib.MAP().fallback_sampler() == calib.NUTS()
+    assert calib.MAP(fallback="warn").fallback_sampler() is None
+    nuts = calib.NUTS(num_chains=1, num_warmup=10, num_samples=10)
+    assert calib.MAP(fallback=nuts).fallback_sampler() is nuts
+
+
+@pytest.mark.slow
+def test_importance_corrected_map_agrees_with_laplace_on_a_gaussian_posterior(shear):
+    """30 readings with 1 % noise, A alone: the posterior is Gaussian to within the
+    importance weights' spread, so the corrected draws (a resample of Student-t proposals
+    with the Laplace scale) keep the Laplace mean and sd, the weights are efficient, and
+    every stage's solves are counted (400 proposals: the plain check's 400 draws share
+    the program)."""
+    data = synthetic(shear, SHEAR_CASE, seed=4)
+    kw = dict(known=known_of(SHEAR_CASE), progress=False)
+    corrected = calib.fit(data, method=calib.MAP(num_draws=400), **kw)
+    plain = calib.fit(data, method=calib.MAP(num_draws=400, importance=False), **kw)
+    imp = corrected.diagnostics["importance"]
+    assert corrected.method == "map" and imp["trusted"] and imp["fallback"] is None
+    # k alone may pass 0.7 here (weights all within a few % of each other): the
+    # efficiency is what says the proposal fits (a t's tails spend some draws).
+    assert imp["proposals"] == 400 and np.isfinite(imp["pareto_k"]) and imp["efficiency"] > 0.5
+    assert plain.importance is None and plain.diagnostics["importance"] is None
+    a, b = (np.asarray(f.posterior["posterior"]["A"]).ravel() for f in (corrected, plain))
+    assert a.size == b.size == 400
+    assert np.mean(a) == pytest.approx(np.mean(b), abs=0.1 * np.std(b))
+    assert np.std(a) == pytest.approx(np.std(b), rel=0.15)
+    assert "importance sampling" in corrected.diagnostics["verdict"]
+    assert corrected.diagnostics["ok"]
+    solves = corrected.diagnostics["solves"]
+    assert set(solves) >= {"mode", "hessian", "importance", "inference",
+                           "posterior_predictive"}
+    assert all(isinstance(v, int) and v > 0 for v in solves.values()), solves
+    assert solves["hessian"] == 1 and solves["importance"] == 400
+    # The start, and at least one line-search trial and one step per L-BFGS step.
+    assert solves["mode"] > 2
+    assert solves["inference"] == sum(v for k, v in solves.items()
+                                      if k not in ("inference", "posterior_predictive"))
+    assert solves["posterior_predictive"] == 400
+    assert plain.solves["importance"] == 400 and plain.solves["mode"] == solves["mode"]
+
+
+@pytest.mark.slow
+def test_a_one_sided_posterior_makes_map_fall_back_to_nuts(channel):
+    """No-flow channel readings (A = 0.9 > A_c, the NUTS test above): the posterior is
+    the prior cut off at A_c, the mode sits on that edge and the Laplace Gaussian there
+    is far too narrow. The importance weights flag it (Pareto k > 0.7, low efficiency);
+    with fallback=NUTS(...) the fit becomes a NUTS fit (the test above's budgets and
+    programs) whose verdict says why, its solves counting the warm-up's leapfrog steps;
+    with fallback="warn" the Laplace draws stay, with the note."""
+    data = synthetic(channel, dict(CHANNEL_CASE, A=0.9), noise=0.0)
+    data = calib.Data(channel, data.y, data.u, sigma=1e-4)
+    nuts = calib.NUTS(num_chains=1, num_warmup=100, num_samples=150)
+    kw = dict(known=dict(mu_s=CHANNEL_CASE["mu_s"], b=CHANNEL_CASE["b"]), progress=False)
+    fell = calib.fit(data, method=calib.MAP(num_draws=400, fallback=nuts), **kw)
+    imp = fell.diagnostics["importance"]
+    assert not imp["trusted"] and imp["fallback"] == "nuts", imp
+    assert fell.method == "nuts"
+    assert "MAP fell back to NUTS" in fell.diagnostics["verdict"]
+    assert "Pareto k" in fell.diagnostics["verdict"]
+    A = np.asarray(fell.posterior["posterior"]["A"]).ravel()
+    assert A.size == 150 and np.mean(A > 0.825) > 0.99
+    solves = fell.solves
+    n_steps = np.asarray(fell.posterior["sample_stats"]["n_steps"])
+    assert solves["nuts"] == int(n_steps.sum()) and solves["nuts_warmup"] >= 100
+    assert solves["importance"] == 400
+    assert solves["inference"] == (solves["mode"] + solves.get("hessian", 0)
+                                   + solves["importance"] + solves["nuts_warmup"]
+                                   + solves["nuts"])
+    warned = calib.fit(data, method=calib.MAP(num_draws=400, fallback="warn"), **kw)
+    assert warned.method == "map" and warned.importance is not None
+    assert warned.importance["fallback"] == "warn"
+    assert "does not describe this posterior" in warned.diagnostics["verdict"]
+    assert not warned.diagnostics["ok"]
