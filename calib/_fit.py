@@ -24,6 +24,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +38,7 @@ from ._methods import MAP, NUTS, as_method, first_stage
 from ._noise import predictive_noise
 from ._params import DEFAULT_T0
 from ._priors import default_priors
-from ._programs import PARAMETERS, noise_site, observations, programs_for
+from ._programs import PARAMETERS, Programs, noise_site, observations, programs_for
 from ._programs import material as _material
 from ._results import Fit
 from ._solve import require_float64
@@ -313,21 +314,21 @@ class _Job:
     found so far."""
 
     datasets: list
-    infer: tuple
+    infer: tuple[str, ...]
     known: dict
     priors: dict
     seed: int
     experiments: list
-    programs: object
+    programs: Programs
     obs: dict
     start_values: dict
     timings: dict
     notes: list = dataclasses.field(default_factory=list)
     points: dict = dataclasses.field(default_factory=dict)
     pinn_result: object = None
-    mode: dict | None = None
-    x: object = None  # the flat unconstrained mode
-    hess: object = None
+    mode: dict = dataclasses.field(default_factory=dict)
+    x: Any = None  # the flat unconstrained mode
+    hess: Any = None
     # Potential evaluations per stage (`Fit.solves`), the MAP's importance correction
     # (`Fit.importance`), and the method the fit ends as (a MAP that fell back: "nuts").
     solves: dict = dataclasses.field(default_factory=dict)
@@ -442,7 +443,7 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
     if plan.method == "pinn":
         for job in jobs:
             job.mode = _with_noise(programs, job.obs, job.points["pinn"])
-            if len(programs.supports) > len(infer):  # the noise levels from one solve
+            if len(programs.supports) > len(job.infer):  # the noise levels from one solve
                 job.solves["noise_levels"] = 1
     elif not plan.searches:
         for job in jobs:
@@ -488,7 +489,7 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
         # At the point estimate rather than the prior medians: there a scene may be rigid
         # (a channel above its critical A) and blind to parameters the data do fix.
         if plan.check_identifiability:
-            if len(infer) > 1:  # one forward-mode Jacobian of the predictions
+            if len(job.infer) > 1:  # one forward-mode Jacobian of the predictions
                 job.solves["identifiability"] = 1
             note = _check_identifiability(programs, job.obs, job.mode)
             if note:

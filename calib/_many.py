@@ -159,7 +159,8 @@ def _worker_count(executor) -> int:
     """How many tasks the executor runs at once (a Dask client: its workers' threads)."""
     info = getattr(executor, "scheduler_info", None)
     if callable(info):  # dask.distributed.Client
-        workers = info().get("workers", {})
+        scheduler: dict = info()  # type: ignore[assignment]
+        workers = scheduler.get("workers", {})
         return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
     if isinstance(executor, concurrent.futures.Executor):
         return max(1, int(getattr(executor, "_max_workers", 1)))

@@ -164,7 +164,7 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
             continue
         truths.append(draws)
         datasets.append(Data(scene, y, u + sigma * rng.standard_normal(u.shape), t=t,
-                             sigma=sigma))
+                             sigma=np.asarray(sigma)))
     # Every data set shares one design: one batched fit (`calib.fit_many`), on this
     # process or on the `executor` given.
     fit_options.setdefault("method", "nuts")  # calib.fit's default
