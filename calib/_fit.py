@@ -421,6 +421,7 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
     batched = len(jobs) > 1
     progress = plan.progress and not batched
     compiled_before = programs.compile_seconds
+    log_before = dict(programs.compile_log)
     start = time.perf_counter()
     obs_batch = _stack([j.obs for j in jobs]) if batched else None
     infer = jobs[0].infer
@@ -556,6 +557,10 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
         job.solves["posterior_predictive"] = len(f[infer[0]])
     _share(jobs, "posterior_predictive", time.perf_counter() - t)
     compiled = programs.compile_seconds - compiled_before
+    # Where the programs compiled for these fits came from (a stored program loaded, or
+    # traced): what tells a fresh process or a worker that its cache served it.
+    origins = {name: programs.origins[name] for name, seconds in programs.compile_log.items()
+               if seconds > log_before.get(name, 0.0)}
 
     fits = []
     for job, s, st, f, pred, thin in zip(jobs, samples, stats, flat, predictions, thins,
@@ -592,7 +597,8 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
             num_samples=num_samples, ppc_draws=np.shape(f[infer[0]])[0] // num_chains,
             ppc_thin=thin, predictive_failures=failures, point_estimates=job.points,
             pinn=job.pinn_result, rigid_shares=rigid, notes=job.notes,
-            tension=tension_entries, solves=job.solves, importance=job.importance))
+            tension=tension_entries, solves=job.solves, importance=job.importance,
+            programs=origins))
     return fits
 
 

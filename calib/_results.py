@@ -103,6 +103,10 @@ class Fit:
             noise levels); "inference": their sum; "posterior_predictive": the draws
             solved for the predictive (not in "inference"). The tension check's
             single-experiment fits are not counted. `diagnostics["solves"]` repeats it.
+        programs: the compiled programs this fit (or its batch) had to compile, by name,
+            and where each came from: "loaded" (a stored program, `calib._aot`), "traced
+            and stored" or "traced"; empty when every program was compiled before in
+            this process.
         importance: a MAP fit's importance correction (None for plain Laplace, NUTS and
             the PINN): "proposals" (Laplace draws weighed), "pareto_k" (the shape of the
             weights' tail, PSIS: <= 0.7 reliable), "efficiency" (the weights' effective
@@ -130,13 +134,14 @@ class Fit:
     tension: list | None = dataclasses.field(default=None, repr=False)
     solves: dict = dataclasses.field(default_factory=dict)
     importance: dict | None = dataclasses.field(default=None, repr=False)
+    programs: dict = dataclasses.field(default_factory=dict, repr=False)
     _loo: list | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @classmethod
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
               method, mode, timings, num_chains, num_samples, ppc_draws, ppc_thin=1,
               predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
-              notes=None, tension=None, solves=None, importance=None):
+              notes=None, tension=None, solves=None, importance=None, programs=None):
         checks = misfit(experiments, predictive, method=method)
         shape = (num_chains, ppc_draws)
         posterior = dict(samples)
@@ -192,7 +197,8 @@ class Fit:
                    rigid_shares=list(rigid_shares or []), notes=list(notes or []),
                    misfit=checks, tension=None if tension is None else list(tension),
                    solves=dict(solves or {}),
-                   importance=None if importance is None else dict(importance))
+                   importance=None if importance is None else dict(importance),
+                   programs=dict(programs or {}))
 
     def summary(self, prob=INTERVAL_PROB):
         """ArviZ's summary table (mean, sd, highest-density interval, MCSE, ESS, R-hat) of
