@@ -114,6 +114,9 @@ def test_a_second_kind_of_experiment_identifies_all_three(shear, second):
         assert sd < 0.25 * truth[name], (name, mean, sd)
 
 
+# CI runs the same data and NUTS budget in test_a_one_sided_posterior_makes_map_fall_back_to_nuts
+# (the MAP's fallback), with these assertions.
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_no_flow_data_put_A_above_the_critical_value(channel):
     """Channel readings that show no flow (A = 0.9 > A_c): the posterior lies above A_c
@@ -249,6 +252,8 @@ def test_map_options_are_checked():
     assert calib.MAP(fallback=nuts).fallback_sampler() is nuts
 
 
+# CI: every default MAP fit runs the correction (test_checks, test_noise, test_many, ...).
+@pytest.mark.heavy
 @pytest.mark.slow
 def test_importance_corrected_map_agrees_with_laplace_on_a_gaussian_posterior(shear):
     """30 readings with 1 % noise, A alone: the posterior is Gaussian to within the
@@ -304,7 +309,10 @@ def test_a_one_sided_posterior_makes_map_fall_back_to_nuts(channel):
     assert "MAP fell back to NUTS" in fell.diagnostics["verdict"]
     assert "Pareto k" in fell.diagnostics["verdict"]
     A = np.asarray(fell.posterior["posterior"]["A"]).ravel()
+    # The posterior lies above A_c instead of failing (test_no_flow_... above).
     assert A.size == 150 and np.mean(A > 0.825) > 0.99
+    assert fell.diagnostics["solver_failures"] == 0
+    assert "no flow" in fell.diagnostics["verdict"]
     solves = fell.solves
     n_steps = np.asarray(fell.posterior["sample_stats"]["n_steps"])
     assert solves["nuts"] == int(n_steps.sum()) and solves["nuts_warmup"] >= 100
