@@ -35,15 +35,6 @@ def known_of(case):
     return dict(mu_s=case["mu_s"], b=case["b"])
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("case", TABLE1)
-def test_clean_dense_data_recover_A_to_half_a_permille(shear, case):
-    data = synthetic(shear, case, n=100, noise=0.0, clean=True)
-    fit = calib.fit(data, known=known_of(case), progress=False,
-                    method=calib.NUTS(num_chains=1, num_warmup=150, num_samples=150))
-    assert fit.estimate["A"] == pytest.approx(case["A"], rel=5e-4)
-
-
 @pytest.fixture(scope="module")
 def noisy_fits():
     shear = calib.Shear()
@@ -54,6 +45,18 @@ def noisy_fits():
         fits.append((case, data, calib.fit(data, known=known_of(case), seed=k,
                                            progress=False)))
     return fits
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", TABLE1)
+def test_clean_data_recover_A_to_half_a_permille(shear, case, noisy_fits):
+    """Noise-free readings (sigma = 1e-4 x peak) at the 30 heights of `noisy_fits`, with
+    its default NUTS budget (4 chains): the same design, so these fits reuse the programs
+    the fixture compiled. The posterior mean of A is the truth to 5e-4."""
+    data = synthetic(shear, case, n=30, noise=0.0, clean=True)
+    fit = calib.fit(data, known=known_of(case), progress=False)
+    assert fit.method == "nuts" and fit.posterior["posterior"].sizes["chain"] == 4
+    assert fit.estimate["A"] == pytest.approx(case["A"], rel=5e-4)
 
 
 @pytest.mark.slow
