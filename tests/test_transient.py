@@ -13,6 +13,10 @@ from conftest import CHANNEL_CASE, SHEAR_CASE
 from scipy_reference import quasistatic_fd
 
 START_UP = np.array([0.002, 0.01, 0.05, 0.2])
+# The quasi-static programs are compiled per scene and per number of heights and times:
+# the tests below solve at these 11 heights and at 4 times each, so that a scene's
+# quasi-static solve compiles once for the file.
+HEIGHTS = 11
 
 
 @pytest.mark.slow
@@ -20,7 +24,7 @@ START_UP = np.array([0.002, 0.01, 0.05, 0.2])
 def test_quasistatic_agrees_with_finite_differences(scene_name, params):
     """Both scenes, over the start-up; the channel's split follows the moving kink."""
     scene = calib.Shear() if scene_name == "shear" else calib.Channel()
-    y = np.linspace(0, scene.H, 11)  # nodes of the finite-difference grids
+    y = np.linspace(0, scene.H, HEIGHTS)  # nodes of the finite-difference grids
     ref = quasistatic_fd(scene, params, START_UP, y, m=200)
     sol = calib.solve(scene, params, jnp.asarray(y), jnp.asarray(START_UP), model="quasistatic")
     assert sol.model == "quasistatic" and sol.u.shape == (len(START_UP), len(y))
@@ -32,11 +36,12 @@ def test_quasistatic_agrees_with_finite_differences(scene_name, params):
     pytest.param("channel", CHANNEL_CASE, 3.0, marks=pytest.mark.heavy)])
 def test_transient_tends_to_the_steady_state(scene_name, params, t_end):
     scene = calib.Shear() if scene_name == "shear" else calib.Channel()
-    y = jnp.linspace(0, scene.H, 41)
+    y = jnp.linspace(0, scene.H, HEIGHTS)
     steady = calib.simulate(scene, params, y)
-    u = calib.simulate(scene, params, y, jnp.array([0.01, t_end]), model="quasistatic")
+    t = jnp.array([0.01, 0.1 * t_end, 0.5 * t_end, t_end])
+    u = calib.simulate(scene, params, y, t, model="quasistatic")
     scale = float(jnp.abs(steady).max())
-    early, late = (float(jnp.abs(u[i] - steady).max()) / scale for i in (0, 1))
+    early, late = (float(jnp.abs(u[i] - steady).max()) / scale for i in (0, -1))
     assert early > 1e-2  # a real transient ...
     assert late < 1e-6  # ... that ends on the steady profile
 
@@ -45,14 +50,15 @@ def test_inertial_tends_to_quasistatic_when_inertia_is_negligible(shear):
     """Default shear: momentum relaxes ~50x faster than the fluidity (choose_model's
     ratio 0.019). The inertial run, with its wall ramp of 1 ms, differs from the
     quasi-static one early on and not once the ramp and the momentum transient are over."""
-    y = jnp.linspace(0, shear.H, 17)
-    t = jnp.array([0.001, 0.05, 0.2])
+    y = jnp.linspace(0, shear.H, HEIGHTS)
+    t = jnp.array([0.001, 0.01, 0.05, 0.2])
     qs = calib.simulate(shear, SHEAR_CASE, y, t, model="quasistatic")
     inertial = calib.solve(shear, SHEAR_CASE, y, t, model="inertial")
     assert inertial.model == "inertial"
     diff = np.abs(np.asarray(inertial.u - qs)).max(axis=1) / shear.U
+    # Measured: 0.37, 8.1e-5, 1.8e-5, 4.7e-10.
     assert diff[0] > 0.1  # the wall is still ramping up
-    assert diff[1] < 1e-4 and diff[2] < 1e-6
+    assert np.all(diff[1:3] < 1e-4) and diff[3] < 1e-6
     # The stress it carries is the quasi-static one: tau = P u_y / g is uniform.
     tau = np.asarray(inertial.tau[-1])
     assert np.ptp(tau) < 1e-4 * np.abs(tau).mean()
@@ -101,9 +107,9 @@ def test_forward_mode_gradient_of_a_transient(shear):
 def test_channel_flow_dies_out_above_the_critical_amplitude(channel):
     """Long quasi-static run at A = 0.9 > A_c: the flow decays to rest and the solver
     says NO_FLOW (not NaN, not a convergence failure)."""
-    y = jnp.linspace(0, channel.H, 11)
-    sol = calib.solve(channel, dict(CHANNEL_CASE, A=0.9), y, jnp.array([1.0, 3.0, 6.0]),
-                      model="quasistatic", throw=False)
+    y = jnp.linspace(0, channel.H, HEIGHTS)
+    sol = calib.solve(channel, dict(CHANNEL_CASE, A=0.9), y,
+                      jnp.array([0.5, 1.0, 3.0, 6.0]), model="quasistatic", throw=False)
     assert sol.status == calib.Status.NO_FLOW
     peaks = np.abs(np.asarray(sol.u)).max(axis=1)
     assert np.all(np.isfinite(peaks)) and peaks[0] > 1e3 * peaks[-1]
