@@ -1,10 +1,12 @@
 """Model-against-data checks: misfit (posterior-predictive chi^2), tension between
 experiments, LOO comparison, and the real-data plots.
 
-Three designs, each compiled once for the whole file: a steady shear profile of 30
-readings (A inferred), the same with a measured wall stress, and two of the latter
-jointly (the tension check's single-experiment fits reuse the second design's
-programs)."""
+Two designs, each compiled once for the whole file: a steady shear profile of 30
+readings with a measured wall stress (1 %), A inferred, and two of these jointly (the
+tension check's single-experiment fits reuse the joint design's programs). Every
+single-experiment fit (misfit, PIT, plots, LOO comparison) carries the wall stress, so
+that it shares the first design; a profile without one is checked by the diagnostics
+tutorial (test_docs.py, "flagged: True") and the tests of calib.fit."""
 
 import types
 
@@ -22,6 +24,7 @@ KNOWN = dict(mu_s=SHEAR_CASE["mu_s"], b=SHEAR_CASE["b"])
 # Every fit here shares these budgets (part of the compiled design): 500 Laplace draws,
 # enough to resolve the misfit level of 1 %.
 BUDGET = dict(method=calib.MAP(num_draws=500), progress=False)
+WALL = 0.01  # the relative sd of every single-experiment fit's measured wall stress
 
 
 def heights(scene, n=30):
@@ -30,7 +33,8 @@ def heights(scene, n=30):
 
 def data(scene, truth, *, seed=0, noise=0.01, declared=None, wall=None, fit_scene=None):
     """Readings made by `scene` with Gaussian noise `noise` x peak, declared as
-    `declared` x peak (default: the truth); `wall`: a wall stress of that relative sd;
+    `declared` x peak (default: the truth); `wall`: the wall stress `scene` makes, with
+    noise (and declared sd) of that relative size;
     `fit_scene`: the scene the fit is told (default: the one that made the data)."""
     y = heights(scene)
     sol = calib.solve(scene, truth, jnp.asarray(np.append(y, scene.H)))
@@ -82,13 +86,16 @@ def test_noise_declared_30_times_too_small_is_a_misfit(shear):
 def test_zero_fluidity_wall_data_fitted_with_zero_flux_is_a_misfit(shear):
     """Readings made with g = 0 at the moving wall (calib.ZeroFluidity), fitted with the
     default zero-flux walls: no A reproduces the profile near the wall, where the worst
-    residuals are named."""
+    velocity residuals are named (the wall stress made with g = 0 is measured too)."""
     made = calib.Shear(g_top=calib.ZeroFluidity())
-    fit = calib.fit(data(made, SHEAR_CASE, fit_scene=shear), known=KNOWN, **BUDGET)
+    fit = calib.fit(data(made, SHEAR_CASE, fit_scene=shear, wall=WALL), known=KNOWN,
+                    **BUDGET)
     entry = fit.diagnostics["misfit"][0]
     assert entry["flagged"], entry["p_value"]
     assert not fit.diagnostics["ok"]
     assert entry["worst"][0]["y"] > 0.5 * float(shear.H)
+    # The velocity readings themselves miss (measured: 14 sd), not only the wall stress.
+    assert abs(entry["worst"][0]["residual"]) > 5, entry["worst"]
 
 
 @pytest.fixture(scope="module")
@@ -96,8 +103,8 @@ def wall_fits():
     """Profile + wall stress (1 %), A inferred: data from the right mu_s and from
     mu_s = 0.25, each fitted with mu_s known as 0.205."""
     shear = calib.Shear()
-    right = data(shear, SHEAR_CASE, seed=1, wall=0.01)
-    wrong = data(shear, dict(SHEAR_CASE, mu_s=0.25), seed=1, wall=0.01)
+    right = data(shear, SHEAR_CASE, seed=1, wall=WALL)
+    wrong = data(shear, dict(SHEAR_CASE, mu_s=0.25), seed=1, wall=WALL)
     return {name: (d, calib.fit(d, known=KNOWN, **BUDGET))
             for name, d in (("right", right), ("wrong mu_s", wrong))}
 
@@ -143,10 +150,10 @@ def pair_fits():
     """Two profile + wall stress experiments of one scene, jointly: A = 0.7 and 0.9
     (tension), and A = 0.7 twice (none)."""
     shear = calib.Shear()
-    first = data(shear, dict(SHEAR_CASE, A=0.7), seed=2, wall=0.01)
+    first = data(shear, dict(SHEAR_CASE, A=0.7), seed=2, wall=WALL)
     fits = {}
     for name, A in (("different", 0.9), ("same", 0.7)):
-        second = data(shear, dict(SHEAR_CASE, A=A), seed=3, wall=0.01)
+        second = data(shear, dict(SHEAR_CASE, A=A), seed=3, wall=WALL)
         fits[name] = ([first, second], calib.fit([first, second], known=KNOWN, **BUDGET))
     return fits
 
@@ -245,12 +252,12 @@ def test_the_posterior_predictive_p_value_and_the_worst_reading():
 
 @pytest.fixture(scope="module")
 def pit_fits():
-    """The profile design with the noise the fit is told ("right"), and with readings
-    three times noisier than declared ("noise 3x"): a model that could not have made them
-    (its predictive is three times too narrow)."""
+    """The profile + wall stress design with the noise the fit is told ("right"), and with
+    velocity readings three times noisier than declared ("noise 3x"): a model that could
+    not have made them (its predictive is three times too narrow)."""
     shear = calib.Shear()
-    return {name: calib.fit(data(shear, SHEAR_CASE, seed=4, noise=noise, declared=0.01),
-                            known=KNOWN, **BUDGET)
+    return {name: calib.fit(data(shear, SHEAR_CASE, seed=4, noise=noise, declared=0.01,
+                                 wall=WALL), known=KNOWN, **BUDGET)
             for name, noise in (("right", 0.01), ("noise 3x", 0.03))}
 
 
@@ -274,8 +281,8 @@ def test_pit_ecdf_flags_the_wrong_model_and_not_the_right_one(pit_fits, tmp_path
     """A diagnostic tested on a case built to fail it: the LOO-PIT of readings three times
     noisier than declared piles at 0 and 1, and the uniformity test pit.png prints
     (ArviZ's "pot_c") falls below the 1 % level; on the right noise it does not. The
-    p-value tested is the one drawn on the plot. (Measured: p = 0.44 right, 7e-14 for
-    noise 3x; 8e-7 for noise 2x.)"""
+    p-value tested is the one drawn on the plot. (Measured: p = 0.33 right, 1e-13 for
+    noise 3x; 3e-7 for noise 2x.)"""
     checks = {name: fit.pit()[0] for name, fit in pit_fits.items()}
     right, wrong = checks["right"], checks["noise 3x"]
     for c in (right, wrong):
