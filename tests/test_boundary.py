@@ -71,14 +71,16 @@ def test_conditions_change_the_solution():
     assert np.abs(u[1] - u[2]).max() > 1e-2 * U
 
 
-# The channel case (a transient of its own compile, ~85 s) runs in `make test-all`.
+# The channel case (a transient of its own compile, ~85 s) runs in `make test-all`. At the
+# 11 heights and 2 times of the finite-difference check below: the ZeroFluidity /
+# LocalFluidity shear's quasi-static solve compiles once for both tests.
 @pytest.mark.parametrize("case", [CASES[0], CASES[1], pytest.param(CASES[2],
                                                                    marks=pytest.mark.heavy)],
                          ids=_id)
 def test_quasistatic_transient_ends_on_the_steady_state(case):
     name, bottom, top, params = case
     scene = _scene(name, bottom, top)
-    y = jnp.linspace(0, scene.H, 21)
+    y = jnp.linspace(0, scene.H, 11)
     steady = calib.simulate(scene, params, y, model="steady")
     t_end = 0.5 if name == "shear" else 3.0
     u = calib.simulate(scene, params, y, jnp.array([0.01, t_end]), model="quasistatic")
@@ -116,7 +118,7 @@ def test_implicit_gradient_matches_central_differences(case, names):
     value depends on mu_s, b and the unknown tau0: the implicit derivative sees it."""
     name, bottom, top, params = case
     scene = _scene(name, bottom, top)
-    y = jnp.linspace(0, scene.H, 30)
+    y = jnp.linspace(0, scene.H, 33)  # the heights above: the steady solves compile nothing
     truth = calib.simulate(scene, params, y)
     sigma = 0.01 * float(jnp.abs(truth).max())
     f = _loglik(scene, params, y, truth * 1.02, sigma, names)
