@@ -13,6 +13,10 @@ import calib
 from conftest import CHANNEL_CASE, PAPER_SHEAR_CASES, SHEAR_CASE
 from scipy_reference import steady_bvp
 
+# The default steady solve compiles once per scene and number of heights: the tests that
+# need no particular heights solve at these 41 (as the branch and continuation tests do).
+HEIGHTS = 41
+
 
 def _steady(scene, params, y, n, *, status=None):
     sol = calib.solve(scene, params, jnp.asarray(y), model=calib.Steady(n=n), throw=False)
@@ -51,7 +55,7 @@ def test_error_falls_exponentially_with_resolution(scene_name, params, degrees, 
 @pytest.mark.parametrize("scene_name, params", [("shear", SHEAR_CASE), ("channel", CHANNEL_CASE)])
 def test_agrees_with_scipy_solve_bvp(scene_name, params):
     scene = calib.Shear() if scene_name == "shear" else calib.Channel()
-    y = np.linspace(0, scene.H, 33)
+    y = np.linspace(0, scene.H, HEIGHTS)
     u_ref, stress_ref = steady_bvp(scene, params, y)
     sol = calib.solve(scene, params, jnp.asarray(y))
     peak = np.abs(u_ref).max()
@@ -175,7 +179,7 @@ def _loglik(scene, y, data, sigma):
 @pytest.mark.parametrize("scene_name, params", [("shear", SHEAR_CASE), ("channel", CHANNEL_CASE)])
 def test_implicit_gradient_matches_finite_differences(scene_name, params):
     scene = calib.Shear() if scene_name == "shear" else calib.Channel()
-    y = jnp.linspace(0, scene.H, 30)
+    y = jnp.linspace(0, scene.H, HEIGHTS)
     truth = calib.simulate(scene, params, y)
     sigma = 0.01 * float(jnp.abs(truth).max())
     f = _loglik(scene, y, truth * 1.02, sigma)
@@ -191,7 +195,7 @@ def test_implicit_gradient_matches_finite_differences(scene_name, params):
 
 
 def test_jit_and_vmap_over_parameter_sets(shear):
-    y = jnp.linspace(0, shear.H, 20)
+    y = jnp.linspace(0, shear.H, HEIGHTS)
     A = jnp.array([0.83, 0.9, 1.0])
 
     @jax.jit
