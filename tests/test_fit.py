@@ -133,7 +133,7 @@ def test_no_flow_data_put_A_above_the_critical_value(channel):
 
 
 def test_bad_requests(shear):
-    data = synthetic(shear, SHEAR_CASE, n=5)
+    data = synthetic(shear, SHEAR_CASE)  # 30 heights, as above: no new solve to compile
     with pytest.raises(ValueError, match="give \\['mu_s'\\]"):
         calib.fit(data, known=dict(b=1.35), method="map")
     with pytest.raises(ValueError, match="unknown names"):
