@@ -2,11 +2,12 @@
 experiments, LOO comparison, and the real-data plots.
 
 Two designs, each compiled once for the whole file: a steady shear profile of 30
-readings with a measured wall stress (1 %), A inferred, and two of these jointly (the
-tension check's single-experiment fits reuse the joint design's programs). Every
-single-experiment fit (misfit, PIT, plots, LOO comparison) carries the wall stress, so
-that it shares the first design; a profile without one is checked by the diagnostics
-tutorial (test_docs.py, "flagged: True") and the tests of calib.fit."""
+readings with a measured wall stress (1 %), A inferred, and a profile without a wall
+stress jointly with one with it (the tension check's single-experiment fits reuse the
+joint design's programs). Every single-experiment fit (misfit, PIT, plots, LOO
+comparison) carries the wall stress, so that it shares the first design; the misfit of
+a lone profile without one is checked by the diagnostics tutorial (test_docs.py,
+"flagged: True")."""
 
 import types
 
@@ -147,10 +148,11 @@ def test_compare_ranks_fits_of_the_same_readings_by_elpd(wall_fits):
 
 @pytest.fixture(scope="module")
 def pair_fits():
-    """Two profile + wall stress experiments of one scene, jointly: A = 0.7 and 0.9
-    (tension), and A = 0.7 twice (none)."""
+    """Two experiments of one scene, jointly, a profile alone and a profile + wall stress
+    (a joint design of both kinds): A = 0.7 and 0.9 (tension; measured 17 sd), and A = 0.7
+    twice (none; 1.3 sd)."""
     shear = calib.Shear()
-    first = data(shear, dict(SHEAR_CASE, A=0.7), seed=2, wall=WALL)
+    first = data(shear, dict(SHEAR_CASE, A=0.7), seed=2)
     fits = {}
     for name, A in (("different", 0.9), ("same", 0.7)):
         second = data(shear, dict(SHEAR_CASE, A=A), seed=3, wall=WALL)

@@ -154,18 +154,17 @@ def _synthetic(scene, truth, n=25, noise=0.01, seed=0, wall=None):
 
 
 def test_steady_fit_recovers_A_and_mu_s_with_the_wall_stress(cell):
-    """One steady profile fixes mu_s / A^2 only (MODEL.md, "Identifiability"); a second
-    profile whose inner-wall stress (the torque) is measured to 0.2 % separates them. One
-    fit of both (a profile without and one with the wall stress; MAP + Laplace) recovers
-    A and mu_s."""
-    profile = _synthetic(cell, GLASS, seed=1)
+    """One steady profile fixes mu_s / A^2 only (MODEL.md, "Identifiability"); its
+    inner-wall stress (the torque) measured to 0.2 % separates them. One fit of the
+    profile with its torque (MAP + Laplace) recovers A and mu_s. (A joint fit of a profile
+    without and one with a wall stress is test_checks.py's `pair_fits`.)"""
     torque = _synthetic(cell, GLASS, seed=2, wall=0.002)
     tau_in = float(calib.solve(cell, GLASS, jnp.asarray([float(cell.R_in)])).tau[0])
     assert torque.wall_stress == pytest.approx(tau_in, rel=0.01)
-    fit = calib.fit([profile, torque], infer=("A", "mu_s"), known=dict(b=GLASS["b"]),
-                    method=calib.MAP(num_draws=400), check_tension=False, progress=False)
+    fit = calib.fit(torque, infer=("A", "mu_s"), known=dict(b=GLASS["b"]),
+                    method=calib.MAP(num_draws=400), progress=False)
     post = fit.posterior["posterior"]
-    # Measured: A = 0.4823 +- 0.0044, mu_s = 0.3820 +- 0.0008 (truth 0.48, 0.382).
+    # Measured: A = 0.4816 +- 0.0062, mu_s = 0.3820 +- 0.0009 (truth 0.48, 0.382).
     for name in ("A", "mu_s"):
         x = np.asarray(post[name]).ravel()
         assert abs(x.mean() - GLASS[name]) < 3 * x.std(), (name, x.mean(), x.std())
