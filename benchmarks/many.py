@@ -143,7 +143,7 @@ def _markdown(rows) -> str:
                       f"| serial first fit (compiles) | {r['serial_first_fit_s']:.1f} s |",
                       f"| serial, warm ({r['serial_fits']} fits) | {r['serial_s']:.1f} s, "
                       f"{r['serial_fits_per_s']:.1f} fits/s |",
-                      f"| speed-up (target >= 20x) | {r['speedup']:.1f}x |",
+                      f"| speed-up (target >= 20x) | {r['speedup']:.2f}x |",
                       f"| largest relative gap of a mode to its serial fit | "
                       f"{r['max_relative_mode_gap']:.1e} |", ""]
         elif r["job"] == "dask":

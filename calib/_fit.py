@@ -520,7 +520,11 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
                                 f"{seconds:.1f} s")
 
         order = list(keys)
-        if len(order) > 1 and programs.batch_chains and programs.devices == 1:
+        # On a CPU the fits' NUTS runs go one after another: batched, every transition
+        # costs the deepest tree among all the batch's chains (measured: SBC of 300 data
+        # sets in batches of 100 ran over 10 min, against 0.81 s a fit one by one).
+        if (len(order) > 1 and programs.batch_chains and programs.devices == 1
+                and jax.default_backend() != "cpu"):
             draws, out, steps = programs.nuts_batch(_stack([jobs[i].obs for i in order]),
                                                     [jobs[i].mode for i in order],
                                                     [keys[i] for i in order])

@@ -9,8 +9,9 @@ what a first fit costs, and one fit's programs leave most of the machine idle, s
   compiles its programs once;
 * within a design, the data sets run in batches of `batch_size`: every program runs once
   per batch, with a leading data-set axis (`jax.vmap`; `calib._fit.run_jobs`). NUTS is
-  batched for designs whose chains are (steady shear, on one device); other designs
-  run their NUTS fits one after another, on programs compiled once;
+  batched on an accelerator for designs whose chains are (steady shear, one device);
+  elsewhere, and on a CPU (where a batched transition costs the deepest tree of all the
+  batch's chains), the NUTS fits run one after another, on programs compiled once;
 * with an `executor` (a `dask.distributed.Client`, or any `concurrent.futures.Executor`)
   the batches are tasks on its workers, and each worker compiles each design it meets
   once. Workers that share a disk share the persistent compilation cache and the stored
