@@ -43,8 +43,8 @@ def fit_many(datasets, *, infer=("A",), known=None, priors=None, method="map", s
     Args:
         datasets: a sequence of data sets, each what `calib.fit` takes (a `calib.Data`,
             a `calib.HStopData`, or a list of them for a joint fit of one material).
-        infer, known, priors, method, max_predictive, check_identifiability,
-            check_tension: as for `calib.fit`, the same for every data set.
+        infer, known, priors, method: as for `calib.fit`, the same for every data set.
+        max_predictive, check_identifiability, check_tension: as for `calib.fit`.
         seed: data set i is fitted with seed `seed + i`.
         batch_size: data sets per batched call of each program (one compiled program per
             design and batch size; a short last batch is padded with repeats of its
