@@ -298,9 +298,7 @@ class _Plan:
     point: str
     pinn_options: dict | None
     searches: bool
-    num_chains: int
-    num_samples: int
-    num_warmup: int
+    num_samples: int  # MAP: its draws (the chains' shape comes from what ran)
     budget: dict
     max_predictive: int
     check_identifiability: bool
@@ -348,7 +346,7 @@ def plan_for(method, *, max_predictive=1000, check_identifiability=True,
     sampler = options if isinstance(options, NUTS) else fallback or NUTS()
     budget = dict(num_warmup=sampler.num_warmup, num_samples=sampler.num_samples,
                   num_chains=sampler.num_chains, target_accept=float(sampler.target_accept))
-    num_chains, num_samples = sampler.num_chains, sampler.num_samples
+    num_samples = sampler.num_samples
     first = first_stage(options)
     if first is not None:
         point, pinn_options = "pinn", first.options()
@@ -357,15 +355,14 @@ def plan_for(method, *, max_predictive=1000, check_identifiability=True,
         # the search starts at the PINN's estimate.
         searches = isinstance(options.start, MAP)
     elif isinstance(options, MAP):
-        num_chains, num_samples, searches = 1, options.num_draws, True
+        num_samples, searches = options.num_draws, True
     else:
-        num_chains, num_samples, searches = 1, 1, False
+        num_samples, searches = 1, False
     if int(max_predictive) != max_predictive or max_predictive < 1:
         raise ValueError(f"calib.fit: `max_predictive` must be a positive integer, got "
                          f"{max_predictive}")
     return _Plan(options=options, method=method, point=point, pinn_options=pinn_options,
-                 searches=searches, num_chains=num_chains, num_samples=num_samples,
-                 num_warmup=sampler.num_warmup, budget=budget,
+                 searches=searches, num_samples=num_samples, budget=budget,
                  max_predictive=int(max_predictive),
                  check_identifiability=check_identifiability, check_tension=check_tension,
                  progress=progress)
