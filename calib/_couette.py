@@ -34,9 +34,19 @@ driven and cannot stop (`can_stop = False`).
 
 Quasi-static transient (`solve_quasistatic_couette`): the method of lines of
 `calib._transient.solve_quasistatic` on the same grid, tau_in(t) algebraic from the
-velocity constraint. The inertial model is not implemented for this scene (the scene
-refuses it with a NotImplementedError), nor is the PINN (`pinn = False`: its problems
-are planar; `Couette.pinn_refusal` says what the cell would need).
+velocity constraint.
+
+Inertial transient: `calib._transient.solve_inertial` on the annulus's operators
+(`inertial_geometry`). The azimuthal momentum balance is
+
+    rho dv/dt = -(1/r^2) d(r^2 tau)/dr,   tau = P gamma_dot / g,  gamma_dot = v/r - dv/dr,
+
+(tau the magnitude of the shear stress, positive where omega falls outward) with the
+same fluidity floor as the planar scenes, the inner wall ramped up from rest as
+V (1 - exp(-t / ramp)) and the outer one fixed. Its steady state is the torque balance
+tau = tau_in (R_in / r)^2 of the steady model. The PINN does not take the cell
+(`pinn = False`: its problems are planar; `Couette.pinn_refusal` says what it would
+need).
 
 Defaults (in grain diameters d = 0.8 mm): R_in = 30 d, R_out = 55 d (a gap of 25 d,
 Henann & Kamrin's cell had an inner radius and a gap of a few tens of grains);
@@ -55,6 +65,7 @@ velocity v(r) [m/s].
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import ClassVar
 
 import equinox as eqx
@@ -82,6 +93,8 @@ class Couette(_Scene):
         R_out: radius of the outer, fixed wall [m] (55 d); must exceed R_in.
         Pw: wall pressure, uniform across the gap [Pa] (6.67 phi rho_s grav d).
         V: speed of the inner wall [m/s], positive (1e-3 sqrt(Pw / rho_s)).
+        ramp: inertial model only: the inner wall speeds up as V (1 - exp(-t / ramp)) [s]
+            (1e-3, as the planar shear's).
         g_bottom, g_top: fluidity boundary condition at the inner (r = R_in) and the outer
             (r = R_out) wall: `calib.ZeroFlux()` (the default), `calib.ZeroFluidity()` or
             `calib.LocalFluidity()` (`calib._boundary`).
@@ -94,8 +107,9 @@ class Couette(_Scene):
     R_in: float
     R_out: float
     V: float
+    ramp: float
     kind = "couette"
-    toml_fields = ("d", "rho_s", "phi", "grav", "R_in", "R_out", "Pw", "V")
+    toml_fields = ("d", "rho_s", "phi", "grav", "R_in", "R_out", "Pw", "V", "ramp")
     moving_wall = True
     coordinate: ClassVar[str] = "r"
     domain_label: ClassVar[str] = "[R_in, R_out]"
@@ -111,9 +125,9 @@ class Couette(_Scene):
     fit_degree = 24
 
     def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, R_in=None, R_out=None,
-                 Pw=None, V=None, g_bottom=ZeroFlux(), g_top=ZeroFlux()):
+                 Pw=None, V=None, ramp=1e-3, g_bottom=ZeroFlux(), g_top=ZeroFlux()):
         _check_given("Couette", d=d, rho_s=rho_s, phi=phi, grav=grav, R_in=R_in, R_out=R_out,
-                     Pw=Pw, V=V)
+                     Pw=Pw, V=V, ramp=ramp)
         self.d, self.rho_s, self.phi, self.grav = d, rho_s, phi, grav
         self.g_bottom, self.g_top = g_bottom, g_top
         self.R_in = 30.0 * d if R_in is None else R_in
@@ -132,6 +146,8 @@ class Couette(_Scene):
         self.V = 1e-3 * (self.Pw / self.rho_s) ** 0.5 if V is None else V
         _check_common("Couette", self)
         finite_scalar("Couette", "V", self.V)
+        self.ramp = ramp
+        finite_scalar("Couette", "ramp", self.ramp)
 
     @property
     def G(self):
@@ -169,10 +185,17 @@ class Couette(_Scene):
         return mu * self.Pw
 
     def wall_velocity(self, t, ramp: bool):
-        """V at the inner wall (the outer one is fixed); no ramp (no inertial model)."""
-        if ramp:
-            raise NotImplementedError("calib.Couette has no inertial model, so no ramp")
-        return self.V
+        """V at the inner wall (the outer one is fixed), or V (1 - exp(-t / ramp)) with
+        the ramp (the inertial model)."""
+        return self.V * (-jnp.expm1(-t / self.ramp)) if ramp else self.V
+
+    def ramped_wall_speeds(self, t) -> tuple:
+        """(v at R_in, at R_out) in the inertial model: the ramped inner wall, 0."""
+        return self.wall_velocity(t, True), 0.0
+
+    def wall_acceleration(self, t) -> tuple:
+        """The ramped inner wall: d/dt V (1 - exp(-t / ramp)) = V exp(-t / ramp) / ramp."""
+        return self.V * jnp.exp(-t / self.ramp) / self.ramp, 0.0
 
     def with_wall_speed(self, fraction):
         return eqx.tree_at(lambda s: s.V, self, self.V * fraction)
@@ -187,11 +210,9 @@ class Couette(_Scene):
         return solve_quasistatic_couette
 
     def inertial_solver(self):
-        raise NotImplementedError(
-            "calib.Inertial does not take calib.Couette: the inertial model is written for "
-            "the planar scenes only. Use model='steady' or model='quasistatic' (the "
-            "quasi-static model is exact when momentum relaxes much faster than the "
-            "fluidity, `calib.choose_model`).")
+        from ._transient import solve_inertial  # only needed for transients
+
+        return functools.partial(solve_inertial, geometry=inertial_geometry)
 
 
 def _grid(scene, n):
@@ -214,6 +235,18 @@ def _wall_stresses(scene, tau_in):
 
 def _interpolate(scene, n, r):
     return interpolation_matrix(2.0 * (r - scene.R_in) / (scene.R_out - scene.R_in) - 1.0, n)
+
+
+def inertial_geometry(scene, n):
+    """The annulus's operators for `calib._transient.solve_inertial`: the shear rate
+    v/r - dv/dr, the momentum divergence -(d/dr + 2/r) (that is -(1/r^2) d(r^2 .)/dr)
+    and the polar Laplacian, on the radii of `_grid`."""
+    from ._transient import InertialGeometry  # only needed for transients
+
+    cb, r, P, jac = _grid(scene, n)
+    D = jnp.asarray(cb.D) * jac
+    return InertialGeometry(r, P, jnp.diag(1.0 / r) - D, -(D + jnp.diag(2.0 / r)),
+                            _laplacian(cb, r, jac), lambda y: _interpolate(scene, n, y))
 
 
 @dataclasses.dataclass(frozen=True)

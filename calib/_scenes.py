@@ -190,8 +190,13 @@ class _Scene(eqx.Module):
         """(g, u) scales of a transient's ODE state, so that it is O(1)."""
         raise NotImplementedError
 
+    def ramped_wall_speeds(self, t) -> tuple:
+        """(u at `domain[0]`, at `domain[1]`) at time t in the inertial model, whose moving
+        wall is ramped up from rest: u(0) = 0 and the top wall's ramped `wall_velocity`."""
+        return 0.0, self.wall_velocity(t, True)
+
     def wall_acceleration(self, t) -> tuple:
-        """(du/dt of the bottom wall, of the top wall) in the inertial model (ramped)."""
+        """(du/dt at `domain[0]`, at `domain[1]`) in the inertial model (ramped walls)."""
         return 0.0, 0.0
 
     def steady_problem(self, n=None, **options):
@@ -203,8 +208,8 @@ class _Scene(eqx.Module):
         raise NotImplementedError
 
     def inertial_solver(self):
-        """The inertial transient solver function (`calib._transient.solve_inertial`, which
-        takes the planar scenes)."""
+        """The inertial transient solver function: `calib._transient.solve_inertial` on the
+        planar geometry (a scene in other coordinates passes its own `geometry`)."""
         from ._transient import solve_inertial
 
         return solve_inertial

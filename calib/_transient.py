@@ -62,6 +62,9 @@ kink moves (`solve_quasistatic_channel`); the other transients use one domain.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import diffrax
 import jax
 import jax.numpy as jnp
@@ -240,9 +243,39 @@ def wall_acceleration(scene, t):
     return scene.wall_acceleration(t)
 
 
+class InertialGeometry(NamedTuple):
+    """The operators the inertial model needs on a scene's Chebyshev nodes 0..n (a scene's
+    `inertial_solver` picks them; `planar_geometry` for the planar scenes):
+
+    * `nodes`, `P`: the coordinate and the pressure at the nodes;
+    * `rate`: the shear rate the constitutive law sees from the nodal velocity (planar
+      du/dy; in the annulus -r d(v/r)/dr), so that tau = P (rate @ u) / g;
+    * `divergence`: the momentum balance, rho du/dt = divergence @ tau + G (planar d/dy;
+      in the annulus -(1/r^2) d(r^2 .)/dr);
+    * `laplacian`: the fluidity equation's Laplacian (planar d^2/dy^2; g'' + g'/r);
+    * `to_points`: the interpolation matrix from the nodes to given coordinates.
+    """
+
+    nodes: jax.Array
+    P: jax.Array
+    rate: jax.Array
+    divergence: jax.Array
+    laplacian: jax.Array
+    to_points: Callable
+
+
+def planar_geometry(scene, n) -> InertialGeometry:
+    """Heights y = H (x + 1) / 2 on [0, H]: rate = divergence = d/dy, laplacian d^2/dy^2."""
+    cb, y, P, jac = _grid(scene, n)
+    D = jnp.asarray(cb.D) * jac
+    return InertialGeometry(y, P, D, D, jnp.asarray(cb.D2) * jac**2,
+                            lambda y_out: interpolation_matrix(2.0 * y_out / scene.H - 1.0, n))
+
+
 def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_steps, adjoint,
-                   g_floor):
-    """u, g, tau at times `ts` and heights `y_out` (inertial model, one domain).
+                   g_floor, geometry=planar_geometry):
+    """u, g, tau at times `ts` and coordinates `y_out` (inertial model, one domain, on the
+    scene's `geometry`; the walls' ramped speeds from `scene.ramped_wall_speeds`).
 
     At a `LocalFluidity` wall (at most one) the stress is the one the momentum equation
     gives at the wall node and the wall fluidity is an ODE state (module docstring)."""
@@ -256,43 +289,42 @@ def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_ste
             "node; the Jacobian's smallest singular value is 2e-17 of its largest), and the "
             "default shear with both walls local fails before 0.01 s. Use "
             "model='quasistatic' or 'steady', or ZeroFlux / ZeroFluidity at one wall.")
-    cb, y, P, jac = _grid(scene, n)
+    geo = geometry(scene, n)
+    P, rate_of, div, lap = geo.P, geo.rate, geo.divergence, geo.laplacian
     values = [c.prescribes_value for c in conditions]
     X, Y = (jnp.asarray(a) for a in _wall_extension(n, *values))
-    D = jnp.asarray(cb.D) * jac
-    D2 = jnp.asarray(cb.D2) * jac**2
     g_s, u_s = _scales(scene, material)
     floor = fluidity_floor(scene, g_floor)
     m = n - 1
     local = next((k for k in (0, 1) if stressed[k]), None)
-    if local is not None:
-        w = (0, n)[local]
-        others = np.setdiff1d(np.arange(n + 1), [w])
-        D_wall, D_others = D[w, w], D[w, others]
-        t_wall = _WALL_TIME * material.t0
+    # The local wall's node and its momentum row (unused without one).
+    w = (0, n)[local or 0]
+    others = np.setdiff1d(np.arange(n + 1), [w])
+    div_wall, div_others = div[w, w], div[w, others]
+    t_wall = _WALL_TIME * material.t0
 
     def fields(z, t):
         """u, g, tau, mu at the nodes, and the local wall's target fluidity (or None)."""
-        u_wall = wall_velocity(scene, t, ramp=True)
-        u = u_s * jnp.concatenate([jnp.zeros(1), z[:m], jnp.full(1, u_wall / u_s)])
+        lo, hi = scene.ramped_wall_speeds(t)
+        u = jnp.concatenate([jnp.full(1, lo), u_s * z[:m], jnp.full(1, hi)])
         g_in = g_s * z[m:2 * m]
         walls = jnp.zeros(2) if local is None else jnp.zeros(2).at[local].set(g_s * z[2 * m])
         g = X @ g_in + Y @ walls  # ZeroFluidity walls: 0
-        u_y = D @ u
-        tau = P * u_y / effective_fluidity(g, floor)
+        tau = P * (rate_of @ u) / effective_fluidity(g, floor)
         target = None
         if local is not None:
-            # The wall row of rho du/dt = d tau/dy + G, solved for the wall stress.
+            # The wall row of rho du/dt = divergence tau + G, solved for the wall stress.
             a_wall = wall_acceleration(scene, t)[local]
-            tau = tau.at[w].set((scene.rho * a_wall - scene.G - D_others @ tau[others]) / D_wall)
+            tau = tau.at[w].set((scene.rho * a_wall - scene.G - div_others @ tau[others])
+                                / div_wall)
             target = _rounded_local_fluidity(phys.stress_ratio(tau[w], P[w]), P[w], material,
                                              scene)
         return u, g, tau, phys.stress_ratio(tau, P), target
 
     def vector_field(t, z, args):
         u, g, tau, mu, target = fields(z, t)
-        accel = (D @ tau + scene.G) / scene.rho
-        rate = phys.fluidity_rate(g, D2 @ g, mu, P, material, scene) / material.t0
+        accel = (div @ tau + scene.G) / scene.rho
+        rate = phys.fluidity_rate(g, lap @ g, mu, P, material, scene) / material.t0
         parts = [accel[1:-1] / u_s, rate[1:-1] / g_s]
         if local is not None:
             parts.append(((target - g[w]) / t_wall / g_s)[None])
@@ -302,7 +334,8 @@ def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_ste
     z0 = jnp.concatenate([jnp.zeros(m), jnp.broadcast_to(g_init / g_s, (m + k,))])
     sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
     u, g, tau, _, _ = jax.vmap(fields)(sol.ys, ts)
-    return _at_heights(u, g, tau, scene, n, y_out, sol)
+    E = geo.to_points(y_out)
+    return TransientResult(u @ E.T, g @ E.T, tau @ E.T, g[-1], tau[-1, 0], sol)
 
 
 def _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material):

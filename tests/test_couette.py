@@ -211,10 +211,47 @@ def test_quasistatic_start_up_settles_on_the_steady_state(cell):
     assert np.abs(np.asarray(sol.u[1] - steady.u)).max() > 1e-3 * float(cell.V)
 
 
+def test_inertial_start_up_keeps_the_torque_balance_and_ends_on_the_steady_state(cell):
+    """The inertial model on the annulus's operators: once momentum has relaxed it carries
+    the quasi-static (torque-balanced) stress, tau r^2 uniform, which only a right
+    -(1/r^2) d(r^2 tau)/dr gives, and it ends on the steady profile."""
+    r = jnp.asarray(_radii(cell, 41))
+    t = jnp.array([0.0005, 0.01, 0.05, 2.0])
+    V = float(cell.V)
+    inertial = calib.solve(cell, GLASS, r, t, model="inertial")  # n = 32
+    qs = calib.solve(cell, GLASS, r, t, model="quasistatic")
+    steady = calib.solve(cell, GLASS, r, model="steady")
+    assert inertial.model == "inertial" and bool(jnp.all(inertial.status == 0))
+    diff = np.abs(np.asarray(inertial.u - qs.u)).max(axis=1) / V
+    # Measured: 0.65, 1.7e-3, 4.1e-5, 8.2e-7; 8.2e-7 V from the steady profile; tau r^2
+    # uniform to 2e-9, tau_in to 7e-10 of the steady one.
+    assert diff[0] > 0.3  # the inner wall is still ramping up (39 % of V at 0.5 ms)
+    assert diff[1] < 5e-3 and diff[2] < 1e-4 and diff[3] < 3e-6
+    assert np.abs(np.asarray(inertial.u[-1] - steady.u)).max() < 3e-6 * V
+    torque = np.asarray(inertial.tau[-1]) * np.asarray(r) ** 2
+    assert np.ptp(torque) < 1e-7 * torque.mean()
+    assert float(inertial.tau[-1, 0]) == pytest.approx(float(steady.tau[0]), rel=1e-7)
+
+
+def test_inertial_cell_of_large_radius_is_the_planar_shear(cell):
+    """With R_in = 1000 gaps the cell is a planar shear layer without gravity (mirrored:
+    its inner wall moves) up to O(gap / R_in): checked during the momentum transient,
+    where the inertial and quasi-static start-ups differ."""
+    planar = calib.Shear(grav=1e-12, Pw=float(cell.Pw), U=float(cell.V))
+    H, V = float(planar.H), float(cell.V)
+    big = calib.Couette(R_in=1e3 * H, R_out=1e3 * H + H, Pw=float(cell.Pw), V=V)
+    s = np.linspace(0.0, H, 21)
+    t = jnp.array([0.001, 0.003])
+    u_planar = calib.simulate(planar, GLASS, jnp.asarray(H - s), t, model="inertial")
+    u_cell = calib.simulate(big, GLASS, jnp.asarray(big.R_in + s), t, model="inertial")
+    u_qs = calib.simulate(big, GLASS, jnp.asarray(big.R_in + s), t, model="quasistatic")
+    # Measured: 3.7e-5 and 1.2e-4 V apart; 0.46 and 0.060 V from the quasi-static run.
+    assert np.abs(np.asarray(u_cell - u_planar)).max() < 1e-3 * V
+    assert np.abs(np.asarray(u_cell - u_qs)).max(axis=1).min() > 0.03 * V
+
+
 def test_models_it_lacks_refuse_by_name(cell):
     r = jnp.asarray(_radii(cell, 5))
-    with pytest.raises(NotImplementedError, match="calib.Couette"):
-        calib.solve(cell, GLASS, r, jnp.array([0.0, 0.01]), model="inertial")
     # The refusal and its reason come from the scene (`pinn`, `pinn_refusal`).
     with pytest.raises(ValueError, match=r"planar scenes only, not calib.Couette: .*polar"):
         calib.pinn_forward(cell, GLASS)
