@@ -28,7 +28,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import calib  # noqa: E402
-from calib._priors import default_priors  # noqa: E402
+from calib._inference.priors import default_priors  # noqa: E402
 
 KNOWN = dict(mu_s=0.205, b=1.35)
 

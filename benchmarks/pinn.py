@@ -1,4 +1,4 @@
-"""PINN benchmark: speed and accuracy of the NGF PINN (calib._pinn) on this machine.
+"""PINN benchmark: speed and accuracy of the NGF PINN (calib._pinn.ngf) on this machine.
 
 Measures:
   * iterations per second of both formulations (reduced: 1 input, 3 x 32 tanh;
@@ -39,7 +39,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import calib  # noqa: E402
-from calib._pinn import Paper, PinnCollapseError, pinn_estimate, pinn_forward  # noqa: E402
+from calib._pinn.ngf import Paper, PinnCollapseError, pinn_estimate, pinn_forward  # noqa: E402
 
 SHEAR_CASES = [
     dict(A=0.83, mu_s=0.205, b=1.35), dict(A=0.84, mu_s=0.290, b=1.50),

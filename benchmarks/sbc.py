@@ -7,7 +7,7 @@ known (the paper's first case). For "nuts" (2 chains x 500 draws after 300 warm-
 "map" (Laplace): the share of data sets whose central 90 % interval holds the truth
 (target 84-96 %), the 50 % coverage too, the truth's rank histogram, and the wall time
 per fit (the first includes compilation; the rest reuse its programs). The same fits
-measure the misfit check's false alarms (`calib._checks`: posterior-predictive chi^2
+measure the misfit check's false alarms (`calib._inference.checks`: posterior-predictive chi^2
 p-value, level 1 %): the model made every data set with the noise the fit is told, so
 the share flagged should be at most 1 % (binomial range beside it), and the p-values
 close to uniform (their histogram).

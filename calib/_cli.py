@@ -62,7 +62,7 @@ def _progress(msg: str) -> None:
 
 def _setup_jax():
     """float64, host devices for parallel chains, and the persistent compilation cache."""
-    # One device per core: the chains are split over them (calib._programs).
+    # One device per core: the chains are split over them (calib._inference.programs).
     devices = os.cpu_count() or 1
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
@@ -79,7 +79,7 @@ def _setup_jax():
 
 def _scene_class(kind):
     """The scene class of a `--scene` kind (after JAX is set up: calib imports it)."""
-    from calib._scenes import SCENES
+    from calib._scenes.planar import SCENES
 
     if kind not in SCENES:
         raise UsageError(f"--scene {kind!r} is not a scene kind; give one of "
@@ -185,7 +185,7 @@ def _synthetic(calib, scene, params, n, noise, seed, t=None):
 
 
 def _report(calib, fit, out, truth=None):
-    from calib._results import INTERVAL_PROB
+    from calib._inference.results import INTERVAL_PROB
 
     summary = fit.summary()
     print(summary.to_string())
@@ -380,7 +380,7 @@ def main(argv=None) -> int:
                    help="start from the priors of --infer instead of a fit")
     p.add_argument("--candidates", required=True,
                    help="TOML of candidates ([defaults], [[candidate]], [[grid]]; see "
-                        "calib._candidates)")
+                        "calib._design.candidates)")
     p.add_argument("--infer", nargs="*", default=[],
                    help="parameters whose information counts (default: the belief's)")
     p.add_argument("--known", nargs="*", default=[],

@@ -136,8 +136,8 @@ def test_zero_fluidity_wall_stops_the_channel_and_the_status_says_so():
     solve says NO_FLOW (its growth rate about g = 0 uses the g = 0 row: with zero flux
     rows the same operator would grow), and an independent finite-difference transient
     decays too. g = 0 at a wall is not itself "rigid": at A = 0.3 it flows (CASES)."""
-    from calib._params import as_material
-    from calib._steady import ChannelSteady
+    from calib._forward.params import as_material
+    from calib._forward.steady import ChannelSteady
 
     params = CHANNEL_CASE
     scene = calib.Channel(g_top=ZERO)
@@ -163,7 +163,7 @@ def test_inertial_takes_zero_or_local_fluidity_at_one_wall():
     once the ramp, the momentum transient and (g_loc) the wall's stick-slip transition near
     0.02 s are over, as with zero flux (test_transient); with g_loc it ends on the steady
     solution, wall stress and wall fluidity included. g_loc at both walls is refused
-    (module `calib._transient`). Measured: zero 2.6e-5 and 1.9e-8 U; local 4.4e-6 and
+    (module `calib._forward.transient`). Measured: zero 2.6e-5 and 1.9e-8 U; local 4.4e-6 and
     6.6e-10 U, 6.6e-10 U from the steady profile, g_w within 5e-10."""
     y = jnp.linspace(0, calib.Shear().H, 17)
     t = jnp.array([0.05, 0.2])
@@ -206,9 +206,9 @@ def test_conditions_are_validated_and_travel_in_scene_files(tmp_path):
 def test_compiled_programs_are_keyed_by_the_conditions():
     """Static fields are not leaves: without the conditions in the key two fits that differ
     only in them would share compiled programs."""
-    from calib._experiments import Experiment
-    from calib._params import as_material
-    from calib._programs import design_key
+    from calib._forward.params import as_material
+    from calib._inference.experiments import Experiment
+    from calib._inference.programs import design_key
 
     def key(scene):
         y = np.linspace(0.1, 0.9, 5) * float(scene.H)
@@ -225,7 +225,7 @@ def test_compiled_programs_are_keyed_by_the_conditions():
 def test_reduced_pinn_takes_zero_fluidity_as_a_hard_constraint():
     """g = 0 at the moving wall, built into the PINN's output: the forward shear matches the
     spectral solver (measured 9.7e-4 U at this budget) and g vanishes at the wall."""
-    from calib._pinn import pinn_forward
+    from calib._pinn.ngf import pinn_forward
 
     params = dict(A=0.97, mu_s=0.145, b=1.20)
     scene = calib.Shear(g_top=ZERO)
@@ -260,7 +260,7 @@ def test_reduced_pinn_takes_local_fluidity_walls(case):
     from the spectral state at A = 0.3, not the truth (0.48). Against the spectral
     solver: the velocity, the wall stress, and g at each wall is g_loc at the learned
     stress."""
-    from calib._pinn import pinn_forward
+    from calib._pinn.ngf import pinn_forward
 
     name, bottom, top, params, seed_A, _ = case
     scene = _scene(name, bottom, top)
@@ -288,7 +288,7 @@ def test_reduced_pinn_transient_keeps_its_start_beside_a_zero_fluidity_wall():
     the wall point (the wall's factor enters through a layer exp(-(1 - y / H) t0 / t)),
     g = 0 there at every t, and the loss is finite (with the factor 1 - y / H from t = 0
     the initial-condition term took log 0 at the wall, and training turned NaN)."""
-    from calib._pinn import pinn_forward
+    from calib._pinn.ngf import pinn_forward
 
     scene = calib.Shear(g_top=ZERO)
     sol = pinn_forward(scene, SHEAR_CASE, t=0.05, adam_steps=5, lbfgs_steps=0)
@@ -300,7 +300,7 @@ def test_reduced_pinn_transient_keeps_its_start_beside_a_zero_fluidity_wall():
 
 
 def test_pinn_refuses_the_conditions_it_cannot_take():
-    from calib._pinn import pinn_forward
+    from calib._pinn.ngf import pinn_forward
 
     for scene in (calib.Shear(g_bottom=ZERO), calib.Shear(g_top=LOCAL)):
         with pytest.raises(ValueError, match="formulation='reduced'"):

@@ -44,7 +44,7 @@ def _made_up_calibration(width, n=40, seed=0):
     x = truth + rng.standard_normal(n)
     rank = norm.cdf((truth - x) / width)
     lo, hi = x + width * norm.ppf(0.05), x + width * norm.ppf(0.95)
-    return calib._sbc.Calibration(truth={"A": truth}, lower={"A": lo}, upper={"A": hi},
+    return calib._inference.sbc.Calibration(truth={"A": truth}, lower={"A": lo}, upper={"A": hi},
                                   rank={"A": rank}, prob=0.9, seconds=np.ones(n))
 
 
@@ -112,7 +112,7 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 import numpy as np
 import calib
-from calib import _programs
+from calib._inference import programs as _programs
 scene = calib.Shear()
 y = np.linspace(0.0, float(scene.H), 12)[1:-1]
 u = np.asarray(calib.simulate(scene, dict(A=0.83, mu_s=0.205, b=1.35), y))

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from calib._chebyshev import basis, interpolation_matrix
+from calib._forward.chebyshev import basis, interpolation_matrix
 
 
 @pytest.mark.parametrize("n", [4, 9, 24])

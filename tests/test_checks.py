@@ -17,7 +17,7 @@ import pytest
 import scipy.stats
 
 import calib
-from calib._checks import misfit
+from calib._inference.checks import misfit
 
 from conftest import SHEAR_CASE
 
@@ -177,9 +177,9 @@ def test_two_experiments_with_different_A_are_in_tension(pair_fits):
     # Each experiment alone is the joint design's programs with the other's likelihood
     # weighted by 0: a fit with the check on adds no design and compiles nothing (it used
     # to compile one single-experiment design per experiment), and finds the same entry.
-    designs = set(calib._programs._CACHE)
+    designs = set(calib._inference.programs._CACHE)
     again = calib.fit(datasets, known=KNOWN, **BUDGET)
-    assert set(calib._programs._CACHE) == designs
+    assert set(calib._inference.programs._CACHE) == designs
     assert again.timings["compile"] == 0.0 and again.timings["tension"] > 0
     assert next(e for e in again.diagnostics["tension"]
                 if e["quantity"] == "A")["sd"] == pytest.approx(entry["sd"], rel=1e-9)
@@ -188,9 +188,9 @@ def test_two_experiments_with_different_A_are_in_tension(pair_fits):
 def test_a_design_key_survives_the_prior_caching_its_inverse():
     """NumPyro's transforms keep their inverse as a weak reference once used; a prior whose
     transform has been inverted (as a fit does) keys the same programs as before."""
-    from calib._programs import _prior_key
+    from calib._inference.programs import _prior_key
 
-    prior = calib._priors.default_priors()["A"]
+    prior = calib._inference.priors.default_priors()["A"]
     before = _prior_key(prior)
     prior.transforms[0].inv  # noqa: B018 (caches `_inv` on the transform)
     assert prior.transforms[0].__dict__.get("_inv") is not None
@@ -264,8 +264,8 @@ def pit_fits():
 
 
 def _captured(monkeypatch, name, function):
-    """Record what `calib._results.<name>` is called with (it still runs)."""
-    import calib._results as results
+    """Record what `calib._inference.results.<name>` is called with (it still runs)."""
+    import calib._inference.results as results
 
     calls = []
     original = getattr(results, name)
@@ -341,6 +341,6 @@ def test_a_transients_worst_readings_name_their_times():
     entry = misfit([types.SimpleNamespace(data=d)], predictive, method="nuts")[0]
     assert entry["flagged"]
     assert entry["worst"][0]["t"] == t[4] and entry["worst"][0]["residual"] < -6
-    from calib._checks import misfit_message
+    from calib._inference.checks import misfit_message
 
     assert f"t = {t[4]:.3g} s" in misfit_message(entry)

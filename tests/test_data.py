@@ -58,7 +58,7 @@ def test_reading_bad_files(tmp_path):
     (tmp_path / "c.csv").write_text("y,u\n0.001,1e-6\n")
     (tmp_path / "c.toml").write_text('[scene]\nkind = "silo"\n')
     with pytest.raises(ValueError,
-                       match='kind = "shear" or "channel" or "couette" or "incline", got .silo'):
+                       match='kind = "channel" or "couette" or "incline" or "shear", got .silo'):
         calib.Data.read(tmp_path / "c.csv")
     (tmp_path / "c.toml").write_text('[scene]\nkind = "shear"\nG = 5.0\n')
     with pytest.raises(ValueError, match=r"unknown shear fields \['G'\]"):

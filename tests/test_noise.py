@@ -9,8 +9,8 @@ import pytest
 import scipy.stats
 
 import calib
-from calib._experiments import Experiment
-from calib._programs import design_key, observations
+from calib._inference.experiments import Experiment
+from calib._inference.programs import design_key, observations
 
 from conftest import SHEAR_CASE
 
@@ -121,7 +121,7 @@ def test_default_noise_keeps_the_design(profile):
     for noise in (None, calib.KnownNoise(), calib.ScaledNoise(), calib.ScaledNoise(2.0),
                   calib.StudentT(nu=4), calib.StudentT(nu=5)):
         exp = Experiment.build(calib.Data(scene, y, u, sigma=sigma, noise=noise), None)
-        keys.append(design_key([exp], ("A",), KNOWN, calib._priors.default_priors(), {}))
+        keys.append(design_key([exp], ("A",), KNOWN, calib._inference.priors.default_priors(), {}))
         assert set(observations([exp], KNOWN)["data"][0]) == {"u", "sigma", "weight"}
     assert keys[0] == keys[1]
     assert len(set(keys[1:])) == 5

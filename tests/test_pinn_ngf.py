@@ -10,7 +10,7 @@ import pytest
 
 import calib
 import pinn
-from calib._pinn import (
+from calib._pinn.ngf import (
     Paper,
     PinnBranchError,
     PinnCollapseError,
@@ -61,7 +61,7 @@ def test_noisy_data_weigh_less_than_clean_data():
     [1, 100]: 100 for clean data, 1 at 1 % noise (with 100 the network fits the noise:
     A 1.4-1.9 % off on the paper's cases 0.83-0.85 at 1 %, 0.2-0.5 % with 1; the
     accuracy itself is the studies' to measure, one training run is not a sample)."""
-    from calib._pinn import _data_weight, _problem, _scene_scales
+    from calib._pinn.ngf import _data_weight, _problem, _scene_scales
 
     truth = PAPER_SHEAR_CASES[1]
     scene = calib.Shear()

@@ -10,7 +10,7 @@ import pytest
 from jax.experimental.compilation_cache import compilation_cache
 
 import calib
-from calib._aot import repair_compilation_cache
+from calib._inference.aot import repair_compilation_cache
 
 from conftest import CHANNEL_CASE, SHEAR_CASE
 
@@ -180,7 +180,7 @@ def test_throw_outside_jit_names_the_call(channel):
 def test_stored_program_key_covers_every_source_file(tmp_path):
     """The key of stored programs hashes every module, in sub-folders too (a moved module
     must not drop out of it and let a stale program load)."""
-    from calib._aot import source_digest
+    from calib._inference.aot import source_digest
 
     (tmp_path / "forward").mkdir()
     (tmp_path / "_fit.py").write_text("a = 1\n")

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import calib
-from calib._experiments import Experiment
-from calib._params import as_material
-from calib._programs import design_key, observations
+from calib._forward.params import as_material
+from calib._inference.experiments import Experiment
+from calib._inference.programs import design_key, observations
 
 from conftest import CHANNEL_CASE, SHEAR_CASE
 
@@ -90,7 +90,7 @@ def test_slip_designs():
 
     def key_and_obs(slip):
         exp = Experiment.build(calib.Data(shear, y, np.ones(N), sigma=1.0, slip=slip), None)
-        key = design_key([exp], ("A",), known, calib._priors.default_priors(), {})
+        key = design_key([exp], ("A",), known, calib._inference.priors.default_priors(), {})
         return key, observations([exp], known)["data"][0]
 
     (k_none, o_none), (k_given, o_given), (k_other, o_other), (k_infer, o_infer) = (

@@ -147,8 +147,8 @@ def test_growth_rate_matches_dense_eigenvalues_and_changes_sign(channel):
     eigenvalues of the same operator, and its sign change at A_c."""
     from scipy.linalg import eig
 
-    from calib._params import as_material
-    from calib._steady import ChannelSteady
+    from calib._forward.params import as_material
+    from calib._forward.steady import ChannelSteady
 
     problem = ChannelSteady()
     scene = jax.tree.map(jnp.asarray, channel)
@@ -214,11 +214,11 @@ def test_wrong_branch_is_reported(shear):
     solution; the status check flags it (MODEL.md, "Wrong branches")."""
     from scipy.linalg import eig
 
-    from calib._chebyshev import basis
-    from calib._models import _flow_status
-    from calib._newton import root
-    from calib._params import as_material
-    from calib._steady import ShearSteady
+    from calib._forward.chebyshev import basis
+    from calib._forward.models import _flow_status
+    from calib._forward.newton import root
+    from calib._forward.params import as_material
+    from calib._forward.steady import ShearSteady
 
     class SecondMode(ShearSteady):
         """Starts from the second eigenpair of the linearised operator (one sign change)."""

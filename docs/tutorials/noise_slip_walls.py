@@ -4,7 +4,7 @@ and the fluidity condition at the walls; each planted in synthetic data and foun
 Tutorial of the docs site (docs/how-to/noise-slip-walls.md). Run it as it is,
 `python docs/tutorials/noise_slip_walls.py`. References: Student-t errors for outliers
 (Lange, Little & Taylor, JASA 84, 1989); model discrepancy, Kennedy & O'Hagan, JRSS B
-63 (2001); fluidity wall conditions, `calib._boundary`.
+63 (2001); fluidity wall conditions, `calib._scenes.boundary`.
 """
 
 # --8<-- [start:setup]

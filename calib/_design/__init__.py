@@ -1,0 +1,3 @@
+"""Experiment design: beliefs (`belief`), candidate experiments (`candidates`), their
+expected information (`design`) and its plot.
+"""

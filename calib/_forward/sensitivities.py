@@ -1,0 +1,157 @@
+"""Predictions and sensitivities of planned experiments at every draw of a belief.
+
+`calib.design` needs, for each candidate and each draw, the predicted observations (the
+velocities at the positions read, the wall stress) and their Jacobian with respect to
+the log parameters, together with the solver's status. The forward model is the fits':
+`Experiment.predict` (`calib._inference.experiments`), through the same compiled solvers
+(`calib._forward.models.solve_compiled`), with steady derivatives from the implicit function
+theorem (`calib._forward.newton`) and transient ones in diffrax's forward mode; the Jacobian is
+`jax.jacfwd` of it, the value coming with the Jacobian (`has_aux`), so one solve per
+draw serves both.
+
+Candidates of one *shape* share one compiled program: the scene's type and wall
+conditions, the number of positions, the times and the model are baked in; the scene's
+settings (wall speed, pressure, gap, driving force, ...), the positions and the material
+values are arguments. Draws are mapped over in turn (`lax.map`: a batched Newton
+iteration would run every member as long as the slowest, and the rigid channel draws
+take many steps), in chunks of a fixed size (one program serves any number of draws)
+and, with several JAX devices (`XLA_FLAGS=--xla_force_host_platform_device_count=2` on a
+2-core CPU), split over the devices.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import PartitionSpec
+
+from .._inference.aot import compile_program
+from .._inference.experiments import Experiment
+from .._inference.programs import _solver_errors_as_nan, material
+from .._scenes.boundary import conditions_key
+from .models import as_arrays
+
+
+def shape_key(exp: Experiment) -> tuple:
+    """What a compiled program of this experiment bakes in (see the module docstring).
+
+    Steady candidates that read different numbers of positions share a program: their
+    positions are padded to the group's longest list (`pad_positions`)."""
+    scene = exp.data.scene
+    key = (type(scene).__module__, type(scene).__qualname__, conditions_key(scene),
+           repr(exp.model))
+    if not exp.transient:
+        return key
+    return key + (int(exp.y_eval.size), np.asarray(exp.t_eval).tobytes(),
+                  tuple(np.asarray(i).tobytes() for i in exp.point_index))
+
+
+def pad_positions(exp: Experiment, size: int) -> np.ndarray:
+    """A steady experiment's positions (the readings', then the stress wall's) padded to
+    `size` by repeating its last reading: the extra predictions are computed and ignored
+    (`Evaluator.run` returns the readings' and the wall stress only)."""
+    y = np.asarray(exp.y_eval)
+    if exp.transient or y.size >= size:
+        return y
+    return np.concatenate([y[:-1], np.repeat(y[-2], size - y.size), y[-1:]])
+
+
+# The compiled programs of this process, by everything they bake in (a later design of
+# the same shapes compiles nothing). Executables are large and a process has a limit on
+# memory maps: keep a few (`calib.clear_caches` frees them).
+_PROGRAMS: dict = {}
+_CACHE_SIZE = 16
+CHUNK = 32  # draws per device and call
+
+
+class Evaluator:
+    """Runs the compiled prediction and sensitivity programs, per candidate shape, and
+    measures the compile time (`compile_seconds`) apart from the solves'."""
+
+    def __init__(self):
+        self.compile_seconds = 0.0
+        self.solve_seconds = 0.0
+
+    def _program(self, kind: str, exp: Experiment, names: tuple, known: dict, args):
+        devices = _devices(exp)
+        shapes = tuple((np.shape(a), str(a.dtype)) for a in jax.tree.leaves(args))
+        key = (kind, shape_key(exp), names, tuple(sorted(known)), shapes, devices)
+        if key in _PROGRAMS:
+            return _PROGRAMS[key]
+        start = time.perf_counter()
+        treedef = jax.tree.structure(as_arrays(exp.data.scene))
+
+        def one(known, leaves, y_eval, logs):
+            scene = jax.tree.unflatten(treedef, leaves)
+
+            def observe(logs):
+                mat = material(dict(zip(names, jnp.exp(logs), strict=True)), known)
+                u, tau, ok, status = exp.predict(mat, scene=scene, y_eval=y_eval)
+                out = jnp.append(u, tau)
+                return out, (out, ok, status)
+
+            if kind == "predict":
+                out, (_, ok, status) = observe(logs)
+                return out, ok, status
+            jac, (out, ok, status) = jax.jacfwd(observe, has_aux=True)(logs)
+            return out, jac, ok, status
+
+        def over_draws(known, leaves, y_eval, logs):
+            return jax.lax.map(lambda x: one(known, leaves, y_eval, x), logs)
+
+        fn = over_draws
+        if devices > 1:
+            mesh = jax.make_mesh((devices,), ("draw",),
+                                 axis_types=(jax.sharding.AxisType.Auto,),
+                                 devices=jax.local_devices()[:devices])
+            fn = jax.shard_map(over_draws, mesh=mesh,
+                               in_specs=(PartitionSpec(),) * 3 + (PartitionSpec("draw"),),
+                               out_specs=PartitionSpec("draw"), check_vma=False)
+        tag = hashlib.sha256(repr(key).encode()).hexdigest()
+        with _solver_errors_as_nan():
+            compiled, _ = compile_program(fn, args, tag=f"design/{tag}")
+        if len(_PROGRAMS) >= _CACHE_SIZE:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+        _PROGRAMS[key] = compiled
+        self.compile_seconds += time.perf_counter() - start
+        return compiled
+
+    def run(self, kind: str, exp: Experiment, scene, y_eval, names: tuple, known: dict,
+            log_draws: np.ndarray, readings: int):
+        """`kind` "predict": (observations (draws, readings + 1), ok, status);
+        "sensitivity": (observations, Jacobian (draws, readings + 1, parameters), ok,
+        status), as NumPy arrays. The observations are the `readings` velocities, then
+        the wall stress at `scene.stress_wall` (`y_eval` may be padded)."""
+        n = log_draws.shape[0]
+        # Draws go in chunks of a fixed size, so that one program serves any number of
+        # them; the last chunk is filled up with copies of the last draw.
+        per_call = CHUNK * _devices(exp)
+        pad = -n % per_call
+        logs = np.concatenate([log_draws, np.repeat(log_draws[-1:], pad, axis=0)])
+        fixed = ({p: jnp.asarray(v, dtype=float) for p, v in known.items()},
+                 jax.tree.leaves(as_arrays(scene)), jnp.asarray(y_eval, dtype=float))
+        program = self._program(kind, exp, names, known, fixed + (jnp.asarray(
+            logs[:per_call]),))
+        start = time.perf_counter()
+        parts = [program(*fixed, jnp.asarray(logs[i:i + per_call]))
+                 for i in range(0, logs.shape[0], per_call)]
+        parts = jax.block_until_ready(parts)
+        self.solve_seconds += time.perf_counter() - start
+        out = [np.concatenate([np.asarray(p[j]) for p in parts])[:n]
+               for j in range(len(parts[0]))]
+        rows = np.r_[np.arange(readings), out[0].shape[1] - 1]  # the readings, the wall
+        out[0] = out[0][:, rows]
+        if kind == "sensitivity":
+            out[1] = out[1][:, rows]
+        return tuple(out)
+
+
+def _devices(exp: Experiment) -> int:
+    """Devices the draws are split over: all local ones, but one for a transient, whose
+    forward-mode derivatives through diffrax's implicit steps fail to trace when split
+    (lineax "pytree does not match out_structure", as under `calib.fit`'s pmap)."""
+    return 1 if exp.transient else jax.local_device_count()

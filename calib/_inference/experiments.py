@@ -1,0 +1,98 @@
+"""The forward model of one experiment: material parameters -> predicted observations.
+
+Each `Data` becomes an `Experiment` that knows which solver it needs (steady for a
+steady profile, the model `calib.choose_model` picks for a transient) and how to
+pick the observed points out of the solution. Solver failures are not raised here:
+the status travels with the prediction so that the likelihood can reject the proposal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+
+from .._data import Data
+from .._forward.models import Inertial, Steady, as_arrays, choose, solve_compiled
+from .._forward.slip import apply_slip_to_scene, apply_slip_to_velocity
+from .._forward.status import Status
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Experiment:
+    """A `Data` prepared for repeated solves."""
+
+    data: Data
+    model: object
+    reason: str
+    y_eval: jnp.ndarray  # heights solved for; the last one is `scene.stress_wall`
+    t_eval: jnp.ndarray | None
+    point_index: tuple  # (time index, height index) of every observation
+
+    @classmethod
+    def build(cls, data: Data, material_guess) -> Experiment:
+        # The wall whose shear stress a `wall_stress` observes is solved for last.
+        wall = float(data.scene.stress_wall)
+        if data.steady:
+            y_eval = jnp.asarray(np.append(data.y, wall))
+            return cls(data, Steady(n=data.scene.fit_degree),
+                       "steady data: the steady model", y_eval, None,
+                       (None, np.arange(len(data))))
+        y_unique, y_idx = np.unique(data.y, return_inverse=True)
+        t_unique, t_idx = np.unique(data.t, return_inverse=True)
+        if t_unique[-1] <= 0:
+            raise ValueError("calib.fit: transient data need a time after t = 0")
+        # A given shear slip: choose for the wall speed the layer sees.
+        seen = apply_slip_to_scene(as_arrays(data.scene), data.slip if isinstance(
+            data.slip, float) else None)
+        model, reason = choose(seen, material_guess, jnp.asarray(t_unique))
+        if data.slip is not None and not data.scene.moving_wall and isinstance(model, Inertial):
+            raise ValueError(
+                "calib.fit: a transient channel with `slip` needs the quasi-static model (the "
+                "slip speed is an exact shift of the quasi-static solution only), but this "
+                f"one needs the inertial model ({reason}); fit it without slip")
+        # Forward mode (NUTS's forward_mode_differentiation): a handful of material
+        # parameters, long time integrations — for whichever transient model was chosen.
+        model = dataclasses.replace(model, adjoint=diffrax.ForwardMode())
+        return cls(data, model, reason, jnp.asarray(np.append(y_unique, wall)),
+                   jnp.asarray(t_unique), (t_idx, y_idx))
+
+    @property
+    def transient(self) -> bool:
+        return self.t_eval is not None
+
+    def predict(self, material, slip=None, *, scene=None, y_eval=None):
+        """(velocity at the observed points, shear stress at `scene.stress_wall` (the top
+        wall of the planar scenes), ok flag, status).
+
+        `slip` (traced, or None for no slip): the shear wall's speed fraction, or the
+        channel's slip speed (`calib._forward.slip`): the shear solve sees the wall at slip x U,
+        the channel's velocity is shifted by the slip speed along the flow (its stress and
+        fluidity are unchanged).
+
+        `scene`, `y_eval` (possibly traced): a scene of the same type and the positions to
+        solve at (the readings', then the stress wall's), in place of the data's, so that
+        planned experiments of one shape share one compiled program (`calib._design.design`).
+        """
+        scene = self.data.scene if scene is None else scene
+        y_eval = self.y_eval if y_eval is None else y_eval
+        g_init = 1e-2 * scene.g_scale()
+        scene = apply_slip_to_scene(as_arrays(scene), slip)
+        sol = solve_compiled(self.model, scene, material, y_eval, self.t_eval,
+                             jnp.asarray(g_init))
+        if self.transient:
+            t_idx, y_idx = self.point_index
+            u = sol.u[jnp.asarray(t_idx), jnp.asarray(y_idx)]
+            tau_top = sol.tau[-1, -1]
+        else:
+            u = sol.u[:-1]
+            tau_top = sol.tau[-1]
+        u = apply_slip_to_velocity(scene, u, slip)
+        # The rigid state is a valid prediction (no flow beyond the channel's critical A).
+        ok = (sol.status == Status.SUCCESS) | (sol.status == Status.NO_FLOW)
+        # A non-finite solve (see `calib._inference.programs`: solver errors become NaN in fits) is
+        # a failed one, whatever its status says.
+        ok = ok & jnp.all(jnp.isfinite(u)) & jnp.isfinite(tau_top)
+        return u, tau_top, ok, sol.status

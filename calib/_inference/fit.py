@@ -1,0 +1,918 @@
+"""`calib.fit`: the posterior of the NGF material parameters from velocity data.
+
+The probabilistic model: priors on the inferred parameters (`_priors`), the forward
+solver of each experiment (`_experiments`), and a Gaussian likelihood of the observed
+velocities (and of a measured wall stress, where given). Inference:
+
+* "map": the posterior mode by L-BFGS (optax) in NumPyro's unconstrained space, and a
+  Laplace approximation there (the inverse Hessian of the potential), corrected to the
+  exact posterior by Pareto-smoothed importance sampling (`_corrected`; NUTS where the
+  correction cannot be trusted), mapped back to the constrained space.
+* "nuts": the mode first, then NUTS (NumPyro) from it; chains run in parallel on the
+  available devices (see the README for turning the CPU's cores into devices), and on
+  each device batched (steady shear) or one after another (see `calib._inference.programs`).
+
+Before sampling, the Fisher information of the data at the starting point is checked:
+a direction of parameter space that the data do not see (MODEL.md, "Identifiability":
+steady shear velocity is invariant under (A, mu_s, b) -> (lam A, lam^2 mu_s, lam^2 b))
+raises `NotIdentifiableError` naming it and what would identify it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+
+from .._data import Data
+from .._forward.params import DEFAULT_T0
+from .._forward.solve import require_float64
+from .._forward.status import Status
+from .._scenes.hstop import HStopData
+from .experiments import Experiment
+from .methods import MAP, NUTS, as_method, first_stage
+from .noise import predictive_noise
+from .priors import default_priors
+from .programs import PARAMETERS, Programs, noise_site, observations, programs_for
+from .programs import material as _material
+from .results import Fit
+
+
+class NotIdentifiableError(ValueError):
+    """The data cannot separate the parameters asked for."""
+
+
+def _is_data(d) -> bool:
+    return isinstance(d, Data | HStopData)
+
+
+def _experiments_of(data) -> list:
+    if _is_data(data):
+        return [data]
+    if isinstance(data, Sequence) and data and all(_is_data(d) for d in data):
+        return list(data)
+    raise ValueError("calib.fit: `data` must be a calib.Data (or calib.HStopData) or a "
+                     "non-empty list of them")
+
+
+def _check_request(infer, known, priors, experiments):
+    if isinstance(infer, str):  # one name: infer="mu_s" means ("mu_s",), not its letters
+        infer = (infer,)
+    if not isinstance(infer, Sequence) or not all(isinstance(p, str) for p in infer):
+        raise ValueError("calib.fit: `infer` must be a parameter name or a sequence of them "
+                         f"(e.g. ('A', 'mu_s')), got {infer!r}")
+    infer = tuple(infer)
+    if not infer:
+        raise ValueError("calib.fit: `infer` names no parameter")
+    bad = [p for p in infer if p not in PARAMETERS]
+    if bad:
+        raise ValueError(f"calib.fit: `infer` has unknown names {bad}; choose from {PARAMETERS}")
+    if len(set(infer)) != len(infer):
+        raise ValueError("calib.fit: `infer` names a parameter twice")
+    if "t0" in infer and all(e.steady for e in experiments):
+        raise ValueError("calib.fit: steady data carry no information on t0; infer it only "
+                         "from transient data")
+    if known is not None and not isinstance(known, Mapping):
+        raise ValueError("calib.fit: `known` must be a mapping of parameter names to values "
+                         f"(e.g. {{'mu_s': 0.205, 'b': 1.35}}), got {type(known).__name__}")
+    if priors is not None and not isinstance(priors, Mapping):
+        raise ValueError("calib.fit: `priors` must be a mapping of parameter names to NumPyro "
+                         "distributions (e.g. {'A': dist.Uniform(0.3, 2.0)}), got "
+                         f"{type(priors).__name__}")
+    known = dict(known or {})
+    clash = sorted(set(known) & set(infer))
+    if clash:
+        raise ValueError(f"calib.fit: {clash} are both inferred and `known`")
+    unknown = sorted(set(known) - set(PARAMETERS))
+    if unknown:
+        raise ValueError(f"calib.fit: `known` has unknown names {unknown}")
+    if "t0" not in infer:
+        known.setdefault("t0", DEFAULT_T0)
+    missing = [p for p in PARAMETERS if p not in infer and p not in known]
+    if missing:
+        raise ValueError(f"calib.fit: give {missing} in `known` or name them in `infer`")
+    for name, value in known.items():
+        if isinstance(value, str | bytes) or np.ndim(value) != 0:
+            raise ValueError(f"calib.fit: `known[{name!r}]` must be a number, got {value!r}")
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"calib.fit: `known[{name!r}]` must be a number, got "
+                             f"{value!r}") from None
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"calib.fit: `known[{name!r}]` must be finite and positive, got "
+                             f"{value}")
+        known[name] = value
+    merged = default_priors()
+    for name, prior in dict(priors or {}).items():
+        if name not in infer:
+            raise ValueError(f"calib.fit: a prior is given for {name!r}, which is not inferred")
+        if not isinstance(prior, dist.Distribution):
+            raise ValueError(f"calib.fit: `priors[{name!r}]` must be a NumPyro distribution")
+        shape = tuple(prior.batch_shape) + tuple(prior.event_shape)
+        if shape:
+            raise ValueError(f"calib.fit: `priors[{name!r}]` must be a scalar distribution "
+                             f"(one value per draw), got one of shape {shape}")
+        # Every parameter is positive, and the sampler moves in the prior's unconstrained
+        # space: a support reaching below zero would propose unphysical values.
+        lower = getattr(prior.support, "lower_bound", None)
+        if lower is None or not float(np.min(np.asarray(lower))) >= 0.0:
+            raise ValueError(f"calib.fit: `priors[{name!r}]` must have a positive support "
+                             "(e.g. LogNormal, Gamma, Uniform(0.3, 2.0), TruncatedNormal("
+                             f"..., low=0.0)), got {type(prior).__name__} on {prior.support}")
+        merged[name] = prior
+    return infer, known, {p: merged[p] for p in infer}
+
+
+def _symmetric(matrix):
+    matrix = np.asarray(matrix)
+    return 0.5 * (matrix + matrix.T)
+
+
+def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
+    """Raise `NotIdentifiableError` when the data's Fisher information in log-parameters
+    has a direction that is (numerically) invisible.
+
+    The information matrix F = J^T J of the whitened predictions (velocities over their
+    noise, wall stress over its sd) in log A, log mu_s, ... is scaled to unit diagonal;
+    an eigenvalue below `tol` is a ridge the data cannot resolve.
+    """
+    names = list(programs.infer)
+    if len(names) < 2:
+        return None
+    scales = []
+    for o in obs["data"]:
+        # An unknown noise level: whiten by 1 % of the largest speed (the ratio is what counts).
+        scale = {"u": o["sigma"] if "sigma" in o else 0.01 * o["u_max"]}
+        if "wall_stress" in o:
+            scale["wall_stress"] = o["wall_stress_sigma"]
+        scales.append(scale)
+    J = programs.fisher_jacobian(obs, scales, jnp.log(jnp.array([float(at[p]) for p in names])),
+                                 at)
+    if not np.all(np.isfinite(J)):
+        return ("identifiability not checked: the sensitivities at the point estimate are "
+                "not finite (a failed solve there)")
+    F = J.T @ J
+    d = np.sqrt(np.maximum(np.diag(F), 1e-300))
+    eigval, eigvec = np.linalg.eigh(F / np.outer(d, d))
+    if eigval[0] >= tol * eigval[-1]:
+        return None
+    direction = eigvec[:, 0] / d
+    direction = direction / direction[np.argmax(np.abs(direction))]
+    moves = ", ".join(f"lambda^{c:.2f} {n}" for n, c in zip(names, direction, strict=True))
+    experiments = programs.experiments
+    # What would break the symmetry: each scene names what breaks its own (the planar
+    # and annular scenes: a stress-driven scene, the wall stress, a transient; the
+    # incline: a second angle, H_stop data), less what the data already have.
+    have = {"stress_driven": any(e.data.scene.can_stop for e in experiments),
+            "wall_stress": any(e.data.wall_stress is not None for e in experiments),
+            "transient": any(e.transient for e in experiments)}
+    hint = []
+    for e in experiments:
+        for key, text in type(e.data.scene).identifiability_hints:
+            if not have.get(key, False) and text not in hint:
+                hint.append(text)
+    hint.append("or fixing some of them in `known`")
+    raise NotIdentifiableError(
+        f"calib.fit: the data cannot separate {names}: the predictions do not change (to "
+        f"{eigval[0]:.1e} of the best-determined direction) under ({', '.join(names)}) -> "
+        f"({moves}). Add " + ", ".join(hint) + " (MODEL.md, 'Identifiability'). Pass "
+        "check_identifiability=False to sample the ridge anyway.")
+
+
+def _progress(enabled, msg):
+    if enabled:
+        print(f"[calib.fit] {msg}", flush=True)
+
+
+def _predictive_groups(experiments, samples, predictions, rng):
+    """Posterior-predictive draws and pointwise log-likelihoods, from the model means."""
+    predictive, loglik = {}, {}
+    for k, (exp, (u, tau_top, ok, _)) in enumerate(zip(experiments, predictions,
+                                                       strict=True)):
+        ok = np.asarray(ok)
+        u = np.where(ok[:, None], np.asarray(u), 0.0)
+        data = exp.data
+        # The replicated readings, the likelihood's scale per draw and point (Gaussian
+        # sd; Student-t scale) and the log-likelihoods of the experiment's noise model.
+        sigma, own = predictive_noise(data, k, len(experiments), samples)
+        groups = data.noise.predictive(data, u, sigma, own, rng)
+        predictive[f"u_mean_{k}"] = u
+        predictive[f"u_{k}"] = groups["u"]
+        # The misfit check (calib._inference.checks) reads each draw's noise scale per reading, and
+        # a correlated model's whitened residuals.
+        predictive[f"u_sd_{k}"] = np.broadcast_to(groups["sd"], u.shape).copy()
+        if "white" in groups:
+            predictive[f"u_white_{k}"] = groups["white"]
+            predictive[f"u_white_rep_{k}"] = groups["white_rep"]
+        loglik[f"u_{k}"] = groups["loglik"]
+        if data.wall_stress is not None:
+            tau = np.where(ok, np.asarray(tau_top), 0.0)[:, None]  # as in the model
+            s = data.wall_stress_sigma
+            predictive[f"wall_stress_mean_{k}"] = tau
+            predictive[f"wall_stress_{k}"] = tau + s * rng.standard_normal(tau.shape)
+            loglik[f"wall_stress_{k}"] = (-0.5 * ((data.wall_stress - tau) / s) ** 2
+                                          - np.log(s * np.sqrt(2 * np.pi)))
+    return predictive, loglik
+
+
+_MOVED = {
+    "num_warmup": "calib.NUTS(num_warmup=...)",
+    "num_samples": "calib.NUTS(num_samples=...) or calib.MAP(num_draws=...)",
+    "num_chains": "calib.NUTS(num_chains=...)",
+    "target_accept": "calib.NUTS(target_accept=...)",
+    "point": "calib.NUTS(start=calib.PINN(...)) or calib.MAP(start=calib.PINN(...))",
+    "pinn_options": "calib.PINN(formulation, adam_steps=..., lbfgs_steps=...)",
+}
+
+
+def _refuse_moved_options(moved: dict) -> None:
+    """Name the method object an old keyword moved to (or the unknown keyword)."""
+    for name in moved:
+        if name in _MOVED:
+            raise TypeError(f"calib.fit: `{name}` is an option of the method object now: "
+                            f"pass method={_MOVED[name]}")
+        raise TypeError(f"calib.fit() got an unexpected keyword argument {name!r}")
+
+
+def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
+        check_identifiability=True, max_predictive=1000, check_tension=True, progress=True,
+        **moved) -> Fit:
+    """Calibrate NGF material parameters to velocity data.
+
+    Args:
+        data: a `calib.Data`, or a list of them (several experiments, one material,
+            calibrated jointly).
+        infer: the parameters to infer, among "A", "mu_s", "b", "t0" (t0 from transient
+            data only).
+        known: values of the parameters not inferred (A, mu_s, b as needed; t0 defaults
+            to 1e-3 s).
+        priors: NumPyro distributions replacing the defaults of `calib._inference.priors`.
+        method: the inference method and its options (`calib._inference.methods`):
+            `calib.NUTS(num_warmup=500, num_samples=1000, num_chains=4, target_accept=0.8,
+            start=calib.MAP())` (a point estimate, then NUTS from it),
+            `calib.MAP(num_draws=700, importance=True, fallback="nuts", start=None)` (the
+            mode and its Laplace approximation, corrected by importance sampling; NUTS where
+            that cannot be trusted) or `calib.PINN(calib.Reduced(...), adam_steps=...,
+            lbfgs_steps=...)` (the inverse PINN's point estimate only, no uncertainty). The
+            strings "nuts", "map" and "pinn" name their defaults. A PINN as the `start` of
+            NUTS or MAP makes it the first stage.
+        seed: the random seed.
+        check_identifiability: refuse (NotIdentifiableError), before sampling, parameter
+            sets the data cannot separate.
+        max_predictive: at most this many draws (evenly thinned) get a posterior-predictive
+            solve and a pointwise log-likelihood.
+        check_tension: with several experiments, fit each alone too (a MAP and Laplace
+            approximation each, `calib._inference.checks.tension`) and flag shared parameters on
+            which two of them disagree by more than 3 sd (`diagnostics["tension"]`).
+            Nothing is done, or compiled, for one experiment.
+        progress: print the stages and NUTS's progress.
+
+    Returns:
+        `calib.Fit` with `.posterior` (ArviZ DataTree), `.estimate`, `.summary()`,
+        `.diagnostics`, `.plot()`, `.timings`.
+    """
+    require_float64("calib.fit")
+    _refuse_moved_options(moved)
+    plan = plan_for(method, max_predictive=max_predictive,
+                    check_identifiability=check_identifiability, check_tension=check_tension,
+                    progress=progress)
+    job = _job(data, infer, known, priors, plan, seed)
+    return run_jobs([job], plan)[0]
+
+
+@dataclasses.dataclass
+class _Plan:
+    """What every fit of a `calib.fit` or `calib.fit_many` call does (its method and
+    budgets), apart from the data."""
+
+    options: object
+    method: str
+    point: str
+    pinn_options: dict | None
+    searches: bool
+    num_samples: int  # MAP: its draws (the chains' shape comes from what ran)
+    budget: dict
+    max_predictive: int
+    check_identifiability: bool
+    check_tension: bool
+    progress: bool
+
+
+@dataclasses.dataclass
+class _Job:
+    """One fit: its data, prepared experiments and observations, and what its stages
+    found so far."""
+
+    datasets: list
+    infer: tuple[str, ...]
+    known: dict
+    priors: dict
+    seed: int
+    experiments: list
+    programs: Programs
+    obs: dict
+    start_values: dict
+    timings: dict
+    notes: list = dataclasses.field(default_factory=list)
+    points: dict = dataclasses.field(default_factory=dict)
+    pinn_result: object = None
+    mode: dict = dataclasses.field(default_factory=dict)
+    x: Any = None  # the flat unconstrained mode
+    hess: Any = None
+    # Potential evaluations per stage (`Fit.solves`), the MAP's importance correction
+    # (`Fit.importance`), and the method the fit ends as (a MAP that fell back: "nuts").
+    solves: dict = dataclasses.field(default_factory=dict)
+    importance: dict | None = None
+    method: str | None = None
+
+
+def plan_for(method, *, max_predictive=1000, check_identifiability=True,
+             check_tension=True, progress=True) -> _Plan:
+    """The `_Plan` of a method (object or shorthand), as `fit` makes it."""
+    options = as_method(method)
+    method, point, pinn_options = options.name, "map", None
+    # A MAP or PINN fit compiles no sampler: it takes the default NUTS budgets into the
+    # programs' key, so that it shares their programs with default NUTS fits (a MAP that
+    # may fall back to NUTS: that sampler's budgets).
+    fallback = options.fallback_sampler() if isinstance(options, MAP) else None
+    sampler = options if isinstance(options, NUTS) else fallback or NUTS()
+    budget = dict(num_warmup=sampler.num_warmup, num_samples=sampler.num_samples,
+                  num_chains=sampler.num_chains, target_accept=float(sampler.target_accept))
+    num_samples = sampler.num_samples
+    first = first_stage(options)
+    if first is not None:
+        point, pinn_options = "pinn", first.options()
+    if isinstance(options, NUTS):
+        # NUTS from a PINN's estimate skips the mode search; from MAP(start=PINN(...))
+        # the search starts at the PINN's estimate.
+        searches = isinstance(options.start, MAP)
+    elif isinstance(options, MAP):
+        num_samples, searches = options.num_draws, True
+    else:
+        num_samples, searches = 1, False
+    if int(max_predictive) != max_predictive or max_predictive < 1:
+        raise ValueError(f"calib.fit: `max_predictive` must be a positive integer, got "
+                         f"{max_predictive}")
+    return _Plan(options=options, method=method, point=point, pinn_options=pinn_options,
+                 searches=searches, num_samples=num_samples, budget=budget,
+                 max_predictive=int(max_predictive),
+                 check_identifiability=check_identifiability, check_tension=check_tension,
+                 progress=progress)
+
+
+def _job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
+    """Check a fit's request and prepare its experiments, programs and observations."""
+    start = time.perf_counter()
+    datasets = _experiments_of(data)
+    if plan.method == "pinn" and any(d.slip is not None for d in datasets):
+        raise ValueError("calib.fit: method='pinn' takes no wall slip (`calib.Data(..., "
+                         "slip=...)`: its problems have no-slip walls); use method='map' or "
+                         "'nuts'")
+    if plan.method == "pinn" or plan.point == "pinn":
+        for k, d in enumerate(datasets):
+            d.scene.check_pinn(f"calib.fit (`method`, experiment {k})")
+    infer, known, priors = _check_request(infer, known, priors, datasets)
+    # Prior medians: the point the forward model is chosen at, the identifiability
+    # checked at, and the mode searched from.
+    medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
+               for p in infer}
+    experiments = [d.build_experiment(_material(medians, known)) if isinstance(d, HStopData)
+                   else Experiment.build(d, _material(medians, known)) for d in datasets]
+    programs = programs_for(experiments, infer, known, priors, **plan.budget)
+    obs = observations(experiments, known)
+    # Noise levels, noise models' own parameters and slips: see Programs.start_values.
+    start_values = dict(medians) | programs.start_values(obs)
+    return _Job(datasets=datasets, infer=infer, known=known, priors=priors, seed=int(seed),
+                experiments=experiments, programs=programs, obs=obs,
+                start_values=start_values,
+                timings={"setup": time.perf_counter() - start})
+
+
+def _stack(trees):
+    """Per-fit pytrees of one structure -> one pytree with a leading batch axis."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def _share(jobs, name, seconds):
+    """Charge each fit of a batch an equal share of a batched stage's wall time."""
+    for job in jobs:
+        job.timings[name] = job.timings.get(name, 0.0) + seconds / len(jobs)
+
+
+def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
+    """Run the fits `jobs` (one design: they share `jobs[0].programs`) stage by stage.
+
+    One fit runs each program on its own data; several run each program once on all of
+    them (`Programs.find_modes`, ...: the same computation with a leading data-set axis),
+    except the PINN and the per-fit checks, which run one fit after another.
+    """
+    programs = jobs[0].programs
+    batched = len(jobs) > 1
+    progress = plan.progress and not batched
+    compiled_before = programs.compile_seconds
+    log_before = dict(programs.compile_log)
+    start = time.perf_counter()
+    obs_batch = _stack([j.obs for j in jobs]) if batched else None
+    infer = jobs[0].infer
+
+    if plan.method == "pinn" or plan.point == "pinn":
+        from .._pinn.ngf import pinn_estimate
+
+        for job in jobs:
+            _progress(progress, f"point estimate (inverse PINN) of {list(infer)}")
+            t = time.perf_counter()
+            job.pinn_result = pinn_estimate(job.datasets, infer, job.known, seed=job.seed,
+                                            progress=progress, **(plan.pinn_options or {}))
+            job.timings["pinn"] = time.perf_counter() - t
+            job.points["pinn"] = dict(job.pinn_result.estimate)
+            _progress(progress, "PINN " + ", ".join(f"{p} = {v:.6g}" for p, v in
+                                                    job.points["pinn"].items())
+                      + f" ({job.pinn_result.iterations} steps, {job.timings['pinn']:.1f} s)")
+            job.start_values.update(job.points["pinn"])
+
+    if plan.method == "pinn":
+        for job in jobs:
+            job.mode = _with_noise(programs, job.obs, job.points["pinn"])
+            if len(programs.supports) > len(job.infer):  # the noise levels from one solve
+                job.solves["noise_levels"] = 1
+    elif not plan.searches:
+        for job in jobs:
+            job.mode = dict(job.start_values)
+    else:
+        first = jobs[0]
+        _progress(progress, f"point estimate (MAP) of {list(infer)} from "
+                            f"{len(first.datasets)} experiment(s), "
+                            f"{sum(len(d) for d in first.datasets)} points")
+        t = time.perf_counter()
+        if batched:
+            xs, steps, _, g_maxes, evaluations = programs.find_modes(
+                obs_batch, [j.start_values for j in jobs])
+            values = programs.values(xs)
+            found = [(xs[i], int(steps[i]), float(g_maxes[i]),
+                      {k: float(v[i]) for k, v in values.items()}) for i in range(len(jobs))]
+            for job, n in zip(jobs, evaluations, strict=True):
+                job.solves["mode"] = int(n)
+        else:
+            x, steps, _, g_max, first.solves["mode"] = programs.find_mode(first.obs,
+                                                                          first.start_values)
+            found = [(x, steps, g_max, {k: float(v) for k, v in programs.values(x).items()})]
+        _share(jobs, "point_estimate", time.perf_counter() - t)
+        if batched and plan.method == "map":
+            # Every Laplace approximation needs its Hessian: one batched call.
+            t = time.perf_counter()
+            hessians = programs.hessians(obs_batch, np.stack([f[0] for f in found]))
+            _share(jobs, "sampling", time.perf_counter() - t)
+            for job, h in zip(jobs, hessians, strict=True):
+                job.hess = _symmetric(h)
+                job.solves["hessian"] = 1
+        for job, (x, map_iters, g_max, mode) in zip(jobs, found, strict=True):
+            job.x, job.mode = x, mode
+            job.points["map"] = dict(mode)
+            _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
+                      + f" ({map_iters} L-BFGS steps, {job.timings['point_estimate']:.1f} s)")
+            _check_convergence(programs, job, map_iters, g_max, plan.method)
+    for job in jobs:
+        if not all(np.isfinite(v) for v in job.mode.values()):
+            raise RuntimeError("calib.fit: the point estimate is not finite: every solve "
+                               "near the prior medians failed; give priors closer to the "
+                               "data")
+        # At the point estimate rather than the prior medians: there a scene may be rigid
+        # (a channel above its critical A) and blind to parameters the data do fix.
+        if plan.check_identifiability:
+            if len(job.infer) > 1:  # one forward-mode Jacobian of the predictions
+                job.solves["identifiability"] = 1
+            note = _check_identifiability(programs, job.obs, job.mode)
+            if note:
+                job.notes.append(note)
+
+    t = time.perf_counter()
+    for job in jobs:
+        job.method = plan.method
+    samples: list = [None] * len(jobs)
+    stats: list = [{} for _ in jobs]
+    if plan.method == "pinn":
+        samples = [{k: np.full((1, 1), v) for k, v in job.mode.items()} for job in jobs]
+    elif plan.method == "map":
+        samples = _laplace(programs, jobs, obs_batch, plan, progress)
+    keys = {i: jax.random.fold_in(jax.random.PRNGKey(job.seed), 1)
+            for i, job in enumerate(jobs) if job.method == "nuts"}
+    if keys:
+        layout = ("batched" if programs.batch_chains else "in turn") + (
+            f", split over {programs.devices} devices" if programs.devices > 1 else "")
+        _progress(progress, f"NUTS: {programs.num_chains} chains ({layout}), "
+                            f"{programs.num_warmup} warm-up + {programs.num_samples} draws "
+                            "each")
+
+        def report(done, total, seconds):
+            phase = "warm-up" if done <= programs.num_warmup else "sampling"
+            _progress(progress, f"  NUTS {done}/{total} transitions ({phase}), "
+                                f"{seconds:.1f} s")
+
+        order = list(keys)
+        # On a CPU the fits' NUTS runs go one after another: batched, every transition
+        # costs the deepest tree among all the batch's chains (measured: SBC of 300 data
+        # sets in batches of 100 ran over 10 min, against 0.81 s a fit one by one).
+        if (len(order) > 1 and programs.batch_chains and programs.devices == 1
+                and jax.default_backend() != "cpu"):
+            draws, out, steps = programs.nuts_batch(_stack([jobs[i].obs for i in order]),
+                                                    [jobs[i].mode for i in order],
+                                                    [keys[i] for i in order])
+            runs = [({k: v[n] for k, v in draws.items()}, {k: v[n] for k, v in out.items()},
+                     tuple(int(c) for c in steps[n])) for n in range(len(order))]
+        else:
+            runs = [programs.nuts(jobs[i].obs, jobs[i].mode, keys[i], report=report)
+                    for i in order]
+        for i, (draws, out, (warm, sampled)) in zip(order, runs, strict=True):
+            samples[i], stats[i] = draws, out
+            jobs[i].solves["nuts_warmup"], jobs[i].solves["nuts"] = warm, sampled
+    for job in jobs:
+        job.solves["inference"] = sum(job.solves.values())
+    _share(jobs, "sampling", time.perf_counter() - t)
+
+    t = time.perf_counter()
+    # The predictive needs a solve per draw: thin the draws of each chain to at most
+    # `max_predictive` in all (ArviZ keeps the groups' draw axes apart).
+    shapes = [np.shape(s_[infer[0]]) for s_ in samples]
+    thins = [max(1, -(-c * n // plan.max_predictive)) for c, n in shapes]
+    ppc = [{k: v[:, ::thin] for k, v in s_.items()} for s_, thin in zip(samples, thins,
+                                                                         strict=True)]
+    flat = [{k: v.reshape(-1, *v.shape[2:]) for k, v in p.items()} for p in ppc]
+    _progress(progress, f"posterior predictive of {flat[0][infer[0]].shape[0]} draws")
+    if batched and len(set(shapes)) == 1:
+        out = programs.predict_batch(obs_batch, {k: np.stack([f[k] for f in flat])
+                                                 for k in flat[0]})
+        predictions = [jax.tree.map(lambda a, i=i: np.asarray(a)[i], out)
+                       for i in range(len(jobs))]
+    else:  # one fit, or fits whose draws differ in number (a MAP that fell back)
+        predictions = [programs.predict(job.obs, f) for job, f in zip(jobs, flat,
+                                                                       strict=True)]
+    for job, f in zip(jobs, flat, strict=True):
+        job.solves["posterior_predictive"] = len(f[infer[0]])
+    _share(jobs, "posterior_predictive", time.perf_counter() - t)
+    compiled = programs.compile_seconds - compiled_before
+    # Where the programs compiled for these fits came from (a stored program loaded, or
+    # traced): what tells a fresh process or a worker that its cache served it.
+    origins = {name: programs.origins[name] for name, seconds in programs.compile_log.items()
+               if seconds > log_before.get(name, 0.0)}
+
+    fits = []
+    for job, s, st, f, pred, thin in zip(jobs, samples, stats, flat, predictions, thins,
+                                         strict=True):
+        t = time.perf_counter()
+        predictive, loglik = _predictive_groups(job.experiments, f, pred,
+                                                np.random.default_rng(job.seed + 1))
+        failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in pred))
+        rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
+                 for _, _, _, status in pred]
+        _posterior_notes(job, s, rigid)
+        job.timings["posterior_predictive"] = (job.timings.get("posterior_predictive", 0.0)
+                                               + time.perf_counter() - t)
+        job.timings["compile"] = compiled / len(jobs)
+        job.timings["total"] = (job.timings["setup"] + (time.perf_counter() - start)
+                                / len(jobs))
+        if batched:
+            job.timings["batch"] = len(jobs)
+        tension_entries = None
+        if plan.check_tension and len(job.experiments) > 1:
+            from .checks import tension
+
+            _progress(progress, "tension: each experiment alone (MAP + Laplace)")
+            t = time.perf_counter()
+            tension_entries = tension(job.experiments, infer, job.known, job.priors,
+                                      job.mode, plan.budget)
+            job.timings["tension"] = time.perf_counter() - t
+            job.timings["total"] += job.timings["tension"]
+        num_chains, num_samples = np.shape(s[infer[0]])
+        fits.append(Fit.build(
+            samples=s, sample_stats=st, predictive=predictive, loglik=loglik,
+            experiments=job.experiments, infer=infer, known=job.known, method=job.method,
+            mode=job.mode, timings=job.timings, num_chains=num_chains,
+            num_samples=num_samples, ppc_draws=np.shape(f[infer[0]])[0] // num_chains,
+            ppc_thin=thin, predictive_failures=failures, point_estimates=job.points,
+            pinn=job.pinn_result, rigid_shares=rigid, notes=job.notes,
+            tension=tension_entries, solves=job.solves, importance=job.importance,
+            programs=origins))
+    return fits
+
+
+def _check_convergence(programs, job: _Job, map_iters, g_max, method):
+    """A note when the mode search stopped short of the mode by a material distance."""
+    # A gradient g (per unit of log-parameter) shifts the potential by g w across a
+    # posterior of width w <= ~0.5 (the priors' log-sd): below 0.01 it is immaterial.
+    # A larger one may still be: the distance to the mode, in posterior sd, is the
+    # Newton step sqrt(g^T H^-1 g) <= sqrt(n) g_max / sqrt(lambda_min(H)); a sharp
+    # posterior (clean data) makes a gradient of 10 a step of 1e-3 sd.
+    if g_max <= 1e-2:
+        return
+    if job.hess is None:
+        job.hess = _symmetric(programs.hessian(job.obs, job.x))
+        job.solves["hessian"] = 1
+    hess = job.hess
+    lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) else -1.0
+    step = math.sqrt(job.x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
+    if not step <= 1e-2:
+        job.notes.append(
+            f"the MAP search stopped after {map_iters} L-BFGS steps with gradient "
+            f"{g_max:.1e}" + (f" (up to {step:.1e} posterior sd from the mode)"
+                              if math.isfinite(step) else "")
+            + ": the mode may be inexact"
+            + (" (the Laplace approximation with it)" if method == "map" else ""))
+
+
+def _laplace(programs, jobs, obs_batch, plan, progress):
+    """Each fit's draws from its Laplace approximation (chains x draws by site, one
+    chain): importance-corrected (`_corrected`), or plain and checked
+    (`MAP(importance=False)`). A fit whose correction cannot be trusted is marked to run
+    NUTS instead (`job.method`), or keeps its plain draws with a note."""
+    options, num_draws = plan.options, plan.num_samples
+    chols = []
+    for job in jobs:
+        if job.hess is None:
+            job.hess = _symmetric(programs.hessian(job.obs, job.x))
+            job.solves["hessian"] = 1
+        try:
+            chols.append(np.linalg.cholesky(job.hess))
+        except np.linalg.LinAlgError:
+            raise RuntimeError(
+                "calib.fit: the Laplace approximation needs a positive-definite Hessian at "
+                "the mode, and this one is not (a saddle, a ridge, or an inexact mode); "
+                "use method='nuts'") from None
+
+    def potentials(points):  # per fit, (draws, dim) each -> log posterior densities
+        if obs_batch is not None:
+            return list(-programs.potentials_batch(obs_batch, np.stack(points)))
+        return [-programs.potentials(jobs[0].obs, points[0])]
+
+    # Draws x + L^-T z have covariance H^-1.
+    normals = [np.random.default_rng(job.seed).standard_normal((num_draws, job.x.size))
+               for job in jobs]
+    plain = [np.asarray(job.x) + np.linalg.solve(chol.T, z.T).T
+             for job, chol, z in zip(jobs, chols, normals, strict=True)]
+    if options.importance:
+        _progress(progress, f"importance sampling: {num_draws} proposals about the mode "
+                            "weighed against the exact posterior (PSIS)")
+        draws, records = _corrected(jobs, chols, potentials, num_draws)
+    else:
+        m = min(num_draws, _LAPLACE_CHECK_DRAWS)
+        log_post = potentials([d[:m] for d in plain])
+        records = [_importance(lp, -0.5 * np.sum(z[:m] ** 2, axis=1))
+                   for lp, z in zip(log_post, normals, strict=True)]
+        draws = [None] * len(jobs)
+    fallback = options.fallback_sampler()
+    for i, (job, record) in enumerate(zip(jobs, records, strict=True)):
+        job.solves["importance"] = record["proposals"]
+        if options.importance:
+            job.importance = {k: v for k, v in record.items() if k != "weights"}
+        if record["trusted"]:
+            continue
+        if options.importance and fallback is not None:
+            job.importance["fallback"] = "nuts"
+            job.method = "nuts"
+            _progress(progress, f"the Laplace approximation cannot be trusted here "
+                                f"({record['reason']}): NUTS from the mode instead")
+            continue
+        if options.importance:
+            job.importance["fallback"] = "warn"
+        job.notes.append(_laplace_note(record))
+        draws[i] = None  # the plain draws, with the note
+    stacked = [plain[i] if d is None else d for i, d in enumerate(draws)]
+    values = programs.values(np.concatenate(stacked))
+    return [None if job.method == "nuts" else
+            {k: v[i * num_draws:(i + 1) * num_draws].reshape(1, num_draws)
+             for k, v in values.items()} for i, job in enumerate(jobs)]
+
+
+def _t_proposal(rng, center, scale, n):
+    """n draws of a multivariate Student-t (`_PROPOSAL_DF` degrees of freedom) about
+    `center` with scale matrix `scale` (lower triangular; the scale of the t's shape is
+    scale scale^T), and the function giving its log density at any points (up to a
+    constant shared by every t of these degrees of freedom and dimension)."""
+    d = len(center)
+    z = rng.standard_normal((n, d)) * np.sqrt(_PROPOSAL_DF
+                                              / rng.chisquare(_PROPOSAL_DF, n))[:, None]
+    points = center + z @ scale.T
+    log_det = float(np.sum(np.log(np.abs(np.diag(scale)))))
+
+    def log_density(x):
+        w = np.linalg.solve(scale, (x - center).T).T
+        return -0.5 * (_PROPOSAL_DF + d) * np.log1p(np.sum(w**2, axis=1) / _PROPOSAL_DF) \
+            - log_det
+
+    return points, log_density
+
+
+def _corrected(jobs, chols, potentials, num_draws):
+    """Adaptive importance sampling from each fit's Laplace approximation: (equal-weight
+    draws per fit, the importance records).
+
+    Two rounds of num_draws / 2 proposals each. The first: a Student-t (3 degrees of
+    freedom, heavier tails than the posterior's) about the mode with `_PROPOSAL_SCALE`
+    times the Laplace scale. Its Pareto-smoothed weights give the posterior's mean and
+    covariance, where the second round's t is centred and scaled: a posterior wider or
+    more skewed than the Laplace Gaussian (measured on the joint shear + channel
+    posterior: one round's weighted sds came out 7-10 % short of NUTS's, the first
+    round's tails too thin) gets proposals where its mass is. Both rounds are weighed
+    together against their mixture (deterministic-mixture weights, Owen & Zhou, JASA 95,
+    2000), Pareto-smoothed (PSIS, Vehtari et al., JMLR 25, 2024), and systematically
+    resampled to `num_draws` equal-weight draws.
+    """
+    half = -(-num_draws // 2)
+    rngs = [np.random.default_rng(job.seed + 2) for job in jobs]
+    first = []
+    for job, chol, rng in zip(jobs, chols, rngs, strict=True):
+        # The Laplace covariance H^-1 = (L L^T)^-1 = L^-T L^-1: scale matrix L^-T.
+        scale = _PROPOSAL_SCALE * np.linalg.inv(chol).T
+        first.append(_t_proposal(rng, np.asarray(job.x), scale, half))
+    log_post_1 = potentials([p for p, _ in first])
+    second = []
+    for (points, log_q), lp, rng, (job, chol) in zip(first, log_post_1, rngs,
+                                                     zip(jobs, chols, strict=True),
+                                                     strict=True):
+        record = _importance(lp, log_q(points))
+        w = record["weights"]
+        center = w @ points
+        cov = (points - center).T @ ((points - center) * w[:, None])
+        try:
+            scale = _PROPOSAL_SCALE * np.linalg.cholesky(_symmetric(cov))
+        except np.linalg.LinAlgError:  # too few distinct weights: keep the first round's
+            center, scale = np.asarray(job.x), _PROPOSAL_SCALE * np.linalg.inv(chol).T
+        second.append(_t_proposal(rng, center, scale, half))
+    log_post_2 = potentials([p for p, _ in second])
+    draws, records = [], []
+    for (p1, q1), (p2, q2), lp1, lp2, rng in zip(first, second, log_post_1, log_post_2,
+                                                 rngs, strict=True):
+        points = np.concatenate([p1, p2])
+        log_mix = np.logaddexp(q1(points), q2(points)) - np.log(2.0)
+        record = _importance(np.concatenate([lp1, lp2]), log_mix)
+        draws.append(points[rng.permutation(_systematic_resample(record["weights"],
+                                                                 num_draws, rng))])
+        records.append(record)
+    return draws, records
+
+
+def _systematic_resample(weights, n, rng) -> np.ndarray:
+    """Indices of n equal-weight draws, each point repeated about weights x n times
+    (systematic resampling: one uniform offset, n evenly spaced positions through the
+    weights' cumulative sum; less noise than independent draws: Douc, Cappe & Moulines,
+    ISPA 2005)."""
+    positions = (rng.uniform() + np.arange(n)) / n
+    cumulative = np.cumsum(weights)
+    cumulative[-1] = 1.0  # round-off must not leave the last position past the end
+    return np.searchsorted(cumulative, positions)
+
+
+def _posterior_notes(job: _Job, samples, rigid):
+    """Notes on a fit's posterior: a Laplace approximation across the flow threshold,
+    prior-driven posteriors, all-zero readings without a noise scale."""
+    if job.method == "map" and not (job.importance and job.importance["trusted"]):
+        edge = [k for k, share in enumerate(rigid) if _RIGID_EDGE < share < 1 - _RIGID_EDGE]
+        if edge:
+            job.notes.append(
+                f"the Laplace approximation straddles the flow/no-flow threshold: in "
+                f"experiment(s) {edge} {', '.join(f'{rigid[k]:.0%}' for k in edge)} of its "
+                "draws are rigid (no flow) and the rest flow, so the mode sits on the edge of a "
+                "region where the likelihood is flat and a Gaussian there is not the "
+                "posterior; use method='nuts'")
+    job.notes.extend(_prior_notes(samples, job.priors, job.infer))
+    for k, d in enumerate(job.datasets):
+        if d.sigma is None and not np.any(d.u):
+            job.notes.append(
+                f"experiment {k}: every reading is 0 and no `sigma` is given, so the data "
+                "carry no noise scale: the unknown noise level's prior is set by the scene's "
+                f"speed scale ({float(d.scene.speed_scale()):.3g} m/s); give `sigma` if known")
+
+
+# A share of no-flow predictions strictly between these bounds means the draws straddle the
+# threshold A_c (MAP: the mode is at the kink where the flow starts).
+_RIGID_EDGE = 0.01
+# PSIS (Vehtari et al. 2024): with Pareto k above 0.7 importance sampling from the
+# proposal cannot be trusted, i.e. the proposal misses the posterior's shape.
+_PARETO_K = 0.7
+_LAPLACE_CHECK_DRAWS = 400
+_LAPLACE_ESS = 0.5  # importance-sampling efficiency below which the Gaussian is off
+# The importance correction's Student-t proposals: degrees of freedom, and the scale over
+# the Laplace (first round) or weighted (second round) one.
+_PROPOSAL_DF = 3.0
+_PROPOSAL_SCALE = 1.3
+
+
+def _importance(log_post, log_q) -> dict:
+    """Pareto-smoothed importance weights of draws from a proposal against the exact
+    posterior, and whether they can be trusted.
+
+    Each draw is weighed by the exact posterior density `log_post` over the proposal's
+    `log_q` (both in the unconstrained space, up to constants). PSIS (Vehtari, Simpson,
+    Gelman, Yao & Gabry, JMLR 25, 2024; ArviZ's `psislw`) fits a generalized Pareto
+    distribution to the largest ratios, replaces them by its quantiles, and reports the
+    shape k of that tail: k <= 0.7 means the weighted draws estimate posterior
+    expectations reliably; k > 0.7 means the exact posterior has mass or tails the
+    proposal does not (a mode on the edge of a flat region, a skewed or multi-modal
+    posterior).
+
+    Returns {"proposals", "pareto_k", "efficiency" (the weights' effective sample size
+    over the proposals), "failed" (proposals whose solve failed: weight ~0), "trusted",
+    "reason" (why not, else None), "fallback" (None), "weights" (normalized)}.
+    """
+    from arviz_stats.base import array_stats
+
+    m = len(log_post)
+    log_ratio = np.asarray(log_post) - np.asarray(log_q)
+    finite = np.isfinite(log_ratio)
+    record = {"proposals": m, "pareto_k": float("nan"), "efficiency": 0.0,
+              "failed": int(np.sum(~finite)), "trusted": False, "reason": None,
+              "fallback": None, "weights": np.full(m, 1.0 / m)}
+    if not finite.any():
+        record["reason"] = ("the posterior density is not finite at any of its draws "
+                            "(every solve there failed)")
+        return record
+    # A failed solve is a point of zero posterior density: weight (almost) zero.
+    log_ratio = np.where(finite, log_ratio, log_ratio[finite].min() - 100.0)
+    if np.ptp(log_ratio) < 1e-6:  # equal weights: the proposal is the posterior
+        record.update(pareto_k=0.0, efficiency=1.0, trusted=True)
+        return record
+    # ArviZ's psislw takes LOO's log-likelihoods and weights by their negatives.
+    log_w, k = array_stats.psislw(-(log_ratio - log_ratio.max()))
+    k = float(k)
+    w = np.exp(np.asarray(log_w) - np.max(log_w))
+    w = w / w.sum()
+    ess = float(1.0 / np.sum(w**2) / m)  # relative effective sample size
+    # k measures the shape of the weights' tail, not its size: a near-Gaussian posterior
+    # with slightly skewed weights (all within 10 % of each other) can have k > 0.7 and
+    # an importance-sampling efficiency of 0.99. Both must be poor.
+    trusted = bool(k <= _PARETO_K or ess >= _LAPLACE_ESS)
+    record.update(pareto_k=k, efficiency=ess, trusted=trusted, weights=w)
+    if not trusted:
+        record["reason"] = (f"importance weights of its draws against the exact posterior "
+                            f"have Pareto k = {k:.2f} > {_PARETO_K} and an efficiency of "
+                            f"{ess:.0%}")
+    return record
+
+
+def _laplace_note(record) -> str:
+    """The note on a Laplace approximation whose importance weights cannot be trusted."""
+    if record["pareto_k"] != record["pareto_k"]:  # NaN: nothing could be weighed
+        return (f"the Laplace approximation could not be checked: {record['reason']}; use "
+                "method='nuts'")
+    return (f"the Laplace approximation does not describe this posterior: "
+            f"{record['reason']} (the posterior is skewed, bounded or flat on one side of "
+            "the mode); use method='nuts' or calib.MAP(fallback='nuts')")
+
+
+_NO_INFORMATION = 0.95  # posterior sd / prior sd (of log values) above this: nothing learned
+_AT_BOUND = 0.02  # share of draws within a quarter sd of a prior bound: piled against it
+
+
+def _prior_notes(samples, priors, infer):
+    """Notes on posteriors that the data did not move from the prior, or that the
+    prior's support cuts off (both are prior-driven answers that look like results)."""
+    notes = []
+    key = jax.random.PRNGKey(12345)
+    for name in infer:
+        draws = np.asarray(samples[name]).ravel()
+        prior = np.asarray(priors[name].sample(key, (4000,)))
+        sd_post, sd_prior = np.std(np.log(draws)), np.std(np.log(prior))
+        shift = abs(np.mean(np.log(draws)) - np.mean(np.log(prior)))
+        if sd_post > _NO_INFORMATION * sd_prior and shift < 0.1 * sd_prior:
+            notes.append(
+                f"the data carry no information about {name}: its posterior is its prior "
+                f"(sd {sd_post / sd_prior:.2f} of the prior's, same centre; the Fisher "
+                "information is ~0, e.g. readings only where a boundary condition fixes "
+                "the velocity)")
+            continue
+        support = priors[name].support
+        sd = np.std(draws)
+        for side in ("lower_bound", "upper_bound"):
+            bound = getattr(support, side, None)
+            if bound is None or not np.isfinite(float(np.asarray(bound))) or sd == 0:
+                continue
+            bound = float(np.asarray(bound))
+            share = float(np.mean(np.abs(draws - bound) < 0.25 * sd))
+            if share > _AT_BOUND:
+                notes.append(
+                    f"the posterior of {name} is piled against the prior's "
+                    f"{side.split('_')[0]} bound {bound:g} ({share:.0%} of the draws within "
+                    "a quarter sd of it): the prior, not the data, ends it there; widen the "
+                    "prior if values beyond the bound are physical")
+    return notes
+
+
+def _with_noise(programs, obs, values):
+    """A point estimate with the unknown noise levels set to the residuals' rms (a noise
+    model's own parameters at their starting values)."""
+    values = programs.start_values(obs) | dict(values)
+    names = [n for n in programs.supports if n not in programs.infer]
+    if names:
+        predictions = programs.predict(obs, {p: np.array([v]) for p, v in values.items()})
+        for k, (o, (u, _, _, _)) in enumerate(zip(obs["data"], predictions, strict=True)):
+            if "u_max" in o:
+                values[noise_site(k, len(obs["data"]))] = float(
+                    np.sqrt(np.mean((np.asarray(u)[0] - np.asarray(o["u"])) ** 2)))
+    return values

@@ -1,0 +1,667 @@
+"""The compiled programs behind `calib.fit`, built once per experimental design.
+
+Compilation, not sampling, is what a steady fit spends its time on, so `calib.fit`
+compiles few programs and reuses them. The observations (velocities, their noise, the
+wall stress) are *arguments* of every program, never constants baked into it: a second
+fit with the same design — scenes, heights, times, inferred parameters, priors and
+budgets — runs the programs already compiled in this process, and a fresh process finds
+them in JAX's persistent compilation cache. Simulation-based calibration, which fits
+hundreds of data sets of one design, depends on this.
+
+The programs (each compiled ahead of time, so that compile time is measured apart from
+run time):
+
+* `map`: L-BFGS (optax) on NumPyro's potential in the unconstrained space.
+* `hessian`: the Hessian there, for the Laplace approximation.
+* `nuts_init` / `nuts_chunk`: NumPyro's functional NUTS (`numpyro.infer.hmc.hmc`),
+  chains split over the devices when there are several, advanced a chunk of
+  transitions per call so that long runs report progress. Warm-up and sampling are the
+  same chunk program: the kernel adapts while its step counter is below `num_warmup`.
+* `predict`: the forward model of every experiment for a batch of parameter draws.
+* `fisher_jacobian`: the Jacobian of the whitened predictions in log-parameters, for
+  the identifiability check.
+
+Reference: M. D. Hoffman & A. Gelman, "The No-U-Turn Sampler", JMLR 15 (2014);
+D. Phan, N. Pradhan & M. Jankowiak, "Composable effects for flexible and accelerated
+probabilistic programming in NumPyro" (2019).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import time
+import weakref
+
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+import optax
+from jax.sharding import NamedSharding, PartitionSpec
+from numpyro.distributions.transforms import biject_to
+from numpyro.infer.hmc import hmc
+from numpyro.infer.util import potential_energy
+
+from .._forward.params import Material
+from .._forward.slip import InferSlip, slip_observe, slip_prior, slip_start, slip_support
+from .._scenes.boundary import conditions_key
+from .aot import compile_program
+from .noise import KnownNoise, site_name
+from .priors import noise_prior
+
+PARAMETERS = ("A", "mu_s", "b", "t0")
+
+
+@contextlib.contextmanager
+def _solver_errors_as_nan():
+    """While tracing a fit's programs, equinox's runtime checks (lineax's "non-finite
+    input" inside diffrax's implicit steps, at a wild NUTS proposal) return NaN instead of
+    aborting the process: the likelihood then rejects the proposal, as a failed solve
+    must be (`Experiment.predict` counts a non-finite prediction as failed). equinox reads
+    this setting (`EQX_ON_ERROR`) when it traces a check, so the change stays inside these
+    programs.
+
+    Why a setting and not an argument: diffrax takes `throw=False` and we pass it, but the
+    checks that fire are lineax's in the *tangent* solves of forward-mode derivatives
+    (NUTS's `forward_mode_differentiation`, `diffrax.ForwardMode`), which lineax runs
+    with throw=True unconditionally (lineax/_solve.py, `_linear_solve_jvp`: "there is
+    nowhere we can pipe their error to"). No public argument reaches them; equinox
+    documents `EQX_ON_ERROR` as the switch (`equinox.error_if`). Its environment variable
+    is read once, at import, so the scoped module value is the narrowest form of it."""
+    import equinox._errors as eqx_errors
+
+    saved = eqx_errors.EQX_ON_ERROR
+    eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = saved
+
+
+def noise_site(k: int, n: int) -> str:
+    """Name of experiment k's unknown noise level ("sigma" when there is one experiment)."""
+    return "sigma" if n == 1 else f"sigma_{k}"
+
+
+def slip_site(k: int, n: int) -> str:
+    """Name of experiment k's inferred wall slip ("slip" when there is one experiment)."""
+    return site_name("slip", k, n)
+
+
+def infers_slip(exp) -> bool:
+    return isinstance(exp.data.slip, InferSlip)
+
+
+def observations(experiments, known: dict) -> dict:
+    """The traced part of a fit: the data of every experiment and the known parameter
+    values, as a pytree whose structure depends on the design only."""
+    obs = []
+    for exp in experiments:
+        data = exp.data
+        # The weight of this experiment's likelihood (1): the tension check sets the
+        # others' to 0 to see what one experiment alone says, with these programs.
+        entry = {"u": jnp.asarray(data.u), "weight": jnp.asarray(1.0)}
+        if data.sigma is None:
+            # The unknown noise level's prior scale: the data's largest speed, but never
+            # below the scene's speed scale (all-zero readings would make it vanish).
+            entry["u_max"] = jnp.asarray(max(float(np.abs(data.u).max()),
+                                             float(data.scene.speed_scale())))
+        else:
+            entry["sigma"] = jnp.asarray(data.sigma)
+        if data.wall_stress is not None:
+            entry["wall_stress"] = jnp.asarray(data.wall_stress, dtype=float)
+            entry["wall_stress_sigma"] = jnp.asarray(data.wall_stress_sigma, dtype=float)
+        # A noise model's and a slip's own data (none for the defaults).
+        entry |= data.noise.observe(data, data.scene) | slip_observe(data)
+        obs.append(entry)
+    return {"data": obs, "known": {p: jnp.asarray(v, dtype=float) for p, v in known.items()}}
+
+
+def material(values: dict, known: dict) -> Material:
+    merged = dict(known) | dict(values)
+    return Material(**{p: jnp.asarray(merged[p], dtype=float) for p in PARAMETERS})
+
+
+def _describe(obj, depth=0):
+    """A process-independent description of a distribution (or transform, constraint):
+    its type and every attribute by name, recursively (NumPyro's flattening order can
+    vary between processes, and `arg_constraints` omits some parameters)."""
+    if depth > 8:
+        raise ValueError("calib.fit: a prior nests too deeply to key its compiled programs")
+    if obj is None or isinstance(obj, (str, bool, int, float)):
+        return repr(obj)
+    if isinstance(obj, (np.ndarray, jax.Array, np.generic)):
+        arr = np.asarray(obj)
+        return (str(arr.dtype), arr.shape, arr.tobytes())
+    if isinstance(obj, (list, tuple)):
+        return tuple(_describe(v, depth + 1) for v in obj)
+    if isinstance(obj, dict):
+        return tuple((k, _describe(v, depth + 1)) for k, v in sorted(obj.items()))
+    if hasattr(obj, "__dict__"):
+        # Weak references are caches, not parameters: NumPyro's transforms keep their
+        # inverse as `_inv` once it is used, and a prior whose transform has been inverted
+        # (by the fit itself) must still key the same programs.
+        fields = {k: v for k, v in vars(obj).items() if not isinstance(v, weakref.ref)}
+        return (type(obj).__module__, type(obj).__qualname__, _describe(fields, depth + 1))
+    return (type(obj).__module__, type(obj).__qualname__)
+
+
+def _prior_key(prior):
+    return _describe(prior)
+
+
+def design_key(experiments, infer, known, priors, settings) -> tuple:
+    """Everything a compiled program bakes in: equal keys may share programs."""
+    parts = []
+    for exp in experiments:
+        scene = exp.data.scene
+        parts.append((
+            type(scene).__name__ + conditions_key(scene),  # static fields: not leaves
+            tuple(np.asarray(v).tobytes() for v in jax.tree.leaves(scene)),
+            np.asarray(exp.y_eval).tobytes(),
+            None if exp.t_eval is None else np.asarray(exp.t_eval).tobytes(),
+            tuple(None if i is None else np.asarray(i).tobytes() for i in exp.point_index),
+            repr(exp.model),
+            exp.data.sigma is None, np.shape(exp.data.sigma), exp.data.wall_stress is None,
+        ) + _options_key(exp.data))
+    # Known values are arguments of the programs: only their names belong to the design.
+    return (tuple(parts), tuple(infer), tuple(sorted(known)),
+            tuple((p, _prior_key(priors[p])) for p in infer), tuple(sorted(settings.items())))
+
+
+def _options_key(data) -> tuple:
+    """The noise model and the kind of slip (none, given, inferred) of an experiment; empty
+    for the defaults, so that their designs (and stored programs) are those of before."""
+    key = ()
+    if not isinstance(data.noise, KnownNoise):
+        key += (repr(data.noise),)
+    if data.slip is not None:
+        key += ("slip", "infer" if isinstance(data.slip, InferSlip) else "given")
+    return key
+
+
+def _chunk_length(num_warmup: int, num_samples: int) -> int:
+    """The transitions per NUTS call: about a tenth of the run (the last call may run
+    past the end; those transitions are dropped)."""
+    return max(1, -(-(num_warmup + num_samples) // 10))
+
+
+class Programs:
+    """The compiled programs of one design (see the module docstring)."""
+
+    def __init__(self, experiments, infer, priors, *, num_warmup, num_samples,
+                 num_chains, target_accept, max_iter=100, key=()):
+        self.experiments = list(experiments)
+        # Known values are arguments of every program (`observations`), not state.
+        self.infer, self.priors = tuple(infer), dict(priors)
+        self.forward_mode = any(e.transient for e in experiments)
+        self.num_warmup, self.num_samples = num_warmup, num_samples
+        self.num_chains, self.target_accept, self.max_iter = num_chains, target_accept, max_iter
+        self.chunk = _chunk_length(num_warmup, num_samples)
+        n = len(experiments)
+        # The latent sites, in order, with the support of each prior.
+        self.supports = {p: priors[p].support for p in infer}
+        for k, exp in enumerate(experiments):
+            if exp.data.sigma is None:
+                self.supports[noise_site(k, n)] = dist.constraints.positive
+            for base, support in exp.data.noise.latent(exp.data).items():
+                self.supports[site_name(base, k, n)] = support
+            if infers_slip(exp):
+                self.supports[slip_site(k, n)] = slip_support(exp.data.scene)
+        zeros = {name: jnp.zeros(()) for name in self.supports}
+        _, self._unravel = jax.flatten_util.ravel_pytree(zeros)
+        self._init_kernel, self._sample_kernel = hmc(potential_fn_gen=self._potential_fn,
+                                                     algo="NUTS")
+        self._compiled = {}
+        self.compile_seconds = 0.0
+        self.compile_log: dict[str, float] = {}  # seconds per program
+        self.origins: dict[str, str] = {}  # per program: loaded, traced (and stored)
+        self._prepare_chunk = self._prepare_chunk_batch = None
+        self.devices = self._chain_devices()
+        self._mesh = None if self.devices == 1 else jax.make_mesh(
+            (self.devices,), ("chain",), axis_types=(jax.sharding.AxisType.Auto,),
+            devices=jax.local_devices()[:self.devices])
+        self.digest = hashlib.sha256(repr(key).encode()).hexdigest()
+        # Chains on one device run batched (vmap) only for steady solves of scenes that allow it
+        # (`scene.batches_chains`: shear). Batching turns the
+        # channel's `lax.cond`-guarded eigenvalue callback into one run at every step, and
+        # diffrax's implicit steps (lineax LU under a batched JVP) fail to trace batched:
+        # those run their chains one after another (lax.map).
+        self.batch_chains = all(e.data.scene.batches_chains and not e.transient
+                                for e in experiments)
+
+    # -- the probabilistic model -------------------------------------------------------
+
+    def model(self, obs):
+        """Priors, forward solves, the likelihoods of each experiment's noise model
+        (`calib._inference.noise`; Gaussian by default) and of its wall stress (NumPyro)."""
+        values = {p: numpyro.sample(p, self.priors[p]) for p in self.infer}
+        mat = material(values, obs["known"])
+        n = len(self.experiments)
+        latent = {slip_site(k, n): numpyro.sample(slip_site(k, n),
+                                                  slip_prior(exp.data.scene, o))
+                  for k, (exp, o) in enumerate(zip(self.experiments, obs["data"],
+                                                   strict=True)) if infers_slip(exp)}
+        slips = self._slips(obs, latent)
+        for k, (exp, o) in enumerate(zip(self.experiments, obs["data"], strict=True)):
+            u, tau_top, ok, _ = exp.predict(mat, slips[k])
+            # A failed solve rejects the proposal instead of crashing or poisoning the chain.
+            numpyro.factor(f"solver_ok_{k}", jnp.where(ok, 0.0, -jnp.inf))
+            u = jnp.where(ok, u, 0.0)
+            if "sigma" in o:
+                sigma = o["sigma"]
+            else:
+                sigma = numpyro.sample(noise_site(k, n), noise_prior(o["u_max"]))
+            noise = exp.data.noise
+            own = {base: numpyro.sample(site_name(base, k, n), noise.prior(base, o))
+                   for base in noise.latent(exp.data)}
+            # Scaled by the experiment's weight (a traced observation, so weighing one
+            # experiment alone reuses the joint programs; `calib._inference.checks.tension`).
+            with numpyro.handlers.scale(scale=o["weight"]):
+                numpyro.sample(f"u_{k}", noise.likelihood(u, sigma, own, o), obs=o["u"])
+                if "wall_stress" in o:
+                    numpyro.sample(f"wall_stress_{k}",
+                                   dist.Normal(jnp.where(ok, tau_top, 0.0),
+                                               o["wall_stress_sigma"]),
+                                   obs=o["wall_stress"])
+
+    def _slips(self, obs, latent):
+        """Per experiment: its given slip (an observation), its inferred one (from
+        `latent`, by site name), or None (no slip)."""
+        n = len(self.experiments)
+        return [o["slip"] if "slip" in o else latent[slip_site(k, n)] if infers_slip(exp)
+                else None
+                for k, (exp, o) in enumerate(zip(self.experiments, obs["data"], strict=True))]
+
+    def _slip_draws(self, draws: dict) -> dict:
+        n = len(self.experiments)
+        return {slip_site(k, n): jnp.asarray(draws[slip_site(k, n)])
+                for k, exp in enumerate(self.experiments) if infers_slip(exp)}
+
+    def start_values(self, obs) -> dict:
+        """Starting values of the latent sites other than the material parameters: an
+        unknown noise level at its prior's median, a noise model's and a slip's own."""
+        n = len(self.experiments)
+        start = {}
+        for k, (exp, o) in enumerate(zip(self.experiments, obs["data"], strict=True)):
+            if "u_max" in o:  # the median of its prior
+                start[noise_site(k, n)] = float(noise_prior(o["u_max"]).icdf(0.5))
+            for base in exp.data.noise.latent(exp.data):
+                start[site_name(base, k, n)] = exp.data.noise.start(base, o)
+            if infers_slip(exp):
+                start[slip_site(k, n)] = slip_start(exp.data.scene, o)
+        return start
+
+    def _potential_fn(self, obs):
+        return lambda z: potential_energy(self.model, (obs,), {}, z)
+
+    def constrain(self, z: dict) -> dict:
+        """Unconstrained positions -> parameter values (any batch shape)."""
+        return {name: biject_to(self.supports[name])(z[name]) for name in self.supports}
+
+    def unconstrain(self, values: dict) -> dict:
+        return {name: biject_to(self.supports[name]).inv(jnp.asarray(values[name], float))
+                for name in self.supports}
+
+    # -- ahead-of-time compilation, timed ----------------------------------------------
+
+    def _run(self, name, fn, *args, split=False):
+        """Run program `name`, compiling it on first use (timed). `split`: its arguments
+        after the first carry a leading chain axis, divided over the devices."""
+        shapes = tuple((np.shape(a), str(getattr(a, "dtype", type(a).__name__)))
+                       for a in jax.tree.leaves(args))
+        key = (name, shapes)
+        if key not in self._compiled:
+            start = time.perf_counter()
+            kw = {}
+            if split and self.devices > 1:
+                fn = self._split(fn)
+                chains = NamedSharding(self._mesh, PartitionSpec("chain"))
+                kw = dict(mesh=self._mesh, out_shardings=chains,
+                          in_shardings=(NamedSharding(self._mesh, PartitionSpec()),)
+                          + (chains,) * (len(args) - 1))
+            prepare = {"nuts_chunk": self._prepare_chunk,
+                       "nuts_chunk_batch": self._prepare_chunk_batch}.get(name)
+            with _solver_errors_as_nan():
+                self._compiled[key], self.origins[name] = compile_program(
+                    fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
+                    before_tracing=prepare, **kw)
+            seconds = time.perf_counter() - start
+            self.compile_seconds += seconds
+            self.compile_log[name] = self.compile_log.get(name, 0.0) + seconds
+        return self._compiled[key](*args)
+
+    # -- point estimate ----------------------------------------------------------------
+
+    def _map(self, obs, x0):
+        raw = self._flat_potential(obs)
+        if self.forward_mode:
+            def raw_value_and_grad(x):
+                return raw(x), jax.jacfwd(raw)(x)
+        else:
+            raw_value_and_grad = jax.value_and_grad(raw)
+        value0, g0 = raw_value_and_grad(x0)
+        # L-BFGS's first step is the bare gradient: with precise data (potential ~ N /
+        # sigma^2, gradients ~1e10) it would leap far past any line search's reach. Scaled,
+        # the first step is at most one unit of the log-parameters; the curvature pairs
+        # then carry the true scale.
+        scale = 1.0 / jnp.maximum(1.0, jnp.max(jnp.abs(g0)))
+
+        def potential(x):
+            return scale * raw(x)
+
+        def value_and_grad(x):
+            value, g = raw_value_and_grad(x)
+            return scale * value, scale * g
+
+        if self.forward_mode:
+            # The zoom line search differentiates in reverse mode, which forward-mode
+            # (transient) models cannot; backtracking needs values only.
+            linesearch = optax.scale_by_backtracking_linesearch(max_backtracking_steps=60)
+        else:
+            # Strong Wolfe conditions keep L-BFGS's curvature pairs positive: with
+            # backtracking alone, a bad pair on a sharp posterior sent steps so far that
+            # every trial solve failed and the search stalled.
+            linesearch = optax.scale_by_zoom_linesearch(max_linesearch_steps=30)
+        solver = optax.lbfgs(linesearch=linesearch)
+
+        # Each inlined solve costs compile time: one value-and-gradient per step, plus the
+        # line search's values, and the value carried to the stopping test.
+        def body(carry):
+            x, state, it, value, g, evaluations = carry
+            updates, state = solver.update(g, state, x, value=value, grad=g,
+                                           value_fn=potential)
+            x = optax.apply_updates(x, updates)
+            value, g = value_and_grad(x)
+            # The line search's trial points (each a value, or a value and gradient), then
+            # the step's own value and gradient.
+            trials = optax.tree_utils.tree_get(state, "num_linesearch_steps")
+            return x, state, it + 1, value, g, evaluations + 1 + jnp.asarray(trials, int)
+
+        def cond(carry):
+            _, _, it, value, g, _ = carry
+            # The potential is O(number of points); its gradient stalls at round-off.
+            return (it < self.max_iter) & (jnp.max(jnp.abs(g)) > 1e-8 * (scale + jnp.abs(value)))
+
+        init = (x0, solver.init(x0), 0, scale * value0, scale * g0, jnp.asarray(1, int))
+        x, _, it, value, g, evaluations = jax.lax.while_loop(cond, body, init)
+        return x, it, value / scale, jnp.max(jnp.abs(g)) / scale, evaluations
+
+    def _flat_potential(self, obs):
+        energy = self._potential_fn(obs)
+        return lambda x: energy(self._unravel(x))
+
+    def find_mode(self, obs, start: dict):
+        """(flat unconstrained mode, L-BFGS steps, potential there, largest gradient,
+        potential evaluations: the start's, the line searches' trial points and each
+        step's; with or without a gradient, each is one solve of every experiment)."""
+        x0, _ = jax.flatten_util.ravel_pytree(self.unconstrain(start))
+        x, it, value, g_max, evaluations = self._run("map", self._map, obs, x0)
+        return x, int(it), float(value), float(g_max), int(evaluations)
+
+    def hessian(self, obs, x):
+        def hess(obs, x):
+            potential = self._flat_potential(obs)
+            return jax.jacfwd(jax.jacfwd(potential))(x)
+
+        return np.asarray(self._run("hessian", hess, obs, x))
+
+    def potentials(self, obs, xs):
+        """The potential (minus the log posterior density in the unconstrained space) at
+        each of a batch of flat unconstrained points `xs`, shape (draws, dim)."""
+        def many(obs, xs):
+            return jax.vmap(self._flat_potential(obs))(xs)
+
+        return np.asarray(self._run("potentials", many, obs, jnp.asarray(xs)))
+
+    def values(self, x) -> dict:
+        """A flat unconstrained point (or a batch of them) -> parameter values."""
+        def one(x):
+            return self.constrain(self._unravel(x))
+
+        batched = jnp.ndim(x) == 2
+        out = self._run("values", jax.vmap(one) if batched else one, jnp.asarray(x))
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    # -- many data sets of this design at once (`calib.fit_many`) ---------------------
+    #
+    # The same programs with a leading data-set axis on the observations and on every
+    # per-fit argument (`jax.vmap`): a batch of B fits is one call of each program,
+    # compiled once per batch size. Under vmap a while loop (L-BFGS) runs until its last
+    # member stops; the others' states are frozen by the loop's predicate, so each fit's
+    # result equals its own run's.
+
+    def find_modes(self, obs_batch, starts: list[dict]):
+        """`find_mode` of a batch: (modes (B, dim), steps, potentials, largest gradients,
+        potential evaluations), each an array over the batch."""
+        x0 = jnp.stack([jax.flatten_util.ravel_pytree(self.unconstrain(s))[0]
+                        for s in starts])
+        out = self._run("map_batch", jax.vmap(self._map), obs_batch, x0)
+        return tuple(np.asarray(a) for a in out)
+
+    def hessians(self, obs_batch, x):
+        """`hessian` at each of a batch of modes x (B, dim): (B, dim, dim)."""
+        def hess(obs, x):
+            return jax.jacfwd(jax.jacfwd(self._flat_potential(obs)))(x)
+
+        return np.asarray(self._run("hessian_batch", jax.vmap(hess), obs_batch,
+                                    jnp.asarray(x)))
+
+    def potentials_batch(self, obs_batch, xs):
+        """`potentials` of a batch: xs (B, draws, dim) -> (B, draws)."""
+        def many(obs, xs):
+            return jax.vmap(self._flat_potential(obs))(xs)
+
+        return np.asarray(self._run("potentials_batch", jax.vmap(many), obs_batch,
+                                    jnp.asarray(xs)))
+
+    def predict_batch(self, obs_batch, draws: dict):
+        """`predict` of a batch: `draws` by site, each (B, draws); every output gains the
+        leading batch axis."""
+        values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
+        given = [{"slip": o["slip"]} if "slip" in o else {} for o in obs_batch["data"]]
+        per_fit = jax.vmap(self._predict, in_axes=(None, None, 0, 0))
+        return self._run("predict_batch", jax.vmap(per_fit), obs_batch["known"], given,
+                         values, self._slip_draws(draws))
+
+    def nuts_batch(self, obs_batch, starts: list[dict], rng_keys, report=None):
+        """`nuts` of a batch: B fits' chains advanced together, one call per chunk; the
+        draws and stats gain a leading batch axis, the leapfrog steps are (B, 2) (warm-up,
+        sampling). Only for designs whose chains run
+        batched on one device (`batch_chains`, one device)."""
+        if not self.batch_chains or self.devices != 1:
+            raise ValueError("nuts_batch: this design runs its chains in turn or over "
+                             "several devices; fit its data sets one after another")
+        z0s, keys = [], []
+        for start, key in zip(starts, rng_keys, strict=True):
+            k_start, k_chains = jax.random.split(key)
+            keys.append(jax.random.split(k_chains, self.num_chains))
+            z0s.append({name: v + 0.05 * jax.random.normal(jax.random.fold_in(k_start, i),
+                                                           (self.num_chains,))
+                        for i, (name, v) in enumerate(self.unconstrain(start).items())})
+        z0, keys = jax.tree.map(lambda *xs: jnp.stack(xs), *z0s), jnp.stack(keys)
+        state = self._run("nuts_init_batch", jax.vmap(self._nuts_init), obs_batch, z0, keys)
+        one = jax.tree.map(lambda a: a[0], (obs_batch, z0, keys))
+        self._prepare_chunk_batch = lambda: jax.eval_shape(self._nuts_init, *one)
+        total = self.num_warmup + self.num_samples
+        kept, done, start_time = [], 0, time.perf_counter()
+        while done < total:
+            state, out = self._run("nuts_chunk_batch", jax.vmap(self._nuts_chunk),
+                                   obs_batch, state)
+            jax.block_until_ready(state)
+            kept.append(jax.tree.map(np.asarray, out))
+            done += self.chunk
+            if report is not None:
+                report(min(done, total), total, time.perf_counter() - start_time)
+        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=2)[:, :, :total], *kept)
+        n_steps = np.asarray(out["n_steps"], dtype=np.int64)
+        steps = np.stack([n_steps[:, :, :self.num_warmup].sum(axis=(1, 2)),
+                          n_steps[:, :, self.num_warmup:].sum(axis=(1, 2))], axis=1)
+        out = jax.tree.map(lambda v: v[:, :, self.num_warmup:], out)
+        draws = {k: np.asarray(v) for k, v in self.constrain(out.pop("z")).items()}
+        return draws, out, steps
+
+    # -- NUTS --------------------------------------------------------------------------
+
+    def _chain_devices(self) -> int:
+        """Devices the chains are split over: all local ones that divide the chains.
+
+        Transients stay on one device: diffrax's implicit steps (lineax's LU) fail to
+        trace under `pmap` with forward-mode gradients ("pytree does not match
+        out_structure", jax 0.12 / diffrax 0.7 / lineax).
+        """
+        if self.forward_mode:
+            return 1
+        count = jax.local_device_count()
+        while count > 1 and self.num_chains % count:
+            count -= 1
+        return count
+
+    def _split(self, fn):
+        """`fn` over all chains -> the same with the chains divided over the devices, each
+        device running its own share with no communication (shard_map)."""
+        spec = PartitionSpec("chain")
+
+        def split(obs, *trees):
+            return jax.shard_map(fn, mesh=self._mesh,
+                                 in_specs=(PartitionSpec(),) + (spec,) * len(trees),
+                                 out_specs=spec, check_vma=False)(obs, *trees)
+
+        return split
+
+    def _nuts_init(self, obs, z0, keys):
+        def one(args):
+            z, key = args
+            return self._init_kernel(
+                z, self.num_warmup, dense_mass=len(z0) > 1,
+                target_accept_prob=self.target_accept,
+                forward_mode_differentiation=self.forward_mode, model_args=(obs,),
+                rng_key=key)
+
+        return self._over_chains(one, (z0, keys))
+
+    def _over_chains(self, fn, tree):
+        return jax.vmap(fn)(tree) if self.batch_chains else jax.lax.map(fn, tree)
+
+    def _nuts_chunk(self, obs, state):
+        def step(s, _):
+            s = self._sample_kernel(s, model_args=(obs,))
+            return s, {"z": s.z, "diverging": s.diverging, "acceptance_rate": s.accept_prob,
+                       "n_steps": s.num_steps, "energy": s.energy,
+                       "step_size": s.adapt_state.step_size}
+
+        return self._over_chains(lambda s: jax.lax.scan(step, s, None, length=self.chunk),
+                                 state)
+
+    def nuts(self, obs, start: dict, rng_key, report=None):
+        """Run the chains from `start`; return (draws by site, sample stats, each shaped
+        (chains, draws); leapfrog steps of all chains, warm-up included: (warm-up,
+        sampling)). `report(done, total, seconds)` is called after every chunk."""
+        k_start, k_chains = jax.random.split(rng_key)
+        keys = jax.random.split(k_chains, self.num_chains)
+        # The starts are arguments (not constants), so the program serves every fit. Each
+        # chain starts a little apart (5 % in the unconstrained coordinates) so that R-hat
+        # can tell chains that never met.
+        z0 = {name: v + 0.05 * jax.random.normal(jax.random.fold_in(k_start, i),
+                                                 (self.num_chains,))
+              for i, (name, v) in enumerate(self.unconstrain(start).items())}
+        state = self._run("nuts_init", self._nuts_init, obs, z0, keys, split=True)
+        # NumPyro's sample kernel reads settings that only tracing its init kernel sets: a
+        # chunk program that must be traced needs that trace even when init was loaded.
+        self._prepare_chunk = lambda: jax.eval_shape(self._nuts_init, obs, z0, keys)
+        total = self.num_warmup + self.num_samples
+        kept, done, start_time = [], 0, time.perf_counter()
+        while done < total:
+            state, out = self._run("nuts_chunk", self._nuts_chunk, obs, state, split=True)
+            jax.block_until_ready(state)  # dispatch is asynchronous: report real progress
+            kept.append(jax.tree.map(np.asarray, out))
+            done += self.chunk
+            if report is not None:
+                report(min(done, total), total, time.perf_counter() - start_time)
+        out = jax.tree.map(lambda *parts: np.concatenate(parts, axis=1)[:, :total], *kept)
+        # Each leapfrog step is one value and gradient of the potential; the warm-up's,
+        # dropped from the draws, count too.
+        n_steps = np.asarray(out["n_steps"], dtype=np.int64)
+        steps = (int(n_steps[:, :self.num_warmup].sum()),
+                 int(n_steps[:, self.num_warmup:].sum()))
+        out = jax.tree.map(lambda v: v[:, self.num_warmup:], out)
+        draws = {k: np.asarray(v) for k, v in self.constrain(out.pop("z")).items()}
+        return draws, out, steps
+
+    # -- predictions -------------------------------------------------------------------
+
+    def _predict(self, known, given, values, latent):
+        mat = material(dict(zip(self.infer, values, strict=True)), known)
+        slips = self._slips({"data": given}, latent)
+        return [exp.predict(mat, slip) for exp, slip in zip(self.experiments, slips,
+                                                            strict=True)]
+
+    def predict(self, obs, draws: dict):
+        """Velocities, top-wall stresses, ok flags and status codes of every experiment,
+        per draw (`draws` holds the inferred slips too, where there are)."""
+        values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
+        # Only the given slips of the observations enter (none: no extra arguments).
+        given = [{"slip": o["slip"]} if "slip" in o else {} for o in obs["data"]]
+        return self._run("predict", jax.vmap(self._predict, in_axes=(None, None, 0, 0)),
+                         obs["known"], given, values, self._slip_draws(draws))
+
+    def fisher_jacobian(self, obs, scales, log_values, at):
+        """d(whitened predictions)/d(log parameters): velocities over their noise, wall
+        stresses over their sd, stacked over experiments; inferred slips held at their
+        values in `at` (the point estimate)."""
+        given = [{"slip": o["slip"]} if "slip" in o else {} for o in obs["data"]]
+        n = len(self.experiments)
+        latent = {slip_site(k, n): jnp.asarray(float(at[slip_site(k, n)]))
+                  for k, exp in enumerate(self.experiments) if infers_slip(exp)}
+
+        def whitened(known, scales, logs, given, latent):
+            mat = material(dict(zip(self.infer, jnp.exp(logs), strict=True)), known)
+            rows = []
+            slips = self._slips({"data": given}, latent)
+            for exp, scale, slip in zip(self.experiments, scales, slips, strict=True):
+                u, tau_top, _, _ = exp.predict(mat, slip)
+                rows.append(u / scale["u"])
+                if "wall_stress" in scale:
+                    rows.append(jnp.atleast_1d(tau_top / scale["wall_stress"]))
+            return jnp.concatenate(rows)
+
+        def jac(known, scales, logs, given, latent):
+            return jax.jacfwd(whitened, argnums=2)(known, scales, logs, given, latent)
+
+        return np.asarray(self._run("fisher", jac, obs["known"], scales, log_values, given,
+                                    latent))
+
+
+_CACHE: dict = {}
+_CACHE_SIZE = 8  # each design holds ~6 executables; processes have a memory-map limit
+
+
+def programs_for(experiments, infer, known, priors, **settings) -> Programs:
+    """The programs of this design, from this process's cache when it has them."""
+    key = design_key(experiments, infer, known, priors, settings)
+    if key not in _CACHE:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = Programs(experiments, infer, priors, key=key, **settings)
+    # Same design, new data: the programs read the experiments only through their design.
+    return _CACHE[key]
+
+
+def clear_caches() -> None:
+    """Free every compiled program this process holds: `calib.fit`'s (per design),
+    `calib.design`'s (per candidate shape) and JAX's own. A long session that fits many
+    designs, or trains many PINNs, otherwise accumulates executables until the kernel's
+    limit on memory maps (vm.max_map_count) stops LLVM ("Unable to allocate section
+    memory"). Stored programs on disk stay."""
+    import gc
+
+    from .._forward.sensitivities import _PROGRAMS  # calib.design's programs
+
+    _CACHE.clear()
+    _PROGRAMS.clear()
+    jax.clear_caches()
+    gc.collect()
+

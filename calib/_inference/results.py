@@ -1,0 +1,586 @@
+"""`calib.Fit`: the posterior as an ArviZ DataTree, with estimates, diagnostics and plots."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import tempfile
+
+import arviz as az
+import numpy as np
+import xarray as xr
+
+from .checks import MISFIT_LEVEL, loo_checks, misfit, misfit_message, tension_message
+
+_RHAT_OK = 1.01
+_ESS_OK = 400
+# One interval convention everywhere (summary, interval, the plots' marginals and
+# predictive bands, the command line): the 94 % highest-density interval, ArviZ's
+# long-standing default (ArviZ 1.x's own default is an 89 % equal-tailed interval, so
+# every ArviZ call here is told).
+INTERVAL_PROB = 0.94
+INTERVAL_KIND = "hdi"
+
+
+def _hdi_band(draws, prob):
+    """The pointwise highest-density band (lower, upper) of draws (draws x points)."""
+    from arviz_stats.base.array import array_stats
+
+    band = np.asarray(array_stats.hdi(np.asarray(draws), prob, axis=0))
+    return band[:, 0], band[:, 1]
+
+
+def _position_label(scene):
+    """The axis label of a scene's coordinate in grain diameters: y / d, r / d."""
+    return f"{scene.coordinate} / d"
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary name beside `path`; on success rename it to `path`, on failure
+    remove it. A full disk or an interrupted run then never leaves a truncated file
+    under the real name (the rename is atomic on one file system)."""
+    path = os.fspath(path)
+    folder, name = os.path.split(path)
+    suffix = os.path.splitext(name)[1]  # writers such as savefig read the format from it
+    fd, tmp = tempfile.mkstemp(dir=folder or ".", prefix=f".{name}.", suffix=suffix)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the result is an ordinary file
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+
+
+@dataclasses.dataclass
+class Fit:
+    """The result of `calib.fit`.
+
+    Attributes:
+        posterior: ArviZ DataTree with groups posterior, sample_stats, observed_data,
+            posterior_predictive, log_likelihood.
+        estimate: posterior means of the inferred parameters (the mode for "map" is in
+            `.mode`).
+        mode: the point estimate the sampler started from.
+        point_estimates: every point estimate made, by method ("map", "pinn").
+        pinn: the `calib._pinn.ngf.PinnEstimate` record (wall time, iterations, loss
+            history) when the PINN ran.
+        infer, known: what was inferred and what was held fixed.
+        method: "nuts", "map" or "pinn" (a MAP whose importance correction could not be
+            trusted and fell back to NUTS is "nuts"; `importance` says so).
+        timings: seconds per stage (setup, point_estimate, sampling,
+            posterior_predictive, total), compilation included in each; `compile` is
+            the part of the total spent compiling (0 when this process had compiled the
+            same design before).
+        models: which forward model served each experiment, and why.
+        solver_failures: posterior-predictive draws whose forward solve failed.
+        rigid_shares: per experiment, the share of posterior-predictive draws that
+            predict no flow (status NO_FLOW).
+        notes: cautions from the fit (an inexact mode, an unchecked identifiability),
+            repeated in the diagnostics' verdict.
+        misfit: per experiment, the posterior-predictive check of the readings against
+            the model (`calib._inference.checks.misfit`: chi^2, p-value, standardized residuals,
+            the worst readings); `diagnostics["misfit"]` adds PSIS-LOO and LOO-PIT.
+        tension: with several experiments, what each alone says about the shared
+            parameters, compared pairwise (`calib._inference.checks.tension`); None when not
+            checked (one experiment, or `check_tension=False`).
+        solves: the forward solves the fit spent, per stage, in evaluations of the joint
+            potential: one evaluation solves every experiment once, with or without the
+            gradient (or the forward-mode tangents) riding along. "mode": the L-BFGS
+            search (its start, every line-search trial point, every step); "hessian": 1
+            (the Hessian at the mode, one forward-over-forward pass: the solve carries
+            dim^2 tangents); "identifiability": 1 (the forward-mode Jacobian of the
+            predictions; two or more inferred parameters); "importance": the Laplace
+            proposals weighed against the exact posterior (400 at most for the plain
+            Laplace check); "nuts_warmup", "nuts": leapfrog steps (value and gradient) of
+            all chains in warm-up and in sampling; "noise_levels": 1 (a PINN's point's
+            noise levels); "inference": their sum; "posterior_predictive": the draws
+            solved for the predictive (not in "inference"). The tension check's
+            single-experiment fits are not counted. `diagnostics["solves"]` repeats it.
+        programs: the compiled programs this fit (or its batch) had to compile, by name,
+            and where each came from: "loaded" (a stored program, `calib._inference.aot`), "traced
+            and stored" or "traced"; empty when every program was compiled before in
+            this process.
+        importance: a MAP fit's importance correction (None for plain Laplace, NUTS and
+            the PINN): "proposals" (Laplace draws weighed), "pareto_k" (the shape of the
+            weights' tail, PSIS: <= 0.7 reliable), "efficiency" (the weights' effective
+            sample size over the proposals), "failed" (proposals whose solve failed),
+            "trusted", "reason" (why not), "fallback" (None; "nuts": NUTS was run
+            instead; "warn": the plain Laplace draws were kept, with a note).
+            `diagnostics["importance"]` repeats it.
+    """
+
+    posterior: xr.DataTree
+    estimate: dict
+    mode: dict
+    infer: tuple
+    known: dict
+    method: str
+    timings: dict
+    models: list
+    experiments: list = dataclasses.field(repr=False)
+    solver_failures: int = 0
+    point_estimates: dict = dataclasses.field(default_factory=dict)
+    rigid_shares: list = dataclasses.field(default_factory=list)
+    notes: list = dataclasses.field(default_factory=list)
+    pinn: object = dataclasses.field(default=None, repr=False)
+    misfit: list = dataclasses.field(default_factory=list, repr=False)
+    tension: list | None = dataclasses.field(default=None, repr=False)
+    solves: dict = dataclasses.field(default_factory=dict)
+    importance: dict | None = dataclasses.field(default=None, repr=False)
+    programs: dict = dataclasses.field(default_factory=dict, repr=False)
+    _loo: list | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
+              method, mode, timings, num_chains, num_samples, ppc_draws, ppc_thin=1,
+              predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
+              notes=None, tension=None, solves=None, importance=None, programs=None):
+        checks = misfit(experiments, predictive, method=method)
+        shape = (num_chains, ppc_draws)
+        posterior = dict(samples)
+        observed, ppc, ll, constant = {}, {}, {}, {}
+        for k, exp in enumerate(experiments):
+            observed[f"u_{k}"] = exp.data.u
+            constant[f"y_{k}"] = exp.data.y
+            if exp.data.t is not None:
+                constant[f"t_{k}"] = exp.data.t
+            # u_sd: each draw's noise sd per reading (the noise model's scale), and the
+            # model's wall stress: what the misfit check reads, kept for a saved fit.
+            for name in (f"u_{k}", f"u_mean_{k}", f"u_sd_{k}", f"wall_stress_{k}",
+                         f"wall_stress_mean_{k}"):
+                if name in predictive:
+                    ppc[name] = np.asarray(predictive[name]).reshape(*shape, -1)
+            ll[f"u_{k}"] = np.asarray(loglik[f"u_{k}"]).reshape(*shape, -1)
+            if exp.data.wall_stress is not None:
+                observed[f"wall_stress_{k}"] = np.atleast_1d(exp.data.wall_stress)
+                ll[f"wall_stress_{k}"] = np.asarray(loglik[f"wall_stress_{k}"]).reshape(
+                    *shape, -1)
+        full = (num_chains, num_samples)
+        stats = dict(sample_stats) if sample_stats else {
+            "diverging": np.zeros(full, dtype=bool)}
+        dims = {}
+        for k, exp in enumerate(experiments):
+            for name in (f"u_{k}", f"u_mean_{k}", f"u_sd_{k}"):
+                dims[name] = [f"point_{k}"]
+            dims[f"y_{k}"] = [f"point_{k}"]
+            dims[f"t_{k}"] = [f"point_{k}"]
+            dims[f"wall_stress_{k}"] = [f"wall_{k}"]
+            dims[f"wall_stress_mean_{k}"] = [f"wall_{k}"]
+        tree = az.from_dict({
+            "posterior": posterior,
+            "sample_stats": stats,
+            "posterior_predictive": ppc,
+            "log_likelihood": ll,
+            "observed_data": observed,
+            "constant_data": constant,
+        }, dims=dims)
+        # The predictive groups hold every `ppc_thin`-th draw: label them by the draws of
+        # the posterior they came from, so that selecting by `draw` pairs them correctly.
+        draw = np.arange(ppc_draws) * ppc_thin
+        for group in ("posterior_predictive", "log_likelihood"):
+            if group in tree.children:
+                tree[group] = tree[group].to_dataset().assign_coords(draw=draw)
+        estimate = {p: float(np.mean(posterior[p])) for p in posterior}
+        models = [f"experiment {k}: {exp.model.name} ({exp.reason})"
+                  for k, exp in enumerate(experiments)]
+        return cls(posterior=tree, estimate=estimate, mode=mode, infer=tuple(infer),
+                   known=dict(known), method=method, timings=dict(timings), models=models,
+                   experiments=list(experiments), solver_failures=int(predictive_failures),
+                   point_estimates=dict(point_estimates or {}), pinn=pinn,
+                   rigid_shares=list(rigid_shares or []), notes=list(notes or []),
+                   misfit=checks, tension=None if tension is None else list(tension),
+                   solves=dict(solves or {}),
+                   importance=None if importance is None else dict(importance),
+                   programs=dict(programs or {}))
+
+    def summary(self, prob=INTERVAL_PROB):
+        """ArviZ's summary table (mean, sd, highest-density interval, MCSE, ESS, R-hat) of
+        the parameters; the interval is the 94 % HDI, as in `interval` and the plots."""
+        return az.summary(self.posterior, var_names=list(self.estimate), ci_prob=prob,
+                          ci_kind=INTERVAL_KIND)
+
+    @property
+    def diagnostics(self) -> dict:
+        """R-hat, bulk and tail ESS, divergences and solver failures; the forward solves
+        spent (`solves`) and a MAP's importance correction (`importance`); the misfit of
+        every
+        experiment (`misfit`: chi^2, posterior-predictive p-value, residuals, PSIS-LOO
+        and LOO-PIT) and the tension between experiments (`tension`; see
+        `calib._inference.checks`); with a verdict. `ok` is False on a significant misfit (1 %
+        family-wise) or a tension above 3 sd."""
+        post = self.posterior["posterior"].to_dataset()
+        names = list(self.estimate)
+        if self.method == "pinn":  # one point: no chains to diagnose
+            rhat = ess_bulk = ess_tail = {n: float("nan") for n in names}
+        else:
+            rhat = {n: float(az.rhat(post[n])) for n in names}
+            ess_bulk = {n: float(az.ess(post[n], method="bulk")) for n in names}
+            ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
+        stats = self.posterior["sample_stats"].to_dataset()
+        divergences = int(np.asarray(stats["diverging"]).sum())
+        failures = self.solver_failures
+        # A physical no-flow prediction is information, not a failure of the fit.
+        advice = []
+        corrected = self.importance is not None and self.importance["trusted"]
+        if self.method == "map" and corrected:
+            imp = self.importance
+            assert imp is not None
+            advice.append(f"MAP + importance sampling (PSIS: Pareto k = {imp['pareto_k']:.2f}"
+                          f", efficiency {imp['efficiency']:.0%} of {imp['proposals']} "
+                          "Laplace draws): no chain diagnostics")
+        elif self.method == "map":
+            advice.append("Laplace approximation: no chain diagnostics; check with "
+                          "method='nuts' when the posterior may be skewed")
+        elif self.method == "pinn":
+            advice.append("PINN point estimate: no uncertainty; use method=calib.NUTS("
+                          "start=calib.PINN(...)) to sample from it for credible "
+                          "intervals")
+            if self.pinn is not None and not self.pinn.converged:
+                advice.append(f"the PINN did not converge: {self.pinn.message}")
+        else:
+            for n in names:
+                if not rhat[n] < _RHAT_OK:
+                    advice.append(f"R-hat of {n} is {rhat[n]:.3f} >= {_RHAT_OK}: chains "
+                                  "disagree; run more warm-up and draws "
+                                  "(calib.NUTS(num_warmup=..., num_samples=...))")
+                if not min(ess_bulk[n], ess_tail[n]) >= _ESS_OK:
+                    advice.append(f"ESS of {n} is {min(ess_bulk[n], ess_tail[n]):.0f} < "
+                                  f"{_ESS_OK}: draw more samples")
+            if divergences:
+                advice.append(f"{divergences} divergent transitions (rejected proposals, "
+                              "including failed solves): raise target_accept (e.g. 0.95) "
+                              "or give a tighter prior")
+        if failures:
+            advice.append(f"{failures} posterior-predictive draws hold a failed solve")
+        advice.extend(self.notes)
+        for k, share in enumerate(self.rigid_shares):
+            if share > 0:
+                advice.append(f"experiment {k}: {share:.0%} of the draws predict no flow "
+                              "(the rigid state: A above the critical value of the scene)")
+        misfit = self.misfit_checks()
+        advice.extend(misfit_message(e) for e in misfit if e["flagged"])
+        tense = [e for e in self.tension or [] if e.get("flagged")]
+        if any(e["kind"] == "parameter" for e in tense):  # the combination says it again
+            tense = [e for e in tense if e["kind"] == "parameter"]
+        advice.extend(tension_message(e) for e in tense)
+        problems = [a for a in advice if "predict no flow" not in a]
+        ok = not problems or (self.method in ("map", "pinn") and len(problems) == 1)
+        # Cautions that do not fail the fit: the verdict names them.
+        advice.extend(e["note"] for e in misfit if e["note"] and not e["flagged"])
+        if self.importance is not None and self.importance.get("fallback") == "nuts":
+            advice.append(f"MAP fell back to NUTS: the Laplace approximation cannot be "
+                          f"trusted here ({self.importance['reason']})")
+        return {"rhat": rhat, "ess_bulk": ess_bulk, "ess_tail": ess_tail,
+                "divergences": divergences, "solver_failures": failures,
+                "misfit": misfit, "tension": self.tension, "solves": dict(self.solves),
+                "importance": self.importance, "ok": ok,
+                "verdict": "all checks passed" if not advice else "; ".join(advice)}
+
+    def misfit_checks(self) -> list[dict]:
+        """`misfit` with each experiment's PSIS-LOO and LOO-PIT added ("loo": per
+        observable, elpd, its se, p_loo, Pareto k per reading, the readings whose k is
+        above ArviZ's reliable range, LOO-PIT values; None for the PINN's single point)."""
+        if self._loo is None:
+            self._loo = loo_checks(self.posterior, self.experiments,
+                                   independent=self.method == "map")
+        return [dict(e, loo=loo) for e, loo in zip(self.misfit, self._loo, strict=True)]
+
+    def pit(self, level=MISFIT_LEVEL) -> list[dict | None]:
+        """The LOO-PIT of every experiment's velocity readings and the test of their
+        uniformity, as `plot` draws them in pit.png.
+
+        The LOO-PIT value of reading i is p(u_rep,i <= u_i | the other readings) under
+        the posterior predictive (PSIS-weighted draws, Pareto-smoothed tails: ArviZ's
+        `loo_pit(pareto_pit=True)`, as `arviz_plots.plot_loo_pit` computes it); for a
+        model that could have made the readings they are uniform on [0, 1]. The test is
+        ArviZ's pointwise-order test with a Cauchy combination ("pot_c", Tesso et al.,
+        arXiv:2603.02928, 2026; valid for the dependent LOO-PIT values, unlike the
+        simultaneous envelope it replaced), whose p-value the plot prints; below `level`
+        (the misfit check's 1 %) the ECDF leaves its band and `flagged` is True. A noise
+        level declared too small piles the values at 0 and 1, a profile the model
+        cannot make puts them at one end where it misses.
+
+        Returns, per experiment: {"pit": values per reading, "p_value", "level",
+        "flagged"}, or None without draws to weigh (the PINN's point) or where ArviZ
+        cannot form them (readings no draw changes).
+        """
+        import warnings
+
+        from arviz_stats.base.array import array_stats
+
+        from .checks import _loo_tree
+
+        sub = _loo_tree(self.posterior)
+        out = []
+        for k in range(len(self.experiments)):
+            if sub is None:
+                out.append(None)
+                continue
+            try:
+                with warnings.catch_warnings():
+                    # ArviZ warns on large Pareto k; `misfit_checks` reports those.
+                    warnings.simplefilter("ignore")
+                    values = az.loo_pit(sub, var_names=[f"u_{k}"], pareto_pit=True,
+                                        random_state=0)
+            except ValueError:
+                out.append(None)
+                continue
+            pit = np.asarray(values[f"u_{k}"], dtype=float).ravel()
+            p = float(array_stats.uniformity_test(pit, method="pot_c")[0])
+            out.append({"pit": pit, "p_value": p, "level": level, "flagged": p < level})
+        return out
+
+    def interval(self, name, prob=INTERVAL_PROB):
+        """Highest-density interval of a parameter."""
+        hdi = az.hdi(self.posterior, prob=prob, var_names=[name])
+        return tuple(float(v) for v in np.asarray(hdi["posterior"][name] if "posterior" in
+                                                   hdi else hdi[name]).ravel())
+
+    def plot(self, out_dir, *, prob=INTERVAL_PROB):
+        """Save the data with the posterior-predictive band, the LOO-PIT ECDF of the
+        readings (pit.png, `pit`), the marginal posteriors (and pair plot) and the traces
+        as PNG files in `out_dir`; return their paths. Every interval drawn is the
+        `prob` highest-density one, as in `summary` and `interval`.
+
+        The figures are saved and closed, never shown, and the backend is the caller's
+        (the library does not call `matplotlib.use`; headless, matplotlib picks Agg)."""
+        import matplotlib.pyplot as plt
+
+        os.makedirs(out_dir, exist_ok=True)
+        paths = []
+        ppc = self.posterior["posterior_predictive"].to_dataset()
+        n = len(self.experiments)
+        fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False,
+                                 constrained_layout=True)
+        for k, exp in enumerate(self.experiments):
+            ax = axes[0, k]
+            mean = np.asarray(ppc[f"u_mean_{k}"]).reshape(-1, len(exp.data))
+            noisy = np.asarray(ppc[f"u_{k}"]).reshape(-1, len(exp.data))
+            if hasattr(exp, "plot"):  # an experiment that draws itself (H_stop data)
+                exp.plot(ax, mean, noisy, prob, _hdi_band)
+                continue
+            d = float(exp.data.scene.d)
+            groups = [(None, np.arange(len(exp.data)))] if exp.data.t is None else [
+                (tv, np.flatnonzero(exp.data.t == tv)) for tv in np.unique(exp.data.t)]
+            for j, (tv, idx) in enumerate(groups):
+                idx = idx[np.argsort(exp.data.y[idx])]
+                yd = exp.data.y[idx] / d
+                first = j == 0
+                ax.fill_betweenx(yd, *_hdi_band(noisy[:, idx], prob),
+                                 alpha=0.2, color="C0",
+                                 label=f"{prob:.0%} HDI predictive" if first else None)
+                ax.fill_betweenx(yd, *_hdi_band(mean[:, idx], prob),
+                                 alpha=0.5, color="C0",
+                                 label=f"{prob:.0%} HDI model velocity" if first else None)
+                ax.plot(exp.data.u[idx], yd, "k.", ms=4, label="data" if first else None)
+            ax.set(xlabel="u [m/s]", ylabel=_position_label(exp.data.scene),
+                   title=f"experiment {k}: {type(exp.data.scene).__name__}")
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle("posterior predictive", fontsize=10)
+        paths.append(os.path.join(out_dir, "posterior_predictive.png"))
+        _save_figure(fig, paths[-1])
+
+        # The posterior's own plots are ArviZ's (arviz_plots, matplotlib backend): the
+        # marginals with their pairs, the traces beside their densities, and the rank
+        # ECDFs of the chains with their simultaneous envelope (NUTS, several chains).
+        import warnings
+
+        import arviz_plots as azp
+
+        names = list(self.estimate)
+        chains = int(self.posterior["posterior"].sizes["chain"])
+        draws = int(self.posterior["posterior"].sizes["draw"])
+        from arviz_base import rc_context
+
+        with warnings.catch_warnings(), rc_context({"stats.ci_prob": prob,
+                                                    "stats.ci_kind": INTERVAL_KIND}):
+            # arviz_plots 1.x calls xarray's deprecated Dataset.to_array (its own warning,
+            # nothing the caller can act on).
+            warnings.filterwarnings("ignore", "Dataset.to_array is deprecated",
+                                    FutureWarning)
+            pit = self._plot_pit(out_dir, azp)
+            if pit is not None:
+                paths.insert(1, pit)
+            paths += self._plot_posterior(out_dir, azp, names, chains, draws)
+        paths.append(self._plot_log_predictive(out_dir, prob))
+        paths.append(self._plot_residuals(out_dir))
+        return paths
+
+    def _plot_pit(self, out_dir, azp):
+        """The LOO-PIT ECDF of each experiment's readings against the uniform one
+        (arviz_plots' `plot_ecdf_pit`, the Delta-ECDF with the "pot_c" test's p-value;
+        the values and the test are `pit`'s); its path, or None without values."""
+        checks = self.pit()
+        values = {f"u_{k}": xr.DataArray(c["pit"], dims=[f"point_{k}"])
+                  for k, c in enumerate(checks) if c is not None}
+        if not values:
+            return None
+        level = next(c["level"] for c in checks if c is not None)
+        tree = xr.DataTree.from_dict({"loo_pit": xr.Dataset(values)})
+        dims = [f"point_{k}" for k, c in enumerate(checks) if c is not None]
+        pc = azp.plot_ecdf_pit(tree, group="loo_pit", sample_dims=dims, method="pot_c",
+                               envelope_prob=1.0 - level, backend="matplotlib",
+                               visuals={"xlabel": {"text": "LOO-PIT"}})
+        for k, c in enumerate(checks):
+            if c is not None:
+                scene = type(self.experiments[k].data.scene).__name__
+                flag = " FLAGGED" if c["flagged"] else ""
+                pc.viz["title"][f"u_{k}"].item().set_text(f"experiment {k}: {scene}{flag}")
+                pc.viz["plot"][f"u_{k}"].item().set_ylabel("ECDF - uniform CDF")
+        fig = _arviz_figure(pc)
+        fig.set_layout_engine("constrained")
+        fig.suptitle(f"LOO-PIT of the readings (uniform if the model made them; "
+                     f"flagged at p < {level:g})", fontsize=9)
+        path = os.path.join(out_dir, "pit.png")
+        _save_figure(fig, path)
+        return path
+
+    def _plot_posterior(self, out_dir, azp, names, chains, draws):
+        """ArviZ's posterior plots (see `plot`); their paths."""
+        paths = []
+        if draws > 1:
+            if len(names) > 1:
+                pc = azp.plot_pair(self.posterior, var_names=names, marginal=True,
+                                   backend="matplotlib")
+            else:
+                pc = azp.plot_dist(self.posterior, var_names=names, backend="matplotlib")
+            paths.append(os.path.join(out_dir, "posterior.png"))
+            _save_figure(_arviz_figure(pc), paths[-1])
+            pc = azp.plot_trace_dist(self.posterior, var_names=names, backend="matplotlib")
+            paths.append(os.path.join(out_dir, "trace.png"))
+            _save_figure(_arviz_figure(pc), paths[-1])
+            if chains > 1:
+                pc = azp.plot_rank(self.posterior, var_names=names, backend="matplotlib")
+                paths.append(os.path.join(out_dir, "rank.png"))
+                _save_figure(_arviz_figure(pc), paths[-1])
+        return paths
+
+    def _plot_log_predictive(self, out_dir, prob):
+        """The posterior predictive on a logarithmic velocity axis: the creeping zone
+        beyond the sheared band spans decades that a linear axis shows as zero. Readings
+        at or below zero (noise around a creeping or rigid zone) have no logarithm: they
+        are drawn at the axis floor as open triangles."""
+        import matplotlib.pyplot as plt
+
+        ppc = self.posterior["posterior_predictive"].to_dataset()
+        n = len(self.experiments)
+        fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False,
+                                 constrained_layout=True)
+        for k, exp in enumerate(self.experiments):
+            ax, data = axes[0, k], exp.data
+            mean = np.asarray(ppc[f"u_mean_{k}"]).reshape(-1, len(data))
+            noisy = np.asarray(ppc[f"u_{k}"]).reshape(-1, len(data))
+            median = np.median(mean, axis=0)
+            top = max(float(np.abs(data.u).max()), float(np.abs(median).max()), 1e-300)
+            positive = np.concatenate([data.u[data.u > 0], median[median > 0]])
+            floor = max(1e-8 * top, 0.3 * float(positive.min()) if positive.size else 0.0)
+            d = float(data.scene.d)
+            groups = [(None, np.arange(len(data)))] if data.t is None else [
+                (tv, np.flatnonzero(data.t == tv)) for tv in np.unique(data.t)]
+            for j, (tv, idx) in enumerate(groups):
+                idx = idx[np.argsort(data.y[idx])]
+                yd, first = data.y[idx] / d, j == 0
+                color = "C0" if tv is None else f"C{j % 10}"
+                band = np.maximum(_hdi_band(noisy[:, idx], prob), floor)
+                ax.fill_betweenx(yd, *band, alpha=0.2, color=color,
+                                 label=f"{prob:.0%} HDI predictive" if first else None)
+                model = np.maximum(_hdi_band(mean[:, idx], prob), floor)
+                ax.fill_betweenx(yd, *model, alpha=0.5, color=color,
+                                 label=(f"{prob:.0%} HDI model velocity" if tv is None else
+                                        f"t = {tv:.3g} s"))
+                u = data.u[idx]
+                up = u > 0
+                ax.plot(u[up], yd[up], "k.", ms=4, label="data" if first else None)
+                if np.any(~up):
+                    ax.plot(np.full(int(np.sum(~up)), floor), yd[~up], "k<", mfc="none",
+                            ms=5, label="u <= 0 (at the floor)")
+            ax.set_xscale("log")
+            ax.set_xlim(left=floor)
+            ax.set(xlabel="u [m/s]", ylabel=_position_label(data.scene),
+                   title=f"experiment {k}: {type(data.scene).__name__}")
+            ax.legend(fontsize=7)
+        fig.suptitle("posterior predictive, logarithmic velocity", fontsize=10)
+        path = os.path.join(out_dir, "posterior_predictive_log.png")
+        _save_figure(fig, path)
+        return path
+
+    def _plot_residuals(self, out_dir):
+        """Standardized residuals (reading minus the posterior-mean model, over the noise
+        sd) against the position, with the misfit check's chi^2 and p-value; the wall
+        stress's residual at the wall it is read at (`scene.stress_wall`: the top wall
+        of a planar scene, the Couette cell's inner wall)."""
+        import matplotlib.pyplot as plt
+
+        n = len(self.experiments)
+        fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False,
+                                 constrained_layout=True)
+        for k, (exp, entry) in enumerate(zip(self.experiments, self.misfit, strict=True)):
+            ax, data = axes[0, k], exp.data
+            d = float(data.scene.d)
+            resid = np.asarray(entry["residuals"])
+            ax.axvspan(-2, 2, color="0.9", zorder=0, label="+-2 sd")
+            ax.axvline(0.0, color="0.5", lw=0.8)
+            if data.t is None:
+                ax.plot(resid, data.y / d, "ko-", ms=3, lw=0.6, label="velocity")
+            else:
+                for j, tv in enumerate(np.unique(data.t)):
+                    idx = np.flatnonzero(data.t == tv)
+                    idx = idx[np.argsort(data.y[idx])]
+                    ax.plot(resid[idx], data.y[idx] / d, "o-", ms=3, lw=0.6,
+                            color=f"C{j % 10}", label=f"t = {tv:.3g} s")
+            if entry["wall_stress_residual"] is not None:
+                ax.plot(entry["wall_stress_residual"], float(data.scene.stress_wall) / d,
+                        "rs", ms=7, label="wall stress")
+            flag = " FLAGGED" if entry["flagged"] else ""
+            ax.set(xlabel="(reading - model) / noise sd", ylabel=_position_label(data.scene),
+                   title=f"experiment {k}: chi^2 = {entry['chi2']:.1f} / {entry['n']}, "
+                         f"p = {entry['p_value']:.2g}{flag}")
+            ax.title.set_fontsize(9)
+            ax.legend(fontsize=7)
+        fig.suptitle("standardized residuals at the posterior-mean model", fontsize=10)
+        path = os.path.join(out_dir, "residuals.png")
+        _save_figure(fig, path)
+        return path
+
+    def save(self, out_dir):
+        """Write the posterior (NetCDF) and summary.json into `out_dir`; return the paths."""
+        import json
+
+        os.makedirs(out_dir, exist_ok=True)
+        nc = os.path.join(out_dir, "posterior.nc")
+        with atomic_path(nc) as tmp:
+            self.posterior.to_netcdf(tmp)
+        summary = self.summary()
+        diag = self.diagnostics
+        doc = {"estimate": self.estimate, "mode": self.mode, "known": self.known,
+               "infer": list(self.infer), "method": self.method, "timings": self.timings,
+               "models": self.models,
+               "intervals_94": {n: self.interval(n) for n in self.estimate},
+               "diagnostics": diag,
+               "summary": json.loads(summary.to_json())}
+        js = os.path.join(out_dir, "summary.json")
+        with atomic_path(js) as tmp, open(tmp, "w") as f:
+            json.dump(doc, f, indent=2, default=float)
+        return nc, js
+
+
+def _arviz_figure(plot_collection):
+    """The matplotlib figure an arviz_plots plot drew into."""
+    return plot_collection.viz["figure"].item()
+
+
+def _save_figure(fig, path):
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)

@@ -1,0 +1,3 @@
+"""The NGF problems on the general `pinn` engine (`problems`: the reduced and the paper's
+formulations) and the PINN forward solves and estimates (`ngf`).
+"""
