@@ -195,6 +195,14 @@ def test_stored_program_key_covers_every_source_file(tmp_path):
     (tmp_path / "_fit.py").write_text("a = 1\n")
     (tmp_path / "forward" / "_steady.py").rename(tmp_path / "_steady.py")  # a move counts
     assert source_digest(tmp_path) != before
+    # The key digests the package's root, so every folder of calib is in it.
+    import pathlib
+
+    from calib._inference.aot import PACKAGE_ROOT
+
+    assert PACKAGE_ROOT == pathlib.Path(calib.__file__).resolve().parent
+    folders = {p.parent for p in PACKAGE_ROOT.rglob("*.py")}
+    assert {"_scenes", "_forward", "_inference"} <= {f.name for f in folders}
 
 
 def test_a_user_built_material_is_validated(shear):

@@ -37,6 +37,11 @@ for _cls in (HMCState, HMCAdaptState):
         pass
 
 
+# The folder of the whole package, whose every source file the key digests: this module
+# sits one folder below it.
+PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
 @functools.cache
 def _environment_digest() -> str:
     h = hashlib.sha256()
@@ -46,8 +51,7 @@ def _environment_digest() -> str:
             h.update(f"{dist}={importlib.metadata.version(dist)};".encode())
         except importlib.metadata.PackageNotFoundError:
             h.update(f"{dist}=none;".encode())
-    # The whole package, every folder: this module sits one folder below its root.
-    h.update(source_digest(pathlib.Path(__file__).resolve().parents[1]).encode())
+    h.update(source_digest(PACKAGE_ROOT).encode())
     return h.hexdigest()
 
 
