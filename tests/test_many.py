@@ -65,6 +65,29 @@ def test_batched_fits_equal_fits_one_by_one(batched):
 
 
 @pytest.mark.slow
+def test_the_mode_search_stops_early_on_the_mode(batched):
+    """L-BFGS stops once a step gains less than 1e-8 nats, well inside its 100-step budget
+    (which costs 200+ potential evaluations), and lands on the mode a bounded scalar search
+    of the same log posterior (written out here: log-normal prior on A, its log-Jacobian,
+    Gaussian readings) finds, to 1e-3 of the posterior sd."""
+    from scipy.optimize import minimize_scalar
+
+    for data, fit in zip(_datasets(4), batched, strict=True):
+        def potential(z, data=data):
+            A = float(np.exp(z))
+            u = np.asarray(calib.simulate(data.scene, dict(A=A, **KNOWN), jnp.asarray(data.y)))
+            # The default log-normal prior of A with the log-Jacobian: normal in log A.
+            log_prior = -0.5 * ((z - np.log(0.8)) / 0.5) ** 2
+            return 0.5 * np.sum(((u - data.u) / data.sigma) ** 2) - log_prior
+
+        best = minimize_scalar(potential, bounds=(np.log(0.5), np.log(1.2)),
+                               method="bounded", options=dict(xatol=1e-10))
+        sd = float(np.std(np.asarray(fit.posterior["posterior"]["A"])))
+        assert fit.solves["mode"] < 150, fit.solves
+        assert abs(fit.mode["A"] - float(np.exp(best.x))) < 1e-3 * sd
+
+
+@pytest.mark.slow
 def test_dask_workers_give_the_same_fits_from_the_shared_store(batched, store, capsys):
     """Two worker processes on a LocalCluster, pointed at this process's compilation
     cache by fit_many, give the same posteriors as the batched fits here."""

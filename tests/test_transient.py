@@ -113,3 +113,65 @@ def test_channel_flow_dies_out_above_the_critical_amplitude(channel):
     assert sol.status == calib.Status.NO_FLOW
     peaks = np.abs(np.asarray(sol.u)).max(axis=1)
     assert np.all(np.isfinite(peaks)) and peaks[0] > 1e3 * peaks[-1]
+
+
+def test_a_transient_fit_solves_to_a_tolerance_that_follows_the_noise(shear):
+    """`calib.fit` sets a transient's step tolerance from the data's noise (a tenth of
+    sigma / max|u|, to the nearest power of ten, in [1e-8, 1e-3]); the velocity error it
+    leaves at the readings is below a tenth of sigma (measured: 0.02 sigma at 1 % noise,
+    rtol 1e-3), checked against a solve at rtol 1e-9, and the fit says which it used."""
+    from calib._inference.experiments import Experiment, noise_tolerance
+
+    y = np.linspace(0, float(shear.H), HEIGHTS)[1:-1]
+    t = START_UP[np.arange(y.size) % START_UP.size]
+    grid = np.asarray(calib.simulate(shear, SHEAR_CASE, jnp.asarray(y),
+                                     jnp.asarray(START_UP), model="quasistatic"))
+    u = grid[np.arange(y.size) % START_UP.size, np.arange(y.size)]
+    peak = float(np.abs(u).max())
+    for noise, expected in ((0.01, 1e-3), (1e-4, 1e-5), (1e-12, 1e-8), (0.5, 1e-3)):
+        data = calib.Data(shear, y, u, t=t, sigma=noise * peak)
+        assert noise_tolerance(data) == pytest.approx(expected)
+    assert noise_tolerance(calib.Data(shear, y, u, t=t)) is None  # unknown noise
+
+    data = calib.Data(shear, y, u, t=t, sigma=0.01 * peak)
+    exp = Experiment.build(data, calib.Material(**SHEAR_CASE, t0=1e-3))
+    assert exp.model.rtol == pytest.approx(1e-3) and "rtol 1e-03, from the noise" in exp.reason
+    loose = np.asarray(calib.simulate(shear, SHEAR_CASE, jnp.asarray(y), jnp.asarray(START_UP),
+                                      model=calib.QuasiStatic(rtol=exp.model.rtol,
+                                                              atol=exp.model.atol)))
+    tight = np.asarray(calib.simulate(shear, SHEAR_CASE, jnp.asarray(y), jnp.asarray(START_UP),
+                                      model=calib.QuasiStatic(n=32, rtol=1e-9, atol=1e-11,
+                                                              max_steps=100000)))
+    assert np.abs(loose - tight).max() < 0.1 * 0.01 * peak
+
+
+def test_a_plain_solve_leaves_no_raising_check_for_a_fit_to_reuse(shear):
+    """The libraries' jitted pieces (lineax's solves, equinox's checks) cache their traces
+    by shapes, not by the failure mode: plain transient solves (a user's data, the model
+    choice) left raising host callbacks for a fit's programs to reuse, which then could
+    neither reject a failed solve as NaN nor be stored (`jax.export`: "serialization of
+    host_callbacks is not yet implemented"; every transient program of a fit was traced
+    again in each process). Every calib solve now traces its checks as NaN (this test
+    fails on the code before)."""
+    from calib._forward.status import solver_errors_as_nan
+
+    y, t = jnp.linspace(0.0, shear.H, 5), jnp.array([0.01, 0.05])
+    # A degree no other test solves at: a derivative taken outside a fit (as the
+    # forward-mode test above takes one) still traces its tangent checks as raising
+    # (`solver_errors_as_nan`), and at the same degree this test would reuse them.
+    model = calib.QuasiStatic(n=19, adjoint=diffrax.ForwardMode(), rtol=1e-3, atol=1e-5)
+
+    def tangent(A):
+        f = lambda a: calib.simulate(shear, dict(SHEAR_CASE, A=a), y, t, model=model,  # noqa: E731
+                                     throw=False)
+        return jax.jvp(f, (A,), (jnp.ones_like(A),))
+
+    A = jnp.asarray(SHEAR_CASE["A"])
+    # Plain solves first, as a user makes data and the model choice runs (outside a fit).
+    calib.simulate(shear, SHEAR_CASE, y, t, model=calib.QuasiStatic(n=19))
+    calib.simulate(shear, SHEAR_CASE, y, t, model=model)
+    with solver_errors_as_nan():  # as a fit's programs are traced
+        exported = jax.export.export(jax.jit(tangent))(A)
+    assert "callback" not in exported.mlir_module()
+    value, derivative = exported.call(A)
+    assert np.all(np.isfinite(np.asarray(derivative))) and float(jnp.abs(derivative).max()) > 0

@@ -15,7 +15,7 @@ from . import physics as phys
 from .chebyshev import basis
 from .newton import root
 from .solution import Solution
-from .status import Status
+from .status import Status, solver_errors_as_nan
 
 _RIGID = 1e-10  # g below this fraction of sqrt(Pw / (rho_s d^2)) everywhere is "no flow"
 _RINGING = 1e-3  # min g may dip this far below zero (relative to max g) from ringing
@@ -238,9 +238,12 @@ def solve_compiled(model, scene, material, y, t, g_init):
     """`model.solve`, compiled once per model, scene type and array shapes.
 
     The `Solution.reason` it returns is empty: callers fill it in outside, so that a new
-    sentence does not recompile the program.
+    sentence does not recompile the program. Traced with the libraries' runtime checks
+    returning NaN (`calib._forward.status.solver_errors_as_nan`): a failure is reported
+    in the status, never by aborting.
     """
-    return model.solve(scene, material, y, t, g_init)
+    with solver_errors_as_nan():
+        return model.solve(scene, material, y, t, g_init)
 
 
 def inertia_ratio(scene, steady: Solution, material):

@@ -31,9 +31,10 @@ from jax.sharding import PartitionSpec
 
 from .._inference.aot import compile_program
 from .._inference.experiments import Experiment
-from .._inference.programs import _solver_errors_as_nan, material
+from .._inference.programs import material
 from .._scenes.boundary import conditions_key
 from .models import as_arrays
+from .status import solver_errors_as_nan
 
 
 def shape_key(exp: Experiment) -> tuple:
@@ -112,7 +113,7 @@ class Evaluator:
                                in_specs=(PartitionSpec(),) * 3 + (PartitionSpec("draw"),),
                                out_specs=PartitionSpec("draw"), check_vma=False)
         tag = hashlib.sha256(repr(key).encode()).hexdigest()
-        with _solver_errors_as_nan():
+        with solver_errors_as_nan():
             compiled, _ = compile_program(fn, args, tag=f"design/{tag}")
         if len(_PROGRAMS) >= _CACHE_SIZE:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))

@@ -7,6 +7,7 @@ error through `equinox.branched_error_if`, with the message below.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 
 import equinox as eqx
@@ -93,3 +94,43 @@ def raise_if_failed(x, status, where: str):
     status = jnp.asarray(status)
     index = jnp.max(jnp.atleast_1d(status))
     return eqx.branched_error_if(x, index != 0, index, msgs)
+
+
+@contextlib.contextmanager
+def solver_errors_as_nan():
+    """While calib traces a solve (`calib._forward.models.solve_compiled`) or a fit's
+    programs (`calib._inference.programs`), equinox's runtime checks (lineax's "non-finite
+    input" inside diffrax's implicit steps, at a wild NUTS proposal) return NaN instead of
+    aborting the process. The solve then reports the failure (NONFINITE, or the solver's
+    own code, `calib._forward.models._finish`) and a fit's likelihood rejects the proposal,
+    as a failed solve must be (`Experiment.predict` counts a non-finite prediction as
+    failed). equinox reads this setting (`EQX_ON_ERROR`) when it traces a check, so the
+    change stays inside these traces.
+
+    Why a setting and not an argument: diffrax takes `throw=False` and we pass it, but the
+    checks that fire are lineax's in the *tangent* solves of forward-mode derivatives
+    (NUTS's `forward_mode_differentiation`, `diffrax.ForwardMode`), which lineax runs
+    with throw=True unconditionally (lineax/_solve.py, `_linear_solve_jvp`: "there is
+    nowhere we can pipe their error to"). No public argument reaches them; equinox
+    documents `EQX_ON_ERROR` as the switch (`equinox.error_if`). Its environment variable
+    is read once, at import, so the scoped module value is the narrowest form of it.
+
+    Why every solve and not the fit's programs only: the libraries' own jitted functions
+    (`lineax.linear_solve`, equinox's check) cache their traces by shapes and static
+    arguments, not by this setting. A check traced first by a plain `calib.simulate`
+    (the data a user makes, the model choice) was reused inside a fit with its raising
+    host callback: a failed solve would then abort the fit instead of being rejected, and
+    the program could not be stored (`jax.export` refuses host callbacks; measured: every
+    transient program of a fit was traced again in each process). With every solve
+    traced under NaN, calib's traces of these functions agree. One case is left: a
+    user's own `jax.jvp` / `jax.jacfwd` of `calib.simulate` outside a fit traces the
+    tangent checks (lineax's JVP rule runs when the derivative is taken, outside this
+    context) as raising, and a later fit of the same shapes reuses them."""
+    import equinox._errors as eqx_errors
+
+    saved = eqx_errors.EQX_ON_ERROR
+    eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = saved

@@ -28,7 +28,6 @@ probabilistic programming in NumPyro" (2019).
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import time
 import weakref
@@ -47,38 +46,13 @@ from numpyro.infer.util import potential_energy
 
 from .._forward.params import Material
 from .._forward.slip import InferSlip, slip_observe, slip_prior, slip_start, slip_support
+from .._forward.status import solver_errors_as_nan
 from .._scenes.boundary import conditions_key
 from .aot import compile_program
 from .noise import KnownNoise, site_name
 from .priors import noise_prior
 
 PARAMETERS = ("A", "mu_s", "b", "t0")
-
-
-@contextlib.contextmanager
-def _solver_errors_as_nan():
-    """While tracing a fit's programs, equinox's runtime checks (lineax's "non-finite
-    input" inside diffrax's implicit steps, at a wild NUTS proposal) return NaN instead of
-    aborting the process: the likelihood then rejects the proposal, as a failed solve
-    must be (`Experiment.predict` counts a non-finite prediction as failed). equinox reads
-    this setting (`EQX_ON_ERROR`) when it traces a check, so the change stays inside these
-    programs.
-
-    Why a setting and not an argument: diffrax takes `throw=False` and we pass it, but the
-    checks that fire are lineax's in the *tangent* solves of forward-mode derivatives
-    (NUTS's `forward_mode_differentiation`, `diffrax.ForwardMode`), which lineax runs
-    with throw=True unconditionally (lineax/_solve.py, `_linear_solve_jvp`: "there is
-    nowhere we can pipe their error to"). No public argument reaches them; equinox
-    documents `EQX_ON_ERROR` as the switch (`equinox.error_if`). Its environment variable
-    is read once, at import, so the scoped module value is the narrowest form of it."""
-    import equinox._errors as eqx_errors
-
-    saved = eqx_errors.EQX_ON_ERROR
-    eqx_errors.EQX_ON_ERROR = "nan"
-    try:
-        yield
-    finally:
-        eqx_errors.EQX_ON_ERROR = saved
 
 
 def noise_site(k: int, n: int) -> str:
@@ -187,6 +161,15 @@ def _chunk_length(num_warmup: int, num_samples: int) -> int:
     """The transitions per NUTS call: about a tenth of the run (the last call may run
     past the end; those transitions are dropped)."""
     return max(1, -(-(num_warmup + num_samples) // 10))
+
+
+# The MAP search stops once a step lowers the potential (minus the log posterior) by less
+# than this many nats (`Programs._map`). Above the potential's own noise: a steady solve
+# converged to 1e-13 moves a 30-reading potential by ~3e-10 nats, and with 1e-10 the
+# search ran on through noise. Measured (1 % noise, 30 readings): potential evaluations
+# 214 -> 112 (shear, A only) and 214 -> 171 (shear + channel, A, mu_s, b), the mode moved
+# by 1e-6 in A.
+_STALL_NATS = 1e-8
 
 
 class Programs:
@@ -325,7 +308,7 @@ class Programs:
                           + (chains,) * (len(args) - 1))
             prepare = {"nuts_chunk": self._prepare_chunk,
                        "nuts_chunk_batch": self._prepare_chunk_batch}.get(name)
-            with _solver_errors_as_nan():
+            with solver_errors_as_nan():
                 self._compiled[key], self.origins[name] = compile_program(
                     fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
                     before_tracing=prepare, **kw)
@@ -371,23 +354,35 @@ class Programs:
         # Each inlined solve costs compile time: one value-and-gradient per step, plus the
         # line search's values, and the value carried to the stopping test.
         def body(carry):
-            x, state, it, value, g, evaluations = carry
+            x, state, it, value, g, evaluations, _ = carry
             updates, state = solver.update(g, state, x, value=value, grad=g,
                                            value_fn=potential)
             x = optax.apply_updates(x, updates)
-            value, g = value_and_grad(x)
+            new_value, g = value_and_grad(x)
             # The line search's trial points (each a value, or a value and gradient), then
             # the step's own value and gradient.
             trials = optax.tree_utils.tree_get(state, "num_linesearch_steps")
-            return x, state, it + 1, value, g, evaluations + 1 + jnp.asarray(trials, int)
+            return (x, state, it + 1, new_value, g, evaluations + 1 + jnp.asarray(trials, int),
+                    value)
 
         def cond(carry):
-            _, _, it, value, g, _ = carry
-            # The potential is O(number of points); its gradient stalls at round-off.
-            return (it < self.max_iter) & (jnp.max(jnp.abs(g)) > 1e-8 * (scale + jnp.abs(value)))
+            _, _, it, value, g, _, previous = carry
+            # Stop where the last step lowered the potential by less than _STALL_NATS and
+            # the gradient is immaterial (<= 1e-2 per log-unit, the threshold of the
+            # convergence note in `calib._inference.fit`): the gradient test alone sits at
+            # round-off, and every fit ran the full max_iter. Near the mode L-BFGS
+            # converges superlinearly, so the mode is then within about
+            # sqrt(2 _STALL_NATS) = 1.4e-4 posterior sd. Without the gradient condition
+            # the search stopped on a kink (the no-flow channel's edge, gradient 0.14,
+            # 0.07 sd short of the mode) where the line search gains little per step.
+            g_max = jnp.max(jnp.abs(g))
+            stalled = ((previous - value) <= _STALL_NATS * scale) & (g_max <= 1e-2 * scale)
+            steep = g_max > 1e-8 * (scale + jnp.abs(value))
+            return (it < self.max_iter) & ~stalled & steep
 
-        init = (x0, solver.init(x0), 0, scale * value0, scale * g0, jnp.asarray(1, int))
-        x, _, it, value, g, evaluations = jax.lax.while_loop(cond, body, init)
+        init = (x0, solver.init(x0), 0, scale * value0, scale * g0, jnp.asarray(1, int),
+                jnp.asarray(jnp.inf))
+        x, _, it, value, g, evaluations, _ = jax.lax.while_loop(cond, body, init)
         return x, it, value / scale, jnp.max(jnp.abs(g)) / scale, evaluations
 
     def _flat_potential(self, obs):
