@@ -21,12 +21,13 @@ from .._forward.status import Status
 
 # A transient fit's step tolerance follows the data's noise (`noise_tolerance`). Measured on
 # the quasi-static shear start-up (A = 0.83, 30 readings over 0.01-0.2 s, n = 24, against
-# n = 32 at rtol 1e-9): the largest velocity error at the readings is about 0.2 rtol
-# max|u| (rtol 1e-4: 2.1e-5 sigma of 1 % noise; 1e-3: 1.7e-2 sigma; 1e-2: 5.3e-2 sigma),
-# and one value-and-derivative solve costs 62, 28, 22, 14 ms at rtol 1e-6, 1e-4, 1e-3,
-# 1e-2. The rule aims at 0.02 of the smallest sigma, and rounds to the nearest power of ten
-# (so at most 10^0.5 looser: 0.06 sigma, inside the tenth of the noise the issue allows),
-# so that data sets of one design with slightly different noise share their programs.
+# n = 32 at rtol 1e-9; benchmarks/results/transient_tolerance.md): the largest velocity
+# error at the readings is about 0.2 rtol max|u| (rtol 1e-6: 2.1e-5 sigma of 1 % noise;
+# 1e-4: 2.1e-3; 1e-3: 1.7e-2; 1e-2: 5.3e-2), and the solver takes 138, 55, 37, 27 steps
+# at rtol 1e-6, 1e-4, 1e-3, 1e-2 (one value and derivative: 56, 18, 15, 13 ms). The rule
+# aims at 0.02 of the smallest sigma, and rounds to the nearest power of ten (so at most
+# 10^0.5 looser: 0.06 sigma, inside the tenth of the noise the issue allows), so that
+# data sets of one design with slightly different noise share their programs.
 _NOISE_FRACTION = 0.1  # rtol = this x sigma_min / max|u|, to the nearest power of 10
 _RTOL_RANGE = (1e-8, 1e-3)  # never looser than 1e-3, never tighter than 1e-8
 _ATOL_PER_RTOL = 1e-2  # the state is scaled to O(1) (g / g_s, u / U)
