@@ -132,6 +132,8 @@ def test_a_transient_fit_solves_to_a_tolerance_that_follows_the_noise(shear):
         data = calib.Data(shear, y, u, t=t, sigma=noise * peak)
         assert noise_tolerance(data) == pytest.approx(expected)
     assert noise_tolerance(calib.Data(shear, y, u, t=t)) is None  # unknown noise
+    # No flow anywhere (a channel below its critical A): no scale to relate sigma to.
+    assert noise_tolerance(calib.Data(shear, y, 0.0 * u, t=t, sigma=1e-6)) is None
 
     data = calib.Data(shear, y, u, t=t, sigma=0.01 * peak)
     exp = Experiment.build(data, calib.Material(**SHEAR_CASE, t0=1e-3))

@@ -833,11 +833,15 @@ def _importance(log_post, log_q) -> dict:
         record["reason"] = ("the posterior density is not finite at any of its draws "
                             "(every solve there failed)")
         return record
+    if np.ptp(log_ratio[finite]) < 1e-6:
+        # Equal weights on the solved draws: the proposal is the posterior there (PSIS
+        # has no tail to fit: ArviZ raises "All tail values are the same").
+        w = finite / finite.sum()
+        record.update(pareto_k=0.0, efficiency=float(finite.mean()), trusted=True,
+                      weights=w)
+        return record
     # A failed solve is a point of zero posterior density: weight (almost) zero.
     log_ratio = np.where(finite, log_ratio, log_ratio[finite].min() - 100.0)
-    if np.ptp(log_ratio) < 1e-6:  # equal weights: the proposal is the posterior
-        record.update(pareto_k=0.0, efficiency=1.0, trusted=True)
-        return record
     # ArviZ's psislw takes LOO's log-likelihoods and weights by their negatives.
     log_w, k = array_stats.psislw(-(log_ratio - log_ratio.max()))
     k = float(k)
