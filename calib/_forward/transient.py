@@ -181,9 +181,9 @@ class TransientResult:
         self.steps = sol.stats["num_accepted_steps"]
 
 
-def _at_heights(u, g, tau, scene, n, y_out, sol):
-    """Interpolate single-domain nodal fields (times x nodes) to the heights y_out."""
-    E = interpolation_matrix(2.0 * y_out / scene.H - 1.0, n)
+def _at_points(u, g, tau, E, sol):
+    """Single-domain nodal fields (times x nodes) at the points of the interpolation
+    matrix E (`InertialGeometry.to_points`)."""
     return TransientResult(u @ E.T, g @ E.T, tau @ E.T, g[-1], tau[-1, 0], sol)
 
 
@@ -214,7 +214,7 @@ def solve_quasistatic(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_
         return u, g, tau
 
     u, g, tau = jax.vmap(nodal)(sol.ys, ts)
-    return _at_heights(u, g, tau, scene, n, y_out, sol)
+    return _at_points(u, g, tau, planar_geometry(scene, n).to_points(y_out), sol)
 
 
 # A LocalFluidity wall in the inertial model (module docstring): the wall fluidity relaxes
@@ -334,8 +334,7 @@ def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_ste
     z0 = jnp.concatenate([jnp.zeros(m), jnp.broadcast_to(g_init / g_s, (m + k,))])
     sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
     u, g, tau, _, _ = jax.vmap(fields)(sol.ys, ts)
-    E = geo.to_points(y_out)
-    return TransientResult(u @ E.T, g @ E.T, tau @ E.T, g[-1], tau[-1, 0], sol)
+    return _at_points(u, g, tau, geo.to_points(y_out), sol)
 
 
 def _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material):
