@@ -119,3 +119,31 @@ def test_bad_requests_name_the_argument():
         calib.fit_many(data, batch_size=0, **OPTIONS)
     with pytest.raises(ValueError, match="`executor` must be a dask.distributed.Client"):
         calib.fit_many(data, executor=object(), **OPTIONS)
+
+
+@pytest.mark.slow
+def test_batched_nuts_gives_each_fit_its_own_chains(monkeypatch):
+    """`Programs.nuts_batch` (the accelerator path: several fits' chains advanced in one
+    program) run here on the CPU, which fit_many otherwise never does: each fit's draws
+    equal its own NUTS run's with the same keys, one fit after another."""
+    import calib._inference.fit as fit_module
+
+    method = calib.NUTS(num_chains=2, num_warmup=40, num_samples=30)
+    options = dict(known=KNOWN, method=method, max_predictive=20, progress=False)
+    datasets = _datasets(3, seed=1)
+    one_by_one = calib.fit_many(datasets, batch_size=1, **options)
+    calls = []
+
+    def batches(programs, fits):
+        calls.append(fits)
+        return fits > 1 and programs.batch_chains and programs.devices == 1
+
+    monkeypatch.setattr(fit_module, "_batches_nuts", batches)
+    batched = calib.fit_many(datasets, batch_size=3, **options)
+    assert calls == [3]  # one batch of three took the batched path
+    for fit, alone in zip(batched, one_by_one, strict=True):
+        assert fit.method == alone.method == "nuts"
+        np.testing.assert_allclose(np.asarray(fit.posterior["posterior"]["A"]),
+                                   np.asarray(alone.posterior["posterior"]["A"]), rtol=1e-8)
+        assert fit.solves["nuts"] == alone.solves["nuts"]
+    assert len({round(f.mode["A"], 9) for f in batched}) == 3

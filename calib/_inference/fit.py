@@ -332,6 +332,9 @@ class _Job:
     solves: dict = dataclasses.field(default_factory=dict)
     importance: dict | None = None
     method: str | None = None
+    # The forward solves of the fit's draws, when the draws were weighed (MAP with its
+    # importance correction): per experiment `Programs.predict`'s outputs, one per draw.
+    forward: list | None = None
 
 
 def plan_for(method, *, max_predictive=1000, check_identifiability=True,
@@ -517,11 +520,7 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
                                 f"{seconds:.1f} s")
 
         order = list(keys)
-        # On a CPU the fits' NUTS runs go one after another: batched, every transition
-        # costs the deepest tree among all the batch's chains (measured: SBC of 300 data
-        # sets in batches of 100 ran over 10 min, against 0.81 s a fit one by one).
-        if (len(order) > 1 and programs.batch_chains and programs.devices == 1
-                and jax.default_backend() != "cpu"):
+        if _batches_nuts(programs, len(order)):
             draws, out, steps = programs.nuts_batch(_stack([jobs[i].obs for i in order]),
                                                     [jobs[i].mode for i in order],
                                                     [keys[i] for i in order])
@@ -546,16 +545,21 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
                                                                          strict=True)]
     flat = [{k: v.reshape(-1, *v.shape[2:]) for k, v in p.items()} for p in ppc]
     _progress(progress, f"posterior predictive of {flat[0][infer[0]].shape[0]} draws")
-    if batched and len(set(shapes)) == 1:
+    # Weighed draws (MAP + importance) come with their solves; the others need theirs.
+    predictions: list = [None if job.forward is None else
+                         jax.tree.map(lambda a, t=thin: a[::t], job.forward)
+                         for job, thin in zip(jobs, thins, strict=True)]
+    unsolved = [i for i, p in enumerate(predictions) if p is None]
+    if batched and len(unsolved) == len(jobs) and len(set(shapes)) == 1:
         out = programs.predict_batch(obs_batch, {k: np.stack([f[k] for f in flat])
                                                  for k in flat[0]})
         predictions = [jax.tree.map(lambda a, i=i: np.asarray(a)[i], out)
                        for i in range(len(jobs))]
     else:  # one fit, or fits whose draws differ in number (a MAP that fell back)
-        predictions = [programs.predict(job.obs, f) for job, f in zip(jobs, flat,
-                                                                       strict=True)]
-    for job, f in zip(jobs, flat, strict=True):
-        job.solves["posterior_predictive"] = len(f[infer[0]])
+        for i in unsolved:
+            predictions[i] = programs.predict(jobs[i].obs, flat[i])
+    for i, (job, f) in enumerate(zip(jobs, flat, strict=True)):
+        job.solves["posterior_predictive"] = len(f[infer[0]]) if i in unsolved else 0
     _share(jobs, "posterior_predictive", time.perf_counter() - t)
     compiled = programs.compile_seconds - compiled_before
     # Where the programs compiled for these fits came from (a stored program loaded, or
@@ -603,6 +607,16 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
     return fits
 
 
+def _batches_nuts(programs, fits: int) -> bool:
+    """Whether `fits` NUTS fits of one design run batched (`Programs.nuts_batch`): on an
+    accelerator, for designs whose chains batch on one device. On a CPU they go one after
+    another: batched, every transition costs the deepest tree among all the batch's chains
+    (measured: SBC of 300 data sets in batches of 100 ran over 10 min, against 0.81 s a
+    fit one by one)."""
+    return (fits > 1 and programs.batch_chains and programs.devices == 1
+            and jax.default_backend() != "cpu")
+
+
 def _check_convergence(programs, job: _Job, map_iters, g_max, method):
     """A note when the mode search stopped short of the mode by a material distance."""
     # A gradient g (per unit of log-parameter) shifts the potential by g w across a
@@ -646,10 +660,15 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
                 "the mode, and this one is not (a saddle, a ridge, or an inexact mode); "
                 "use method='nuts'") from None
 
-    def potentials(points):  # per fit, (draws, dim) each -> log posterior densities
+    def potentials(points):
+        """Per fit, (draws, dim) each -> (log posterior densities, the forward solves)."""
         if obs_batch is not None:
-            return list(-programs.potentials_batch(obs_batch, np.stack(points)))
-        return [-programs.potentials(jobs[0].obs, points[0])]
+            values, forward = programs.potentials_batch(obs_batch, np.stack(points))
+            forward = jax.tree.map(np.asarray, forward)
+            return [(-values[i], jax.tree.map(lambda a, i=i: a[i], forward))
+                    for i in range(len(jobs))]
+        value, forward = programs.potentials(jobs[0].obs, points[0])
+        return [(-value, jax.tree.map(np.asarray, forward))]
 
     # Draws x + L^-T z have covariance H^-1.
     normals = [np.random.default_rng(job.seed).standard_normal((num_draws, job.x.size))
@@ -659,10 +678,12 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
     if options.importance:
         _progress(progress, f"importance sampling: {num_draws} proposals about the mode "
                             "weighed against the exact posterior (PSIS)")
-        draws, records = _corrected(jobs, chols, potentials, num_draws)
+        draws, records, forwards = _corrected(jobs, chols, potentials, num_draws)
+        for job, forward in zip(jobs, forwards, strict=True):
+            job.forward = forward
     else:
         m = min(num_draws, _LAPLACE_CHECK_DRAWS)
-        log_post = potentials([d[:m] for d in plain])
+        log_post = [lp for lp, _ in potentials([d[:m] for d in plain])]
         records = [_importance(lp, -0.5 * np.sum(z[:m] ** 2, axis=1))
                    for lp, z in zip(log_post, normals, strict=True)]
         draws = [None] * len(jobs)
@@ -675,14 +696,14 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
             continue
         if options.importance and fallback is not None:
             job.importance["fallback"] = "nuts"
-            job.method = "nuts"
+            job.method, job.forward = "nuts", None
             _progress(progress, f"the Laplace approximation cannot be trusted here "
                                 f"({record['reason']}): NUTS from the mode instead")
             continue
         if options.importance:
             job.importance["fallback"] = "warn"
         job.notes.append(_laplace_note(record))
-        draws[i] = None  # the plain draws, with the note
+        draws[i], job.forward = None, None  # the plain draws, with the note
     stacked = [plain[i] if d is None else d for i, d in enumerate(draws)]
     values = programs.values(np.concatenate(stacked))
     return [None if job.method == "nuts" else
@@ -731,9 +752,9 @@ def _corrected(jobs, chols, potentials, num_draws):
         # The Laplace covariance H^-1 = (L L^T)^-1 = L^-T L^-1: scale matrix L^-T.
         scale = _PROPOSAL_SCALE * np.linalg.inv(chol).T
         first.append(_t_proposal(rng, np.asarray(job.x), scale, half))
-    log_post_1 = potentials([p for p, _ in first])
+    round_1 = potentials([p for p, _ in first])
     second = []
-    for (points, log_q), lp, rng, (job, chol) in zip(first, log_post_1, rngs,
+    for (points, log_q), (lp, _), rng, (job, chol) in zip(first, round_1, rngs,
                                                      zip(jobs, chols, strict=True),
                                                      strict=True):
         record = _importance(lp, log_q(points))
@@ -745,17 +766,19 @@ def _corrected(jobs, chols, potentials, num_draws):
         except np.linalg.LinAlgError:  # too few distinct weights: keep the first round's
             center, scale = np.asarray(job.x), _PROPOSAL_SCALE * np.linalg.inv(chol).T
         second.append(_t_proposal(rng, center, scale, half))
-    log_post_2 = potentials([p for p, _ in second])
-    draws, records = [], []
-    for (p1, q1), (p2, q2), lp1, lp2, rng in zip(first, second, log_post_1, log_post_2,
-                                                 rngs, strict=True):
+    round_2 = potentials([p for p, _ in second])
+    draws, records, forwards = [], [], []
+    for (p1, q1), (p2, q2), (lp1, f1), (lp2, f2), rng in zip(first, second, round_1, round_2,
+                                                             rngs, strict=True):
         points = np.concatenate([p1, p2])
         log_mix = np.logaddexp(q1(points), q2(points)) - np.log(2.0)
         record = _importance(np.concatenate([lp1, lp2]), log_mix)
-        draws.append(points[rng.permutation(_systematic_resample(record["weights"],
-                                                                 num_draws, rng))])
+        chosen = rng.permutation(_systematic_resample(record["weights"], num_draws, rng))
+        draws.append(points[chosen])
+        # The chosen draws' solves, for the predictive (which then solves nothing).
+        forwards.append(jax.tree.map(lambda a, b, c=chosen: np.concatenate([a, b])[c], f1, f2))
         records.append(record)
-    return draws, records
+    return draws, records, forwards
 
 
 def _systematic_resample(weights, n, rng) -> np.ndarray:

@@ -42,7 +42,7 @@ import optax
 from jax.sharding import NamedSharding, PartitionSpec
 from numpyro.distributions.transforms import biject_to
 from numpyro.infer.hmc import hmc
-from numpyro.infer.util import potential_energy
+from numpyro.infer.util import log_density, potential_energy
 
 from .._forward.params import Material
 from .._forward.slip import InferSlip, slip_observe, slip_prior, slip_start, slip_support
@@ -53,6 +53,8 @@ from .noise import KnownNoise, site_name
 from .priors import noise_prior
 
 PARAMETERS = ("A", "mu_s", "b", "t0")
+# The outputs of `Experiment.predict`, recorded in the model's trace per experiment.
+_FORWARD_PARTS = ("u", "tau_top", "ok", "status")
 
 
 def noise_site(k: int, n: int) -> str:
@@ -230,7 +232,11 @@ class Programs:
                                                    strict=True)) if infers_slip(exp)}
         slips = self._slips(obs, latent)
         for k, (exp, o) in enumerate(zip(self.experiments, obs["data"], strict=True)):
-            u, tau_top, ok, _ = exp.predict(mat, slips[k])
+            u, tau_top, ok, status = exp.predict(mat, slips[k])
+            # Recorded for `potentials`, whose draws' predictive reuses these solves (unused
+            # outputs of the other programs, which XLA drops).
+            for part, value in zip(_FORWARD_PARTS, (u, tau_top, ok, status), strict=True):
+                numpyro.deterministic(f"_forward_{part}_{k}", value)
             # A failed solve rejects the proposal instead of crashing or poisoning the chain.
             numpyro.factor(f"solver_ok_{k}", jnp.where(ok, 0.0, -jnp.inf))
             u = jnp.where(ok, u, 0.0)
@@ -404,13 +410,37 @@ class Programs:
 
         return np.asarray(self._run("hessian", hess, obs, x))
 
+    def _potential_and_forward(self, obs):
+        """Flat unconstrained point -> (potential, the forward solves behind it: per
+        experiment the (u, tau_top, ok, status) of `predict`). The potential is NumPyro's
+        (`potential_energy`: minus the log joint density of the constrained values, minus
+        the log-Jacobian of the map to them), computed from the model's trace so that the
+        solves it made come out with it."""
+        def fn(x):
+            z = self._unravel(x)
+            values, log_jacobian = {}, jnp.zeros(())
+            for name, support in self.supports.items():
+                transform = biject_to(support)
+                values[name] = transform(z[name])
+                log_jacobian = log_jacobian + jnp.sum(
+                    transform.log_abs_det_jacobian(z[name], values[name]))
+            log_joint, trace = log_density(self.model, (obs,), {}, values)
+            forward = [tuple(trace[f"_forward_{part}_{k}"]["value"] for part in _FORWARD_PARTS)
+                       for k in range(len(self.experiments))]
+            return -(log_joint + log_jacobian), forward
+
+        return fn
+
     def potentials(self, obs, xs):
         """The potential (minus the log posterior density in the unconstrained space) at
-        each of a batch of flat unconstrained points `xs`, shape (draws, dim)."""
+        each of a batch of flat unconstrained points `xs`, shape (draws, dim), and the
+        forward solves behind them (per experiment, `predict`'s outputs for these draws):
+        a predictive at these points needs no solve of its own."""
         def many(obs, xs):
-            return jax.vmap(self._flat_potential(obs))(xs)
+            return jax.vmap(self._potential_and_forward(obs))(xs)
 
-        return np.asarray(self._run("potentials", many, obs, jnp.asarray(xs)))
+        value, forward = self._run("potentials", many, obs, jnp.asarray(xs))
+        return np.asarray(value), forward
 
     def values(self, x) -> dict:
         """A flat unconstrained point (or a batch of them) -> parameter values."""
@@ -446,12 +476,14 @@ class Programs:
                                     jnp.asarray(x)))
 
     def potentials_batch(self, obs_batch, xs):
-        """`potentials` of a batch: xs (B, draws, dim) -> (B, draws)."""
+        """`potentials` of a batch: xs (B, draws, dim) -> (B, draws), and the forward
+        solves with a leading batch axis."""
         def many(obs, xs):
-            return jax.vmap(self._flat_potential(obs))(xs)
+            return jax.vmap(self._potential_and_forward(obs))(xs)
 
-        return np.asarray(self._run("potentials_batch", jax.vmap(many), obs_batch,
-                                    jnp.asarray(xs)))
+        value, forward = self._run("potentials_batch", jax.vmap(many), obs_batch,
+                                   jnp.asarray(xs))
+        return np.asarray(value), forward
 
     def predict_batch(self, obs_batch, draws: dict):
         """`predict` of a batch: `draws` by site, each (B, draws); every output gains the
