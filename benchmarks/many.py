@@ -8,10 +8,16 @@ Jobs (each in a fresh process; compile time reported apart from run time):
     thread each), batches of 32, after a warm-up call that compiles each worker's
     programs (the second worker loads them from the shared compilation cache); against
     the same 256 in this process: throughput and the per-fit overhead of the fan-out.
+    A process of this job uses ~1.2 cores (XLA runs parts of a vmapped solve on a second
+    thread), so one free worker leaves two workers at most 2 / 1.2 = 1.7x on two cores;
+  * dask_one_core: the one-worker run again with this job's processes (client,
+    scheduler, worker) held to one core, the per-core baseline a cluster of one worker
+    per core scales from;
   * sbc: `calib.sbc` of 300 data sets (NUTS, 2 chains x 500 draws after 300 warm-up,
-    steady shear, A only; the design of benchmarks/sbc.py), batched (batches of 100)
-    against one fit after another (batch_size=1: today's serial run); same seeds, so the
-    same data sets; coverage of both.
+    steady shear, A only; the design of benchmarks/sbc.py) one fit after another in this
+    process (today's serial run) and on a LocalCluster of 2 workers (batches of 10); on
+    a CPU the batched path runs NUTS fits one after another too (`calib.fit_many`);
+    same seeds, so the same data sets; coverage of both, compile time included.
 
 Run: `python benchmarks/many.py [--jobs map dask sbc] [--out DIR]`.
 """
@@ -80,18 +86,28 @@ def job_map() -> dict:
                 max_relative_mode_gap=gap)
 
 
-def job_dask() -> dict:
+def _cpu_seconds() -> float:
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def job_dask(worker_counts=(1, 2)) -> dict:
     import distributed
 
     import calib
 
     data = _datasets(256)
     batch = 32
-    out = dict(job="dask", datasets=len(data), batch=batch)
+    out = dict(job="dask", datasets=len(data), batch=batch,
+               cores=len(os.sched_getaffinity(0)))
     calib.fit_many(data[:batch], known=KNOWN, batch_size=batch, progress=False)
+    cpu = _cpu_seconds()
     _, out["in_process_s"] = _timed(lambda: calib.fit_many(data, known=KNOWN,
                                                            batch_size=batch, progress=False))
-    for workers in (1, 2):
+    out["in_process_cores"] = (_cpu_seconds() - cpu) / out["in_process_s"]
+    for workers in worker_counts:
         with distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
                                       processes=True, dashboard_address=None) as cluster, \
                 distributed.Client(cluster) as client:
@@ -102,9 +118,16 @@ def job_dask() -> dict:
                 data, known=KNOWN, batch_size=batch, executor=client, progress=False))  # noqa: B023
         out[f"workers_{workers}"] = dict(warm_up_s=warm_up, wall_s=wall,
                                          fits_per_s=len(data) / wall)
-    out["two_over_one"] = out["workers_2"]["fits_per_s"] / out["workers_1"]["fits_per_s"]
+    if "workers_2" in out:
+        out["two_over_one"] = out["workers_2"]["fits_per_s"] / out["workers_1"]["fits_per_s"]
     out["overhead_per_fit_s"] = (out["workers_1"]["wall_s"] - out["in_process_s"]) / len(data)
     return out
+
+
+def job_dask_one_core() -> dict:
+    # Set before the cluster starts: its processes inherit the mask.
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    return dict(job_dask(worker_counts=(1,)), job="dask_one_core")
 
 
 def job_sbc() -> dict:
@@ -114,20 +137,32 @@ def job_sbc() -> dict:
 
     scene = calib.Shear()
     y = np.linspace(0.0, float(scene.H), 32)[1:-1]
+    import distributed
+
     method = calib.NUTS(num_chains=2, num_warmup=300, num_samples=500)
     out = dict(job="sbc", datasets=300)
-    for name, batch in (("batched", 100), ("serial", 1)):
-        result, wall = _timed(lambda: calib.sbc(  # noqa: B023
+
+    def run(name, batch, executor=None):
+        result, wall = _timed(lambda: calib.sbc(
             scene, y, known=KNOWN, n_datasets=300, prob=0.9, seed=0, method=method,
-            batch_size=batch, progress=False))  # noqa: B023
+            batch_size=batch, executor=executor, progress=False))
         out[name] = dict(batch=batch, wall_s=wall, coverage90=result.coverage["A"],
                          rank_uniformity_p=result.rank_uniformity()["A"],
-                         false_alarms=int(result.misfit_flagged.sum()))
-    out["speedup"] = out["serial"]["wall_s"] / out["batched"]["wall_s"]
+                         false_alarms=int(result.misfit_flagged.sum()),
+                         ranks=[float(r) for r in np.asarray(result.rank["A"])])
+
+    run("serial", 1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        run("dask_2_workers", 10, client)
+    out["speedup"] = out["serial"]["wall_s"] / out["dask_2_workers"]["wall_s"]
+    out["largest_rank_gap"] = float(np.max(np.abs(np.subtract(out["serial"]["ranks"],
+                                                              out["dask_2_workers"]["ranks"]))))
     return out
 
 
-JOBS = {"map": job_map, "dask": job_dask, "sbc": job_sbc}
+JOBS = {"map": job_map, "dask": job_dask, "dask_one_core": job_dask_one_core, "sbc": job_sbc}
 
 
 def _markdown(rows) -> str:
@@ -146,26 +181,35 @@ def _markdown(rows) -> str:
                       f"| speed-up (target >= 20x) | {r['speedup']:.2f}x |",
                       f"| largest relative gap of a mode to its serial fit | "
                       f"{r['max_relative_mode_gap']:.1e} |", ""]
-        elif r["job"] == "dask":
-            lines += ["| Dask LocalCluster | warm-up call | 256 fits | fits/s |",
+        elif r["job"] in ("dask", "dask_one_core"):
+            where = (f"{r['cores']} core(s)" + (", every process held to one"
+                                                 if r["job"] == "dask_one_core" else ""))
+            lines += [f"| Dask LocalCluster ({where}) | warm-up call | 256 fits | fits/s |",
                       "|---|---|---|---|",
-                      f"| this process | | {r['in_process_s']:.1f} s | "
-                      f"{r['datasets'] / r['in_process_s']:.1f} |"]
+                      f"| this process ({r['in_process_cores']:.2f} cores busy) | | "
+                      f"{r['in_process_s']:.1f} s | {r['datasets'] / r['in_process_s']:.1f} |"]
             for w in (1, 2):
+                if f"workers_{w}" not in r:
+                    continue
                 e = r[f"workers_{w}"]
                 lines.append(f"| {w} worker(s) | {e['warm_up_s']:.1f} s | {e['wall_s']:.1f} s "
                              f"| {e['fits_per_s']:.1f} |")
-            lines += ["", f"2 workers / 1 worker: {r['two_over_one']:.2f}x (target >= 1.7x); "
-                      f"fan-out overhead {1e3 * r['overhead_per_fit_s']:.1f} ms per fit.", ""]
+            lines.append("")
+            if "two_over_one" in r:
+                lines.append(f"2 workers / 1 worker: {r['two_over_one']:.2f}x (target >= "
+                             "1.7x).")
+            lines += [f"Fan-out overhead {1e3 * r['overhead_per_fit_s']:.1f} ms per fit (one "
+                      "worker against this process).", ""]
         elif r["job"] == "sbc":
             lines += ["| SBC, 300 data sets, NUTS | wall | 90 % coverage | rank uniformity p |"
                       " misfit false alarms |", "|---|---|---|---|---|"]
-            for name in ("serial", "batched"):
+            for name in ("serial", "dask_2_workers"):
                 e = r[name]
-                lines.append(f"| {name} (batch {e['batch']}) | {e['wall_s']:.0f} s | "
-                             f"{e['coverage90']:.1%} | {e['rank_uniformity_p']:.2f} | "
-                             f"{e['false_alarms']} |")
-            lines += ["", f"speed-up {r['speedup']:.1f}x", ""]
+                lines.append(f"| {name.replace('_', ' ')} (batch {e['batch']}) | "
+                             f"{e['wall_s']:.0f} s | {e['coverage90']:.1%} | "
+                             f"{e['rank_uniformity_p']:.2f} | {e['false_alarms']} |")
+            lines += ["", f"speed-up {r['speedup']:.2f}x; largest difference between the "
+                      f"two runs' ranks of one data set: {r['largest_rank_gap']:.2g}", ""]
     return "\n".join(lines)
 
 

@@ -7,6 +7,7 @@ rows instead of crashes) and writes its tables with `write_table` (CSV + markdow
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
@@ -55,7 +56,35 @@ def parser(doc, default_out):
                         "2-core laptop in minutes; full: the paper-sized budgets")
     p.add_argument("--out", default=default_out, help="output folder")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scheduler", default=None,
+                   help="fan the replicate fits of one design out with calib.fit_many: a "
+                        "Dask scheduler's address (tcp://host:8786), or local:N for a "
+                        "LocalCluster of N worker processes on this machine")
     return p
+
+
+@contextlib.contextmanager
+def executor(scheduler):
+    """A `dask.distributed.Client` for `--scheduler` (None: none, the fits run here one
+    after another), closed on exit; "local:N" starts a LocalCluster of N processes with
+    one thread each."""
+    if not scheduler:
+        yield None
+        return
+    try:
+        import distributed
+    except ImportError:
+        raise SystemExit("--scheduler needs dask.distributed: pip install -e '.[dask]'") \
+            from None
+    if scheduler.startswith("local:"):
+        workers = int(scheduler.split(":", 1)[1])
+        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                      processes=True, dashboard_address=None) as cluster, \
+                distributed.Client(cluster) as client:
+            yield client
+        return
+    with distributed.Client(scheduler) as client:
+        yield client
 
 
 def say(*msg):
@@ -159,7 +188,6 @@ def run_method(data, method, infer=("A",), known=None, *, nuts=None, pinn=None, 
     A failure the toolkit reports (NotIdentifiableError, PinnCollapseError, a solver
     failure) becomes the row's `status`; its message is kept in `message`.
     """
-    import numpy as np
 
     import calib
 
@@ -177,7 +205,38 @@ def run_method(data, method, infer=("A",), known=None, *, nuts=None, pinn=None, 
         row.update(seconds=time.perf_counter() - start, status=type(err).__name__,
                    message=_one_line(err))
         return row, None
-    row["seconds"] = time.perf_counter() - start
+    return _row(row, fit, method, infer, prob, time.perf_counter() - start, caught), fit
+
+
+def run_many(datasets, method, infer=("A",), known=None, *, nuts=None, pinn=None, seed=0,
+             prob=0.94, point="map", executor=None):
+    """`run_method` on each of `datasets` (one design), all in one `calib.fit_many` call
+    (data set i with seed + i, as `run_method` would be given): batched here, or on the
+    workers of `executor`. A row's seconds are then its fit's share of its batch's wall
+    time (`fit.timings["total"]`). A reported failure fails the call: the data sets then
+    run one by one through `run_method`, which records it per row."""
+    import calib
+
+    free_compiled_if_many()
+    kw = dict(infer=infer, known=known, method=method_object(method, nuts, pinn, point),
+              seed=seed, progress=False)
+    label = dict(method=method if point == "map" else f"{method} (from pinn)")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fits = calib.fit_many(list(datasets), executor=executor, **kw)
+    except reported_errors():
+        return [run_method(d, method, infer, known, nuts=nuts, pinn=pinn, seed=seed + i,
+                           prob=prob, point=point) for i, d in enumerate(datasets)]
+    return [(_row(dict(label), fit, method, infer, prob, float(fit.timings["total"]),
+                  caught), fit) for fit in fits]
+
+
+def _row(row, fit, method, infer, prob, seconds, caught):
+    """The flat row of a finished fit (`run_method`)."""
+    import numpy as np
+
+    row["seconds"] = seconds
     row["compile_s"] = float(fit.timings.get("compile", math.nan))
     post = fit.posterior["posterior"].to_dataset()
     for name in infer:
@@ -198,7 +257,7 @@ def run_method(data, method, infer=("A",), known=None, *, nuts=None, pinn=None, 
     notes += [_one_line(w.message) for w in caught
               if "NegligibleGradient" in type(w.message).__name__]
     row["message"] = "; ".join(notes)
-    return row, fit
+    return row
 
 
 def _one_line(err, limit=240):

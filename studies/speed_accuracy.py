@@ -82,7 +82,6 @@ def spectral(b):
 
 
 def main(argv=None):
-    import numpy as np
 
     import calib
 
@@ -107,25 +106,42 @@ def main(argv=None):
                  dict(nuts=dict(num_warmup=w, num_samples=s, num_chains=b["chains"])))
                 for w, s in b["nuts"]]
     rows = []
-    for method, label, kw in configs:
-        errs, secs, covered, statuses = [], [], [], []
-        n_sets = b.get("paper_R", len(sets)) if label.startswith("paper") else len(sets)
-        for r, data in enumerate(sets[:n_sets]):
-            C.say(f"speed_accuracy: {label}, data set {r + 1}/{n_sets}")
-            row, _ = C.run_method(data, method, ("A",), known, seed=args.seed + r, **kw)
-            secs.append(row["seconds"])
-            statuses.append(row["status"])
-            if "A" in row:
-                errs.append(abs(row["A"] - CASE["A"]))
-                if method != "pinn":
-                    covered.append(row["A_lo"] <= CASE["A"] <= row["A_hi"])
-        rows.append(dict(method=method, budget=label,
-                         first_s=secs[0], median_s=float(np.median(secs)),
-                         mean_abs_err=float(np.mean(errs)) if errs else math.nan,
-                         coverage94=float(np.mean(covered)) if covered else math.nan,
-                         replicates=n_sets, status=",".join(sorted(set(statuses)))))
+    with C.executor(args.scheduler) as client:
+        for method, label, kw in configs:
+            rows.append(_replicates(method, label, kw, sets, known, b, args, client))
     finish(rows, spectral(b), args.out, args.budget)
     return rows
+
+
+def _replicates(method, label, kw, sets, known, b, args, client):
+    """One method's row: its fits of the replicate data sets, one after another, or with
+    `--scheduler` (MAP and NUTS) all at once on the cluster by `calib.fit_many` (a
+    fit's seconds are then its share of its batch's)."""
+    import numpy as np
+
+    errs, secs, covered, statuses = [], [], [], []
+    n_sets = b.get("paper_R", len(sets)) if label.startswith("paper") else len(sets)
+    if client is not None and method != "pinn":
+        C.say(f"speed_accuracy: {label}, {n_sets} data sets on {args.scheduler}")
+        results = C.run_many(sets[:n_sets], method, ("A",), known, seed=args.seed,
+                             executor=client, **kw)
+    else:
+        results = []
+        for r, data in enumerate(sets[:n_sets]):
+            C.say(f"speed_accuracy: {label}, data set {r + 1}/{n_sets}")
+            results.append(C.run_method(data, method, ("A",), known, seed=args.seed + r,
+                                        **kw))
+    for row, _ in results:
+        secs.append(row["seconds"])
+        statuses.append(row["status"])
+        if "A" in row:
+            errs.append(abs(row["A"] - CASE["A"]))
+            if method != "pinn":
+                covered.append(row["A_lo"] <= CASE["A"] <= row["A_hi"])
+    return dict(method=method, budget=label, first_s=secs[0], median_s=float(np.median(secs)),
+                mean_abs_err=float(np.mean(errs)) if errs else math.nan,
+                coverage94=float(np.mean(covered)) if covered else math.nan,
+                replicates=n_sets, status=",".join(sorted(set(statuses))))
 
 
 def finish(rows, spec, out, budget):

@@ -63,6 +63,32 @@ def test_rank_uniformity_flags_too_wide_and_too_narrow_posteriors():
         assert _made_up_calibration(0.5, seed=seed).rank_uniformity()["A"] < 1e-3
 
 
+def test_ranks_of_exact_posterior_draws_pass_the_uniformity_test():
+    """300 data sets of a Gaussian toy problem with draws from the exact posterior, 50
+    draws each (so a truth above or below every draw is common): the randomized ranks
+    `calib.sbc` records pass the test on every seed, and the bare fraction of draws below
+    the truth, which hits 0 and 1, fails it on these same exact draws."""
+    from calib._inference.sbc import Calibration, randomized_rank
+
+    def p_value(rank):
+        return Calibration(truth={"A": np.zeros(n)}, lower={"A": np.zeros(n)},
+                           upper={"A": np.zeros(n)}, rank={"A": np.asarray(rank)},
+                           prob=0.9, seconds=np.ones(n)).rank_uniformity()["A"]
+
+    n, draws = 300, 50
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        truth = rng.standard_normal(n)
+        x = truth + rng.standard_normal(n)
+        posterior = x[:, None] + rng.standard_normal((n, draws))  # N(x, 1): exact
+        fractions = np.mean(posterior < truth[:, None], axis=1)
+        assert np.any(fractions == 0.0) or np.any(fractions == 1.0)
+        assert p_value(fractions) < 1e-6
+        ranks = [randomized_rank(d, t, rng) for d, t in zip(posterior, truth, strict=True)]
+        assert 0.0 < min(ranks) and max(ranks) < 1.0
+        assert p_value(ranks) > 1e-3
+
+
 @pytest.mark.slow
 def test_a_second_data_set_of_the_same_design_compiles_nothing(shear):
     """New readings and new known values (another of the paper's cases): the programs

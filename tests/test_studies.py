@@ -77,6 +77,23 @@ def test_speed_accuracy(tmp_path):
     _finite(_rows(tmp_path / "spectral.csv"), "rel_err")
 
 
+@pytest.mark.full_studies
+def test_speed_accuracy_fans_its_replicates_out_to_a_cluster(tmp_path):
+    """With --scheduler the MAP and NUTS replicate fits go through calib.fit_many on a
+    LocalCluster: the same estimates as the fits one after another (same seeds)."""
+    pytest.importorskip("distributed")
+    serial, fanned = tmp_path / "serial", tmp_path / "fanned"
+    speed_accuracy.main(["--budget", "tiny", "--out", str(serial)])
+    speed_accuracy.main(["--budget", "tiny", "--out", str(fanned), "--scheduler", "local:1"])
+    one, many = _rows(serial / "speed_accuracy.csv"), _rows(fanned / "speed_accuracy.csv")
+    assert [r["budget"] for r in one] == [r["budget"] for r in many]
+    for a, b in zip(one, many, strict=True):
+        if a["method"] in ("map", "nuts"):
+            assert float(b["mean_abs_err"]) == pytest.approx(float(a["mean_abs_err"]),
+                                                             rel=1e-6, abs=1e-9)
+            assert float(b["median_s"]) > 0
+
+
 def test_pareto():
     assert speed_accuracy.pareto([(1, 1), (2, 0.5), (3, 2), (0.5, 3)]) == [0, 1, 3]
 

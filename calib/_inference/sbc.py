@@ -38,8 +38,8 @@ class Calibration:
     Attributes:
         truth: the parameters drawn from the prior.
         lower, upper: the central `prob` credible interval of each fit.
-        rank: the fraction of posterior draws below the truth (uniform on [0, 1] when
-            the posterior is calibrated).
+        rank: the truth's randomized rank among the posterior draws, a point of (0, 1)
+            (`randomized_rank`; uniform when the posterior is calibrated).
         prob: the interval's probability.
         seconds: wall time of each fit (its share of its batch's, `calib.fit_many`).
         skipped: draws whose simulation failed (neither flowing nor rigid), left out.
@@ -172,6 +172,7 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
                     known={p: known[p] for p in known if p not in infer}, priors=priors,
                     seed=seed, progress=progress, **fit_options)
     seconds, misfit_p, misfit_flagged = [], [], []
+    pit_rng = np.random.default_rng([seed, 1])  # apart from the data's noise
     for i, (draws, result) in enumerate(zip(truths, fits, strict=True), start=1):
         seconds.append(result.timings["total"])
         misfit_p.append(result.misfit[0]["p_value"])
@@ -183,7 +184,7 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
             out["truth"][p].append(draws[p])
             out["lower"][p].append(lo)
             out["upper"][p].append(hi)
-            out["rank"][p].append(float(np.mean(values < draws[p])))
+            out["rank"][p].append(randomized_rank(values, draws[p], pit_rng))
         if progress:
             inside = all(out["lower"][p][-1] <= draws[p] <= out["upper"][p][-1] for p in infer)
             print(f"[calib.sbc] data set {i}/{n_datasets}: "
@@ -194,6 +195,24 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
     return Calibration(prob=prob, seconds=np.asarray(seconds), skipped=skipped,
                        misfit_p=np.asarray(misfit_p), misfit_flagged=np.asarray(misfit_flagged),
                        misfit_level=MISFIT_LEVEL, **arrays)
+
+
+def randomized_rank(draws, truth, rng) -> float:
+    """The truth's rank among L posterior draws as a point of (0, 1): (number of draws
+    below it + U) / (L + 1), U uniform on (0, 1).
+
+    Talts et al. (2018) show the integer rank uniform on {0, ..., L} for a calibrated
+    posterior; adding U spreads each integer over its cell, so the result is uniform on
+    (0, 1) itself, as the continuous order-statistic test of `rank_uniformity` assumes.
+    The bare fraction of draws below the truth is not: it ties, and it reaches 0 and 1
+    (a truth above every draw, 1 time in L + 1), where that test's Beta tail probability
+    is 0 and its Cauchy combination gives p ~ 1e-15 whatever the other ranks are
+    (measured: 300 NUTS fits of 1000 draws, one rank of 1.0, p = 6e-15 where a
+    Kolmogorov-Smirnov test gave 0.48).
+    """
+    draws = np.asarray(draws).ravel()
+    below = int(np.sum(draws < truth))
+    return float((below + rng.uniform()) / (draws.size + 1))
 
 
 def _simulate(scene, truth, y, t, end):
