@@ -329,7 +329,10 @@ class Programs:
         raw = self._flat_potential(obs)
         if self.forward_mode:
             def raw_value_and_grad(x):
-                return raw(x), jax.jacfwd(raw)(x)
+                # One forward-mode pass gives both: the value is the pass's primal (as
+                # `raw(x), jacfwd(raw)(x)`, the solve was traced, compiled and run twice).
+                g, value = jax.jacfwd(lambda x: (raw(x),) * 2, has_aux=True)(x)
+                return value, g
         else:
             raw_value_and_grad = jax.value_and_grad(raw)
         value0, g0 = raw_value_and_grad(x0)
