@@ -200,6 +200,11 @@ def _markdown(rows) -> str:
                              "1.7x).")
             lines += [f"Fan-out overhead {1e3 * r['overhead_per_fit_s']:.1f} ms per fit (one "
                       "worker against this process).", ""]
+            two = next((q for q in rows if q["job"] == "dask" and "workers_2" in q), None)
+            if r["job"] == "dask_one_core" and two is not None:
+                lines += [f"2 workers on 2 cores / 1 worker on one core: "
+                          f"{two['workers_2']['fits_per_s'] / r['workers_1']['fits_per_s']:.2f}x"
+                          " (the per-core scaling).", ""]
         elif r["job"] == "sbc":
             lines += ["| SBC, 300 data sets, NUTS | wall | 90 % coverage | rank uniformity p |"
                       " misfit false alarms |", "|---|---|---|---|---|"]
