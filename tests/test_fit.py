@@ -324,9 +324,9 @@ def test_importance_corrected_map_agrees_with_laplace_on_a_gaussian_posterior(sh
     assert solves["mode"] > 2
     assert solves["inference"] == sum(v for k, v in solves.items()
                                       if k not in ("inference", "posterior_predictive"))
-    # The corrected draws' predictive reuses the importance solves; the plain one solves.
+    # Both predictives reuse the solves that weighed their draws.
     assert "posterior_predictive" in solves and solves["posterior_predictive"] == 0
-    assert plain.solves["posterior_predictive"] == 400
+    assert plain.solves["posterior_predictive"] == 0
     assert plain.solves["importance"] == 400 and plain.solves["mode"] == solves["mode"]
 
 
@@ -367,15 +367,18 @@ def test_a_one_sided_posterior_makes_map_fall_back_to_nuts(channel):
     assert not warned.diagnostics["ok"]
 
 
-def test_the_predictive_of_weighed_draws_is_their_own_solves(shear):
-    """A MAP fit's importance-corrected draws keep the solves that weighed them, and its
-    posterior predictive reads those instead of solving again: each draw's model mean
-    must be calib.simulate at that draw's A (a misaligned resample index, or the
-    proposals' order before the shuffle, would pair draws with other draws' solves)."""
+@pytest.mark.parametrize("importance", [True, False])
+def test_the_predictive_of_weighed_draws_is_their_own_solves(shear, importance):
+    """A MAP fit's draws (importance-corrected, or the plain Laplace draws its check
+    weighs) keep the solves that weighed them, and its posterior predictive reads those
+    instead of solving again: each draw's model mean must be calib.simulate at that
+    draw's A (a misaligned resample index, or the proposals' order before the shuffle,
+    would pair draws with other draws' solves)."""
     data = synthetic(shear, SHEAR_CASE, n=12, seed=5)
-    fit = calib.fit(data, method=calib.MAP(num_draws=60), known=known_of(SHEAR_CASE),
-                    max_predictive=40, progress=False)
-    assert fit.method == "map" and fit.diagnostics["importance"]["trusted"]
+    fit = calib.fit(data, method=calib.MAP(num_draws=60, importance=importance),
+                    known=known_of(SHEAR_CASE), max_predictive=40, progress=False)
+    assert fit.method == "map" and fit.diagnostics["ok"]
+    assert (fit.diagnostics["importance"] is not None) == importance
     assert fit.solves["posterior_predictive"] == 0 and fit.solves["importance"] == 60
     a = np.asarray(fit.posterior["posterior"]["A"])[0]
     mean = np.asarray(fit.posterior["posterior_predictive"]["u_mean_0"])[0]
@@ -390,15 +393,21 @@ def test_the_predictive_of_weighed_draws_is_their_own_solves(shear):
 def test_the_weighing_potential_is_numpyros(shear):
     """`Programs.potentials` computes the potential from the model's trace (to keep the
     solves): it must equal NumPyro's `potential_energy` (the log-Jacobian of every
-    constrained site included: here A's and the unknown noise level's), and its solves
-    `Programs.predict`'s at the same draws."""
+    constrained site included), and its solves `Programs.predict`'s at the same
+    draws."""
     import jax.flatten_util
 
     from calib._inference.fit import _job, plan_for
 
     data = synthetic(shear, SHEAR_CASE, n=8, seed=6)
-    data = calib.Data(shear, data.y, data.u)  # the noise level unknown: a second site
+    # Every kind of latent site, over two experiments: A (log-normal prior), an unknown
+    # noise level, a noise model's own (the floor) and an inferred wall slip (on (0, 1):
+    # a logistic map).
+    data = [calib.Data(shear, data.y, data.u),
+            calib.Data(shear, data.y, data.u, sigma=data.sigma, noise=calib.NoiseFloor(),
+                       slip=calib.InferSlip())]
     job = _job(data, ("A",), known_of(SHEAR_CASE), None, plan_for("map", progress=False), 0)
+    assert set(job.programs.supports) == {"A", "sigma_0", "noise_floor_1", "slip_1"}
     programs = job.programs
     x0 = np.asarray(jax.flatten_util.ravel_pytree(programs.unconstrain(job.start_values))[0])
     xs = x0 + np.random.default_rng(0).normal(0.0, 0.05, (5, x0.size))
@@ -406,6 +415,6 @@ def test_the_weighing_potential_is_numpyros(shear):
     energy = programs._flat_potential(job.obs)
     np.testing.assert_allclose(value, [float(energy(jnp.asarray(x))) for x in xs], rtol=1e-12)
     draws = programs.values(xs)
-    (u, _, ok, _), = programs.predict(job.obs, draws)
-    assert np.all(np.asarray(ok))
-    np.testing.assert_allclose(np.asarray(forward[0][0]), np.asarray(u), rtol=1e-12)
+    for (u, _, ok, _), solved in zip(programs.predict(job.obs, draws), forward, strict=True):
+        assert np.all(np.asarray(ok))
+        np.testing.assert_allclose(np.asarray(solved[0]), np.asarray(u), rtol=1e-12)

@@ -332,8 +332,9 @@ class _Job:
     solves: dict = dataclasses.field(default_factory=dict)
     importance: dict | None = None
     method: str | None = None
-    # The forward solves of the fit's draws, when the draws were weighed (MAP with its
-    # importance correction): per experiment `Programs.predict`'s outputs, one per draw.
+    # The forward solves of the fit's draws, when the draws were weighed (MAP: the
+    # corrected or the checked plain draws): per experiment `Programs.predict`'s outputs,
+    # one per draw.
     forward: list | None = None
 
 
@@ -682,10 +683,13 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
         for job, forward in zip(jobs, forwards, strict=True):
             job.forward = forward
     else:
-        m = min(num_draws, _LAPLACE_CHECK_DRAWS)
-        log_post = [lp for lp, _ in potentials([d[:m] for d in plain])]
-        records = [_importance(lp, -0.5 * np.sum(z[:m] ** 2, axis=1))
-                   for lp, z in zip(log_post, normals, strict=True)]
+        # Every draw is weighed for the check: its solves are the posterior predictive's
+        # (checking a subset would solve those draws twice).
+        weighed = potentials(plain)
+        records = [_importance(lp, -0.5 * np.sum(z ** 2, axis=1))
+                   for (lp, _), z in zip(weighed, normals, strict=True)]
+        for job, (_, forward) in zip(jobs, weighed, strict=True):
+            job.forward = forward
         draws = [None] * len(jobs)
     fallback = options.fallback_sampler()
     for i, (job, record) in enumerate(zip(jobs, records, strict=True)):
@@ -702,8 +706,9 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
             continue
         if options.importance:
             job.importance["fallback"] = "warn"
+            job.forward = None  # its solves are the corrected draws', not the plain ones'
         job.notes.append(_laplace_note(record))
-        draws[i], job.forward = None, None  # the plain draws, with the note
+        draws[i] = None  # the plain draws, with the note
     stacked = [plain[i] if d is None else d for i, d in enumerate(draws)]
     values = programs.values(np.concatenate(stacked))
     return [None if job.method == "nuts" else
@@ -819,7 +824,6 @@ _RIGID_EDGE = 0.01
 # PSIS (Vehtari et al. 2024): with Pareto k above 0.7 importance sampling from the
 # proposal cannot be trusted, i.e. the proposal misses the posterior's shape.
 _PARETO_K = 0.7
-_LAPLACE_CHECK_DRAWS = 400
 _LAPLACE_ESS = 0.5  # importance-sampling efficiency below which the Gaussian is off
 # The importance correction's Student-t proposals: degrees of freedom, and the scale over
 # the Laplace (first round) or weighted (second round) one.

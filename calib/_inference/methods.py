@@ -106,8 +106,9 @@ class MAP(eqx.Module):
             the Hessian, a 3-parameter fit stays under 1000 potential evaluations; up to
             `calib.fit(max_predictive=...)` of them give the posterior predictive).
         importance: weigh and resample the proposals (True); False gives the plain
-            Laplace approximation, checked on 400 of its draws (a note when it
-            misdescribes the posterior).
+            Laplace approximation, its draws weighed against the exact posterior as a
+            check (a note when it misdescribes the posterior; the same solves serve the
+            posterior predictive).
         fallback: what a correction that cannot be trusted (Pareto k > 0.7 and an
             efficiency below 50 %) leads to: "nuts" (default) runs NUTS from the mode
             with its default budgets, a `calib.NUTS(...)` with that one's (its `start` is

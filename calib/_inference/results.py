@@ -97,11 +97,12 @@ class Fit:
             (the Hessian at the mode, one forward-over-forward pass: the solve carries
             dim^2 tangents); "identifiability": 1 (the forward-mode Jacobian of the
             predictions; two or more inferred parameters); "importance": the Laplace
-            proposals weighed against the exact posterior (400 at most for the plain
-            Laplace check); "nuts_warmup", "nuts": leapfrog steps (value and gradient) of
+            proposals weighed against the exact posterior (the plain Laplace check weighs
+            every draw); "nuts_warmup", "nuts": leapfrog steps (value and gradient) of
             all chains in warm-up and in sampling; "noise_levels": 1 (a PINN's point's
             noise levels); "inference": their sum; "posterior_predictive": the draws
-            solved for the predictive (not in "inference"). The tension check's
+            solved for the predictive (not in "inference"; 0 for MAP, whose weighed
+            draws keep their solves). The tension check's
             single-experiment fits are not counted. `diagnostics["solves"]` repeats it.
         programs: the compiled programs this fit (or its batch) had to compile, by name,
             and where each came from: "loaded" (a stored program, `calib._inference.aot`), "traced
