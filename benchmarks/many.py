@@ -7,9 +7,9 @@ Jobs (each in a fresh process; compile time reported apart from run time):
   * dask: 256 such data sets on a Dask LocalCluster of 1 and of 2 worker processes (one
     thread each), batches of 32, after a warm-up call that compiles each worker's
     programs (the second worker loads them from the shared compilation cache); against
-    the same 256 in this process: throughput and the per-fit overhead of the fan-out.
-    A process of this job uses ~1.2 cores (XLA runs parts of a vmapped solve on a second
-    thread), so one free worker leaves two workers at most 2 / 1.2 = 1.7x on two cores;
+    the same 256 in this process and on a spawned one-process ProcessPoolExecutor:
+    throughput and the per-fit overhead of the fan-out (Dask's, and a bare pool's).
+    The job reports how many cores this process keeps busy while it fits;
   * dask_one_core: the one-worker run again with this job's processes (client,
     scheduler, worker) held to one core, the per-core baseline a cluster of one worker
     per core scales from;
@@ -107,6 +107,17 @@ def job_dask(worker_counts=(1, 2)) -> dict:
     _, out["in_process_s"] = _timed(lambda: calib.fit_many(data, known=KNOWN,
                                                            batch_size=batch, progress=False))
     out["in_process_cores"] = (_cpu_seconds() - cpu) / out["in_process_s"]
+    if worker_counts == (1, 2):
+        # The same fan-out through a plain spawned process pool: what Dask's worker adds.
+        import concurrent.futures
+        import multiprocessing
+
+        with concurrent.futures.ProcessPoolExecutor(
+                1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            calib.fit_many(data[:batch], known=KNOWN, batch_size=batch, executor=pool,
+                           progress=False)
+            _, out["pool_1_s"] = _timed(lambda: calib.fit_many(
+                data, known=KNOWN, batch_size=batch, executor=pool, progress=False))
     for workers in worker_counts:
         with distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
                                       processes=True, dashboard_address=None) as cluster, \
@@ -199,7 +210,13 @@ def _markdown(rows) -> str:
                 lines.append(f"2 workers / 1 worker: {r['two_over_one']:.2f}x (target >= "
                              "1.7x).")
             lines += [f"Fan-out overhead {1e3 * r['overhead_per_fit_s']:.1f} ms per fit (one "
-                      "worker against this process).", ""]
+                      "worker against this process)."]
+            if "pool_1_s" in r:
+                lines.append(f"A spawned ProcessPoolExecutor of one process: "
+                             f"{r['pool_1_s']:.1f} s, "
+                             f"{1e3 * (r['pool_1_s'] - r['in_process_s']) / r['datasets']:.1f}"
+                             " ms per fit over this process.")
+            lines.append("")
             two = next((q for q in rows if q["job"] == "dask" and "workers_2" in q), None)
             if r["job"] == "dask_one_core" and two is not None:
                 lines += [f"2 workers on 2 cores / 1 worker on one core: "
