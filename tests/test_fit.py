@@ -246,30 +246,31 @@ def test_importance_weights_say_when_nothing_can_be_weighed_or_trusted():
     posterior (equal weights: trusted); a proposal far too narrow for its posterior
     (heavy-tailed weights: k > 0.7, low efficiency, untrusted); failed solves among good
     ones (counted, weight ~0)."""
-    from calib._inference.fit import _importance, _laplace_note
+    from calib._inference.fit import _laplace_note
+    from calib._inference.importance import weigh
 
     m = 400
-    failed = _importance(np.full(m, np.nan), np.zeros(m))
+    failed = weigh(np.full(m, np.nan), np.zeros(m))
     assert not failed["trusted"] and failed["failed"] == m
     assert "not finite at any of its draws" in failed["reason"]
     assert "could not be checked" in _laplace_note(failed)
 
     rng = np.random.default_rng(0)
     x = rng.standard_normal(m)
-    exact = _importance(-0.5 * x**2, -0.5 * x**2)
+    exact = weigh(-0.5 * x**2, -0.5 * x**2)
     assert exact["trusted"] and exact["efficiency"] == 1.0
 
     # Draws of a standard normal weighed against a normal 5 times wider.
-    narrow = _importance(-0.5 * (x / 5.0) ** 2, -0.5 * x**2)
+    narrow = weigh(-0.5 * (x / 5.0) ** 2, -0.5 * x**2)
     assert not narrow["trusted"] and narrow["pareto_k"] > 0.7 and narrow["efficiency"] < 0.5
     assert "does not describe this posterior" in _laplace_note(narrow)
 
     # Failed solves among draws of an exact proposal (this raised in ArviZ's psislw: a
     # tail of equal values), and among draws of a slightly wide one.
-    some = _importance(np.where(np.arange(m) < 10, -np.inf, -0.5 * x**2), -0.5 * x**2)
+    some = weigh(np.where(np.arange(m) < 10, -np.inf, -0.5 * x**2), -0.5 * x**2)
     assert some["failed"] == 10 and some["trusted"] and some["efficiency"] == 0.975
     assert np.all(some["weights"][:10] == 0.0)
-    wide = _importance(np.where(np.arange(m) < 10, -np.inf, -0.5 * (x / 1.1) ** 2),
+    wide = weigh(np.where(np.arange(m) < 10, -np.inf, -0.5 * (x / 1.1) ** 2),
                        -0.5 * x**2)
     assert wide["failed"] == 10 and wide["trusted"] and np.all(wide["weights"][:10] < 1e-30)
 

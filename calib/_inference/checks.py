@@ -323,7 +323,7 @@ def _alone(experiments, k, infer, known, priors, start, settings):
     x = np.asarray(x)
     if not np.all(np.isfinite(x)):
         return "its MAP search failed (solves failed near the joint mode)"
-    hess = programs.hessian(obs, x)
+    hess, _ = programs.hessian(obs, x)
     hess = 0.5 * (hess + hess.T)
     try:
         np.linalg.cholesky(hess)

@@ -6,8 +6,8 @@ velocities (and of a measured wall stress, where given). Inference:
 
 * "map": the posterior mode by L-BFGS (optax) in NumPyro's unconstrained space, and a
   Laplace approximation there (the inverse Hessian of the potential), corrected to the
-  exact posterior by Pareto-smoothed importance sampling (`_corrected`; NUTS where the
-  correction cannot be trusted), mapped back to the constrained space.
+  exact posterior by Pareto-smoothed importance sampling (`calib._inference.importance`;
+  NUTS where the correction cannot be trusted), mapped back to the constrained space.
 * "nuts": the mode first, then NUTS (NumPyro) from it; chains run in parallel on the
   available devices (see the README for turning the CPU's cores into devices), and on
   each device batched (steady shear) or one after another (see `calib._inference.programs`).
@@ -37,6 +37,7 @@ from .._forward.solve import require_float64
 from .._forward.status import Status
 from .._scenes.hstop import HStopData
 from .experiments import Experiment
+from .importance import corrected, weigh
 from .methods import MAP, NUTS, as_method, first_stage
 from .noise import predictive_noise
 from .priors import default_priors
@@ -472,11 +473,11 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
         if batched and plan.method == "map":
             # Every Laplace approximation needs its Hessian: one batched call.
             t = time.perf_counter()
-            hessians = programs.hessians(obs_batch, np.stack([f[0] for f in found]))
+            hessians, solves = programs.hessians(obs_batch, np.stack([f[0] for f in found]))
             _share(jobs, "sampling", time.perf_counter() - t)
             for job, h in zip(jobs, hessians, strict=True):
                 job.hess = _symmetric(h)
-                job.solves["hessian"] = 1
+                job.solves["hessian"] = solves
         for job, (x, map_iters, g_max, mode) in zip(jobs, found, strict=True):
             job.x, job.mode = x, mode
             job.points["map"] = dict(mode)
@@ -628,8 +629,8 @@ def _check_convergence(programs, job: _Job, map_iters, g_max, method):
     if g_max <= 1e-2:
         return
     if job.hess is None:
-        job.hess = _symmetric(programs.hessian(job.obs, job.x))
-        job.solves["hessian"] = 1
+        hess, job.solves["hessian"] = programs.hessian(job.obs, job.x)
+        job.hess = _symmetric(hess)
     hess = job.hess
     lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) else -1.0
     step = math.sqrt(job.x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
@@ -644,15 +645,15 @@ def _check_convergence(programs, job: _Job, map_iters, g_max, method):
 
 def _laplace(programs, jobs, obs_batch, plan, progress):
     """Each fit's draws from its Laplace approximation (chains x draws by site, one
-    chain): importance-corrected (`_corrected`), or plain and checked
+    chain): importance-corrected (`calib._inference.importance`), or plain and checked
     (`MAP(importance=False)`). A fit whose correction cannot be trusted is marked to run
     NUTS instead (`job.method`), or keeps its plain draws with a note."""
     options, num_draws = plan.options, plan.num_samples
     chols = []
     for job in jobs:
         if job.hess is None:
-            job.hess = _symmetric(programs.hessian(job.obs, job.x))
-            job.solves["hessian"] = 1
+            hess, job.solves["hessian"] = programs.hessian(job.obs, job.x)
+            job.hess = _symmetric(hess)
         try:
             chols.append(np.linalg.cholesky(job.hess))
         except np.linalg.LinAlgError:
@@ -679,14 +680,14 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
     if options.importance:
         _progress(progress, f"importance sampling: {num_draws} proposals about the mode "
                             "weighed against the exact posterior (PSIS)")
-        draws, records, forwards = _corrected(jobs, chols, potentials, num_draws)
+        draws, records, forwards = corrected(jobs, chols, potentials, num_draws)
         for job, forward in zip(jobs, forwards, strict=True):
             job.forward = forward
     else:
         # Every draw is weighed for the check: its solves are the posterior predictive's
         # (checking a subset would solve those draws twice).
         weighed = potentials(plain)
-        records = [_importance(lp, -0.5 * np.sum(z ** 2, axis=1))
+        records = [weigh(lp, -0.5 * np.sum(z ** 2, axis=1))
                    for (lp, _), z in zip(weighed, normals, strict=True)]
         for job, (_, forward) in zip(jobs, weighed, strict=True):
             job.forward = forward
@@ -716,87 +717,6 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
              for k, v in values.items()} for i, job in enumerate(jobs)]
 
 
-def _t_proposal(rng, center, scale, n):
-    """n draws of a multivariate Student-t (`_PROPOSAL_DF` degrees of freedom) about
-    `center` with scale matrix `scale` (lower triangular; the scale of the t's shape is
-    scale scale^T), and the function giving its log density at any points (up to a
-    constant shared by every t of these degrees of freedom and dimension)."""
-    d = len(center)
-    z = rng.standard_normal((n, d)) * np.sqrt(_PROPOSAL_DF
-                                              / rng.chisquare(_PROPOSAL_DF, n))[:, None]
-    points = center + z @ scale.T
-    log_det = float(np.sum(np.log(np.abs(np.diag(scale)))))
-
-    def log_density(x):
-        w = np.linalg.solve(scale, (x - center).T).T
-        return -0.5 * (_PROPOSAL_DF + d) * np.log1p(np.sum(w**2, axis=1) / _PROPOSAL_DF) \
-            - log_det
-
-    return points, log_density
-
-
-def _corrected(jobs, chols, potentials, num_draws):
-    """Adaptive importance sampling from each fit's Laplace approximation: (equal-weight
-    draws per fit, the importance records).
-
-    Two rounds of num_draws / 2 proposals each. The first: a Student-t (3 degrees of
-    freedom, heavier tails than the posterior's) about the mode with `_PROPOSAL_SCALE`
-    times the Laplace scale. Its Pareto-smoothed weights give the posterior's mean and
-    covariance, where the second round's t is centred and scaled: a posterior wider or
-    more skewed than the Laplace Gaussian (measured on the joint shear + channel
-    posterior: one round's weighted sds came out 7-10 % short of NUTS's, the first
-    round's tails too thin) gets proposals where its mass is. Both rounds are weighed
-    together against their mixture (deterministic-mixture weights, Owen & Zhou, JASA 95,
-    2000), Pareto-smoothed (PSIS, Vehtari et al., JMLR 25, 2024), and systematically
-    resampled to `num_draws` equal-weight draws.
-    """
-    half = -(-num_draws // 2)
-    rngs = [np.random.default_rng(job.seed + 2) for job in jobs]
-    first = []
-    for job, chol, rng in zip(jobs, chols, rngs, strict=True):
-        # The Laplace covariance H^-1 = (L L^T)^-1 = L^-T L^-1: scale matrix L^-T.
-        scale = _PROPOSAL_SCALE * np.linalg.inv(chol).T
-        first.append(_t_proposal(rng, np.asarray(job.x), scale, half))
-    round_1 = potentials([p for p, _ in first])
-    second = []
-    for (points, log_q), (lp, _), rng, (job, chol) in zip(first, round_1, rngs,
-                                                     zip(jobs, chols, strict=True),
-                                                     strict=True):
-        record = _importance(lp, log_q(points))
-        w = record["weights"]
-        center = w @ points
-        cov = (points - center).T @ ((points - center) * w[:, None])
-        try:
-            scale = _PROPOSAL_SCALE * np.linalg.cholesky(_symmetric(cov))
-        except np.linalg.LinAlgError:  # too few distinct weights: keep the first round's
-            center, scale = np.asarray(job.x), _PROPOSAL_SCALE * np.linalg.inv(chol).T
-        second.append(_t_proposal(rng, center, scale, half))
-    round_2 = potentials([p for p, _ in second])
-    draws, records, forwards = [], [], []
-    for (p1, q1), (p2, q2), (lp1, f1), (lp2, f2), rng in zip(first, second, round_1, round_2,
-                                                             rngs, strict=True):
-        points = np.concatenate([p1, p2])
-        log_mix = np.logaddexp(q1(points), q2(points)) - np.log(2.0)
-        record = _importance(np.concatenate([lp1, lp2]), log_mix)
-        chosen = rng.permutation(_systematic_resample(record["weights"], num_draws, rng))
-        draws.append(points[chosen])
-        # The chosen draws' solves, for the predictive (which then solves nothing).
-        forwards.append(jax.tree.map(lambda a, b, c=chosen: np.concatenate([a, b])[c], f1, f2))
-        records.append(record)
-    return draws, records, forwards
-
-
-def _systematic_resample(weights, n, rng) -> np.ndarray:
-    """Indices of n equal-weight draws, each point repeated about weights x n times
-    (systematic resampling: one uniform offset, n evenly spaced positions through the
-    weights' cumulative sum; less noise than independent draws: Douc, Cappe & Moulines,
-    ISPA 2005)."""
-    positions = (rng.uniform() + np.arange(n)) / n
-    cumulative = np.cumsum(weights)
-    cumulative[-1] = 1.0  # round-off must not leave the last position past the end
-    return np.searchsorted(cumulative, positions)
-
-
 def _posterior_notes(job: _Job, samples, rigid):
     """Notes on a fit's posterior: a Laplace approximation across the flow threshold,
     prior-driven posteriors, all-zero readings without a noise scale."""
@@ -821,72 +741,6 @@ def _posterior_notes(job: _Job, samples, rigid):
 # A share of no-flow predictions strictly between these bounds means the draws straddle the
 # threshold A_c (MAP: the mode is at the kink where the flow starts).
 _RIGID_EDGE = 0.01
-# PSIS (Vehtari et al. 2024): with Pareto k above 0.7 importance sampling from the
-# proposal cannot be trusted, i.e. the proposal misses the posterior's shape.
-_PARETO_K = 0.7
-_LAPLACE_ESS = 0.5  # importance-sampling efficiency below which the Gaussian is off
-# The importance correction's Student-t proposals: degrees of freedom, and the scale over
-# the Laplace (first round) or weighted (second round) one.
-_PROPOSAL_DF = 3.0
-_PROPOSAL_SCALE = 1.3
-
-
-def _importance(log_post, log_q) -> dict:
-    """Pareto-smoothed importance weights of draws from a proposal against the exact
-    posterior, and whether they can be trusted.
-
-    Each draw is weighed by the exact posterior density `log_post` over the proposal's
-    `log_q` (both in the unconstrained space, up to constants). PSIS (Vehtari, Simpson,
-    Gelman, Yao & Gabry, JMLR 25, 2024; ArviZ's `psislw`) fits a generalized Pareto
-    distribution to the largest ratios, replaces them by its quantiles, and reports the
-    shape k of that tail: k <= 0.7 means the weighted draws estimate posterior
-    expectations reliably; k > 0.7 means the exact posterior has mass or tails the
-    proposal does not (a mode on the edge of a flat region, a skewed or multi-modal
-    posterior).
-
-    Returns {"proposals", "pareto_k", "efficiency" (the weights' effective sample size
-    over the proposals), "failed" (proposals whose solve failed: weight ~0), "trusted",
-    "reason" (why not, else None), "fallback" (None), "weights" (normalized)}.
-    """
-    from arviz_stats.base import array_stats
-
-    m = len(log_post)
-    log_ratio = np.asarray(log_post) - np.asarray(log_q)
-    finite = np.isfinite(log_ratio)
-    record = {"proposals": m, "pareto_k": float("nan"), "efficiency": 0.0,
-              "failed": int(np.sum(~finite)), "trusted": False, "reason": None,
-              "fallback": None, "weights": np.full(m, 1.0 / m)}
-    if not finite.any():
-        record["reason"] = ("the posterior density is not finite at any of its draws "
-                            "(every solve there failed)")
-        return record
-    if np.ptp(log_ratio[finite]) < 1e-6:
-        # Equal weights on the solved draws: the proposal is the posterior there (PSIS
-        # has no tail to fit: ArviZ raises "All tail values are the same").
-        w = finite / finite.sum()
-        record.update(pareto_k=0.0, efficiency=float(finite.mean()), trusted=True,
-                      weights=w)
-        return record
-    # A failed solve is a point of zero posterior density: weight (almost) zero.
-    log_ratio = np.where(finite, log_ratio, log_ratio[finite].min() - 100.0)
-    # ArviZ's psislw takes LOO's log-likelihoods and weights by their negatives.
-    log_w, k = array_stats.psislw(-(log_ratio - log_ratio.max()))
-    k = float(k)
-    w = np.exp(np.asarray(log_w) - np.max(log_w))
-    w = w / w.sum()
-    ess = float(1.0 / np.sum(w**2) / m)  # relative effective sample size
-    # k measures the shape of the weights' tail, not its size: a near-Gaussian posterior
-    # with slightly skewed weights (all within 10 % of each other) can have k > 0.7 and
-    # an importance-sampling efficiency of 0.99. Both must be poor.
-    trusted = bool(k <= _PARETO_K or ess >= _LAPLACE_ESS)
-    record.update(pareto_k=k, efficiency=ess, trusted=trusted, weights=w)
-    if not trusted:
-        record["reason"] = (f"importance weights of its draws against the exact posterior "
-                            f"have Pareto k = {k:.2f} > {_PARETO_K} and an efficiency of "
-                            f"{ess:.0%}")
-    return record
-
-
 def _laplace_note(record) -> str:
     """The note on a Laplace approximation whose importance weights cannot be trusted."""
     if record["pareto_k"] != record["pareto_k"]:  # NaN: nothing could be weighed

@@ -90,8 +90,11 @@ class MAP(eqx.Module):
     NumPyro's unconstrained parameters) gives the first *proposal*: a Student-t with 3
     degrees of freedom and 1.3 times that scale (tails heavier than the posterior's).
     Half of the `num_draws` proposals come from it; their weights (exact posterior
-    density over the proposal's) give the posterior's mean and covariance, about which
-    a second Student-t draws the other half. All are weighed against the two rounds'
+    density over the proposal's) fit the second proposal, which draws the other half: a
+    quadratic triangular transport map (in the Laplace eigen-coordinates, each a
+    Student-t whose centre is quadratic in the softer ones), so that a curved posterior
+    (a banana, as the joint shear + channel one of (A, mu_s, b)) gets proposals along its
+    ridge. All are weighed against the two rounds'
     mixture, the weights are Pareto-smoothed (Vehtari, Simpson, Gelman, Yao & Gabry,
     "Pareto smoothed importance sampling", JMLR 25, 2024; ArviZ's `psislw`), and the
     posterior draws are a systematic resample of the proposals with those weights:
@@ -99,7 +102,7 @@ class MAP(eqx.Module):
     The estimated Pareto k of the weights' tail says whether that can be trusted: k <=
     0.7 (or an efficiency of 50 % or more) yes; above, the proposals miss mass the
     posterior has (skewed, bounded or flat on one side of the mode), and `fallback`
-    decides (`calib._inference.fit._corrected`).
+    decides (`calib._inference.importance`).
 
     Args:
         num_draws: proposals, and posterior draws (700: with the mode search's ~215 and

@@ -325,7 +325,10 @@ class Programs:
 
     # -- point estimate ----------------------------------------------------------------
 
-    def _map(self, obs, x0):
+    def _map(self, obs, x0, max_iter):
+        """L-BFGS from x0 for at most `max_iter` steps: (x, steps, potential, gradient,
+        potential evaluations). `max_iter` is an argument, so that 0 makes the same
+        compiled program a value-and-gradient evaluation (`hessian`, transient designs)."""
         raw = self._flat_potential(obs)
         if self.forward_mode:
             def raw_value_and_grad(x):
@@ -335,19 +338,6 @@ class Programs:
                 return value, g
         else:
             raw_value_and_grad = jax.value_and_grad(raw)
-        value0, g0 = raw_value_and_grad(x0)
-        # L-BFGS's first step is the bare gradient: with precise data (potential ~ N /
-        # sigma^2, gradients ~1e10) it would leap far past any line search's reach. Scaled,
-        # the first step is at most one unit of the log-parameters; the curvature pairs
-        # then carry the true scale.
-        scale = 1.0 / jnp.maximum(1.0, jnp.max(jnp.abs(g0)))
-
-        def potential(x):
-            return scale * raw(x)
-
-        def value_and_grad(x):
-            value, g = raw_value_and_grad(x)
-            return scale * value, scale * g
 
         if self.forward_mode:
             # The zoom line search differentiates in reverse mode, which forward-mode
@@ -360,22 +350,20 @@ class Programs:
             linesearch = optax.scale_by_zoom_linesearch(max_linesearch_steps=30)
         solver = optax.lbfgs(linesearch=linesearch)
 
-        # Each inlined solve costs compile time: one value-and-gradient per step, plus the
-        # line search's values, and the value carried to the stopping test.
+        # Each inlined solve costs compile time (a cold transient fit spent a third of its
+        # time compiling this program), so the loop holds two: the value and gradient at
+        # the current point, and the line search's values. Each pass evaluates the point
+        # it was handed, tests for convergence there, and if not converged takes the step
+        # (so the start is evaluated by the loop, not by a third copy before it).
         def body(carry):
-            x, state, it, value, g, evaluations, _ = carry
-            updates, state = solver.update(g, state, x, value=value, grad=g,
-                                           value_fn=potential)
-            x = optax.apply_updates(x, updates)
-            new_value, g = value_and_grad(x)
-            # The line search's trial points (each a value, or a value and gradient), then
-            # the step's own value and gradient.
-            trials = optax.tree_utils.tree_get(state, "num_linesearch_steps")
-            return (x, state, it + 1, new_value, g, evaluations + 1 + jnp.asarray(trials, int),
-                    value)
-
-        def cond(carry):
-            _, _, it, value, g, _, previous = carry
+            x, state, it, _, _, evaluations, previous, scale = carry
+            value, g = raw_value_and_grad(x)
+            # L-BFGS's first step is the bare gradient: with precise data (potential ~ N /
+            # sigma^2, gradients ~1e10) it would leap far past any line search's reach.
+            # Scaled, the first step is at most one unit of the log-parameters; the
+            # curvature pairs then carry the true scale.
+            scale = jnp.where(it == 0, 1.0 / jnp.maximum(1.0, jnp.max(jnp.abs(g))), scale)
+            value, g = scale * value, scale * g
             # Stop where the last step lowered the potential by less than _STALL_NATS and
             # the gradient is immaterial (<= 1e-2 per log-unit, the threshold of the
             # convergence note in `calib._inference.fit`): the gradient test alone sits at
@@ -387,12 +375,30 @@ class Programs:
             g_max = jnp.max(jnp.abs(g))
             stalled = ((previous - value) <= _STALL_NATS * scale) & (g_max <= 1e-2 * scale)
             steep = g_max > 1e-8 * (scale + jnp.abs(value))
-            return (it < self.max_iter) & ~stalled & steep
+            done = (it >= max_iter) | stalled | ~steep
 
-        init = (x0, solver.init(x0), 0, scale * value0, scale * g0, jnp.asarray(1, int),
-                jnp.asarray(jnp.inf))
-        x, _, it, value, g, evaluations, _ = jax.lax.while_loop(cond, body, init)
-        return x, it, value / scale, jnp.max(jnp.abs(g)) / scale, evaluations
+            def step(state):
+                updates, state = solver.update(g, state, x, value=value, grad=g,
+                                               value_fn=lambda x: scale * raw(x))
+                # The line search's trial points (each a value, or a value and gradient).
+                trials = optax.tree_utils.tree_get(state, "num_linesearch_steps")
+                return optax.apply_updates(x, updates), state, jnp.asarray(trials, int)
+
+            x_next, state, trials = jax.lax.cond(
+                done, lambda state: (x, state, jnp.asarray(0, int)), step, state)
+            return (x_next, state, it + 1, value / scale, g / scale,
+                    evaluations + 1 + trials, value, scale), done
+
+        def loop(carry_done):
+            return body(carry_done[0])
+
+        # `it` counts evaluations; the steps taken are one fewer.
+        init = (x0, solver.init(x0), jnp.asarray(0, int), jnp.asarray(jnp.inf),
+                jnp.zeros_like(x0), jnp.asarray(0, int), jnp.asarray(jnp.inf),
+                jnp.asarray(1.0))
+        carry, _ = jax.lax.while_loop(lambda c: ~c[1], loop, (init, jnp.asarray(False)))
+        x, _, it, value, g, evaluations, _, _ = carry
+        return x, it - 1, value, g, evaluations
 
     def _flat_potential(self, obs):
         energy = self._potential_fn(obs)
@@ -403,15 +409,29 @@ class Programs:
         potential evaluations: the start's, the line searches' trial points and each
         step's; with or without a gradient, each is one solve of every experiment)."""
         x0, _ = jax.flatten_util.ravel_pytree(self.unconstrain(start))
-        x, it, value, g_max, evaluations = self._run("map", self._map, obs, x0)
-        return x, int(it), float(value), float(g_max), int(evaluations)
+        x, it, value, g, evaluations = self._run("map", self._map, obs, x0,
+                                                 jnp.asarray(self.max_iter))
+        return x, int(it), float(value), float(jnp.max(jnp.abs(g))), int(evaluations)
 
     def hessian(self, obs, x):
+        """The potential's Hessian at x, and the solves it took: exact (forward over
+        forward mode, one solve) for steady designs; for transient ones by central
+        differences of the mode search's exact gradients (`_hessian_by_differences`),
+        whose program is compiled already, where a forward-over-forward program through the
+        time stepper took 8.9 s to compile, a third of a cold transient fit."""
+        if self.forward_mode:
+            def gradients(points):
+                return np.stack([np.asarray(self._run(
+                    "map", self._map, obs, jnp.asarray(p), jnp.asarray(0))[3])
+                    for p in points])
+
+            return _hessian_by_differences(gradients, np.asarray(x))
+
         def hess(obs, x):
             potential = self._flat_potential(obs)
             return jax.jacfwd(jax.jacfwd(potential))(x)
 
-        return np.asarray(self._run("hessian", hess, obs, x))
+        return np.asarray(self._run("hessian", hess, obs, x)), 1
 
     def _potential_and_forward(self, obs):
         """Flat unconstrained point -> (potential, the forward solves behind it: per
@@ -467,16 +487,31 @@ class Programs:
         potential evaluations), each an array over the batch."""
         x0 = jnp.stack([jax.flatten_util.ravel_pytree(self.unconstrain(s))[0]
                         for s in starts])
-        out = self._run("map_batch", jax.vmap(self._map), obs_batch, x0)
-        return tuple(np.asarray(a) for a in out)
+        iters = jnp.full(len(starts), self.max_iter)
+        x, it, value, g, evaluations = self._run("map_batch", jax.vmap(self._map), obs_batch,
+                                                 x0, iters)
+        return (np.asarray(x), np.asarray(it), np.asarray(value),
+                np.max(np.abs(np.asarray(g)), axis=-1), np.asarray(evaluations))
 
     def hessians(self, obs_batch, x):
-        """`hessian` at each of a batch of modes x (B, dim): (B, dim, dim)."""
+        """`hessian` at each of a batch of modes x (B, dim): (B, dim, dim), and the
+        solves each took."""
+        x = np.asarray(x)
+        if self.forward_mode:
+            batch = x.shape[0]
+
+            def gradients(points):  # (m, B, dim) -> (m, B, dim): one batched call each
+                return np.stack([np.asarray(self._run(
+                    "map_batch", jax.vmap(self._map), obs_batch, jnp.asarray(p),
+                    jnp.zeros(batch, int))[3]) for p in points])
+
+            return _hessian_by_differences(gradients, x)
+
         def hess(obs, x):
             return jax.jacfwd(jax.jacfwd(self._flat_potential(obs)))(x)
 
         return np.asarray(self._run("hessian_batch", jax.vmap(hess), obs_batch,
-                                    jnp.asarray(x)))
+                                    jnp.asarray(x))), 1
 
     def potentials_batch(self, obs_batch, xs):
         """`potentials` of a batch: xs (B, draws, dim) -> (B, draws), and the forward
@@ -667,6 +702,42 @@ class Programs:
 
 _CACHE: dict = {}
 _CACHE_SIZE = 8  # each design holds ~6 executables; processes have a memory-map limit
+
+
+def _hessian_by_differences(gradients, x):
+    """The Hessian at x (dim,) or at each of a batch (B, dim), by central differences of
+    exact gradients: `gradients(points)` maps m points shaped like x to their gradients
+    (m, *x.shape). Returns (Hessian, solves per point: 4 dim).
+
+    Two passes of 2 dim gradients: a first with steps of 1e-3 (in the unconstrained
+    log-parameters) estimates each diagonal curvature c_i, a second steps by
+    `_DIFFERENCE_SD` / sqrt(c_i): a quarter of the posterior's width along each axis, so
+    that the difference neither drowns in the solver's tolerance-sized noise (a step
+    too small against a wide posterior) nor averages the curvature over a region where
+    the potential is no longer quadratic (a step too large against a sharp one). For a
+    quadratic potential the differences are exact; the error is the fourth derivative
+    times h^2 / 6, below 1 % of the curvature for a potential that is quadratic to 20 %
+    across one sd.
+    """
+    dim = x.shape[-1]
+    eye = np.eye(dim)
+
+    def columns(steps):  # steps: shaped like x
+        points = [x + sign * steps[..., i, None] * eye[i] for i in range(dim)
+                  for sign in (1.0, -1.0)]
+        g = gradients(points).reshape((dim, 2) + x.shape)
+        # Column i: (g(x + h_i e_i) - g(x - h_i e_i)) / (2 h_i).
+        return np.stack([(g[i, 0] - g[i, 1]) / (2.0 * steps[..., i, None])
+                         for i in range(dim)], axis=-1)
+
+    first = columns(np.full(x.shape, 1e-3))
+    curvature = np.diagonal(first, axis1=-2, axis2=-1)
+    steps = np.where(curvature > 0, _DIFFERENCE_SD / np.sqrt(np.abs(curvature)), 1e-3)
+    return columns(np.clip(steps, 1e-7, 0.2)), 4 * dim
+
+
+# Finite-difference steps of the transient Hessian, in posterior sd (see above).
+_DIFFERENCE_SD = 0.25
 
 
 def programs_for(experiments, infer, known, priors, **settings) -> Programs:
