@@ -419,3 +419,45 @@ def test_the_weighing_potential_is_numpyros(shear):
     for (u, _, ok, _), solved in zip(programs.predict(job.obs, draws), forward, strict=True):
         assert np.all(np.asarray(ok))
         np.testing.assert_allclose(np.asarray(solved[0]), np.asarray(u), rtol=1e-12)
+
+
+def test_the_hessian_by_differences_of_exact_gradients():
+    """`_hessian_by_differences` (transient designs' Hessian) on potentials with a known
+    Hessian: exact for a quadratic, whatever its scale (a posterior sd of 1e-4 or of 1 in
+    the log-parameters: the steps follow it); for a quartic within 1 % of the curvature
+    at a point where it changes by 15 % across one sd; the batched call (B, dim) equals
+    the single ones; 4 dim gradients each."""
+    from calib._inference.programs import _hessian_by_differences
+
+    rng = np.random.default_rng(0)
+    m = rng.standard_normal((3, 3))
+    for scale in (1e-4, 1.0):
+        hess = (m @ m.T + 3 * np.eye(3)) / scale**2
+        calls = []
+
+        def gradients(points, hess=hess, calls=calls):
+            calls.append(len(points))
+            return np.stack([p @ hess for p in points])
+
+        x = rng.standard_normal(3) * scale
+        got, solves = _hessian_by_differences(gradients, x)
+        np.testing.assert_allclose(got, hess, rtol=1e-7)
+        assert solves == 12 and sum(calls) == 12
+
+    # A quartic: V = sum_i x_i^2 / 2 + c x_0^4 / 4, Hessian diag(1 + 3 c x_0^2, 1, 1);
+    # c = 0.05: the curvature changes by 15 % across one sd.
+    c = 0.05
+
+    def quartic(points):
+        return np.stack([p + np.where(np.arange(p.shape[-1]) == 0, c * p**3, 0.0)
+                         for p in points])
+
+    x = np.array([0.3, -0.2, 0.1])
+    got, _ = _hessian_by_differences(quartic, x)
+    np.testing.assert_allclose(got, np.diag([1 + 3 * c * 0.09, 1.0, 1.0]), rtol=1e-2,
+                               atol=1e-8)
+    batch = np.stack([x, 2 * x])
+    both, _ = _hessian_by_differences(quartic, batch)
+    np.testing.assert_allclose(both[0], got, rtol=1e-12)
+    np.testing.assert_allclose(both[1], _hessian_by_differences(quartic, 2 * x)[0],
+                               rtol=1e-12)
