@@ -5,11 +5,15 @@ Jobs (each in a fresh process; compile time reported apart from run time):
     noise, A only, `calib.MAP()` defaults) by `calib.fit_many` in batches of 64, against
     the serial loop of `calib.fit` (its rate over 100 warm fits).
   * dask: 256 such data sets on a Dask LocalCluster of 1 and of 2 worker processes (one
-    thread each), batches of 32, after a warm-up call that compiles each worker's
-    programs (the second worker loads them from the shared compilation cache); against
-    the same 256 in this process and on a spawned one-process ProcessPoolExecutor:
-    throughput and the per-fit overhead of the fan-out (Dask's, and a bare pool's).
+    thread each), batches of 32, after every worker has fitted one batch (`Client.run`:
+    each compiles or loads its programs); against the same 256 in this process. The
+    three arms take turns ROUNDS times and their medians are reported (this machine's
+    speed drifts by ~10 % between minutes), and the 2-over-1 ratio is the median of the
+    rounds' ratios. Also the per-fit overhead of the fan-out, Dask's and a spawned
+    one-process ProcessPoolExecutor's.
     The job reports how many cores this process keeps busy while it fits;
+  * ceiling: the machine's own scaling, two processes side by side over one, for work
+    that shares nothing (a pure Python loop; dense linear solves, one BLAS thread each);
   * dask_one_core: the one-worker run again with this job's processes (client,
     scheduler, worker) held to one core, the per-core baseline a cluster of one worker
     per core scales from;
@@ -37,6 +41,7 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
 KNOWN = dict(mu_s=0.205, b=1.35)
+ROUNDS = 3  # timed runs of each Dask arm, taking turns (medians reported)
 
 
 def _datasets(n, seed=0):
@@ -93,20 +98,69 @@ def _cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def job_dask(worker_counts=(1, 2)) -> dict:
+def _warm_up(data, cache):
+    """On a Dask worker (`Client.run`): one batch of the job's fits, compiling or loading
+    the design's programs in that worker's process."""
+    from calib._inference.many import _fit_batch
+
+    _fit_batch(data, list(range(len(data))), dict(infer=("A",), known=KNOWN, priors=None,
+                                                  method="map", max_predictive=1000,
+                                                  check_identifiability=True,
+                                                  check_tension=True), cache)
+    return len(data)
+
+
+def job_dask(worker_counts=(1, 2), rounds=ROUNDS) -> dict:
+    import contextlib
+
     import distributed
+    import jax
+    import numpy as np
 
     import calib
 
     data = _datasets(256)
     batch = 32
-    out = dict(job="dask", datasets=len(data), batch=batch,
+    out = dict(job="dask", datasets=len(data), batch=batch, rounds=rounds,
                cores=len(os.sched_getaffinity(0)))
     calib.fit_many(data[:batch], known=KNOWN, batch_size=batch, progress=False)
-    cpu = _cpu_seconds()
-    _, out["in_process_s"] = _timed(lambda: calib.fit_many(data, known=KNOWN,
-                                                           batch_size=batch, progress=False))
-    out["in_process_cores"] = (_cpu_seconds() - cpu) / out["in_process_s"]
+    with contextlib.ExitStack() as stack:
+        clients = {}
+        for workers in worker_counts:
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True,
+                dashboard_address=None))
+            client = stack.enter_context(distributed.Client(cluster))
+            # Every worker compiles (or loads) its programs before the timing: a warm-up
+            # through fit_many leaves its batches to whichever workers the scheduler
+            # picks, and a worker that got none compiled inside a timed run.
+            _, out[f"workers_{workers}_warm_up_s"] = _timed(lambda c=client: c.run(
+                _warm_up, data[:batch], jax.config.jax_compilation_cache_dir))
+            clients[workers] = client
+        # The arms take turns, `rounds` times: this machine's speed drifts by ~10 %
+        # between minutes, and a ratio within one round sees the same drift.
+        walls: dict = {"in_process": []} | {f"workers_{w}": [] for w in worker_counts}
+        cores = []
+        for _ in range(rounds):
+            cpu = _cpu_seconds()
+            _, wall = _timed(lambda: calib.fit_many(data, known=KNOWN, batch_size=batch,
+                                                    progress=False))
+            walls["in_process"].append(wall)
+            cores.append((_cpu_seconds() - cpu) / wall)
+            for workers, client in clients.items():
+                walls[f"workers_{workers}"].append(_timed(lambda c=client: calib.fit_many(
+                    data, known=KNOWN, batch_size=batch, executor=c, progress=False))[1])
+    out["in_process_cores"] = float(np.median(cores))
+    for arm, w in walls.items():
+        out[arm] = dict(walls_s=w, wall_s=float(np.median(w)),
+                        fits_per_s=len(data) / float(np.median(w)))
+    if "workers_2" in out:
+        ratios = np.divide(walls["workers_1"], walls["workers_2"])
+        out["two_over_one_rounds"] = ratios.tolist()
+        out["two_over_one"] = float(np.median(ratios))
+    out["in_process_s"] = out["in_process"]["wall_s"]
+    out["overhead_per_fit_s"] = float(np.median(np.subtract(walls["workers_1"],
+                                                            walls["in_process"]))) / len(data)
     if worker_counts == (1, 2):
         # The same fan-out through a plain spawned process pool: what Dask's worker adds.
         import concurrent.futures
@@ -118,20 +172,6 @@ def job_dask(worker_counts=(1, 2)) -> dict:
                            progress=False)
             _, out["pool_1_s"] = _timed(lambda: calib.fit_many(
                 data, known=KNOWN, batch_size=batch, executor=pool, progress=False))
-    for workers in worker_counts:
-        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
-                                      processes=True, dashboard_address=None) as cluster, \
-                distributed.Client(cluster) as client:
-            _, warm_up = _timed(lambda: calib.fit_many(  # noqa: B023
-                data[:batch * workers], known=KNOWN, batch_size=batch, executor=client,  # noqa: B023
-                progress=False))
-            _, wall = _timed(lambda: calib.fit_many(  # noqa: B023
-                data, known=KNOWN, batch_size=batch, executor=client, progress=False))  # noqa: B023
-        out[f"workers_{workers}"] = dict(warm_up_s=warm_up, wall_s=wall,
-                                         fits_per_s=len(data) / wall)
-    if "workers_2" in out:
-        out["two_over_one"] = out["workers_2"]["fits_per_s"] / out["workers_1"]["fits_per_s"]
-    out["overhead_per_fit_s"] = (out["workers_1"]["wall_s"] - out["in_process_s"]) / len(data)
     return out
 
 
@@ -139,6 +179,43 @@ def job_dask_one_core() -> dict:
     # Set before the cluster starts: its processes inherit the mask.
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     return dict(job_dask(worker_counts=(1,)), job="dask_one_core")
+
+
+def _busy_loop(n: int) -> int:
+    """Pure Python integer arithmetic: no memory traffic, no library threads."""
+    total = 0
+    for i in range(n):
+        total += i * i % 7
+    return total
+
+
+def _solve_loop(n: int) -> int:
+    """Dense 200 x 200 linear solves (numpy, one BLAS thread)."""
+    import numpy as np
+
+    a = np.random.default_rng(0).standard_normal((200, 200))
+    for _ in range(n):
+        np.linalg.solve(a, a)
+    return n
+
+
+def job_ceiling() -> dict:
+    """The machine's own scaling: one process's throughput against two processes side by
+    side, for work that shares nothing (a pure Python loop, dense linear solves with one
+    BLAS thread each). Two workers cannot scale past what these do."""
+    import multiprocessing
+
+    out = dict(job="ceiling", cores=len(os.sched_getaffinity(0)))
+    for fn, n in ((_busy_loop, 20_000_000), (_solve_loop, 3000)):
+        ratios = []
+        with multiprocessing.get_context("spawn").Pool(2) as pool:
+            pool.map(fn, [10, 10])
+            for _ in range(ROUNDS):
+                _, one = _timed(lambda fn=fn, n=n: fn(n))
+                _, two = _timed(lambda fn=fn, n=n: pool.map(fn, [n, n]))
+                ratios.append(2 * one / two)
+        out[fn.__name__.strip("_")] = sorted(ratios)[len(ratios) // 2]
+    return out
 
 
 def job_sbc() -> dict:
@@ -173,7 +250,12 @@ def job_sbc() -> dict:
     return out
 
 
-JOBS = {"map": job_map, "dask": job_dask, "dask_one_core": job_dask_one_core, "sbc": job_sbc}
+JOBS = {"map": job_map, "ceiling": job_ceiling, "dask": job_dask,
+        "dask_one_core": job_dask_one_core, "sbc": job_sbc}
+
+
+def _each(arm) -> str:
+    return ", ".join(f"{w:.1f}" for w in arm["walls_s"])
 
 
 def _markdown(rows) -> str:
@@ -192,23 +274,32 @@ def _markdown(rows) -> str:
                       f"| speed-up (target >= 20x) | {r['speedup']:.2f}x |",
                       f"| largest relative gap of a mode to its serial fit | "
                       f"{r['max_relative_mode_gap']:.1e} |", ""]
+        elif r["job"] == "ceiling":
+            lines += [f"The machine's own scaling ({r['cores']} cores), two processes side by "
+                      f"side over one, median of {ROUNDS}: a pure Python loop "
+                      f"{r['busy_loop']:.2f}x, dense 200 x 200 solves (one BLAS thread) "
+                      f"{r['solve_loop']:.2f}x: the ceiling two workers scale under.", ""]
         elif r["job"] in ("dask", "dask_one_core"):
             where = (f"{r['cores']} core(s)" + (", every process held to one"
                                                  if r["job"] == "dask_one_core" else ""))
-            lines += [f"| Dask LocalCluster ({where}) | warm-up call | 256 fits | fits/s |",
-                      "|---|---|---|---|",
+            rounds = r.get("rounds", 1)
+            lines += [f"| Dask LocalCluster ({where}) | warm-up call | 256 fits: median of "
+                      f"{rounds} (each) | fits/s |", "|---|---|---|---|",
                       f"| this process ({r['in_process_cores']:.2f} cores busy) | | "
-                      f"{r['in_process_s']:.1f} s | {r['datasets'] / r['in_process_s']:.1f} |"]
+                      f"{r['in_process_s']:.1f} s ({_each(r['in_process'])}) | "
+                      f"{r['datasets'] / r['in_process_s']:.1f} |"]
             for w in (1, 2):
                 if f"workers_{w}" not in r:
                     continue
                 e = r[f"workers_{w}"]
-                lines.append(f"| {w} worker(s) | {e['warm_up_s']:.1f} s | {e['wall_s']:.1f} s "
-                             f"| {e['fits_per_s']:.1f} |")
+                lines.append(f"| {w} worker(s) | {r[f'workers_{w}_warm_up_s']:.1f} s | "
+                             f"{e['wall_s']:.1f} s ({_each(e)}) | {e['fits_per_s']:.1f} |")
             lines.append("")
             if "two_over_one" in r:
-                lines.append(f"2 workers / 1 worker: {r['two_over_one']:.2f}x (target >= "
-                             "1.7x).")
+                lines.append(f"2 workers / 1 worker: {r['two_over_one']:.2f}x, the median of "
+                             "the rounds' ratios ("
+                             + ", ".join(f"{x:.2f}" for x in r["two_over_one_rounds"])
+                             + "; target >= 1.7x).")
             lines += [f"Fan-out overhead {1e3 * r['overhead_per_fit_s']:.1f} ms per fit (one "
                       "worker against this process)."]
             if "pool_1_s" in r:
@@ -241,6 +332,8 @@ def main(args):
         with tempfile.TemporaryDirectory() as cache:
             env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=cache,
                        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
+            if job == "ceiling":  # one BLAS thread per process
+                env |= dict(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
             out = subprocess.run([sys.executable, __file__, "--worker", job], env=env,
                                  capture_output=True, text=True)
             if out.returncode:
@@ -249,6 +342,12 @@ def main(args):
             row = json.loads(out.stdout.strip().splitlines()[-1])
             print(json.dumps(row), flush=True)
             rows.append(row)
+    if args.out and os.path.exists(os.path.join(args.out, "many.json")):
+        # Jobs not rerun keep their earlier rows (in the usual order).
+        with open(os.path.join(args.out, "many.json")) as f:
+            kept = {r["job"]: r for r in json.load(f)}
+        kept.update({r["job"]: r for r in rows})
+        rows = [kept[j] for j in JOBS if j in kept]
     md = _markdown(rows)
     print(md)
     if args.out:

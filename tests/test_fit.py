@@ -444,6 +444,13 @@ def test_the_hessian_by_differences_of_exact_gradients():
         np.testing.assert_allclose(got, hess, rtol=1e-7)
         assert solves == 12 and sum(calls) == 12
 
+    # Column i is the derivative of the gradient along x_i (an asymmetric linear map
+    # pins the convention; callers symmetrize).
+    jac = rng.standard_normal((3, 3)) + 3 * np.eye(3)
+    got, _ = _hessian_by_differences(lambda points: np.stack([jac @ p for p in points]),
+                                     np.zeros(3))
+    np.testing.assert_allclose(got, jac, rtol=1e-7)
+
     # A quartic: V = sum_i x_i^2 / 2 + c x_0^4 / 4, Hessian diag(1 + 3 c x_0^2, 1, 1);
     # c = 0.05: the curvature changes by 15 % across one sd.
     c = 0.05
@@ -461,3 +468,67 @@ def test_the_hessian_by_differences_of_exact_gradients():
     np.testing.assert_allclose(both[0], got, rtol=1e-12)
     np.testing.assert_allclose(both[1], _hessian_by_differences(quartic, 2 * x)[0],
                                rtol=1e-12)
+
+
+def test_the_mode_search_program_with_no_steps_is_a_value_and_gradient(shear):
+    """`Programs._map` with max_iter = 0 (how a transient design's Hessian takes its
+    gradients) returns its start unmoved, 0 steps, 1 potential evaluation, and NumPyro's
+    potential and its gradient there."""
+    import jax
+    import jax.numpy as jnp
+
+    from calib._inference.fit import _job, plan_for
+
+    y = np.linspace(0.0, float(shear.H), 12)[1:-1]
+    u = np.asarray(calib.simulate(shear, dict(A=0.83, mu_s=0.205, b=1.35), jnp.asarray(y)))
+    data = calib.Data(shear, y, u, sigma=0.01 * float(u.max()))
+    job = _job(data, ("A",), {"mu_s": 0.205, "b": 1.35}, None, plan_for("map"), 0)
+    programs = job.programs
+    x0 = jnp.array([np.log(0.9)])
+    x, steps, value, g, evaluations = programs._run("map", programs._map, job.obs, x0,
+                                                    jnp.asarray(0))
+    expected_value, expected_g = jax.value_and_grad(programs._flat_potential(job.obs))(x0)
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(x0))
+    assert int(steps) == 0 and int(evaluations) == 1
+    np.testing.assert_allclose(float(value), float(expected_value), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(expected_g), rtol=1e-9)
+
+
+@pytest.mark.heavy
+def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(shear):
+    """A transient design's Hessian (central differences of the mode search's exact
+    forward-mode gradients, `Programs.hessian`) against forward-over-forward mode at the
+    mode of 9 start-up readings with 1 % noise, A and mu_s: within 1e-3 (measured for A
+    alone: 8e-5), from 8 solves."""
+    import jax
+    import jax.numpy as jnp
+
+    from calib._inference.fit import _job, plan_for
+
+    start_up = np.array([0.002, 0.01, 0.05, 0.2])
+    y = np.linspace(0, float(shear.H), 11)[1:-1]
+    t = start_up[np.arange(y.size) % start_up.size]
+    grid = np.asarray(calib.simulate(shear, dict(A=0.83, mu_s=0.205, b=1.35), jnp.asarray(y),
+                                     jnp.asarray(start_up), model="quasistatic"))
+    u = grid[np.arange(y.size) % start_up.size, np.arange(y.size)]
+    sigma = 0.01 * float(np.abs(u).max())
+    noisy = u + sigma * np.random.default_rng(0).standard_normal(u.shape)
+    data = calib.Data(shear, y, noisy, t=t, sigma=sigma)
+    job = _job(data, ("A", "mu_s"), {"b": 1.35}, None, plan_for("map"), 0)
+    programs = job.programs
+    assert programs.forward_mode
+    x, *_ = programs.find_mode(job.obs, job.start_values)
+    calls, run = [], programs._run
+
+    def counting(name, *args, **kw):
+        calls.append(name)
+        return run(name, *args, **kw)
+
+    programs._run = counting
+    try:
+        got, solves = programs.hessian(job.obs, x)
+    finally:
+        programs._run = run
+    exact = np.asarray(jax.jit(jax.jacfwd(jax.jacfwd(programs._flat_potential(job.obs))))(x))
+    assert solves == 8 and calls == ["map"] * 8  # value-and-gradient calls, nothing compiled
+    np.testing.assert_allclose(got, exact, rtol=1e-3, atol=1e-3 * np.abs(exact).max())

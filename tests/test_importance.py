@@ -3,7 +3,6 @@ built to defeat an ellipsoid: a banana."""
 
 import types
 
-import jax
 import numpy as np
 import pytest
 
@@ -105,5 +104,5 @@ def test_too_few_weighted_draws_fit_no_map():
     weights = np.zeros(50)
     weights[7] = 1.0
     assert quadratic_map(rng, points, weights, np.zeros(2), np.eye(2), 10) is None
-    assert jax.tree.leaves(quadratic_map(rng, points, np.full(50, 0.02), np.zeros(2),
-                                         np.eye(2), 10))
+    assert quadratic_map(rng, points, np.full(50, 0.02), np.zeros(2), np.eye(2),
+                         10) is not None

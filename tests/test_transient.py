@@ -178,28 +178,3 @@ def test_a_plain_solve_leaves_no_raising_check_for_a_fit_to_reuse(shear):
     value, derivative = exported.call(A)
     assert np.all(np.isfinite(np.asarray(derivative))) and float(jnp.abs(derivative).max()) > 0
 
-
-@pytest.mark.heavy
-def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(shear):
-    """A transient design's Hessian (central differences of the mode search's exact
-    forward-mode gradients, `Programs.hessian`) against forward-over-forward mode at the
-    mode of 30 start-up readings with 1 % noise, A and mu_s: within 1e-3 (measured for A
-    alone: 8e-5), from 8 solves."""
-    from calib._inference.fit import _job, plan_for
-
-    y = np.linspace(0, float(shear.H), HEIGHTS)[1:-1]
-    t = START_UP[np.arange(y.size) % START_UP.size]
-    grid = np.asarray(calib.simulate(shear, SHEAR_CASE, jnp.asarray(y),
-                                     jnp.asarray(START_UP), model="quasistatic"))
-    u = grid[np.arange(y.size) % START_UP.size, np.arange(y.size)]
-    sigma = 0.01 * float(np.abs(u).max())
-    noisy = u + sigma * np.random.default_rng(0).standard_normal(u.shape)
-    data = calib.Data(shear, y, noisy, t=t, sigma=sigma)
-    job = _job(data, ("A", "mu_s"), {"b": SHEAR_CASE["b"]}, None, plan_for("map"), 0)
-    programs = job.programs
-    assert programs.forward_mode
-    x, *_ = programs.find_mode(job.obs, job.start_values)
-    got, solves = programs.hessian(job.obs, x)
-    exact = np.asarray(jax.jit(jax.jacfwd(jax.jacfwd(programs._flat_potential(job.obs))))(x))
-    assert solves == 8
-    np.testing.assert_allclose(got, exact, rtol=1e-3, atol=1e-3 * np.abs(exact).max())

@@ -22,8 +22,8 @@ banana. One Laplace sd along its softest direction, the ridge of the log density
 6 sd off at three. With two Student-t rounds (the second about the first's weighted mean
 and covariance), 7 of 12 fits had Pareto k > 0.7 (fell back to NUTS) and the posterior
 sd came out 0.96 (median; 0.85-1.02) of a long NUTS run's. With the map as the second
-round, over 24 fits: k 0.18 (median; at most 0.49), sd 0.98-0.99 (0.92-1.08), for the
-same 910 solves.
+round, over 24 fits (benchmarks/laplace.py): k 0.27 (median; at most 0.49), none over
+0.7, sd 0.97-0.98 (median; 0.90-1.04), for the same 910 solves.
 """
 
 from __future__ import annotations
@@ -59,7 +59,8 @@ def _t_draws(rng, n, d, df):
 
 def student_t(rng, center, scale, n, df=_FIRST_DF):
     """n draws of a multivariate Student-t about `center` with scale matrix scale scale^T
-    (`scale` lower triangular), and its log density at any points."""
+    (`scale` triangular, lower or upper: its log-determinant is its diagonal's), and its
+    log density at any points."""
     points = center + _t_draws(rng, n, len(center), df) @ scale.T
     log_det = float(np.sum(np.log(np.abs(np.diag(scale)))))
 
@@ -154,7 +155,7 @@ def weigh(log_post, log_q) -> dict:
     over the proposals), "failed" (proposals whose solve failed: weight ~0), "trusted",
     "reason" (why not, else None), "fallback" (None), "weights" (normalized)}.
     """
-    from arviz_stats.base import array_stats
+    from arviz_stats.base.array import array_stats
 
     m = len(log_post)
     log_ratio = np.asarray(log_post) - np.asarray(log_q)

@@ -12,7 +12,8 @@ The programs (each compiled ahead of time, so that compile time is measured apar
 run time):
 
 * `map`: L-BFGS (optax) on NumPyro's potential in the unconstrained space.
-* `hessian`: the Hessian there, for the Laplace approximation.
+* `hessian`: the Hessian there, for the Laplace approximation (forward over forward mode;
+  a transient design's by central differences of the `map` program's gradients).
 * `nuts_init` / `nuts_chunk`: NumPyro's functional NUTS (`numpyro.infer.hmc.hmc`),
   chains split over the devices when there are several, advanced a chunk of
   transitions per call so that long runs report progress. Warm-up and sampling are the
@@ -378,7 +379,12 @@ class Programs:
             done = (it >= max_iter) | stalled | ~steep
 
             def step(state):
-                updates, state = solver.update(g, state, x, value=value, grad=g,
+                # Under vmap (`find_modes`, a batch's `hessians`) the cond below is a select
+                # that runs this branch for finished members too: a zero gradient makes
+                # their step zero, which the line search accepts at its first trial (with
+                # the gradient, a finished member's search ran up to 60 trial solves).
+                g_step = jnp.where(done, 0.0, g)
+                updates, state = solver.update(g_step, state, x, value=value, grad=g_step,
                                                value_fn=lambda x: scale * raw(x))
                 # The line search's trial points (each a value, or a value and gradient).
                 trials = optax.tree_utils.tree_get(state, "num_linesearch_steps")
@@ -505,7 +511,9 @@ class Programs:
                     "map_batch", jax.vmap(self._map), obs_batch, jnp.asarray(p),
                     jnp.zeros(batch, int))[3]) for p in points])
 
-            return _hessian_by_differences(gradients, x)
+            hessian, solves = _hessian_by_differences(gradients, x)
+            # Batched, each gradient also runs one line-search trial (see `_map`'s step).
+            return hessian, 2 * solves
 
         def hess(obs, x):
             return jax.jacfwd(jax.jacfwd(self._flat_potential(obs)))(x)

@@ -92,18 +92,19 @@ class Fit:
             checked (one experiment, or `check_tension=False`).
         solves: the forward solves the fit spent, per stage, in evaluations of the joint
             potential: one evaluation solves every experiment once, with or without the
-            gradient (or the forward-mode tangents) riding along. "mode": the L-BFGS
-            search (its start, every line-search trial point, every step); "hessian": 1
-            (the Hessian at the mode, one forward-over-forward pass: the solve carries
-            dim^2 tangents); "identifiability": 1 (the forward-mode Jacobian of the
-            predictions; two or more inferred parameters); "importance": the Laplace
-            proposals weighed against the exact posterior (the plain Laplace check weighs
-            every draw); "nuts_warmup", "nuts": leapfrog steps (value and gradient) of
-            all chains in warm-up and in sampling; "noise_levels": 1 (a PINN's point's
-            noise levels); "inference": their sum; "posterior_predictive": the draws
-            solved for the predictive (not in "inference"; 0 for MAP, whose weighed
-            draws keep their solves). The tension check's
-            single-experiment fits are not counted. `diagnostics["solves"]` repeats it.
+            gradient (or the forward-mode tangents) riding along. "mode": the L-BFGS search
+            (its start, every line-search trial point, every step); "hessian": 1 (the
+            Hessian at the mode, one forward-over-forward pass: the solve carries dim^2
+            tangents), or for transient data 4 dim (central differences of exact gradients;
+            8 dim in a batch of `calib.fit_many`); "identifiability": 1 (the forward-mode
+            Jacobian of the predictions; two or more inferred parameters); "importance": the
+            Laplace proposals weighed against the exact posterior (the plain Laplace check
+            weighs every draw); "nuts_warmup", "nuts": leapfrog steps (value and gradient)
+            of all chains in warm-up and in sampling; "noise_levels": 1 (a PINN's point's
+            noise levels); "inference": their sum; "posterior_predictive": the draws solved
+            for the predictive (not in "inference"; 0 for MAP, whose weighed draws keep
+            their solves). The tension check's single-experiment fits are not counted.
+            `diagnostics["solves"]` repeats it.
         programs: the compiled programs this fit (or its batch) had to compile, by name,
             and where each came from: "loaded" (a stored program, `calib._inference.aot`), "traced
             and stored" or "traced"; empty when every program was compiled before in
