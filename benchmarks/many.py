@@ -98,15 +98,16 @@ def _cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _warm_up(data, cache):
-    """On a Dask worker (`Client.run`): one batch of the job's fits, compiling or loading
-    the design's programs in that worker's process."""
-    from calib._inference.many import _fit_batch
+def _warm_up(data):
+    """On a Dask worker (`Client.run`): one batch of the job's fits in that worker's
+    process, compiling or loading the design's programs there (the worker inherits the
+    job's compilation cache through JAX_COMPILATION_CACHE_DIR)."""
+    import jax
 
-    _fit_batch(data, list(range(len(data))), dict(infer=("A",), known=KNOWN, priors=None,
-                                                  method="map", max_predictive=1000,
-                                                  check_identifiability=True,
-                                                  check_tension=True), cache)
+    jax.config.update("jax_enable_x64", True)
+    import calib
+
+    calib.fit_many(data, known=KNOWN, batch_size=len(data), progress=False)
     return len(data)
 
 
@@ -114,7 +115,6 @@ def job_dask(worker_counts=(1, 2), rounds=ROUNDS) -> dict:
     import contextlib
 
     import distributed
-    import jax
     import numpy as np
 
     import calib
@@ -135,7 +135,7 @@ def job_dask(worker_counts=(1, 2), rounds=ROUNDS) -> dict:
             # through fit_many leaves its batches to whichever workers the scheduler
             # picks, and a worker that got none compiled inside a timed run.
             _, out[f"workers_{workers}_warm_up_s"] = _timed(lambda c=client: c.run(
-                _warm_up, data[:batch], jax.config.jax_compilation_cache_dir))
+                _warm_up, data[:batch]))
             clients[workers] = client
         # The arms take turns, `rounds` times: this machine's speed drifts by ~10 %
         # between minutes, and a ratio within one round sees the same drift.

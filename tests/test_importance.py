@@ -106,3 +106,27 @@ def test_too_few_weighted_draws_fit_no_map():
     assert quadratic_map(rng, points, weights, np.zeros(2), np.eye(2), 10) is None
     assert quadratic_map(rng, points, np.full(50, 0.02), np.zeros(2), np.eye(2),
                          10) is not None
+
+
+def test_a_correction_whose_first_round_finds_one_point_draws_its_second_from_the_first():
+    """A posterior 1000 times narrower than its Laplace approximation: the first round's
+    weight sits on one or two draws, too few to fit a map, so the second round draws from
+    the first round's proposal again (`corrected`'s fall-back) and the record says the
+    weights cannot be trusted, and why."""
+    job = _job(0)
+    chol = np.linalg.cholesky(job.hess)
+    narrow = 1e-3 * np.array([1.0, S])
+
+    def potentials(points):
+        return [(-0.5 * np.sum((p / narrow) ** 2, axis=1), {"x1": p[:, 0]}) for p in points]
+
+    rng = np.random.default_rng(job.seed + 2)
+    p1, q1 = student_t(rng, job.x, 1.3 * np.linalg.inv(chol).T, 350)
+    w = weigh(potentials([p1])[0][0], q1(p1))["weights"]
+    assert 1.0 / np.sum(w**2) < 4  # fewer than d + 2 effective draws: no map
+    draws, records, _ = corrected([job], [chol], potentials, 700)
+    assert draws[0].shape == (700, 2)
+    assert not records[0]["trusted"] and records[0]["efficiency"] < 0.05
+    # PSIS has no tail to fit here (ArviZ's k is NaN): reported as k = inf, not as a fit
+    # that could not be checked.
+    assert records[0]["pareto_k"] == np.inf and "k = inf" in records[0]["reason"]

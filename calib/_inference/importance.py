@@ -105,7 +105,8 @@ def quadratic_map(rng, points, weights, center, hess, n):
     log_det = 0.5 * float(np.sum(np.log(curvature)))
     z = (points - center) @ W.T
     ess = 1.0 / float(np.sum(weights**2))
-    quadratic = ess >= 2 * _features(np.zeros((1, d - 1)), True).shape[1]
+    # The last coordinate's regressors: 1, the d - 1 softer ones, their d (d - 1) / 2 products.
+    quadratic = ess >= 2 * (d + d * (d - 1) // 2)
     if ess < d + 2:
         return None
     coefs, scales = [], []
@@ -178,7 +179,9 @@ def weigh(log_post, log_q) -> dict:
     log_ratio = np.where(finite, log_ratio, log_ratio[finite].min() - 100.0)
     # ArviZ's psislw takes LOO's log-likelihoods and weights by their negatives.
     log_w, k = array_stats.psislw(-(log_ratio - log_ratio.max()))
-    k = float(k)
+    # No tail to fit (one or two ratios dwarf the rest: ArviZ gives NaN): the heaviest
+    # tail there is, not "could not be checked" (`_laplace_note` reads NaN that way).
+    k = float(k) if np.isfinite(k) else math.inf
     w = np.exp(np.asarray(log_w) - np.max(log_w))
     w = w / w.sum()
     ess = float(1.0 / np.sum(w**2) / m)  # relative effective sample size

@@ -356,8 +356,8 @@ class Programs:
         # the current point, and the line search's values. Each pass evaluates the point
         # it was handed, tests for convergence there, and if not converged takes the step
         # (so the start is evaluated by the loop, not by a third copy before it).
-        def body(carry):
-            x, state, it, _, _, evaluations, previous, scale = carry
+        def body(carry_done):
+            x, state, it, _, _, evaluations, previous, scale = carry_done[0]
             value, g = raw_value_and_grad(x)
             # L-BFGS's first step is the bare gradient: with precise data (potential ~ N /
             # sigma^2, gradients ~1e10) it would leap far past any line search's reach.
@@ -382,7 +382,8 @@ class Programs:
                 # Under vmap (`find_modes`, a batch's `hessians`) the cond below is a select
                 # that runs this branch for finished members too: a zero gradient makes
                 # their step zero, which the line search accepts at its first trial (with
-                # the gradient, a finished member's search ran up to 60 trial solves).
+                # the gradient, a finished member's search could run to its trial limit;
+                # the trials wasted either way are not measured).
                 g_step = jnp.where(done, 0.0, g)
                 updates, state = solver.update(g_step, state, x, value=value, grad=g_step,
                                                value_fn=lambda x: scale * raw(x))
@@ -395,14 +396,11 @@ class Programs:
             return (x_next, state, it + 1, value / scale, g / scale,
                     evaluations + 1 + trials, value, scale), done
 
-        def loop(carry_done):
-            return body(carry_done[0])
-
         # `it` counts evaluations; the steps taken are one fewer.
         init = (x0, solver.init(x0), jnp.asarray(0, int), jnp.asarray(jnp.inf),
                 jnp.zeros_like(x0), jnp.asarray(0, int), jnp.asarray(jnp.inf),
                 jnp.asarray(1.0))
-        carry, _ = jax.lax.while_loop(lambda c: ~c[1], loop, (init, jnp.asarray(False)))
+        carry, _ = jax.lax.while_loop(lambda c: ~c[1], body, (init, jnp.asarray(False)))
         x, _, it, value, g, evaluations, _, _ = carry
         return x, it - 1, value, g, evaluations
 
@@ -512,7 +510,8 @@ class Programs:
                     jnp.zeros(batch, int))[3]) for p in points])
 
             hessian, solves = _hessian_by_differences(gradients, x)
-            # Batched, each gradient also runs one line-search trial (see `_map`'s step).
+            # Batched, each gradient also runs the step's line search, zero-length: one
+            # trial value (see `_map`'s step; counted, not measured).
             return hessian, 2 * solves
 
         def hess(obs, x):
