@@ -111,7 +111,22 @@ def _warm_up(data):
     return len(data)
 
 
-def job_dask(worker_counts=(1, 2), rounds=ROUNDS) -> dict:
+def _pin_to_core(dask_worker=None):
+    """On a Dask worker (`Client.run`): hold every thread of this process (XLA's pools
+    included) to one core, the worker's own (its name modulo the cores this process may
+    use). Unpinned, each worker's XLA threads roam both cores and the two workers
+    preempt each other's."""
+    cores = sorted(os.sched_getaffinity(0))
+    core = cores[int(dask_worker.name) % len(cores)]
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), {core})
+        except OSError:  # a thread that ended meanwhile
+            pass
+    return core
+
+
+def job_dask(worker_counts=(1, 2), rounds=ROUNDS, pinned=False) -> dict:
     import contextlib
 
     import distributed
@@ -134,8 +149,12 @@ def job_dask(worker_counts=(1, 2), rounds=ROUNDS) -> dict:
             # Every worker compiles (or loads) its programs before the timing: a warm-up
             # through fit_many leaves its batches to whichever workers the scheduler
             # picks, and a worker that got none compiled inside a timed run.
+            if pinned:
+                out[f"workers_{workers}_cores"] = sorted(client.run(_pin_to_core).values())
             _, out[f"workers_{workers}_warm_up_s"] = _timed(lambda c=client: c.run(
                 _warm_up, data[:batch]))
+            if pinned:  # threads the warm-up started (XLA's pools) are held too
+                client.run(_pin_to_core)
             clients[workers] = client
         # The arms take turns, `rounds` times: this machine's speed drifts by ~10 %
         # between minutes, and a ratio within one round sees the same drift.
@@ -161,7 +180,7 @@ def job_dask(worker_counts=(1, 2), rounds=ROUNDS) -> dict:
     out["in_process_s"] = out["in_process"]["wall_s"]
     out["overhead_per_fit_s"] = float(np.median(np.subtract(walls["workers_1"],
                                                             walls["in_process"]))) / len(data)
-    if worker_counts == (1, 2):
+    if worker_counts == (1, 2) and not pinned:
         # The same fan-out through a plain spawned process pool: what Dask's worker adds.
         import concurrent.futures
         import multiprocessing
@@ -173,6 +192,11 @@ def job_dask(worker_counts=(1, 2), rounds=ROUNDS) -> dict:
             _, out["pool_1_s"] = _timed(lambda: calib.fit_many(
                 data, known=KNOWN, batch_size=batch, executor=pool, progress=False))
     return out
+
+
+def job_dask_pinned() -> dict:
+    """The dask job with each worker's threads held to a core of its own."""
+    return dict(job_dask(pinned=True), job="dask_pinned")
 
 
 def job_dask_one_core() -> dict:
@@ -251,7 +275,7 @@ def job_sbc() -> dict:
 
 
 JOBS = {"map": job_map, "ceiling": job_ceiling, "dask": job_dask,
-        "dask_one_core": job_dask_one_core, "sbc": job_sbc}
+        "dask_pinned": job_dask_pinned, "dask_one_core": job_dask_one_core, "sbc": job_sbc}
 
 
 def _each(arm) -> str:
@@ -279,9 +303,10 @@ def _markdown(rows) -> str:
                       f"side over one, median of {ROUNDS}: a pure Python loop "
                       f"{r['busy_loop']:.2f}x, dense 200 x 200 solves (one BLAS thread) "
                       f"{r['solve_loop']:.2f}x: the ceiling two workers scale under.", ""]
-        elif r["job"] in ("dask", "dask_one_core"):
-            where = (f"{r['cores']} core(s)" + (", every process held to one"
-                                                 if r["job"] == "dask_one_core" else ""))
+        elif r["job"] in ("dask", "dask_pinned", "dask_one_core"):
+            where = f"{r['cores']} core(s)" + {
+                "dask": "", "dask_one_core": ", every process held to one",
+                "dask_pinned": ", each worker held to a core of its own"}[r["job"]]
             rounds = r.get("rounds", 1)
             lines += [f"| Dask LocalCluster ({where}) | warm-up call | 256 fits: median of "
                       f"{rounds} (each) | fits/s |", "|---|---|---|---|",
@@ -308,6 +333,11 @@ def _markdown(rows) -> str:
                              f"{1e3 * (r['pool_1_s'] - r['in_process_s']) / r['datasets']:.1f}"
                              " ms per fit over this process.")
             lines.append("")
+            free = next((q for q in rows if q["job"] == "dask" and "workers_1" in q), None)
+            if r["job"] == "dask_pinned" and free is not None:
+                lines += [f"2 pinned workers / 1 worker left free (the dask job): "
+                          f"{r['workers_2']['fits_per_s'] / free['workers_1']['fits_per_s']:.2f}x"
+                          " (the runs are minutes apart).", ""]
             two = next((q for q in rows if q["job"] == "dask" and "workers_2" in q), None)
             if r["job"] == "dask_one_core" and two is not None:
                 lines += [f"2 workers on 2 cores / 1 worker on one core: "

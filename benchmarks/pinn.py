@@ -150,6 +150,163 @@ def paper_forward(args):
                  measure="max |du| / U", wall_s=sol.wall_time, iterations=sol.iterations)]
 
 
+# The start-ups of the paper's figures: the window, and the formulation's options.
+STARTUP_WINDOW = {"shear": 0.1, "channel": 0.5}
+# The options the ablation kept (see pinn.md, "Start-ups"): rest built into the output
+# with the initial fluidity as the condition, log time. Set in one place so the
+# benchmark, the studies and the docs agree.
+PAPER_STARTUP = dict(hard_ic=True, time_map="log")
+
+
+def startup_grid(scene, T):
+    """Heights and times the error is taken on: 41 heights; 40 times evenly over (0, T]
+    (the paper's figure axes) and 10 log-spaced in the first 2 % (where the band forms
+    and, with inertia, momentum diffuses)."""
+    y = np.linspace(0.0, float(scene.H), 41)
+    t_lin = np.linspace(0.0, T, 41)[1:]
+    t = np.unique(np.concatenate([np.geomspace(1e-4, 0.02 * T, 10), t_lin]))
+    return y, t, np.isin(t, t_lin)
+
+
+def _first_below(history, key, target):
+    """(iteration, seconds) of the first monitored chunk with history[key] <= target."""
+    for it, seconds, values in history:
+        if values[key] <= target:
+            return it, seconds
+    return None, None
+
+
+def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0):
+    """One forward start-up against the spectral solver (`model`: its transient model),
+    with the error over the whole grid after every chunk."""
+    scene = calib.Shear() if scene_name == "shear" else calib.Channel()
+    T = STARTUP_WINDOW[scene_name]
+    y, t, lin = startup_grid(scene, T)
+    ref = np.asarray(calib.simulate(scene, params, jnp.asarray(y), jnp.asarray(t),
+                                    model=model))
+    peak = float(np.max(np.abs(ref)))
+
+    def error(sol):
+        e = np.max(np.abs(sol.u(y, t) - ref), axis=1) / peak
+        return dict(err=float(e.max()), err_figure=float(e[lin].max()))
+
+    status = "ok"
+    try:
+        sol = pinn_forward(scene, params, formulation=formulation, t=T, adam_steps=adam,
+                           lbfgs_steps=lbfgs, seed=seed, monitor=error, check_branch=False)
+    except PinnCollapseError as exc:
+        return dict(status=f"PinnCollapseError: {str(exc)[:120]}")
+    e = np.max(np.abs(sol.u(y, t) - ref), axis=1) / peak
+    it, seconds = _first_below(sol.info.monitored, "err", 0.01)
+    return dict(status=status, err=float(e.max()), err_figure=float(e[lin].max()),
+                t_worst=float(t[np.argmax(e)]), wall_s=sol.wall_time,
+                iterations=sol.iterations, rates=sol.info.steps_per_second,
+                to_target_iterations=it, to_target_s=seconds,
+                history=[(i, round(sec, 2), v) for i, sec, v in sol.info.monitored])
+
+
+def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0):
+    """A from clean start-up readings (10 heights x 10 times of the inertial start-up,
+    mu_s and b known), with A after every chunk."""
+    scene = calib.Shear()
+    T = STARTUP_WINDOW["shear"]
+    yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
+    td = np.linspace(0.0, T, 11)[1:]
+    u = np.asarray(calib.simulate(scene, truth, jnp.asarray(yd), jnp.asarray(td),
+                                  model="inertial"))
+    Y, Tt = np.meshgrid(yd, td)
+    data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
+    est = pinn_estimate([data], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]),
+                        formulation=formulation, adam_steps=adam, lbfgs_steps=lbfgs,
+                        learning_rate=learning_rate, seed=seed)
+    history = [(i, round(sec, 2), dict(error=v["A"] / truth["A"] - 1))
+               for i, sec, v in est.info.monitored]
+    it, seconds = _first_below([(i, s_, dict(e=abs(v["error"]))) for i, s_, v in history],
+                               "e", 5e-3)
+    return dict(A_true=truth["A"], A=est.estimate["A"],
+                error=est.estimate["A"] / truth["A"] - 1, wall_s=est.wall_time,
+                iterations=est.iterations, to_target_iterations=it, to_target_s=seconds,
+                history=history)
+
+
+def startups(args):
+    """The paper's start-ups from rest (Zolfaghari & Jamali, arXiv 2602.16081, figures
+    2-4): the paper formulation (inertial, its own (x, y, t) system) against
+    calib.simulate(..., model="inertial"); the reduced one (quasi-static) against the
+    quasi-static model; inverse A from start-up readings."""
+    paper = Paper(**PAPER_STARTUP)
+    rows = []
+    cases = [("shear", FORWARD[0]), ("shear", FORWARD[1]), ("channel", CHANNEL)]
+    for scene_name, params in cases:
+        for label, form, model, adam, lbfgs in (
+                ("paper", paper, "inertial", args.paper_adam, args.paper_lbfgs),
+                ("paper, as published (no initial fluidity, linear time)", Paper(),
+                 "inertial", args.paper_adam, args.paper_lbfgs),
+                ("reduced", "reduced", "quasistatic", 2000, args.reduced_lbfgs)):
+            if label.startswith("paper, as") and not args.paper_baseline:
+                continue
+            if label == "reduced" and scene_name == "channel":
+                continue  # the reduced transient is quasi-static: the channel is inertial
+            rows.append(dict(kind="forward", scene=scene_name, A=params["A"],
+                             formulation=label, reference=model,
+                             **startup_forward(scene_name, params, form, model, adam,
+                                               lbfgs)))
+            print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}),
+                  flush=True)
+    for A in args.paper_inverse:
+        truth = next(c for c in SHEAR_CASES if c["A"] == A)
+        rows.append(dict(kind="inverse", scene="shear", formulation="paper",
+                         **startup_inverse(truth, paper, args.paper_inverse_adam, 0, 1e-3)))
+        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    return rows
+
+
+def startup_markdown(rows):
+    lines = ["## Start-ups from rest (the paper's figures)", "",
+             "Forward: max |u - u_ref| / max |u_ref| over 41 heights x 50 times (40 evenly "
+             "over the window, the paper's axes, and 10 log-spaced in its first 2 %); "
+             "'figure': over the 40 only. Windows: shear 0.1 s, channel 0.5 s. Target "
+             "<= 1 %.", "",
+             "| scene | A | formulation | reference | error | figure | worst at t [s] | "
+             "iterations | wall [s] | Adam it/s | to 1 % |", "|---|---|---|---|---|---|---|"
+             "---|---|---|---|"]
+    for r in rows:
+        if r["kind"] != "forward":
+            continue
+        if r["status"] != "ok":
+            lines.append(f"| {r['scene']} | {r['A']} | {r['formulation']} | "
+                         f"{r['reference']} | {r['status']} | | | | | | |")
+            continue
+        to = ("not reached" if r["to_target_s"] is None else
+              f"{r['to_target_iterations']} it, {r['to_target_s']:.0f} s")
+        lines.append(f"| {r['scene']} | {r['A']} | {r['formulation']} | {r['reference']} | "
+                     f"{r['err']:.3g} | {r['err_figure']:.3g} | {r['t_worst']:.3g} | "
+                     f"{r['iterations']} | {r['wall_s']:.0f} | "
+                     f"{r['rates'].get('adam', float('nan')):.0f} | {to} |")
+    inverse = [r for r in rows if r["kind"] == "inverse"]
+    if inverse:
+        lines += ["", "Inverse (paper formulation, Adam only at 1e-3 as the paper; 100 clean "
+                  "readings of the inertial start-up, mu_s and b known; target 0.5 %):", "",
+                  "| A | estimate | error | iterations | wall [s] | to 0.5 % |",
+                  "|---|---|---|---|---|---|"]
+        for r in inverse:
+            to = ("not reached" if r["to_target_s"] is None else
+                  f"{r['to_target_iterations']} it, {r['to_target_s']:.0f} s")
+            lines.append(f"| {r['A_true']} | {r['A']:.4f} | {r['error']:+.2%} | "
+                         f"{r['iterations']} | {r['wall_s']:.0f} | {to} |")
+    lines += ["", "Error history (every 1000 iterations; forward: error, inverse: A's "
+              "error):", ""]
+    for r in rows:
+        if r.get("status", "ok") != "ok":
+            continue
+        key = "err" if r["kind"] == "forward" else "error"
+        pts = [f"{i}: {v[key]:.3g}" for i, _, v in r["history"] if i % 1000 == 0]
+        name = (f"{r['kind']} {r['scene']} A = {r.get('A', r.get('A_true'))}, "
+                f"{r['formulation']}")
+        lines.append(f"- {name}: " + ", ".join(pts))
+    return "\n".join(lines) + "\n"
+
+
 def markdown(result):
     lines = ["# PINN benchmark", "",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU "
@@ -171,12 +328,24 @@ def markdown(result):
     for r in result["accuracy"] + result["paper"]:
         lines.append(f"| {r['job']} | {r['A']} | {r['value']:.4g} | {r['measure']} | "
                      f"{r['wall_s']:.1f} | {r['iterations']} |")
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n"
+    if result.get("startups"):
+        text += "\n" + startup_markdown(result["startups"])
+    return text
+
+
+SECTIONS = {"speed": speed, "target": time_to_target, "accuracy": accuracy,
+            "paper": paper_forward, "startups": startups}
 
 
 def main(args):
-    result = {"speed": speed(args), "target": time_to_target(args),
-              "accuracy": accuracy(args), "paper": paper_forward(args)}
+    result = {}
+    path = os.path.join(args.out, "pinn.json")
+    if os.path.exists(path):  # sections not rerun keep their earlier results
+        with open(path) as f:
+            result = json.load(f)
+    for name in args.sections:
+        result[name] = SECTIONS[name](args)
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "pinn.json"), "w") as f:
         json.dump(result, f, indent=1)
@@ -196,8 +365,23 @@ if __name__ == "__main__":
     parser.add_argument("--paper-forward", type=int, default=8000,
                         help="Adam steps of the paper formulation's accuracy run")
     parser.add_argument("--ladder", type=int, nargs="+", default=[2000, 4000, 8000])
+    parser.add_argument("--sections", nargs="+", default=list(SECTIONS),
+                        choices=list(SECTIONS), help="what to run (others keep their "
+                        "results in pinn.json)")
+    parser.add_argument("--paper-adam", type=int, default=10000,
+                        help="Adam steps of the paper formulation's start-ups (the paper's)")
+    parser.add_argument("--paper-lbfgs", type=int, default=200,
+                        help="L-BFGS steps after them (~2 it/s here)")
+    parser.add_argument("--paper-baseline", action="store_true",
+                        help="also run the paper formulation as published on each start-up")
+    parser.add_argument("--reduced-lbfgs", type=int, default=8000,
+                        help="L-BFGS steps of the reduced start-ups (after 2000 Adam)")
+    parser.add_argument("--paper-inverse", type=float, nargs="*", default=[0.84],
+                        help="true A of the paper-formulation inverse start-ups")
+    parser.add_argument("--paper-inverse-adam", type=int, default=10000)
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run)")
     a = parser.parse_args()
     if a.quick:
         a.lbfgs, a.paper_steps, a.ladder, a.paper_forward = 200, 20, [200], 0
+        a.paper_adam, a.paper_lbfgs, a.reduced_lbfgs, a.paper_inverse_adam = 20, 0, 20, 20
     main(a)

@@ -37,6 +37,9 @@ class TrainInfo:
         parts: the loss terms at the end, {name: mean square}.
         scalars: the reported scalars at the end ({} without a `report`).
         stopped: why training stopped.
+        monitored: (iteration, seconds, {name: value}) after every chunk, from the
+            `monitor` given to `train` (seconds: training time so far, the monitor's own
+            time left out); () without one.
     """
 
     history: np.ndarray
@@ -47,6 +50,7 @@ class TrainInfo:
     parts: dict
     scalars: dict
     stopped: str
+    monitored: tuple = ()
 
     @property
     def iterations(self) -> int:
@@ -131,7 +135,8 @@ def _format(stage, done, total, value, parts, scalars, rate):
 def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
           lbfgs_steps: int = 1000, learning_rate=1e-3, tol: float = 0.0, ftol: float = 1e-13,
           chunk: int = 250, report: Callable | None = None, progress: bool = False,
-          lbfgs_batch: dict | None = None, memory_size: int = 20):
+          lbfgs_batch: dict | None = None, memory_size: int = 20,
+          monitor: Callable | None = None):
     """Train a PINN: Adam on resampled points, then L-BFGS on a fixed set.
 
     Args:
@@ -149,6 +154,8 @@ def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
         progress: print a line per chunk (loss terms, scalars, iterations per second).
         lbfgs_batch: the fixed batch of L-BFGS (default: `sample` at a key split from `key`).
         memory_size: L-BFGS history length.
+        monitor: `monitor(model) -> {name: float}`, called after every chunk (e.g. the
+            error against a reference solution); recorded in `TrainInfo.monitored`.
 
     Returns:
         (trained model, `TrainInfo`).
@@ -167,7 +174,8 @@ def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
     start = time.perf_counter()
     params, static = eqx.partition(model, eqx.is_inexact_array)
     adam_key, lbfgs_key = jax.random.split(key)
-    history, rates = [], {}
+    history, rates, monitored = [], {}, []
+    monitor_time = [0.0]
     stopped = "budget exhausted"
     done = {"adam": 0, "lbfgs": 0}
 
@@ -202,6 +210,13 @@ def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
                 break
             params = new_params
             done[stage] += n
+            if monitor is not None:
+                t_mon = time.perf_counter()
+                trained_for = t_mon - start - monitor_time[0]
+                values_now = {k: float(v) for k, v in
+                              monitor(eqx.combine(params, static)).items()}
+                monitor_time[0] += time.perf_counter() - t_mon
+                monitored.append((done["adam"] + done["lbfgs"], trained_for, values_now))
             if progress:
                 model_now = eqx.combine(params, static)
                 _, parts = _parts(model_now, loss, report_batch)
@@ -251,7 +266,8 @@ def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
         adam_steps=done["adam"], lbfgs_steps=done["lbfgs"],
         wall_time=time.perf_counter() - start, steps_per_second=rates,
         parts={k: float(v) for k, v in parts.items()},
-        scalars={k: float(v) for k, v in report(model).items()}, stopped=stopped)
+        scalars={k: float(v) for k, v in report(model).items()}, stopped=stopped,
+        monitored=tuple(monitored))
     return model, info
 
 

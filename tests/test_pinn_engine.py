@@ -159,6 +159,29 @@ def test_progress_lines(capsys):
     assert "adam" in out and "lbfgs" in out and "k=" in out and "it/s" in out
 
 
+def test_monitor_records_every_chunk():
+    """`monitor(model)` runs after every chunk of both stages; `TrainInfo.monitored` holds
+    (iteration, training seconds, values), the values those of the model at that point
+    (here the learned coefficient, which the report shows at the end)."""
+    loss, sample = poisson_loss(data=True)
+    seen = []
+
+    def monitor(model):
+        seen.append(float(pinn.values(model.scalars)["k"]))
+        return {"k": seen[-1]}
+
+    _, info = pinn.train(make_model(jax.random.key(0), k=1.0), loss, sample,
+                         key=jax.random.key(1), adam_steps=300, lbfgs_steps=100, chunk=100,
+                         learning_rate=1e-2, report=lambda m: pinn.values(m.scalars),
+                         monitor=monitor)
+    assert [m[0] for m in info.monitored] == [100, 200, 300, 400]
+    seconds = [m[1] for m in info.monitored]
+    assert all(b >= a for a, b in zip(seconds, seconds[1:])) and seconds[-1] <= info.wall_time
+    assert [m[2]["k"] for m in info.monitored] == seen
+    assert info.monitored[-1][2]["k"] == info.scalars["k"]
+    assert info.monitored[0][2]["k"] != info.monitored[-1][2]["k"]
+
+
 def test_bad_arguments():
     loss, sample = poisson_loss()
     with pytest.raises(ValueError, match="adam_steps"):

@@ -185,6 +185,100 @@ def test_paper_fields_are_periodic_in_the_dummy_direction():
         assert (gap < 1e-12) if periodic else (gap > 1e-3)
 
 
+def _paper_problem(scene, T, **options):
+    """A small paper-formulation problem and its untrained fields (no training)."""
+    import jax
+
+    from calib._forward.params import as_material
+    from calib._pinn.problems import PaperProblem, scene_scales
+
+    material = as_material(FORWARD[0.97])
+    problem = PaperProblem(scene, scene_scales(scene, material, T),
+                           Paper(width=8, depth=2, n_collocation=64, **options))
+    return problem, problem.init(jax.random.key(3)), material
+
+
+def test_paper_hard_ic_starts_from_rest_with_the_initial_fluidity():
+    """Paper(hard_ic=True): u, v and the stresses share a factor phi(t) with phi(0) = 0,
+    so the start from rest holds exactly while g = P gamma_dot / tau_eq (a ratio in which
+    phi cancels) stays finite at t -> 0, and the initial condition is the one the paper's
+    system lacks, log(g / g_init). As published (hard_ic=False) rest is a soft condition
+    on u, v only, and g(y, 0) is whatever the network's 0 / 0 makes it."""
+    import jax
+
+    scene, T = calib.Shear(), 0.1
+    H = float(scene.H)
+    x0 = jnp.stack([jnp.linspace(0, H, 7), jnp.linspace(0, H, 7), jnp.zeros(7)], 1)
+    problem, (field,), _ = _paper_problem(scene, T, hard_ic=True)
+    f0 = jax.vmap(field)(x0)
+    assert np.all(np.asarray(f0[:, [0, 1, 3, 4, 5]]) == 0.0)
+    g_init = 1e-2 * float(scene.g_scale())
+    ic = np.asarray(problem.initial((field,), g_init, x0))
+    assert ic.shape == (7, 1) and np.all(np.isfinite(ic))
+    g = np.exp(ic[:, 0]) * g_init
+    assert np.all(g > 0)
+    soft, (field_soft,), _ = _paper_problem(scene, T)
+    assert soft.initial((field_soft,), g_init, x0).shape == (7, 2)  # u / U and v / U
+
+
+def test_paper_hard_bc_meets_the_walls_for_any_network():
+    """Paper(hard_bc=True): no slip (u = 0 below, the ramped wall speed above, v = 0 on
+    both) and P(H) = Pw hold for any weights, at any x and t; the wall terms vanish."""
+    import jax
+
+    scene, T = calib.Shear(), 0.1
+    H = float(scene.H)
+    rng = np.random.default_rng(0)
+    n = 9
+    xs, ts = rng.uniform(0, H, n), rng.uniform(0, T, n)
+    for hard_ic in (False, True):
+        problem, part, _ = _paper_problem(scene, T, hard_ic=hard_ic, hard_bc=True)
+        for y_wall in (0.0, H):
+            x = jnp.asarray(np.stack([xs, np.full(n, y_wall), ts], 1))
+            f = np.asarray(jax.vmap(part[0])(x))
+            wall_u = np.asarray(scene.wall_velocity(ts, True)) if y_wall else 0.0
+            np.testing.assert_allclose(f[:, 0], wall_u, atol=1e-18)
+            np.testing.assert_allclose(f[:, 1], 0.0, atol=1e-18)
+            if y_wall:
+                np.testing.assert_allclose(f[:, 2], float(scene.Pw), rtol=1e-13)
+            assert np.max(np.abs(np.asarray(problem.walls(part, x)))) < 1e-12
+
+
+def test_paper_log_time_map_and_causal_weights():
+    """Paper(time_map="log") samples times uniformly in log(1 + t / t0): the share below
+    t0 is log 2 / log(1 + T / t0) (linear: t / T). Causal weighting scales slice i's
+    residual by sqrt(w_i), w_i = exp(-eps sum_{k<i} L_k): w_0 = 1, non-increasing, and
+    the returned residual is the plain one times sqrt(w) of each point's slice."""
+    import jax
+
+    scene, T = calib.Shear(), 0.1
+    t0 = 1e-3
+    for time_map, share in (("linear", t0 / T), ("log", np.log(2) / np.log1p(T / t0))):
+        problem, _, _ = _paper_problem(scene, T, time_map=time_map)
+        t = np.asarray(problem.sample(jax.random.key(0))["pde"][:, 2])
+        assert abs(np.mean(t < t0) - share) <= 1.0 / len(t) + 1e-12
+        assert t.min() >= 0 and t.max() <= T
+    problem, part, material = _paper_problem(scene, T, time_map="log", causal=10.0,
+                                             causal_bins=8)
+    x = problem.sample(jax.random.key(1))["pde"]
+    w, L = (np.asarray(a) for a in problem.causal_weights(part, material, x))
+    assert w[0] == 1.0 and np.all(np.diff(w) <= 0) and w[-1] < 1.0
+    np.testing.assert_allclose(w, np.exp(-10.0 * (np.cumsum(L) - L)), rtol=1e-12)
+    plain = _without_causal(problem)
+    r = np.asarray(problem.residual(part, material, x))
+    r0 = np.asarray(plain.residual(part, material, x))
+    bins = np.clip(np.floor(np.asarray(problem.time_map.tau(x[:, 2])) * 8), 0, 7).astype(int)
+    np.testing.assert_allclose(r, r0 * np.sqrt(w[bins])[:, None], rtol=1e-12)
+
+
+def _without_causal(problem):
+    """The same problem without causal weighting."""
+    import dataclasses
+
+    return dataclasses.replace(problem, options=dataclasses.replace(problem.options,
+                                                                    causal=0.0))
+
+
 def test_bad_arguments_name_the_argument():
     data = _shear_data(PAPER_SHEAR_CASES[0])
     with pytest.raises(ValueError, match="infer"):
@@ -197,6 +291,14 @@ def test_bad_arguments_name_the_argument():
         pinn_forward(calib.Shear(), FORWARD[0.97], formulation="exotic")
     with pytest.raises(ValueError, match=r"Paper\(fluidity_norm"):
         Paper(fluidity_norm="log")
+    with pytest.raises(ValueError, match=r"Paper\(time_map"):
+        Paper(time_map="sqrt")
+    with pytest.raises(ValueError, match=r"Paper\(causal"):
+        Paper(causal=-1.0)
+    with pytest.raises(ValueError, match="multiple of `causal_bins`"):
+        Paper(causal=1.0, causal_bins=16, n_collocation=100)
+    with pytest.raises(ValueError, match="monitor"):
+        pinn_forward(calib.Shear(), FORWARD[0.97], monitor="error")
     with pytest.raises(ValueError, match="scene"):
         pinn_forward("shear", FORWARD[0.97])
     with pytest.raises(ValueError, match="`warm_start` lists 2 seeds for 1 datasets"):

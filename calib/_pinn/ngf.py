@@ -191,7 +191,7 @@ class PinnSolution:
     formulation: str
     model: NGFModel
     problem: ReducedProblem | PaperProblem
-    info: pinn.TrainInfo
+    info: pinn.TrainInfo | None
 
     @property
     def wall_time(self) -> float:
@@ -284,7 +284,7 @@ class PinnEstimate:
     converged: bool
     message: str
     gradient_ratios: dict
-    info: pinn.TrainInfo
+    info: pinn.TrainInfo | None
     solutions: tuple
 
 
@@ -420,7 +420,8 @@ def _pretrain(model, problems, targets, key, steps, progress):
 
 
 def _train(where, problems, formulation, g_inits, data, known, infer, init, adam_steps,
-           lbfgs_steps, seed, progress, learning_rate, tol, targets=None, stresses=None):
+           lbfgs_steps, seed, progress, learning_rate, tol, targets=None, stresses=None,
+           monitor=None):
     key = jax.random.key(seed)
     keys = jax.random.split(key, len(problems) + 1)
     scalars = {k: pinn.Positive(init[k]) for k in infer}
@@ -452,7 +453,7 @@ def _train(where, problems, formulation, g_inits, data, known, infer, init, adam
     report = lambda m: pinn.values(m.scalars)  # noqa: E731
     model, info = pinn.train(model, loss, sample, key=keys[0], adam_steps=adam_steps,
                              lbfgs_steps=lbfgs_steps, learning_rate=learning_rate, tol=tol,
-                             report=report, progress=progress)
+                             report=report, progress=progress, monitor=monitor)
     return model, info, ratios
 
 
@@ -507,7 +508,8 @@ def _as_params(where, params):
 def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: int = 2000,
                  lbfgs_steps: int = 3000, seed: int = 0, progress: bool = False,
                  learning_rate: float = 1e-3, tol: float = 0.0,
-                 warm_start=None, check_branch: bool = True) -> PinnSolution:
+                 warm_start=None, check_branch: bool = True,
+                 monitor=None) -> PinnSolution:
     """Solve the NGF model in a planar scene with a PINN (no data).
 
     Args:
@@ -539,6 +541,9 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             slow false branch (raised as a `PinnBranchError`).
         check_branch: for a steady channel, compare the learned flow rate with the
             spectral solver's and raise `PinnBranchError` beyond 10 % (a false branch).
+        monitor: `monitor(solution) -> {name: float}`, called with the `PinnSolution`
+            so far (its `info` is None) after every chunk of 250 steps, e.g. the error
+            against a reference; the values are in `solution.info.monitored`.
 
     Returns:
         `PinnSolution`.
@@ -569,9 +574,14 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
     problem = _problem(form, scene, scales)
     g_init = float(1e-2 * scene.g_scale())
     target, tau0 = _warm_target(where, warm_start, problem, material)
+    if monitor is not None and not callable(monitor):
+        raise ValueError(f"{where}: `monitor` must be a function of a PinnSolution, got "
+                         f"{type(monitor).__name__}")
+    watch = None if monitor is None else (
+        lambda m: monitor(PinnSolution(scene, values, form.name, m, problem, None)))
     model, info, _ = _train(where, (problem,), form, (g_init,), (None,), values, (), {},
                             adam_steps, lbfgs_steps, seed, progress, learning_rate, tol,
-                            targets=(target,), stresses=(tau0,))
+                            targets=(target,), stresses=(tau0,), monitor=watch)
     _collapsed(problem, model.parts[0], model.material(), where, _HINT)
     if check_branch:
         _check_branch(problem, model.parts[0], material, where)
@@ -705,7 +715,8 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                                  known, infer, start, adam_steps, lbfgs_steps, seed,
                                  progress, learning_rate, tol,
                                  targets=tuple(w[0] for w in warm),
-                                 stresses=tuple(w[1] for w in warm))
+                                 stresses=tuple(w[1] for w in warm),
+                                 monitor=lambda m: pinn.values(m.scalars))
     hint = _HINT
     misfit = ""
     for p, part, d in zip(problems, model.parts, data, strict=True):

@@ -145,14 +145,28 @@ class Paper(eqx.Module):
     w_data: float = 1.0
     fluidity_norm: str = "relative"
     periodic_x: bool = True
+    hard_ic: bool = False
+    hard_bc: bool = False
+    time_map: str = "linear"
+    causal: float = 0.0
+    causal_bins: int = 16
 
     def __check_init__(self):
-        for name in ("width", "depth", "n_collocation"):
+        for name in ("width", "depth", "n_collocation", "causal_bins"):
             if getattr(self, name) < 1:
                 raise ValueError(f"calib.pinn: `Paper({name}=...)` must be positive")
         if self.fluidity_norm not in ("relative", "absolute"):
             raise ValueError("calib.pinn: `Paper(fluidity_norm=...)` must be 'relative' "
                              f"or 'absolute', got {self.fluidity_norm!r}")
+        if self.time_map not in ("linear", "log"):
+            raise ValueError("calib.pinn: `Paper(time_map=...)` must be 'linear' or 'log', "
+                             f"got {self.time_map!r}")
+        if not self.causal >= 0:
+            raise ValueError(f"calib.pinn: `Paper(causal=...)` must be >= 0, got {self.causal}")
+        if self.causal > 0 and self.n_collocation % self.causal_bins:
+            raise ValueError("calib.pinn: `Paper(n_collocation=...)` must be a multiple of "
+                             f"`causal_bins` ({self.causal_bins}) with causal weighting, got "
+                             f"{self.n_collocation}")
 
     name = "paper"
 
@@ -574,16 +588,24 @@ def _unit(x, i):
     return jnp.zeros_like(x).at[i].set(1.0)
 
 
-class _PeriodicInputs(eqx.Module):
-    """(x, y[, t]) -> (cos 2 pi x / L, sin 2 pi x / L, y and t onto [-1, 1]): periodic in x."""
+class _PaperInputs(eqx.Module):
+    """(x, y[, t]) onto O(1) network inputs: x as (cos, sin)(2 pi x / H) (periodic) or
+    onto [-1, 1], y onto [-1, 1], and t through the `_TimeMap` (linear or log)."""
 
-    L: float = eqx.field(static=True)
-    rest: pinn.Affine
+    H: float = eqx.field(static=True)
+    periodic: bool = eqx.field(static=True)
+    tmap: _TimeMap | None
 
     def __call__(self, x):
-        phase = 2 * jnp.pi * x[0] / self.L
-        return jnp.concatenate([jnp.stack([jnp.cos(phase), jnp.sin(phase)]),
-                                self.rest(x[1:])])
+        if self.periodic:
+            phase = 2 * jnp.pi * x[0] / self.H
+            parts = [jnp.cos(phase), jnp.sin(phase)]
+        else:
+            parts = [2 * x[0] / self.H - 1]
+        parts.append(2 * x[1] / self.H - 1)
+        if self.tmap is not None:
+            parts.append(2 * self.tmap.tau(x[2]) - 1)
+        return jnp.stack(parts)
 
 
 class PaperProblem(eqx.Module):
@@ -615,25 +637,56 @@ class PaperProblem(eqx.Module):
     def P_scale(self):
         return float(self.scene.pressure(0.0))  # the largest, at the bottom
 
+    @property
+    def time_map(self) -> _TimeMap | None:
+        s = self.scales
+        if not self.transient:
+            return None
+        return _TimeMap(s.H, s.T, s.t0 or 1.0, self.options.time_map == "log", with_y=False)
+
+    @property
+    def start_time(self) -> float:
+        """t_r of the start-up factor phi(t) = 1 - exp(-t / t_r) of `Paper(hard_ic=True)`:
+        the moving wall's ramp where the scene has one (then u(H, t) = U phi(t) is the
+        ramped wall itself), else t0."""
+        return float(getattr(self.scene, "ramp", None) or self.scales.t0 or 1.0)
+
     def init(self, key):
         s, o = self.scales, self.options
         n_in = (3 if self.transient else 2) + (1 if o.periodic_x else 0)
         net = pinn.MLP(n_in, 6, o.width, o.depth, key=key)
-        lower = [0.0, 0.0] + ([0.0] if self.transient else [])
-        upper = [s.H, s.H] + ([s.T] if self.transient else [])
-        inputs = pinn.Affine.from_bounds(lower, upper)
-        if o.periodic_x:
-            inputs = _PeriodicInputs(s.H, pinn.Affine.from_bounds(lower[1:], upper[1:]))
+        inputs = _PaperInputs(s.H, o.periodic_x, self.time_map)
         out = jnp.array([s.U, s.U, self.P_scale, s.tau, s.tau, s.tau])
 
         # sigma_xy = -tau starts (raw = 0) at the scene's stress law mid-layer with the
         # stress scalar at its scale: -tau_ref in the shear's uniform stress rather than
         # 0, where g = P gamma_dot / tau_eq is unbounded; 0 at the channel's centre line.
         offset = -float(self.scene.stress(s.tau, s.H / 2)) / s.tau
+        scene, transient, t_r = self.scene, self.transient, self.start_time
+        rho_grav_H = float(scene.rho * scene.grav * s.H)
+        hard_ic, hard_bc = o.hard_ic and transient, o.hard_bc
+        norm_p = float(jax.nn.softplus(1.0))
 
         def transform(x, raw):
             # P > 0 through the output (sqrt(rho_s d^2 / P) in the fluidity equation).
-            return out * raw.at[2].set(jax.nn.softplus(raw[2] + 1.0)).at[5].add(offset)
+            f = out * raw.at[2].set(jax.nn.softplus(raw[2] + 1.0)).at[5].add(offset)
+            if not (hard_ic or hard_bc):
+                return f
+            t = x[2] if transient else 0.0
+            # From rest: u, v and the stresses share one factor phi(t), phi(0) = 0, so the
+            # fluidity g = P gamma_dot / tau_eq, a ratio in which phi cancels, stays finite
+            # at t = 0, where the paper's system leaves it undetermined (0 / 0).
+            phi = -jnp.expm1(-t / t_r) if hard_ic else 1.0
+            f = f.at[1].multiply(phi).at[3:].multiply(phi)
+            if not hard_bc:
+                return f.at[0].multiply(phi)
+            eta = x[1] / s.H
+            bubble = 4 * eta * (1 - eta)
+            top = scene.wall_velocity(t, transient)  # the bottom wall is at rest
+            u = top * eta + phi * bubble * s.U * raw[0]
+            # P(H) = Pw; raw = 0 is the lithostatic pressure, and P >= Pw > 0 everywhere.
+            P = scene.Pw + rho_grav_H * (1 - eta) * jax.nn.softplus(raw[2] + 1.0) / norm_p
+            return f.at[0].set(u).at[1].multiply(bubble).at[2].set(P)
 
         field = pinn.Field(net, inputs, transform)
         return (field,)
@@ -692,7 +745,33 @@ class PaperProblem(eqx.Module):
                                            rate / (norm * s.mu)]), clo])
 
     def residual(self, part, material, x):
-        return jax.vmap(lambda xi: self._pde(part, material, xi))(x)
+        r = jax.vmap(lambda xi: self._pde(part, material, xi))(x)
+        if not (self.transient and self.options.causal > 0):
+            return r
+        # Causal weighting (Wang, Sankaran & Perdikaris, CMAME 421, 116813 (2024)): the
+        # residual of time slice i counts with w_i = exp(-eps sum_{k<i} L_k), L_k the
+        # mean square of slice k, held fixed (a stop-gradient), so later times enter the
+        # loss only once the earlier ones are resolved.
+        n_bins, eps = self.options.causal_bins, self.options.causal
+        tau = self.time_map.tau(x[:, 2])
+        bins = jnp.clip(jnp.floor(tau * n_bins).astype(int), 0, n_bins - 1)
+        per_point = jnp.mean(jnp.square(r), axis=1)
+        counts = jnp.maximum(jax.ops.segment_sum(jnp.ones_like(per_point), bins, n_bins), 1)
+        L = jax.ops.segment_sum(per_point, bins, n_bins) / counts
+        w = jax.lax.stop_gradient(jnp.exp(-eps * (jnp.cumsum(L) - L)))
+        return r * jnp.sqrt(w[bins])[:, None]
+
+    def causal_weights(self, part, material, x):
+        """The causal weights w_i of the time slices at the points x (1 without causal
+        weighting): how far along the window the training has got."""
+        n_bins = self.options.causal_bins
+        r = jax.vmap(lambda xi: self._pde(part, material, xi))(x)
+        tau = self.time_map.tau(x[:, 2])
+        bins = jnp.clip(jnp.floor(tau * n_bins).astype(int), 0, n_bins - 1)
+        per_point = jnp.mean(jnp.square(r), axis=1)
+        counts = jnp.maximum(jax.ops.segment_sum(jnp.ones_like(per_point), bins, n_bins), 1)
+        L = jax.ops.segment_sum(per_point, bins, n_bins) / counts
+        return jnp.exp(-self.options.causal * (jnp.cumsum(L) - L)), L
 
     def walls(self, part, x):
         """No slip (u = 0 at the bottom, the top wall's speed, ramped in a transient, at the
@@ -707,8 +786,16 @@ class PaperProblem(eqx.Module):
         return jnp.stack([(f[:, 0] - wall_u) / s.U, f[:, 1] / s.U, r_p], 1)
 
     def initial(self, part, g_init, x, material=None):
-        """Start from rest (u = v = 0); g follows from the stresses, so neither g_init nor
-        the material enters (the reduced formulation's signature)."""
+        """Start from rest: u = v = 0 (the paper's only initial condition; g follows from
+        the stresses, so g(y, 0) is left free). With `Paper(hard_ic=True)` rest is built
+        into the output, and the condition is the missing one, the initial fluidity
+        log(g / g_init) = 0, taken at t = 1e-6 t_r where phi(t) > 0 (at t = 0 exactly
+        the ratio g = P gamma_dot / tau_eq is 0 / 0 in floating point)."""
+        if self.options.hard_ic:
+            field = part[0]
+            xt = x.at[:, 2].set(1e-6 * self.start_time)
+            g = jax.vmap(lambda z: self._fluidity(field, z))(xt)
+            return jnp.log(g / g_init)[:, None]
         f = jax.vmap(part[0])(x)
         return jnp.stack([f[:, 0] / self.scales.U, f[:, 1] / self.scales.U], 1)
 
@@ -726,6 +813,16 @@ class PaperProblem(eqx.Module):
         nb = max(o.n_collocation // 8, 4)
         wall = pinn.uniform(k2, lower, upper, 2 * nb)
         wall = wall.at[:, 1].set(jnp.where(jnp.arange(2 * nb) < nb, 0.0, s.H))
+        if self.transient:
+            # Times stratified in the mapped time tau (one point per slice of [0, 1]):
+            # uniform in t (linear) or in log(1 + t / t0) (log), and equally many points
+            # in each causal slice.
+            k3, k4 = jax.random.split(k1)
+            n = o.n_collocation
+            tau = (jnp.arange(n) + jax.random.uniform(k3, (n,))) / n
+            tau = jax.random.permutation(k4, tau)
+            pde = pde.at[:, 2].set(self.time_map.t_of(tau))
+            wall = wall.at[:, 2].set(self.time_map.t_of(wall[:, 2] / s.T))
         batch = {"pde": pde, "bc": wall}
         if self.transient:
             batch["ic"] = wall.at[:, 1].set(jnp.linspace(0.0, s.H, 2 * nb)).at[:, 2].set(0.0)
