@@ -152,9 +152,9 @@ def paper_forward(args):
 
 # The start-ups of the paper's figures: the window, and the formulation's options.
 STARTUP_WINDOW = {"shear": 0.1, "channel": 0.5}
-# The options the ablation kept (see pinn.md, "Start-ups"): rest built into the output
-# with the initial fluidity as the condition, log time. Set in one place so the
-# benchmark, the studies and the docs agree.
+# The options the ablation kept (see pinn.md, "Start-ups"), Paper()'s defaults: rest
+# built into the output with the initial fluidity as the condition, log time. Spelled
+# out so that a change of the defaults does not change this benchmark silently.
 PAPER_STARTUP = dict(hard_ic=True, time_map="log")
 
 
@@ -240,7 +240,8 @@ def startups(args):
     for scene_name, params in cases:
         for label, form, model, adam, lbfgs in (
                 ("paper", paper, "inertial", args.paper_adam, args.paper_lbfgs),
-                ("paper, as published (no initial fluidity, linear time)", Paper(),
+                ("paper, as published (no initial fluidity, linear time)",
+                 Paper(hard_ic=False, time_map="linear"),
                  "inertial", args.paper_adam, args.paper_lbfgs),
                 ("reduced", "reduced", "quasistatic", 2000, args.reduced_lbfgs)):
             if label.startswith("paper, as") and not args.paper_baseline:
@@ -257,6 +258,18 @@ def startups(args):
         truth = next(c for c in SHEAR_CASES if c["A"] == A)
         rows.append(dict(kind="inverse", scene="shear", formulation="paper",
                          **startup_inverse(truth, paper, args.paper_inverse_adam, 0, 1e-3)))
+        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    return rows
+
+
+def startups_reduced(args):
+    """The reduced (quasi-static) formulation's inverse on the same start-up readings
+    (inertial, t >= 0.01 s, where inertia moves u by < 1e-4 U), at its default budget."""
+    rows = []
+    for A in args.paper_inverse:
+        truth = next(c for c in SHEAR_CASES if c["A"] == A)
+        rows.append(dict(kind="inverse", scene="shear", formulation="reduced",
+                         **startup_inverse(truth, "reduced", 2000, 10000, 3e-3)))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
     return rows
 
@@ -285,15 +298,17 @@ def startup_markdown(rows):
                      f"{r['rates'].get('adam', float('nan')):.0f} | {to} |")
     inverse = [r for r in rows if r["kind"] == "inverse"]
     if inverse:
-        lines += ["", "Inverse (paper formulation, Adam only at 1e-3 as the paper; 100 clean "
-                  "readings of the inertial start-up, mu_s and b known; target 0.5 %):", "",
-                  "| A | estimate | error | iterations | wall [s] | to 0.5 % |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["", "Inverse from 100 clean readings of the inertial start-up (10 heights x "
+                  "10 times, 0.01-0.1 s), mu_s and b known; target 0.5 %. Paper formulation: "
+                  "Adam only at 1e-3, as the paper; reduced: its defaults (2000 Adam at 3e-3 "
+                  "+ 10 000 L-BFGS):", "",
+                  "| formulation | A | estimate | error | iterations | wall [s] | to 0.5 % |",
+                  "|---|---|---|---|---|---|---|"]
         for r in inverse:
             to = ("not reached" if r["to_target_s"] is None else
                   f"{r['to_target_iterations']} it, {r['to_target_s']:.0f} s")
-            lines.append(f"| {r['A_true']} | {r['A']:.4f} | {r['error']:+.2%} | "
-                         f"{r['iterations']} | {r['wall_s']:.0f} | {to} |")
+            lines.append(f"| {r['formulation']} | {r['A_true']} | {r['A']:.4f} | "
+                         f"{r['error']:+.2%} | {r['iterations']} | {r['wall_s']:.0f} | {to} |")
     lines += ["", "Error history (every 1000 iterations; forward: error, inverse: A's "
               "error):", ""]
     for r in rows:
@@ -301,7 +316,7 @@ def startup_markdown(rows):
             continue
         key = "err" if r["kind"] == "forward" else "error"
         pts = [f"{i}: {v[key]:.3g}" for i, _, v in r["history"] if i % 1000 == 0]
-        name = (f"{r['kind']} {r['scene']} A = {r.get('A', r.get('A_true'))}, "
+        name = (f"{r['kind']} {r['scene']} A = {r.get('A_true', r.get('A'))}, "
                 f"{r['formulation']}")
         lines.append(f"- {name}: " + ", ".join(pts))
     return "\n".join(lines) + "\n"
@@ -330,12 +345,14 @@ def markdown(result):
                      f"{r['wall_s']:.1f} | {r['iterations']} |")
     text = "\n".join(lines) + "\n"
     if result.get("startups"):
-        text += "\n" + startup_markdown(result["startups"])
+        text += "\n" + startup_markdown(result["startups"]
+                                         + result.get("startups_reduced", []))
     return text
 
 
 SECTIONS = {"speed": speed, "target": time_to_target, "accuracy": accuracy,
-            "paper": paper_forward, "startups": startups}
+            "paper": paper_forward, "startups": startups,
+            "startups_reduced": startups_reduced}
 
 
 def main(args):

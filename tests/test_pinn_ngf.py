@@ -217,7 +217,7 @@ def test_paper_hard_ic_starts_from_rest_with_the_initial_fluidity():
     assert ic.shape == (7, 1) and np.all(np.isfinite(ic))
     g = np.exp(ic[:, 0]) * g_init
     assert np.all(g > 0)
-    soft, (field_soft,), _ = _paper_problem(scene, T)
+    soft, (field_soft,), _ = _paper_problem(scene, T, hard_ic=False)
     assert soft.initial((field_soft,), g_init, x0).shape == (7, 2)  # u / U and v / U
 
 

@@ -183,7 +183,8 @@ class PinnSolution:
 
     Call `u(y)` / `u(y, t)` (and `g`, `tau`) for the fields [SI units] at heights y and
     times t (arrays of shape (len(y),) steady, (len(t), len(y)) transient). `info` is the
-    engine's `pinn.TrainInfo` (loss history, steps, steps per second, why it stopped).
+    engine's `pinn.TrainInfo` (loss history, steps, steps per second, why it stopped,
+    what a `monitor` recorded); None in the solution a `monitor` sees while training.
     """
 
     scene: Scene
@@ -193,17 +194,18 @@ class PinnSolution:
     problem: ReducedProblem | PaperProblem
     info: pinn.TrainInfo | None
 
+    # `info` is None only in the solution a `monitor` sees during training.
     @property
     def wall_time(self) -> float:
-        return self.info.wall_time
+        return math.nan if self.info is None else self.info.wall_time
 
     @property
     def iterations(self) -> int:
-        return self.info.iterations
+        return 0 if self.info is None else self.info.iterations
 
     @property
     def history(self) -> np.ndarray:
-        return self.info.history
+        return np.zeros(0) if self.info is None else self.info.history
 
     def _points(self, y, t):
         y = np.atleast_1d(np.asarray(y, float))

@@ -135,6 +135,27 @@ class Paper(eqx.Module):
       the x-momentum balance admits 2D states in which dP/dx balances a non-uniform
       shear stress: with the relative norm the loss fell to 0.18 while u was 50 % of U
       off (nearly linear, g nearly uniform, tau falling from 32 to 12 Pa).
+
+    Start-ups from rest (a transient, `t`; the paper's figures). The ablation behind
+    these options is in benchmarks/results/pinn.md ("Start-ups"):
+
+    * hard_ic: the paper's only initial condition is rest (u = v = 0), which leaves the
+      fluidity's own initial value free: g = P gamma_dot / tau_eq is 0 / 0 at t = 0, and
+      the fluidity equation is first order in time. With hard_ic (default) u, v and the
+      stresses share a factor phi(t) = 1 - exp(-t / t_r) (t_r: the moving wall's ramp,
+      else t0), so rest holds exactly, g stays finite as t -> 0 (phi cancels in the
+      ratio), and the initial condition is the missing one, g(y, 0+) = g_init.
+    * hard_bc: no slip and P(H) = Pw built into the output. Off by default: with it
+      the shear start-up's training diverged (loss ~300 at 3000 Adam steps, against
+      ~0.3 with soft walls): the exact wall speed forces u / phi towards a step at the
+      moving wall as t -> 0 (the momentum layer is sqrt(nu t) thin), which a tanh
+      network cannot follow; the soft condition lets the network smooth that instant.
+    * time_map: "log" (default) feeds and samples t as log(1 + t / t0) / log(1 + T / t0),
+      so the first milliseconds (the ramp, the momentum layer) get as many points as the
+      last decade; "linear" is t / T, as in the paper.
+    * causal, causal_bins: causal weighting of the residual in time (Wang, Sankaran &
+      Perdikaris 2024): slice i of `causal_bins` (in mapped time) counts with
+      w_i = exp(-causal sum_{k<i} L_k); 0 (default) switches it off.
     """
 
     width: int = 60
@@ -145,9 +166,9 @@ class Paper(eqx.Module):
     w_data: float = 1.0
     fluidity_norm: str = "relative"
     periodic_x: bool = True
-    hard_ic: bool = False
+    hard_ic: bool = True
     hard_bc: bool = False
-    time_map: str = "linear"
+    time_map: str = "log"
     causal: float = 0.0
     causal_bins: int = 16
 
@@ -752,25 +773,25 @@ class PaperProblem(eqx.Module):
         # residual of time slice i counts with w_i = exp(-eps sum_{k<i} L_k), L_k the
         # mean square of slice k, held fixed (a stop-gradient), so later times enter the
         # loss only once the earlier ones are resolved.
-        n_bins, eps = self.options.causal_bins, self.options.causal
-        tau = self.time_map.tau(x[:, 2])
-        bins = jnp.clip(jnp.floor(tau * n_bins).astype(int), 0, n_bins - 1)
-        per_point = jnp.mean(jnp.square(r), axis=1)
-        counts = jnp.maximum(jax.ops.segment_sum(jnp.ones_like(per_point), bins, n_bins), 1)
-        L = jax.ops.segment_sum(per_point, bins, n_bins) / counts
-        w = jax.lax.stop_gradient(jnp.exp(-eps * (jnp.cumsum(L) - L)))
+        bins, L = self._slice_losses(r, x)
+        w = jax.lax.stop_gradient(jnp.exp(-self.options.causal * (jnp.cumsum(L) - L)))
         return r * jnp.sqrt(w[bins])[:, None]
 
-    def causal_weights(self, part, material, x):
-        """The causal weights w_i of the time slices at the points x (1 without causal
-        weighting): how far along the window the training has got."""
-        n_bins = self.options.causal_bins
-        r = jax.vmap(lambda xi: self._pde(part, material, xi))(x)
-        tau = self.time_map.tau(x[:, 2])
-        bins = jnp.clip(jnp.floor(tau * n_bins).astype(int), 0, n_bins - 1)
+    def _slice_losses(self, r, x):
+        """Each point's time slice (`causal_bins` equal slices of the mapped time) and
+        each slice's mean square residual L_k."""
+        tmap, n_bins = self.time_map, self.options.causal_bins
+        assert tmap is not None, "time slices need a transient"
+        bins = jnp.clip(jnp.floor(tmap.tau(x[:, 2]) * n_bins).astype(int), 0, n_bins - 1)
         per_point = jnp.mean(jnp.square(r), axis=1)
         counts = jnp.maximum(jax.ops.segment_sum(jnp.ones_like(per_point), bins, n_bins), 1)
-        L = jax.ops.segment_sum(per_point, bins, n_bins) / counts
+        return bins, jax.ops.segment_sum(per_point, bins, n_bins) / counts
+
+    def causal_weights(self, part, material, x):
+        """(w_k, L_k) of the time slices at the points x: the causal weights (how far
+        along the window the training has got) and the slices' mean square residuals."""
+        r = jax.vmap(lambda xi: self._pde(part, material, xi))(x)
+        _, L = self._slice_losses(r, x)
         return jnp.exp(-self.options.causal * (jnp.cumsum(L) - L)), L
 
     def walls(self, part, x):
@@ -817,12 +838,14 @@ class PaperProblem(eqx.Module):
             # Times stratified in the mapped time tau (one point per slice of [0, 1]):
             # uniform in t (linear) or in log(1 + t / t0) (log), and equally many points
             # in each causal slice.
+            tmap = self.time_map
+            assert tmap is not None and s.T is not None
             k3, k4 = jax.random.split(k1)
             n = o.n_collocation
             tau = (jnp.arange(n) + jax.random.uniform(k3, (n,))) / n
             tau = jax.random.permutation(k4, tau)
-            pde = pde.at[:, 2].set(self.time_map.t_of(tau))
-            wall = wall.at[:, 2].set(self.time_map.t_of(wall[:, 2] / s.T))
+            pde = pde.at[:, 2].set(tmap.t_of(tau))
+            wall = wall.at[:, 2].set(tmap.t_of(wall[:, 2] / s.T))
         batch = {"pde": pde, "bc": wall}
         if self.transient:
             batch["ic"] = wall.at[:, 1].set(jnp.linspace(0.0, s.H, 2 * nb)).at[:, 2].set(0.0)
