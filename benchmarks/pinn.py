@@ -254,22 +254,21 @@ def startups(args):
                                                lbfgs)))
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}),
                   flush=True)
-    for A in args.paper_inverse:
-        truth = next(c for c in SHEAR_CASES if c["A"] == A)
-        rows.append(dict(kind="inverse", scene="shear", formulation="paper",
-                         **startup_inverse(truth, paper, args.paper_inverse_adam, 0, 1e-3)))
-        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
-    return rows
+    return rows + _inverse_rows(args, "paper", paper, args.paper_inverse_adam, 0, 1e-3)
 
 
 def startups_reduced(args):
     """The reduced (quasi-static) formulation's inverse on the same start-up readings
     (inertial, t >= 0.01 s, where inertia moves u by < 1e-4 U), at its default budget."""
+    return _inverse_rows(args, "reduced", "reduced", 2000, 10000, 3e-3)
+
+
+def _inverse_rows(args, label, formulation, adam, lbfgs, learning_rate):
     rows = []
     for A in args.paper_inverse:
         truth = next(c for c in SHEAR_CASES if c["A"] == A)
-        rows.append(dict(kind="inverse", scene="shear", formulation="reduced",
-                         **startup_inverse(truth, "reduced", 2000, 10000, 3e-3)))
+        rows.append(dict(kind="inverse", scene="shear", formulation=label,
+                         **startup_inverse(truth, formulation, adam, lbfgs, learning_rate)))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
     return rows
 

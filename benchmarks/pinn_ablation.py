@@ -5,7 +5,8 @@ forward case, A = 0.97 (mu_s = 0.145, b = 1.20), over 0 < t <= 0.1 s, against
 `calib.simulate(..., model="inertial")` (its own equations: momentum with inertia, from
 rest, the wall ramped over 1 ms). Each row changes one thing from the published setup and
 trains at the same budget (3000 Adam steps at 1e-3, seed 0, 256 points a step; one row at
-10 000), recording max |u - u_ref| / U over 41 heights x 50 times after every 250 steps.
+10 000, one at 1500 with 1024 points, one with a decaying rate), recording
+max |u - u_ref| / U over 41 heights x 50 times after every 250 steps.
 
 What each option is for (the issue's list, `calib.Paper` docstring):
   * hard_ic: the published system leaves g(y, 0) free (g = P gamma_dot / tau_eq is 0 / 0
@@ -49,7 +50,13 @@ ROWS = [
      dict(hard_ic=True, time_map="log", causal=0.1)),
     ("hard_ic 10k", "rest built in, 10 000 Adam steps", 10000,
      dict(hard_ic=True, time_map="linear")),
+    ("defaults, 1024 points", "the defaults with 4x the points a step (1500 steps)", 1500,
+     dict(hard_ic=True, time_map="log", n_collocation=1024)),
+    ("defaults, decaying rate", "the defaults, Adam's rate decaying 1e-3 -> 1e-5", 3000,
+     dict(hard_ic=True, time_map="log")),
 ]
+# Adam's learning rate per row (default 1e-3, the paper's): a decay over the row's steps.
+DECAY = {"defaults, decaying rate": 1e-2}
 
 
 def run_row(name, adam, options, seed=0):
@@ -72,10 +79,15 @@ def run_row(name, adam, options, seed=0):
     def error(sol):
         return dict(err=float(np.max(np.abs(sol.u(y, t) - ref)) / peak))
 
+    rate = 1e-3
+    if name in DECAY:
+        import optax
+
+        rate = optax.exponential_decay(1e-3, adam, DECAY[name])
     start = time.perf_counter()
     sol = calib.pinn_forward(scene, params, formulation=calib.Paper(**options), t=T,
                              adam_steps=adam, lbfgs_steps=0, seed=seed, monitor=error,
-                             check_branch=False)
+                             check_branch=False, learning_rate=rate)
     e = np.max(np.abs(sol.u(y, t) - ref), axis=1) / peak
     problem, part = sol.problem, sol.model.parts[0]
     batch = problem.sample(jax.random.key(7))
