@@ -126,9 +126,10 @@ def table(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
-NOTES = """Notes (session 12). The rows were run by the scratch copy of `run_row` this script
-was made from, one after another on the 2-core CPU; some ran beside other jobs, so the
-wall times are not comparable between rows (the iterations are). Where the largest
+NOTES = """Notes (session 12). The first nine rows were run by the scratch copy of `run_row`
+this script was made from, the last two by this script; one after another on the 2-core
+CPU, some beside other jobs, so the wall times are not comparable between rows (the
+iterations are). Where the largest
 residual reads "(not recorded)", the component breakdown was added after that row ran.
 
 - Every row settles within ~1000 steps at a loss of 0.07-0.3 and stays there: the error
@@ -143,6 +144,8 @@ residual reads "(not recorded)", the component breakdown was added after that ro
 - hard_bc diverges (loss 280 at 3000 steps, 13 with log time): the exact wall speed forces
   u / phi towards a step at the moving wall as t -> 0, where the momentum layer is
   sqrt(nu t) thin.
+- Neither more points a step (1024, 4x the cost) nor a decaying rate (1e-3 -> 1e-5 over
+  the row) moves the plateau: 0.52 and 0.53.
 - Causal weighting at eps = 1 (with hard walls) ends at an error of 5.4, worst at 12 ms
   (the weights themselves were not recorded); at eps = 0.1 with the defaults it changes
   nothing measurable at this budget.
