@@ -153,7 +153,7 @@ def job_dask(worker_counts=(1, 2), rounds=ROUNDS, pinned=False) -> dict:
                 out[f"workers_{workers}_cores"] = sorted(client.run(_pin_to_core).values())
             _, out[f"workers_{workers}_warm_up_s"] = _timed(lambda c=client: c.run(
                 _warm_up, data[:batch]))
-            if pinned:  # threads the warm-up started (XLA's pools) are held too
+            if pinned:  # threads started since (by the warm-up) are held too
                 client.run(_pin_to_core)
             clients[workers] = client
         # The arms take turns, `rounds` times: this machine's speed drifts by ~10 %

@@ -31,7 +31,7 @@ class TrainInfo:
     Attributes:
         history: total loss at every step (Adam then L-BFGS), a NumPy array.
         adam_steps, lbfgs_steps: steps taken in each stage.
-        wall_time: seconds spent in `train`, compilation included.
+        wall_time: seconds spent in `train`, compilation (and any `monitor`) included.
         steps_per_second: {"adam": ..., "lbfgs": ...}, excluding each stage's first
             (compiling) chunk when there was more than one.
         parts: the loss terms at the end, {name: mean square}.

@@ -286,7 +286,7 @@ class PinnEstimate:
     converged: bool
     message: str
     gradient_ratios: dict
-    info: pinn.TrainInfo | None
+    info: pinn.TrainInfo
     solutions: tuple
 
 

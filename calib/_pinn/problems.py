@@ -137,7 +137,8 @@ class Paper(eqx.Module):
       off (nearly linear, g nearly uniform, tau falling from 32 to 12 Pa).
 
     Start-ups from rest (a transient, `t`; the paper's figures). The ablation behind
-    these options is in benchmarks/results/pinn.md ("Start-ups"):
+    these options is benchmarks/pinn_ablation.py (results/pinn_ablation.md); none of
+    them reaches the paper's accuracy (results/pinn.md, "Start-ups"):
 
     * hard_ic: the paper's only initial condition is rest (u = v = 0), which leaves the
       fluidity's own initial value free: g = P gamma_dot / tau_eq is 0 / 0 at t = 0, and
@@ -146,13 +147,15 @@ class Paper(eqx.Module):
       else t0), so rest holds exactly, g stays finite as t -> 0 (phi cancels in the
       ratio), and the initial condition is the missing one, g(y, 0+) = g_init.
     * hard_bc: no slip and P(H) = Pw built into the output. Off by default: with it
-      the shear start-up's training diverged (loss ~300 at 3000 Adam steps, against
-      ~0.3 with soft walls): the exact wall speed forces u / phi towards a step at the
-      moving wall as t -> 0 (the momentum layer is sqrt(nu t) thin), which a tanh
-      network cannot follow; the soft condition lets the network smooth that instant.
+      the shear start-up's training diverged (loss 280 at 3000 Adam steps against 1.6
+      with soft walls; with log time 13 against 0.27). A likely cause, not shown: the
+      exact wall speed forces u / phi towards a step at the moving wall as t -> 0 (the
+      momentum layer is sqrt(nu t) thin), which the soft condition lets the network
+      smooth over.
     * time_map: "log" (default) feeds and samples t as log(1 + t / t0) / log(1 + T / t0),
-      so the first milliseconds (the ramp, the momentum layer) get as many points as the
-      last decade; "linear" is t / T, as in the paper.
+      so the first t0 (the ramp, the momentum layer) gets log 2 / log(1 + T / t0) of the
+      points (15 % for T = 100 t0, against 1 % linear); "linear" is t / T, as in the
+      paper.
     * causal, causal_bins: causal weighting of the residual in time (Wang, Sankaran &
       Perdikaris 2024): slice i of `causal_bins` (in mapped time) counts with
       w_i = exp(-causal sum_{k<i} L_k); 0 (default) switches it off.
@@ -774,8 +777,12 @@ class PaperProblem(eqx.Module):
         # mean square of slice k, held fixed (a stop-gradient), so later times enter the
         # loss only once the earlier ones are resolved.
         bins, L = self._slice_losses(r, x)
-        w = jax.lax.stop_gradient(jnp.exp(-self.options.causal * (jnp.cumsum(L) - L)))
+        w = jax.lax.stop_gradient(self._weights(L))
         return r * jnp.sqrt(w[bins])[:, None]
+
+    def _weights(self, L):
+        """w_i = exp(-eps sum_{k<i} L_k) of the slices' mean squares L."""
+        return jnp.exp(-self.options.causal * (jnp.cumsum(L) - L))
 
     def _slice_losses(self, r, x):
         """Each point's time slice (`causal_bins` equal slices of the mapped time) and
@@ -792,7 +799,7 @@ class PaperProblem(eqx.Module):
         along the window the training has got) and the slices' mean square residuals."""
         r = jax.vmap(lambda xi: self._pde(part, material, xi))(x)
         _, L = self._slice_losses(r, x)
-        return jnp.exp(-self.options.causal * (jnp.cumsum(L) - L)), L
+        return self._weights(L), L
 
     def walls(self, part, x):
         """No slip (u = 0 at the bottom, the top wall's speed, ramped in a transient, at the
