@@ -176,7 +176,8 @@ def _first_below(history, key, target):
     return None, None
 
 
-def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0):
+def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0,
+                    warm_start=None):
     """One forward start-up against the spectral solver (`model`: its transient model),
     with the error over the whole grid after every chunk."""
     scene = calib.Shear() if scene_name == "shear" else calib.Channel()
@@ -193,7 +194,8 @@ def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0)
     status = "ok"
     try:
         sol = pinn_forward(scene, params, formulation=formulation, t=T, adam_steps=adam,
-                           lbfgs_steps=lbfgs, seed=seed, monitor=error, check_branch=False)
+                           lbfgs_steps=lbfgs, seed=seed, monitor=error, check_branch=False,
+                           warm_start=warm_start)
     except PinnCollapseError as exc:
         return dict(status=f"PinnCollapseError: {str(exc)[:120]}")
     e = np.max(np.abs(sol.u(y, t) - ref), axis=1) / peak
@@ -205,7 +207,8 @@ def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0)
                 history=[(i, round(sec, 2), v) for i, sec, v in sol.info.monitored])
 
 
-def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0):
+def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0,
+                    warm_start="auto"):
     """A from clean start-up readings (10 heights x 10 times of the inertial start-up,
     mu_s and b known), with A after every chunk."""
     scene = calib.Shear()
@@ -218,7 +221,7 @@ def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0):
     data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
     est = pinn_estimate([data], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]),
                         formulation=formulation, adam_steps=adam, lbfgs_steps=lbfgs,
-                        learning_rate=learning_rate, seed=seed)
+                        learning_rate=learning_rate, seed=seed, warm_start=warm_start)
     history = [(i, round(sec, 2), dict(error=v["A"] / truth["A"] - 1))
                for i, sec, v in est.info.monitored]
     it, seconds = _first_below([(i, s_, dict(e=abs(v["error"]))) for i, s_, v in history],
@@ -255,6 +258,32 @@ def startups(args):
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}),
                   flush=True)
     return rows + _inverse_rows(args, "paper", paper, args.paper_inverse_adam, 0, 1e-3)
+
+
+def startups_warm(args):
+    """The paper formulation seeded from the reduced PINN (`warm_start="reduced"`: the
+    quasi-static reduced network trained at the same parameters, 2000 Adam + 8000
+    L-BFGS, then the paper network fitted to its fields), then L-BFGS on the paper's own
+    loss; the inverse seeds from the reduced forward solution at the starting guess
+    A = 1, not at the truth. benchmarks/pinn_diagnosis.py shows why a seed is needed."""
+    paper = Paper(**PAPER_STARTUP)
+    rows = []
+    cases = [("shear", FORWARD[0]), ("shear", FORWARD[1]), ("channel", CHANNEL)]
+    for scene_name, params in cases:
+        rows.append(dict(kind="forward", scene=scene_name, A=params["A"],
+                         formulation="paper, seeded by the reduced PINN",
+                         reference="inertial",
+                         **startup_forward(scene_name, params, paper, "inertial", 0,
+                                           args.warm_lbfgs, warm_start="reduced")))
+        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    for A in args.paper_inverse:
+        truth = next(c for c in SHEAR_CASES if c["A"] == A)
+        rows.append(dict(kind="inverse", scene="shear",
+                         formulation="paper, seeded by the reduced PINN",
+                         **startup_inverse(truth, paper, 0, args.warm_lbfgs, 1e-3,
+                                           warm_start="reduced")))
+        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    return rows
 
 
 def startups_reduced(args):
@@ -345,13 +374,14 @@ def markdown(result):
     text = "\n".join(lines) + "\n"
     if result.get("startups"):
         text += "\n" + startup_markdown(result["startups"]
+                                         + result.get("startups_warm", [])
                                          + result.get("startups_reduced", []))
     return text
 
 
 SECTIONS = {"speed": speed, "target": time_to_target, "accuracy": accuracy,
             "paper": paper_forward, "startups": startups,
-            "startups_reduced": startups_reduced}
+            "startups_warm": startups_warm, "startups_reduced": startups_reduced}
 
 
 def main(args):
@@ -395,9 +425,12 @@ if __name__ == "__main__":
     parser.add_argument("--paper-inverse", type=float, nargs="*", default=[0.84],
                         help="true A of the paper-formulation inverse start-ups")
     parser.add_argument("--paper-inverse-adam", type=int, default=10000)
+    parser.add_argument("--warm-lbfgs", type=int, default=1000,
+                        help="L-BFGS steps of the seeded paper start-ups (no Adam)")
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run)")
     a = parser.parse_args()
     if a.quick:
         a.lbfgs, a.paper_steps, a.ladder, a.paper_forward = 200, 20, [200], 0
         a.paper_adam, a.paper_lbfgs, a.reduced_lbfgs, a.paper_inverse_adam = 20, 0, 20, 20
+        a.warm_lbfgs = 20
     main(a)

@@ -24,6 +24,7 @@ pinn_ablation.jsonl and writes pinn_ablation.md from all rows there;
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -54,6 +55,12 @@ ROWS = [
      dict(hard_ic=True, time_map="log", n_collocation=1024)),
     ("defaults, decaying rate", "the defaults, Adam's rate decaying 1e-3 -> 1e-5", 3000,
      dict(hard_ic=True, time_map="log")),
+    ("defaults+causal1", "the defaults and causal weighting, eps = 1", 3000,
+     dict(hard_ic=True, time_map="log", causal=1.0)),
+    ("defaults+fourier8", "the defaults and 8 Fourier features of the mapped time", 3000,
+     dict(hard_ic=True, time_map="log", time_features=8)),
+    ("defaults, marching 4", "the defaults, time-marching over 4 growing windows", 3000,
+     dict(hard_ic=True, time_map="log", march=4)),
 ]
 # Adam's learning rate per row (default 1e-3, the paper's): a decay over the row's steps.
 DECAY = {"defaults, decaying rate": 1e-2}
@@ -84,10 +91,15 @@ def run_row(name, adam, options, seed=0):
         import optax
 
         rate = optax.exponential_decay(1e-3, adam, DECAY[name])
+    options = dict(options)
+    stages = options.pop("march", 0)
     start = time.perf_counter()
-    sol = calib.pinn_forward(scene, params, formulation=calib.Paper(**options), t=T,
-                             adam_steps=adam, lbfgs_steps=0, seed=seed, monitor=error,
-                             check_branch=False, learning_rate=rate)
+    if stages:
+        sol = marching(scene, params, calib.Paper(**options), T, adam, stages, seed, error)
+    else:
+        sol = calib.pinn_forward(scene, params, formulation=calib.Paper(**options), t=T,
+                                 adam_steps=adam, lbfgs_steps=0, seed=seed, monitor=error,
+                                 check_branch=False, learning_rate=rate)
     e = np.max(np.abs(sol.u(y, t) - ref), axis=1) / peak
     problem, part = sol.problem, sol.model.parts[0]
     batch = problem.sample(jax.random.key(7))
@@ -95,12 +107,58 @@ def run_row(name, adam, options, seed=0):
         batch["pde"]))
     names = ["continuity", "x-momentum", "y-momentum", "fluidity", "closure xx",
              "closure yy", "closure xy"]
-    return dict(name=name, adam=adam, opts=options, seed=seed, err=float(e.max()),
+    return dict(name=name, adam=adam, opts=dict(options, **({"march": stages} if stages else {})),
+                seed=seed, err=float(e.max()),
                 t_worst=float(t[np.argmax(e)]), loss=float(sol.info.loss),
                 parts=sol.info.parts, wall=time.perf_counter() - start,
                 rates=sol.info.steps_per_second,
                 components=dict(zip(names, np.mean(r ** 2, axis=0).tolist(), strict=True)),
                 monitored=[(i, s, d) for i, s, d in sol.info.monitored])
+
+
+def marching(scene, params, form, T, adam, stages, seed, error):
+    """Time-marching (a curriculum over the start-up; e.g. Wight & Zhao 2021, Krishnapriyan
+    et al. 2021): `stages` windows [0, T_k] growing evenly in the mapped time to the whole
+    window, adam / stages Adam steps each, every one starting from the last one's network.
+    The network's input map stays that of the whole window; only where the residual and
+    the walls are sampled grows. The pieces are `calib.pinn_forward`'s own."""
+    import jax
+    import jax.numpy as jnp
+
+    import calib
+    import pinn
+    from calib._pinn import ngf
+
+    material = calib.Material(**params, t0=1e-3)
+    problem = ngf._problem(form, scene, ngf._scene_scales(scene, material, T))
+    g_init = float(1e-2 * scene.g_scale())
+    known = {k: jnp.asarray(float(getattr(material, k))) for k in ("A", "mu_s", "b", "t0")}
+    keys = jax.random.split(jax.random.key(seed), stages + 1)
+    model = ngf.NGFModel((problem.init(keys[0]),), {}, known)
+    loss = ngf._loss((problem,), form, (g_init,), (None,))
+    base = ngf._sampler((problem,), (None,))
+    tmap = problem.time_map
+    monitored, offset, seconds, info = [], 0, 0.0, None
+
+    def solution(m):
+        return ngf.PinnSolution(scene, params, form.name, m, problem, None)
+
+    for k in range(1, stages + 1):
+        fraction = k / stages
+
+        def sample(key, fraction=fraction):
+            batch = base(key)
+            for name in ("pde0", "bc0"):
+                x = batch[name]
+                batch[name] = x.at[:, 2].set(tmap.t_of(tmap.tau(x[:, 2]) * fraction))
+            return batch
+
+        model, info = pinn.train(model, loss, sample, key=keys[k], adam_steps=adam // stages,
+                                 lbfgs_steps=0, monitor=lambda m: error(solution(m)))
+        monitored += [(i + offset, sec + seconds, d) for i, sec, d in info.monitored]
+        offset, seconds = offset + info.iterations, seconds + info.wall_time
+    info = dataclasses.replace(info, monitored=tuple(monitored))
+    return ngf.PinnSolution(scene, params, form.name, model, problem, info)
 
 
 def table(rows) -> str:

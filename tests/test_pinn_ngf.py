@@ -271,6 +271,56 @@ def test_paper_log_time_map_and_causal_weights():
     np.testing.assert_allclose(r, r0 * np.sqrt(w[bins])[:, None], rtol=1e-12)
 
 
+def test_paper_time_features_widen_the_input():
+    """Paper(time_features=n) appends sin / cos (k pi tau), k = 1..n, of the mapped time
+    to the network's inputs of a transient (a steady problem has no time to expand)."""
+    import jax
+
+    scene, T = calib.Shear(), 0.1
+    problem, (field,), _ = _paper_problem(scene, T, time_features=3)
+    x = jnp.array([0.001, 0.004, 0.03])
+    z = np.asarray(field.inputs(x))
+    tau = float(problem.time_map.tau(0.03))
+    k = np.arange(1, 4) * np.pi * tau
+    np.testing.assert_allclose(z[-6:], np.concatenate([np.sin(k), np.cos(k)]), rtol=1e-12)
+    assert z.shape == (4 + 6,) and np.isfinite(np.asarray(field(x))).all()
+    steady, (field_s,), _ = _paper_problem(scene, None, time_features=3)
+    assert np.asarray(field_s.inputs(x[:2])).shape == (3,)
+    assert jax.vmap(field)(jnp.stack([x, x])).shape == (2, 6)
+
+
+def test_paper_warm_start_from_a_solution_lands_near_it():
+    """warm_start=<a transient calib.Solution> fits the paper network to its fields
+    (u, the lithostatic P, sigma_xy = -tau and the log of the derived g) before the
+    physics: with no physics steps after it the network's u is within a few per cent of
+    the seed's, where the unseeded network is far off; bad seeds are refused by name."""
+    scene, T = calib.Shear(), 0.01
+    H = float(scene.H)
+    t = jnp.linspace(0.0, T, 21)
+    seed = calib.solve(scene, FORWARD[0.97], jnp.linspace(0.0, H, 25), t, model="inertial")
+    small = Paper(width=16, depth=2, n_collocation=64)
+    y, tt = np.asarray(seed.y), np.asarray(t)[1:]
+    u_seed = np.asarray(seed.u)[1:]
+    U = float(np.max(np.abs(u_seed)))
+    errors = {}
+    for name, warm in (("seeded", seed), ("unseeded", None)):
+        sol = pinn_forward(scene, FORWARD[0.97], formulation=small, t=T, adam_steps=0,
+                           lbfgs_steps=0, warm_start=warm, check_branch=False)
+        errors[name] = float(np.sqrt(np.mean((sol.u(y, tt) - u_seed) ** 2))) / U
+    assert errors["seeded"] < 0.05 and errors["seeded"] < 0.2 * errors["unseeded"]
+    bad = [("spectral", "the paper formulation must be"),
+           (calib.solve(scene, FORWARD[0.97], jnp.linspace(0.0, H, 9)), "transient calib"),
+           (calib.solve(scene, FORWARD[0.97], jnp.linspace(0.0, H, 9), t[:5],
+                        model="inertial"), "reach the end of the window")]
+    for warm, message in bad:
+        with pytest.raises(ValueError, match=message):
+            pinn_forward(scene, FORWARD[0.97], formulation=small, t=T, adam_steps=0,
+                         lbfgs_steps=0, warm_start=warm)
+    with pytest.raises(ValueError, match="seeds the paper formulation"):
+        pinn_forward(scene, FORWARD[0.97], t=T, adam_steps=0, lbfgs_steps=0,
+                     warm_start="reduced")
+
+
 def _without_causal(problem):
     """The same problem without causal weighting."""
     import dataclasses
@@ -295,6 +345,8 @@ def test_bad_arguments_name_the_argument():
         Paper(time_map="sqrt")
     with pytest.raises(ValueError, match=r"Paper\(causal"):
         Paper(causal=-1.0)
+    with pytest.raises(ValueError, match=r"Paper\(time_features"):
+        Paper(time_features=-1)
     with pytest.raises(ValueError, match="multiple of `causal_bins`"):
         Paper(causal=1.0, causal_bins=16, n_collocation=100)
     with pytest.raises(ValueError, match="monitor"):

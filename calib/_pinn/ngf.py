@@ -415,8 +415,14 @@ def _pretrain(model, problems, targets, key, steps, progress):
         batch[f"seed{i}"] = tuple(jnp.asarray(a) for a in target)
     if not terms:
         return model
+    if any(isinstance(p, PaperProblem) for p in problems):
+        # The paper network's g holds derivatives of its u: a fit to the guess needs
+        # Adam at the paper's rate and a polish (benchmarks/pinn_diagnosis.py).
+        adam, lbfgs, rate = 2000, 500, 1e-3
+    else:
+        adam, lbfgs, rate = steps, 0, 1e-2
     model, _ = pinn.train(model, pinn.Loss(terms), lambda k: batch, key=key,
-                          adam_steps=steps, lbfgs_steps=0, learning_rate=1e-2,
+                          adam_steps=adam, lbfgs_steps=lbfgs, learning_rate=rate,
                           progress=progress)
     return model
 
@@ -460,6 +466,57 @@ def _train(where, problems, formulation, g_inits, data, known, infer, init, adam
 
 
 _WARM = "'auto', 'spectral', 'local', 'none', None or a steady calib.Solution"
+_WARM_PAPER = ("'auto', 'none', None, 'reduced', a reduced-formulation PinnSolution or a "
+               "calib.Solution")
+
+
+def _describe(warm_start):
+    return repr(warm_start) if isinstance(warm_start, str) else type(warm_start).__name__
+
+
+def _paper_target(where, warm_start, problem, material):
+    """The (points, outputs, g) a paper network is pre-trained on (`PaperProblem.
+    seed_target`), from a planar guess of the fields: "reduced" (the reduced PINN trained
+    at `material`, a guess of the parameters in an inverse problem: scene knowledge and
+    the equations only), a reduced `PinnSolution` of the same window, or a
+    `calib.Solution` (steady for a steady problem; a transient one covering the window,
+    whose times are used as they are)."""
+    T = problem.scales.T
+    if warm_start == "reduced":
+        params = {k: float(getattr(material, k)) for k in ("A", "mu_s", "b", "t0")}
+        # The reduced transient's budget of benchmarks/pinn.py (0.3 % of U on the shear
+        # start-up); its steady state converges in far fewer L-BFGS steps.
+        warm_start = pinn_forward(problem.scene, params, formulation="reduced", t=T,
+                                  adam_steps=2000, lbfgs_steps=8000 if T else 3000,
+                                  warm_start="auto", check_branch=False)
+    key = jax.random.key(1)
+    if isinstance(warm_start, PinnSolution):
+        if warm_start.formulation != "reduced" or warm_start.problem.scales.T != T:
+            raise ValueError(f"{where}: a PinnSolution seeds the paper formulation only "
+                             "when it is the reduced formulation's of the same window "
+                             f"(t = {T}), got the {warm_start.formulation} formulation's "
+                             f"at t = {warm_start.problem.scales.T}")
+        y, t = problem.seed_grid()
+        return problem.seed_target(y, t, warm_start.u(y, t), warm_start.g(y, t),
+                                   warm_start.tau(y, t), key)
+    if isinstance(warm_start, Solution):
+        if (warm_start.t is None) != (T is None):
+            kind = "steady" if T is None else "transient"
+            raise ValueError(f"{where}: `warm_start` must be a {kind} calib.Solution for "
+                             f"this {kind} problem")
+        y, u, g, tau = (np.asarray(a) for a in (warm_start.y, warm_start.u, warm_start.g,
+                                                 warm_start.tau))
+        t = None
+        if T is not None:
+            t = np.asarray(warm_start.t)
+            keep = (t > 0) & (t <= T * (1 + 1e-12))
+            if not keep.any() or t.max() < T * (1 - 1e-9):
+                raise ValueError(f"{where}: a transient `warm_start` must reach the end of "
+                                 f"the window, t = {T}, got times up to {t.max()}")
+            t, u, g, tau = t[keep], u[keep], g[keep], tau[keep]
+        return problem.seed_target(y, t, u, g, tau, key)
+    raise ValueError(f"{where}: `warm_start` for the paper formulation must be "
+                     f"{_WARM_PAPER}, got {_describe(warm_start)}")
 
 
 def _warm_target(where, warm_start, problem, material):
@@ -473,8 +530,9 @@ def _warm_target(where, warm_start, problem, material):
     if warm_start is None:
         warm_start = "none"
     if isinstance(warm_start, str) and warm_start not in ("auto", "spectral", "local",
-                                                          "none"):
-        raise ValueError(f"{where}: `warm_start` must be {_WARM}, got {warm_start!r}")
+                                                          "none", "reduced"):
+        raise ValueError(f"{where}: `warm_start` must be {_WARM} (or, for the paper "
+                         f"formulation, {_WARM_PAPER}), got {warm_start!r}")
     if warm_start == "auto":
         # A steady stress-driven flow (no wall drives it) falls onto g = 0 from a flat start.
         stress_driven = not problem.scene.moving_wall and not problem.transient
@@ -482,8 +540,11 @@ def _warm_target(where, warm_start, problem, material):
             else "none"
     if warm_start == "none":
         return None, None
-    if not isinstance(problem, ReducedProblem):
-        raise ValueError(f"{where}: `warm_start` needs the reduced formulation")
+    if isinstance(problem, PaperProblem):
+        return _paper_target(where, warm_start, problem, material), None
+    if warm_start == "reduced" or isinstance(warm_start, PinnSolution):
+        raise ValueError(f"{where}: `warm_start` {_describe(warm_start)} seeds the paper "
+                         "formulation; the reduced one takes " + _WARM)
     if warm_start == "local":
         return problem.local_guess(material), None
     if warm_start == "spectral":

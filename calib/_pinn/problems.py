@@ -174,11 +174,15 @@ class Paper(eqx.Module):
     time_map: str = "log"
     causal: float = 0.0
     causal_bins: int = 16
+    time_features: int = 0
 
     def __check_init__(self):
         for name in ("width", "depth", "n_collocation", "causal_bins"):
             if getattr(self, name) < 1:
                 raise ValueError(f"calib.pinn: `Paper({name}=...)` must be positive")
+        if not (isinstance(self.time_features, int) and self.time_features >= 0):
+            raise ValueError("calib.pinn: `Paper(time_features=...)` must be a whole number "
+                             f">= 0, got {self.time_features!r}")
         if self.fluidity_norm not in ("relative", "absolute"):
             raise ValueError("calib.pinn: `Paper(fluidity_norm=...)` must be 'relative' "
                              f"or 'absolute', got {self.fluidity_norm!r}")
@@ -619,6 +623,7 @@ class _PaperInputs(eqx.Module):
     H: float = eqx.field(static=True)
     periodic: bool = eqx.field(static=True)
     tmap: _TimeMap | None
+    time_features: int = eqx.field(static=True, default=0)
 
     def __call__(self, x):
         if self.periodic:
@@ -628,7 +633,11 @@ class _PaperInputs(eqx.Module):
             parts = [2 * x[0] / self.H - 1]
         parts.append(2 * x[1] / self.H - 1)
         if self.tmap is not None:
-            parts.append(2 * self.tmap.tau(x[2]) - 1)
+            tau = self.tmap.tau(x[2])
+            parts.append(2 * tau - 1)
+            # Fourier features of the mapped time: sin / cos (k pi tau), k = 1..n.
+            k = jnp.arange(1, self.time_features + 1) * jnp.pi * tau
+            return jnp.concatenate([jnp.stack(parts), jnp.sin(k), jnp.cos(k)])
         return jnp.stack(parts)
 
 
@@ -678,8 +687,9 @@ class PaperProblem(eqx.Module):
     def init(self, key):
         s, o = self.scales, self.options
         n_in = (3 if self.transient else 2) + (1 if o.periodic_x else 0)
-        net = pinn.MLP(n_in, 6, o.width, o.depth, key=key)
-        inputs = _PaperInputs(s.H, o.periodic_x, self.time_map)
+        features = o.time_features if self.transient else 0
+        net = pinn.MLP(n_in + 2 * features, 6, o.width, o.depth, key=key)
+        inputs = _PaperInputs(s.H, o.periodic_x, self.time_map, features)
         out = jnp.array([s.U, s.U, self.P_scale, s.tau, s.tau, s.tau])
 
         # sigma_xy = -tau starts (raw = 0) at the scene's stress law mid-layer with the
@@ -831,6 +841,46 @@ class PaperProblem(eqx.Module):
         """u at points (y[, t]) on the line x = H / 2."""
         x = jnp.concatenate([jnp.full_like(yt[:, :1], self.scales.H / 2), yt], 1)
         return jax.vmap(part[0])(x)[:, 0]
+
+    def seed_grid(self, n=33):
+        """Heights and times (None: steady) of a warm start's guess: n heights, and n - 1
+        times evenly spaced in the mapped time (most of them early with the log map)."""
+        y = np.linspace(0.0, self.scales.H, n)
+        if not self.transient:
+            return y, None
+        tmap = self.time_map
+        assert tmap is not None
+        return y, np.asarray(tmap.t_of(np.linspace(0.0, 1.0, n)[1:]))
+
+    def seed_target(self, y, t, u, g, tau, key):
+        """The six outputs of a planar guess (u, g, tau on heights y [and times t], arrays
+        (ny,) or (nt, ny)): u, v = 0, the lithostatic P, sigma_xx = sigma_yy = 0 and
+        sigma_xy = -tau, at random x (the dummy direction), with g floored at 1e-12 of
+        its peak for its log. Returns (points, outputs, g) for `seed_residual`."""
+        Y = np.broadcast_to(y, np.shape(u))
+        P = np.asarray(self.scene.pressure(Y))
+        zero = np.zeros_like(Y)
+        outputs = np.stack([u, zero, P, zero, zero, -np.asarray(tau)], -1).reshape(-1, 6)
+        x = np.asarray(jax.random.uniform(key, Y.shape)) * self.scales.H
+        columns = [x, Y] + ([np.broadcast_to(np.asarray(t)[:, None], Y.shape)]
+                            if self.transient else [])
+        points = np.stack(columns, -1).reshape(len(outputs), -1)
+        g = np.asarray(g, float).ravel()
+        g = np.maximum(g, 1e-12 * float(np.max(g)))
+        return tuple(jnp.asarray(a) for a in (points, outputs, g))
+
+    def seed_residual(self, part, target, material=None):
+        """Misfit to a guess of the fields (`seed_target`): each output in its scale, and
+        the log of the fluidity the closure derives from them, g = P gamma_dot / tau_eq,
+        which holds the derivatives of u (weight 0.3: a 30 % error in g counts as a
+        10 % error of U in u)."""
+        x, outputs, g_target = target
+        field, s = part[0], self.scales
+        scale = jnp.array([s.U, s.U, self.P_scale, s.tau, s.tau, s.tau])
+        f = jax.vmap(field)(x)
+        g = jax.vmap(lambda z: self._fluidity(field, z))(x)
+        return jnp.concatenate([((f - outputs) / scale[None, :]).ravel(),
+                                0.3 * jnp.log(g / g_target)])
 
     def sample(self, key):
         s, o = self.scales, self.options
