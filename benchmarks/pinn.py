@@ -278,11 +278,15 @@ def startups_warm(args):
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
     for A in args.paper_inverse:
         truth = next(c for c in SHEAR_CASES if c["A"] == A)
-        rows.append(dict(kind="inverse", scene="shear",
-                         formulation="paper, seeded by the reduced PINN",
-                         **startup_inverse(truth, paper, 0, args.warm_lbfgs, 1e-3,
-                                           warm_start="reduced")))
-        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+        # The paper's data weight (1), and the reduced formulation's for clean data (100).
+        for w_data in (1.0, 100.0):
+            form = Paper(**PAPER_STARTUP, w_data=w_data)
+            rows.append(dict(kind="inverse", scene="shear",
+                             formulation=f"paper, seeded by the reduced PINN, w_data {w_data:g}",
+                             **startup_inverse(truth, form, 0, args.warm_lbfgs, 1e-3,
+                                               warm_start="reduced")))
+            print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}),
+                  flush=True)
     return rows
 
 

@@ -13,7 +13,9 @@ What each option is for (the issue's list, `calib.Paper` docstring):
     at rest); the option builds rest into the output and imposes g(y, 0+) = g_init;
   * time_map="log": t fed and sampled as log(1 + t / t0), for the first milliseconds;
   * hard_bc: no slip and P(H) = Pw built into the output;
-  * causal: causal weighting of the residual in time (Wang, Sankaran & Perdikaris 2024).
+  * causal: causal weighting of the residual in time (Wang, Sankaran & Perdikaris 2024);
+  * time_features: Fourier features of the mapped time;
+  * march (this script's): time-marching, the sampled window growing in stages.
 
 Run: `python benchmarks/pinn_ablation.py [--only NAME ...] [--out DIR]` (about 3-4 min
 a row on 2 cores; 11 min for the 10 000-step row). Appends each row to
@@ -184,10 +186,10 @@ def table(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
-NOTES = """Notes (session 12). The first nine rows were run by the scratch copy of `run_row`
-this script was made from, the last two by this script; one after another on the 2-core
-CPU, some beside other jobs, so the wall times are not comparable between rows (the
-iterations are). Where the largest
+NOTES = """Notes. The first nine rows (session 12) were run by the scratch copy of `run_row`
+this script was made from, the others by this script (the last three in session 13); one
+after another on the 2-core CPU, some beside other jobs, so the wall times are not
+comparable between rows (the iterations are). Where the largest
 residual reads "(not recorded)", the component breakdown was added after that row ran.
 
 - Every row settles within ~1000 steps at a loss of 0.07-0.3 and stays there: the error
@@ -206,7 +208,17 @@ residual reads "(not recorded)", the component breakdown was added after that ro
   the row) moves the plateau: 0.52 and 0.53.
 - Causal weighting at eps = 1 (with hard walls) ends at an error of 5.4, worst at 12 ms
   (the weights themselves were not recorded); at eps = 0.1 with the defaults it changes
-  nothing measurable at this budget.
+  nothing measurable at this budget, at eps = 1 with the defaults it ends at 0.44 (0.96
+  at 2000 steps: it wanders, it does not converge).
+- Eight Fourier features of the mapped time (`Paper(time_features=8)`): 0.52.
+  Time-marching over four growing windows (750 Adam steps each, `marching`): 0.44, with
+  the loss at 1.8 (the last window's residual not yet settled).
+- Why nothing here helps: benchmarks/pinn_diagnosis.py (results/pinn_diagnosis.md)
+  starts the same network at the answer. Fitted to the reference start-up its PINN loss
+  is below every plateau here, and descent on the PINN loss from there stays near it.
+  So the plateau is a basin the optimiser falls into from a random start, not the
+  loss's minimum. A start in the right basin (`pinn_forward(..., warm_start="reduced")`)
+  is what changes the result (results/pinn.md, "Start-ups").
 """
 
 

@@ -11,8 +11,11 @@ shear band. Two explanations predict different things:
     is not a minimum): then the network started at the reference drifts away from it
     while its PINN loss falls.
 
-This script tells them apart. It fits the paper's network (6 x 60 tanh, outputs u, v,
-P, sigma_xx, sigma_yy, sigma_xy, `Paper()` defaults) to the reference fields of
+This script tells them apart. It trains the paper's network (6 x 60 tanh, outputs u,
+v, P, sigma_xx, sigma_yy, sigma_xy, `Paper()` defaults) from its random start for
+`--plateau-steps` Adam steps (the ablation's default row), so that both states are
+judged on one batch; then, from the same start, it fits the network to the reference
+fields of
 `calib.solve(..., model="inertial")` (u, lithostatic P, sigma_xy = -tau, and the
 fluidity g = P gamma_dot / tau_eq that the closure derives from them, on a log scale),
 then trains it on the PINN loss alone (no reference) by L-BFGS (pure descent on that
@@ -20,7 +23,7 @@ loss) and by Adam at 1e-4, recording after every chunk the loss, its terms and
 max |u - u_ref| / U over 41 heights x 50 times.
 
 Run: `python benchmarks/pinn_diagnosis.py [--fit-steps N] [--pinn-steps N] [--out DIR]`
-(about 10 min on 2 cores at the defaults). Writes pinn_diagnosis.json and .md.
+(about 20 min on 2 cores at the defaults). Writes pinn_diagnosis.json and .md.
 """
 
 from __future__ import annotations
@@ -48,6 +51,9 @@ from calib._pinn import ngf  # noqa: E402
 from calib._pinn.problems import Paper  # noqa: E402
 
 PARAMS, T = dict(A=0.97, mu_s=0.145, b=1.20), 0.1
+# The figures' times (40 evenly over the window): after the wall's 1 ms ramp and the
+# inertial momentum layer it drives.
+AFTER_RAMP = 0.025 * T
 COMPONENTS = ["continuity", "x-momentum", "y-momentum", "fluidity", "closure xx",
               "closure yy", "closure xy"]
 
@@ -122,13 +128,22 @@ def main(args):
         total, parts = loss(m, eval_batch)
         r = np.asarray(residual(m, eval_batch["pde0"]))
         return dict(err=float(err.max()), t_worst=float(t[np.argmax(err)]),
+                    err_after_ramp=float(err[t >= AFTER_RAMP].max()),
+                    err_by_t=[(float(a), float(b)) for a, b in zip(t, err, strict=True)],
                     loss=float(total), parts={k: float(v) for k, v in parts.items()},
                     components=dict(zip(COMPONENTS, np.mean(r ** 2, 0).tolist(),
                                         strict=True)))
 
-    result = dict(params=PARAMS, T=T, fit_steps=args.fit_steps, pinn_steps=args.pinn_steps)
+    result = dict(params=PARAMS, T=T, fit_steps=args.fit_steps, fit_lbfgs=args.fit_lbfgs,
+                  pinn_steps=args.pinn_steps, plateau_steps=args.plateau_steps)
     result["start"] = state(model)
     print("random start", json.dumps(result["start"]), flush=True)
+    if args.plateau_steps:  # the ablation's default row, evaluated on the same batch
+        start = time.perf_counter()
+        plateau, _ = pinn.train(model, loss, sample, key=key, adam_steps=args.plateau_steps,
+                                lbfgs_steps=0, learning_rate=1e-3)
+        result["plateau"] = dict(state(plateau), wall_s=time.perf_counter() - start)
+        print("plateau", json.dumps(result["plateau"]), flush=True)
 
     fit = pinn.Loss({"fit": pinn.Term(FitTerm(problem), 1.0, "data")})
     batch = fit_batch(problem, scene, jax.random.key(1))
@@ -154,30 +169,38 @@ def main(args):
                             history=[(i, d) for i, _, d in info.monitored])
         print(name, json.dumps({k: v for k, v in result[name].items() if k != "history"}),
               flush=True)
-        with open(os.path.join(args.out, "pinn_diagnosis.json"), "w") as f:
-            json.dump(result, f, indent=1)
-    text = markdown(result)
-    with open(os.path.join(args.out, "pinn_diagnosis.md"), "w") as f:
-        f.write(text)
-    print(text)
+        save(args.out, result)  # after each arm: a cut-off run keeps what it measured
+    print(markdown(result))
+
+
+def save(out, result):
+    for name, text in (("pinn_diagnosis.json", json.dumps(result, indent=1)),
+                       ("pinn_diagnosis.md", markdown(result))):
+        with open(os.path.join(out, name), "w") as f:
+            f.write(text)
 
 
 def markdown(r) -> str:
     lines = ["# Paper formulation started at the answer (shear start-up, A = 0.97, "
              f"t <= {r['T']} s)", "",
-             "error = max |u - u_ref| / U over 41 heights x 50 times; loss on one fixed "
-             "batch (IC weighted 50, walls 20).", "",
-             "| state | error | loss | pde | fluidity residual | momentum x | closure xy |",
-             "|---|---|---|---|---|---|---|"]
+             "error = max |u - u_ref| / U over 41 heights x 50 times; 'after the ramp': "
+             f"over t >= {AFTER_RAMP} s (the figures' times); loss and residual terms "
+             "(mean squares) on one fixed batch (IC weighted 50, walls 20).", "",
+             "| state | error | after the ramp | loss | pde | fluidity residual | "
+             "momentum x | closure xy |", "|---|---|---|---|---|---|---|---|"]
     for name, label in (("start", "random initialisation"),
-                        ("fitted", f"fitted to the reference ({r['fit_steps']} Adam)"),
+                        ("plateau", f"trained from it, {r.get('plateau_steps')} Adam (the "
+                         "ablation's plateau)"),
+                        ("fitted", f"fitted to the reference ({r['fit_steps']} Adam + "
+                         f"{r.get('fit_lbfgs')} L-BFGS)"),
                         ("lbfgs", "then L-BFGS on the PINN loss"),
                         ("adam 1e-4", "then Adam 1e-4 on the PINN loss")):
         if name not in r:
             continue
         s = r[name]
         c = s["components"]
-        lines.append(f"| {label} | {s['err']:.3g} | {s['loss']:.3g} | "
+        lines.append(f"| {label} | {s['err']:.3g} | {s.get('err_after_ramp', np.nan):.3g} | "
+                     f"{s['loss']:.3g} | "
                      f"{s['parts']['pde0']:.3g} | {c['fluidity']:.3g} | "
                      f"{c['x-momentum']:.3g} | {c['closure xy']:.3g} |")
     for name in ("lbfgs", "adam 1e-4"):
@@ -191,9 +214,11 @@ def markdown(r) -> str:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.path.join(_HERE, "results"))
-    parser.add_argument("--fit-steps", type=int, default=4000)
-    parser.add_argument("--fit-lbfgs", type=int, default=500)
+    parser.add_argument("--fit-steps", type=int, default=6000)
+    parser.add_argument("--fit-lbfgs", type=int, default=1000)
     parser.add_argument("--pinn-steps", type=int, default=1500)
     parser.add_argument("--pinn-lbfgs", type=int, default=400)
     parser.add_argument("--chunk", type=int, default=100)
+    parser.add_argument("--plateau-steps", type=int, default=3000,
+                        help="Adam steps from the random start (0 skips that arm)")
     main(parser.parse_args())

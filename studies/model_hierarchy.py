@@ -27,14 +27,18 @@ except ImportError:  # run as a script
 
 BUDGET = {
     "tiny": dict(scenes=["shear"], nt=4, paper=dict(adam_steps=10, lbfgs_steps=0),
-                 paper_steady=dict(adam_steps=10, lbfgs_steps=0)),
+                 paper_steady=dict(adam_steps=10, lbfgs_steps=0),
+                 paper_seeded=dict(adam_steps=0, lbfgs_steps=10)),
     "small": dict(scenes=["shear", "channel"], nt=8,
                   paper=dict(adam_steps=1000, lbfgs_steps=300),
-                  paper_steady=dict(adam_steps=2000, lbfgs_steps=100)),
+                  paper_steady=dict(adam_steps=2000, lbfgs_steps=100),
+                  paper_seeded=dict(adam_steps=0, lbfgs_steps=300)),
     # The paper's 10 000 Adam steps; L-BFGS is cut short (2 it/s for this formulation here).
+    # Seeded by the reduced PINN, L-BFGS alone (benchmarks/results/pinn.md, "Start-ups").
     "full": dict(scenes=["shear", "channel"], nt=16,
                  paper=dict(adam_steps=5000, lbfgs_steps=100),
-                 paper_steady=dict(adam_steps=10000, lbfgs_steps=300)),
+                 paper_steady=dict(adam_steps=10000, lbfgs_steps=300),
+                 paper_seeded=dict(adam_steps=0, lbfgs_steps=1000)),
 }
 # Time windows: the shear start-up settles in ~0.2 s; the default channel (A = 0.48)
 # accelerates over milliseconds and reaches steady state in ~1 s.
@@ -86,12 +90,17 @@ def main(argv=None):
             curves[(kind, name)] = (t, _err_t(u, ref, peak))
         # The paper's formulation over (x, y, t) from rest, and without t (x, y): the
         # steady state, compared like the steady spectral model (exact late, not early).
-        for label, budget, window in (("paper 2D PINN", b["paper"], float(t[-1])),
-                                      ("paper 2D PINN, steady", b["paper_steady"], None)):
+        # Seeded: the reduced (quasi-static) PINN's start-up first, the paper network
+        # fitted to it, then the paper's own loss (from a random start it stalls).
+        for label, budget, window, seed in (
+                ("paper 2D PINN", b["paper"], float(t[-1]), None),
+                ("paper 2D PINN, seeded by the reduced PINN", b["paper_seeded"],
+                 float(t[-1]), "reduced"),
+                ("paper 2D PINN, steady", b["paper_steady"], None, None)):
             C.say(f"model_hierarchy: {kind}: {label}")
             sol, status = C.guarded(f"pinn_forward {label}", calib.pinn_forward, scene,
                                     params, formulation="paper", t=window, seed=args.seed,
-                                    **budget)
+                                    warm_start=seed, **budget)
             u = None
             if sol is not None:
                 u = sol.u(np.asarray(y), t) if window else np.broadcast_to(

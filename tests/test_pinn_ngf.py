@@ -289,6 +289,30 @@ def test_paper_time_features_widen_the_input():
     assert jax.vmap(field)(jnp.stack([x, x])).shape == (2, 6)
 
 
+def test_paper_seed_target_ramps_a_quasi_static_guess():
+    """A quasi-static guess is at full speed from t = 0; as a seed of the start-up from
+    rest its u and tau take the factor phi(t) = 1 - exp(-t / t_r) (the wall's ramp), so it
+    meets the ramped wall; P is lithostatic, sigma_xy = -tau, and g is left as it is."""
+    import jax
+
+    scene, T = calib.Shear(), 0.1
+    problem, _, _ = _paper_problem(scene, T)
+    y, t = problem.seed_grid(5)
+    u = np.tile(np.linspace(0.0, float(scene.U), 5), (4, 1))
+    g, tau = np.full_like(u, 0.1), np.full_like(u, 20.0)
+    for start_up in (False, True):
+        x, out, g_t = (np.asarray(a) for a in problem.seed_target(
+            y, t, u, g, tau, jax.random.key(0), start_up=start_up))
+        phi = -np.expm1(-x[:, 2] / float(scene.ramp)) if start_up else 1.0
+        np.testing.assert_allclose(out[:, 0], u.ravel() * phi, rtol=1e-12)
+        np.testing.assert_allclose(out[:, 5], -20.0 * phi, rtol=1e-12)
+        np.testing.assert_allclose(out[:, 2], np.asarray(scene.pressure(x[:, 1])), rtol=1e-12)
+        np.testing.assert_allclose(g_t, 0.1)
+        top = x[:, 1] == float(scene.H)
+        np.testing.assert_allclose(out[top, 0], np.asarray(
+            scene.wall_velocity(x[top, 2], start_up)), rtol=1e-12)
+
+
 def test_paper_warm_start_from_a_solution_lands_near_it():
     """warm_start=<a transient calib.Solution> fits the paper network to its fields
     (u, the lithostatic P, sigma_xy = -tau and the log of the derived g) before the

@@ -497,8 +497,9 @@ def _paper_target(where, warm_start, problem, material):
                              f"(t = {T}), got the {warm_start.formulation} formulation's "
                              f"at t = {warm_start.problem.scales.T}")
         y, t = problem.seed_grid()
+        # The reduced transient is quasi-static: at full speed from t = 0.
         return problem.seed_target(y, t, warm_start.u(y, t), warm_start.g(y, t),
-                                   warm_start.tau(y, t), key)
+                                   warm_start.tau(y, t), key, start_up=True)
     if isinstance(warm_start, Solution):
         if (warm_start.t is None) != (T is None):
             kind = "steady" if T is None else "transient"
@@ -514,7 +515,8 @@ def _paper_target(where, warm_start, problem, material):
                 raise ValueError(f"{where}: a transient `warm_start` must reach the end of "
                                  f"the window, t = {T}, got times up to {t.max()}")
             t, u, g, tau = t[keep], u[keep], g[keep], tau[keep]
-        return problem.seed_target(y, t, u, g, tau, key)
+        return problem.seed_target(y, t, u, g, tau, key,
+                                   start_up=warm_start.model != "inertial")
     raise ValueError(f"{where}: `warm_start` for the paper formulation must be "
                      f"{_WARM_PAPER}, got {_describe(warm_start)}")
 
@@ -601,7 +603,15 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             knowledge only), "auto" ("spectral" for a steady channel) or "none"/None
             (default). The stress-driven channel needs one: from a flat start its PINN
             falls onto g = 0 (raised as a collapse), and from "local" it settles on a
-            slow false branch (raised as a `PinnBranchError`).
+            slow false branch (raised as a `PinnBranchError`). The paper formulation
+            takes "reduced" (the reduced PINN trained at `params` first, 2000 Adam +
+            8000 L-BFGS for a start-up, then the paper network fitted to its u, the
+            lithostatic P, sigma_xy = -tau and log g over 2000 Adam + 500 L-BFGS
+            steps), a reduced `PinnSolution` of the same window or a `calib.Solution`
+            (steady, or a transient that covers the window); "auto" is no seed there.
+            From a random start the paper's start-up settles ~50 % of U off; the
+            reduced seed puts it in the basin of the true start-up
+            (benchmarks/pinn_diagnosis.py, benchmarks/results/pinn.md).
         check_branch: for a steady channel, compare the learned flow rate with the
             spectral solver's and raise `PinnBranchError` beyond 10 % (a false branch).
         monitor: `monitor(solution) -> {name: float}`, called with the `PinnSolution`
@@ -684,7 +694,9 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
             "spectral" (every steady dataset so), "local", "none"/None, or a list of
             steady `calib.Solution`s, one per dataset. The guess is not the truth:
             the data pull the fields to their own branch, and a fit that still misses
-            the data raises `PinnBranchError`.
+            the data raises `PinnBranchError`. The paper formulation takes "reduced"
+            (the reduced forward PINN at the starting guess, see `pinn_forward`) or
+            one seed per dataset as there; "auto" is no seed.
 
     Returns:
         `PinnEstimate`.

@@ -159,6 +159,18 @@ class Paper(eqx.Module):
     * causal, causal_bins: causal weighting of the residual in time (Wang, Sankaran &
       Perdikaris 2024): slice i of `causal_bins` (in mapped time) counts with
       w_i = exp(-causal sum_{k<i} L_k); 0 (default) switches it off.
+    * time_features: n Fourier features of the mapped time, sin / cos (k pi tau) for
+      k = 1..n, appended to a transient's inputs (0, default: none; 8 changed nothing
+      in the ablation, 0.52 of U against 0.50). Deterministic harmonics of t alone,
+      beside the raw inputs, unlike `pinn.MLP(fourier=...)`, whose random features
+      mix every input (x, y and t) and replace them.
+
+    From a random start every variant settles on the same state without a band. It is
+    not the loss's minimum: a network fitted to the reference start-up has a PINN loss
+    below every plateau, and descent from there stays near it
+    (benchmarks/pinn_diagnosis.py). So the paper formulation needs a start in the right
+    basin, `pinn_forward(..., warm_start="reduced")`: the reduced PINN's quasi-static
+    start-up, to which the paper network is fitted before its own loss takes over.
     """
 
     width: int = 60
@@ -852,11 +864,19 @@ class PaperProblem(eqx.Module):
         assert tmap is not None
         return y, np.asarray(tmap.t_of(np.linspace(0.0, 1.0, n)[1:]))
 
-    def seed_target(self, y, t, u, g, tau, key):
+    def seed_target(self, y, t, u, g, tau, key, start_up=False):
         """The six outputs of a planar guess (u, g, tau on heights y [and times t], arrays
         (ny,) or (nt, ny)): u, v = 0, the lithostatic P, sigma_xx = sigma_yy = 0 and
         sigma_xy = -tau, at random x (the dummy direction), with g floored at 1e-12 of
-        its peak for its log. Returns (points, outputs, g) for `seed_residual`."""
+        its peak for its log. Returns (points, outputs, g) for `seed_residual`.
+
+        start_up: the guess is quasi-static, at full speed from t = 0: multiply its u and
+        tau by the start-up factor phi(t) = 1 - exp(-t / t_r) of `Paper(hard_ic=True)`
+        (the moving wall's own ramp), which leaves g = P gamma_dot / tau_eq as it is and
+        makes the guess meet the ramped wall and rest at t = 0."""
+        if start_up and self.transient and self.options.hard_ic:
+            phi = -np.expm1(-np.asarray(t) / self.start_time)[:, None]
+            u, tau = np.asarray(u) * phi, np.asarray(tau) * phi
         Y = np.broadcast_to(y, np.shape(u))
         P = np.asarray(self.scene.pressure(Y))
         zero = np.zeros_like(Y)
