@@ -268,12 +268,15 @@ def startups_warm(args):
     A = 1, not at the truth. benchmarks/pinn_diagnosis.py shows why a seed is needed."""
     paper = Paper(**PAPER_STARTUP)
     rows = []
-    cases = [("shear", FORWARD[0]), ("shear", FORWARD[1]), ("channel", CHANNEL)]
-    for scene_name, params in cases:
+    # The last case adds the zero-flux wall condition the paper does not state.
+    flux = Paper(**PAPER_STARTUP, wall_flux=True)
+    cases = [("shear", FORWARD[0], paper, ""), ("shear", FORWARD[1], paper, ""),
+             ("channel", CHANNEL, paper, ""), ("shear", FORWARD[0], flux, ", wall flux")]
+    for scene_name, params, form, extra in cases:
         rows.append(dict(kind="forward", scene=scene_name, A=params["A"],
-                         formulation="paper, seeded by the reduced PINN",
+                         formulation="paper, seeded by the reduced PINN" + extra,
                          reference="inertial",
-                         **startup_forward(scene_name, params, paper, "inertial", 0,
+                         **startup_forward(scene_name, params, form, "inertial", 0,
                                            args.warm_lbfgs, warm_start="reduced")))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
     for A in args.paper_inverse:

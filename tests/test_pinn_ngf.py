@@ -313,6 +313,26 @@ def test_paper_seed_target_ramps_a_quasi_static_guess():
             scene.wall_velocity(x[top, 2], start_up)), rtol=1e-12)
 
 
+def test_paper_wall_flux_is_the_relative_fluidity_gradient_at_the_walls():
+    """Paper(wall_flux=True) adds the zero-flux condition the scenes assume (dg/dy = 0 at
+    the walls; the paper states only no slip) as a fourth wall residual, H (dg/dy) / g
+    of the closure's g = P gamma_dot / tau_eq: checked against a central difference."""
+
+    scene, T = calib.Shear(), 0.1
+    H = float(scene.H)
+    problem, part, _ = _paper_problem(scene, T, wall_flux=True)
+    x = jnp.array([[0.3 * H, 0.0, 0.02], [0.7 * H, H, 0.05]])
+    r = np.asarray(problem.walls(part, x))
+    plain, _, _ = _paper_problem(scene, T)
+    assert r.shape == (2, 4) and np.asarray(plain.walls(part, x)).shape == (2, 3)
+    g = lambda z: float(problem._fluidity(part[0], jnp.asarray(z)))  # noqa: E731
+    h = 1e-6 * H
+    for point, value in zip(np.asarray(x), r[:, 3], strict=True):
+        up, down = point + [0, h, 0], point - [0, h, 0]
+        np.testing.assert_allclose(value, (g(up) - g(down)) / (2 * h) * H / g(point),
+                                   rtol=1e-5)
+
+
 def test_paper_warm_start_from_a_solution_lands_near_it():
     """warm_start=<a transient calib.Solution> fits the paper network to its fields
     (u, the lithostatic P, sigma_xy = -tau and the log of the derived g) before the

@@ -165,6 +165,13 @@ class Paper(eqx.Module):
       beside the raw inputs, unlike `pinn.MLP(fourier=...)`, whose random features
       mix every input (x, y and t) and replace them.
 
+    * wall_flux: add the zero-flux condition dg/dy = 0 at the walls (the scenes' default,
+      MODEL.md; the paper states only no slip, and its fluidity equation, second order
+      in y, is left without a boundary condition) as a wall residual H (dg/dy) / g.
+      Off by default: seeded from the quasi-static start-up it did not keep the
+      channel's flow (0.92 of the peak off against 0.99 without), and on the shear
+      start-up see benchmarks/results/pinn.md.
+
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: a network fitted to the reference start-up has a PINN loss
     below every plateau, and descent from there stays near it
@@ -187,6 +194,7 @@ class Paper(eqx.Module):
     causal: float = 0.0
     causal_bins: int = 16
     time_features: int = 0
+    wall_flux: bool = False
 
     def __check_init__(self):
         for name in ("width", "depth", "n_collocation", "causal_bins"):
@@ -833,7 +841,15 @@ class PaperProblem(eqx.Module):
         t = x[:, 2] if self.transient else 0.0
         wall_u = jnp.where(top, scene.wall_velocity(t, self.transient), 0.0)
         r_p = jnp.where(top, (f[:, 2] - scene.Pw) / self.P_scale, 0.0)
-        return jnp.stack([(f[:, 0] - wall_u) / s.U, f[:, 1] / s.U, r_p], 1)
+        r = [(f[:, 0] - wall_u) / s.U, f[:, 1] / s.U, r_p]
+        if self.options.wall_flux:
+            # Zero fluidity flux, dg/dy = 0 (the scenes' default, MODEL.md), relative to
+            # g / H: g = P gamma_dot / tau_eq, so this is a second derivative of u.
+            field = part[0]
+            g, g_y = jax.vmap(lambda z: jax.jvp(lambda w: self._fluidity(field, w), (z,),
+                                                (_unit(z, 1),)))(x)
+            r.append(g_y * s.H / g)
+        return jnp.stack(r, 1)
 
     def initial(self, part, g_init, x, material=None):
         """Start from rest: u = v = 0 (the paper's only initial condition; g follows from
