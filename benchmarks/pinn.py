@@ -208,7 +208,7 @@ def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0,
 
 
 def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0,
-                    warm_start="auto"):
+                    warm_start="auto", init=None):
     """A from clean start-up readings (10 heights x 10 times of the inertial start-up,
     mu_s and b known), with A after every chunk."""
     scene = calib.Shear()
@@ -221,7 +221,8 @@ def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0,
     data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
     est = pinn_estimate([data], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]),
                         formulation=formulation, adam_steps=adam, lbfgs_steps=lbfgs,
-                        learning_rate=learning_rate, seed=seed, warm_start=warm_start)
+                        learning_rate=learning_rate, seed=seed, warm_start=warm_start,
+                        init=init)
     history = [(i, round(sec, 2), dict(error=v["A"] / truth["A"] - 1))
                for i, sec, v in est.info.monitored]
     it, seconds = _first_below([(i, s_, dict(e=abs(v["error"]))) for i, s_, v in history],
@@ -293,6 +294,46 @@ def startups_warm(args):
     return rows
 
 
+def startups_inverse_guess(args):
+    """The seeded paper inverse started nearer the answer: at the true A (does the paper
+    loss keep it there?) and 7 % above it (does it move towards it?), each seeded by the
+    reduced PINN at that guess; w_data 100, where the readings weigh most."""
+    rows = []
+    for A in args.paper_inverse:
+        truth = next(c for c in SHEAR_CASES if c["A"] == A)
+        for guess in (A, round(1.07 * A, 4)):
+            form = Paper(**PAPER_STARTUP, w_data=100.0)
+            rows.append(dict(kind="inverse", scene="shear",
+                             formulation=f"paper, seeded by the reduced PINN, w_data 100, "
+                             f"from A = {guess:g}",
+                             **startup_inverse(truth, form, 0, args.warm_lbfgs, 1e-3,
+                                               warm_start="reduced", init=dict(A=guess))))
+            print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}),
+                  flush=True)
+    return rows
+
+
+def startups_two_stage(args):
+    """The paper formulation's inverse in two stages, for the paper's three shear figure
+    cases: the reduced PINN's inverse (its defaults) gives A, then the paper network,
+    seeded by the reduced forward PINN at that A, trains on its own loss with A free
+    (1000 L-BFGS, w_data 100). The wall time is both stages' training, the seed's not
+    included; 'to 0.5 %' counts the second stage."""
+    rows = []
+    for A in (0.84, 0.85, 1.03):
+        truth = next(c for c in SHEAR_CASES if c["A"] == A)
+        first = startup_inverse(truth, "reduced", 2000, 10000, 3e-3)
+        form = Paper(**PAPER_STARTUP, w_data=100.0)
+        second = startup_inverse(truth, form, 0, args.warm_lbfgs, 1e-3,
+                                 warm_start="reduced", init=dict(A=first["A"]))
+        second["wall_s"] += first["wall_s"]
+        rows.append(dict(kind="inverse", scene="shear",
+                         formulation=f"paper, from the reduced inverse's A = "
+                         f"{first['A']:.4f} ({first['error']:+.2%}), w_data 100", **second))
+        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    return rows
+
+
 def startups_reduced(args):
     """The reduced (quasi-static) formulation's inverse on the same start-up readings
     (inertial, t >= 0.01 s, where inertia moves u by < 1e-4 U), at its default budget."""
@@ -335,8 +376,9 @@ def startup_markdown(rows):
     if inverse:
         lines += ["", "Inverse from 100 clean readings of the inertial start-up (10 heights x "
                   "10 times, 0.01-0.1 s), mu_s and b known; target 0.5 %. Paper formulation: "
-                  "Adam only at 1e-3, as the paper; reduced: its defaults (2000 Adam at 3e-3 "
-                  "+ 10 000 L-BFGS):", "",
+                  "Adam only at 1e-3, as the paper; seeded by the reduced PINN (at the starting "
+                  "guess A = 1 unless named): L-BFGS only; reduced: its defaults (2000 Adam at "
+                  "3e-3 + 10 000 L-BFGS):", "",
                   "| formulation | A | estimate | error | iterations | wall [s] | to 0.5 % |",
                   "|---|---|---|---|---|---|---|"]
         for r in inverse:
@@ -382,13 +424,16 @@ def markdown(result):
     if result.get("startups"):
         text += "\n" + startup_markdown(result["startups"]
                                          + result.get("startups_warm", [])
+                                         + result.get("startups_inverse_guess", [])
+                                         + result.get("startups_two_stage", [])
                                          + result.get("startups_reduced", []))
     return text
 
 
 SECTIONS = {"speed": speed, "target": time_to_target, "accuracy": accuracy,
             "paper": paper_forward, "startups": startups,
-            "startups_warm": startups_warm, "startups_reduced": startups_reduced}
+            "startups_warm": startups_warm, "startups_inverse_guess": startups_inverse_guess,
+            "startups_two_stage": startups_two_stage, "startups_reduced": startups_reduced}
 
 
 def main(args):

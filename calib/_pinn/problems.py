@@ -170,7 +170,8 @@ class Paper(eqx.Module):
       in y, is left without a boundary condition) as a wall residual H (dg/dy) / g.
       Off by default: seeded from the quasi-static start-up it did not keep the
       channel's flow (0.92 of the peak off against 0.99 without), and on the shear
-      start-up see benchmarks/results/pinn.md.
+      start-up A = 0.97 it ended 3.5 % of U off on the figure's times against 2.3 %
+      without (1000 L-BFGS from the reduced seed; benchmarks/results/pinn.md).
 
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: a network fitted to the reference start-up has a PINN loss
