@@ -214,11 +214,13 @@ residual reads "(not recorded)", the component breakdown was added after that ro
   Time-marching over four growing windows (750 Adam steps each, `marching`): 0.44, with
   the loss at 1.8 (the last window's residual not yet settled).
 - Why nothing here helps: benchmarks/pinn_diagnosis.py (results/pinn_diagnosis.md)
-  starts the same network at the answer. Fitted to the reference start-up its PINN loss
-  is below every plateau here, and descent on the PINN loss from there stays near it.
-  So the plateau is a basin the optimiser falls into from a random start, not the
-  loss's minimum. A start in the right basin (`pinn_forward(..., warm_start="reduced")`)
-  is what changes the result (results/pinn.md, "Start-ups").
+  starts the same network at the answer. On one batch, the plateau (3000 Adam) has a PINN
+  loss of 0.31 at 55 % of U off, the network fitted to the reference 0.11 at 3.3 %, and
+  L-BFGS on the PINN loss from there reaches 0.0066 at 6.9 % (4.0 % from 2.5 ms on).
+  So the plateau is a basin the optimiser falls into from a random start, far from the
+  loss's minimum, which is itself a few per cent from the reference. A start in the
+  right basin (`pinn_forward(..., warm_start="reduced")`) is what changes the result
+  (results/pinn.md, "Start-ups").
 """
 
 

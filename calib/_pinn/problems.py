@@ -174,11 +174,12 @@ class Paper(eqx.Module):
       without (1000 L-BFGS from the reduced seed; benchmarks/results/pinn.md).
 
     From a random start every variant settles on the same state without a band. It is
-    not the loss's minimum: a network fitted to the reference start-up has a PINN loss
-    below every plateau, and descent from there stays near it
-    (benchmarks/pinn_diagnosis.py). So the paper formulation needs a start in the right
-    basin, `pinn_forward(..., warm_start="reduced")`: the reduced PINN's quasi-static
-    start-up, to which the paper network is fitted before its own loss takes over.
+    not the loss's minimum: on one batch the plateau's PINN loss is 0.31 (55 % of U
+    off), a network fitted to the reference start-up's 0.11, and descent from there
+    reaches 0.0066 within 7 % of U (benchmarks/pinn_diagnosis.py). So the paper
+    formulation needs a start in the right basin, `pinn_forward(...,
+    warm_start="reduced")`: the reduced PINN's quasi-static start-up, to which the
+    paper network is fitted before its own loss takes over.
     """
 
     width: int = 60
