@@ -39,7 +39,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import calib  # noqa: E402
-from calib._pinn.ngf import Paper, PinnCollapseError, pinn_estimate, pinn_forward  # noqa: E402
+from calib._pinn.ngf import Paper, PinnBranchError, PinnCollapseError, pinn_estimate, pinn_forward  # noqa: E402
 
 SHEAR_CASES = [
     dict(A=0.83, mu_s=0.205, b=1.35), dict(A=0.84, mu_s=0.290, b=1.50),
@@ -208,11 +208,11 @@ def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0,
 
 
 def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0,
-                    warm_start="auto", init=None):
+                    warm_start="auto", init=None, scene_name="shear"):
     """A from clean start-up readings (10 heights x 10 times of the inertial start-up,
     mu_s and b known), with A after every chunk."""
-    scene = calib.Shear()
-    T = STARTUP_WINDOW["shear"]
+    scene = calib.Shear() if scene_name == "shear" else calib.Channel()
+    T = STARTUP_WINDOW[scene_name]
     yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
     td = np.linspace(0.0, T, 11)[1:]
     u = np.asarray(calib.simulate(scene, truth, jnp.asarray(yd), jnp.asarray(td),
@@ -334,6 +334,28 @@ def startups_two_stage(args):
     return rows
 
 
+def startups_channel_inverse(args):
+    """The channel's A = 0.48 from its start-up readings (10 x 10 over 0.05-0.5 s): the
+    reduced (quasi-static) PINN at its defaults, then the paper network from its A."""
+    first = startup_inverse(CHANNEL, "reduced", 2000, 10000, 3e-3, scene_name="channel")
+    rows = [dict(kind="inverse", scene="channel", formulation="reduced (channel)", **first)]
+    print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    label = f"paper (channel), from the reduced inverse's A = {first['A']:.4f}, w_data 100"
+    try:
+        second = startup_inverse(CHANNEL, Paper(**PAPER_STARTUP, w_data=100.0), 0,
+                                 args.warm_lbfgs, 1e-3, warm_start="reduced",
+                                 init=dict(A=first["A"]), scene_name="channel")
+    except PinnBranchError as exc:  # the fit's own misfit check refused the result
+        rows.append(dict(kind="inverse", scene="channel", formulation=label,
+                         status=f"PinnBranchError: {str(exc)[:160]}"))
+        print(json.dumps(rows[-1]), flush=True)
+        return rows
+    second["wall_s"] += first["wall_s"]
+    rows.append(dict(kind="inverse", scene="channel", formulation=label, **second))
+    print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    return rows
+
+
 def startups_reduced(args):
     """The reduced (quasi-static) formulation's inverse on the same start-up readings
     (inertial, t >= 0.01 s, where inertia moves u by < 1e-4 U), at its default budget."""
@@ -382,6 +404,9 @@ def startup_markdown(rows):
                   "| formulation | A | estimate | error | iterations | wall [s] | to 0.5 % |",
                   "|---|---|---|---|---|---|---|"]
         for r in inverse:
+            if r.get("status", "ok") != "ok":
+                lines.append(f"| {r['formulation']} | | {r['status']} | | | | |")
+                continue
             to = ("not reached" if r["to_target_s"] is None else
                   f"{r['to_target_iterations']} it, {r['to_target_s']:.0f} s")
             lines.append(f"| {r['formulation']} | {r['A_true']} | {r['A']:.4f} | "
@@ -426,6 +451,7 @@ def markdown(result):
                                          + result.get("startups_warm", [])
                                          + result.get("startups_inverse_guess", [])
                                          + result.get("startups_two_stage", [])
+                                         + result.get("startups_channel_inverse", [])
                                          + result.get("startups_reduced", []))
     return text
 
@@ -433,7 +459,9 @@ def markdown(result):
 SECTIONS = {"speed": speed, "target": time_to_target, "accuracy": accuracy,
             "paper": paper_forward, "startups": startups,
             "startups_warm": startups_warm, "startups_inverse_guess": startups_inverse_guess,
-            "startups_two_stage": startups_two_stage, "startups_reduced": startups_reduced}
+            "startups_two_stage": startups_two_stage,
+            "startups_channel_inverse": startups_channel_inverse,
+            "startups_reduced": startups_reduced}
 
 
 def main(args):
