@@ -363,6 +363,12 @@ def test_paper_warm_start_from_a_solution_lands_near_it():
     with pytest.raises(ValueError, match="seeds the paper formulation"):
         pinn_forward(scene, FORWARD[0.97], t=T, adam_steps=0, lbfgs_steps=0,
                      warm_start="reduced")
+    # A reduced PinnSolution seeds only the same window.
+    other = pinn_forward(scene, FORWARD[0.97], t=2 * T, adam_steps=0, lbfgs_steps=0,
+                         check_branch=False)
+    with pytest.raises(ValueError, match="reduced formulation's of the same window"):
+        pinn_forward(scene, FORWARD[0.97], formulation=small, t=T, adam_steps=0,
+                     lbfgs_steps=0, warm_start=other)
 
 
 def _without_causal(problem):

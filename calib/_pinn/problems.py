@@ -168,10 +168,9 @@ class Paper(eqx.Module):
     * wall_flux: add the zero-flux condition dg/dy = 0 at the walls (the scenes' default,
       MODEL.md; the paper states only no slip, and its fluidity equation, second order
       in y, is left without a boundary condition) as a wall residual H (dg/dy) / g.
-      Off by default: seeded from the quasi-static start-up it did not keep the
-      channel's flow (0.92 of the peak off against 0.99 without), and on the shear
-      start-up A = 0.97 it ended 3.5 % of U off on the figure's times against 2.3 %
-      without (1000 L-BFGS from the reduced seed; benchmarks/results/pinn.md).
+      Off by default: on the shear start-up A = 0.97 it ended 3.5 % of U off on the
+      figure's times against 2.3 % without (1000 L-BFGS from the reduced seed;
+      benchmarks/results/pinn.md).
 
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: on one batch the plateau's PINN loss is 0.31 (55 % of U
