@@ -313,47 +313,42 @@ def startups_inverse_guess(args):
     return rows
 
 
+def _two_stage(args, truth, scene_name):
+    """A in two stages: the reduced PINN's inverse (its defaults), then the paper
+    network, seeded by the reduced forward PINN at that A, on its own loss with A free
+    (1000 L-BFGS, w_data 100). Returns the reduced stage's result and the paper stage's
+    row, whose wall time is both stages' training (the seed's not included) and whose
+    'to 0.5 %' counts the second stage; a paper stage refused by the fit's misfit check
+    (`PinnBranchError`) is a row with its status."""
+    first = startup_inverse(truth, "reduced", 2000, 10000, 3e-3, scene_name=scene_name)
+    label = (f"paper{' (channel)' if scene_name == 'channel' else ''}, from the reduced "
+             f"inverse's A = {first['A']:.4f} ({first['error']:+.2%}), w_data 100")
+    row = dict(kind="inverse", scene=scene_name, formulation=label)
+    try:
+        second = startup_inverse(truth, Paper(**PAPER_STARTUP, w_data=100.0), 0,
+                                 args.warm_lbfgs, 1e-3, warm_start="reduced",
+                                 init=dict(A=first["A"]), scene_name=scene_name)
+    except PinnBranchError as exc:
+        row["status"] = f"PinnBranchError: {str(exc)[:160]}"
+    else:
+        row.update(second, wall_s=second["wall_s"] + first["wall_s"])
+    print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
+    return first, row
+
+
 def startups_two_stage(args):
-    """The paper formulation's inverse in two stages, for the paper's three shear figure
-    cases: the reduced PINN's inverse (its defaults) gives A, then the paper network,
-    seeded by the reduced forward PINN at that A, trains on its own loss with A free
-    (1000 L-BFGS, w_data 100). The wall time is both stages' training, the seed's not
-    included; 'to 0.5 %' counts the second stage."""
-    rows = []
-    for A in (0.84, 0.85, 1.03):
-        truth = next(c for c in SHEAR_CASES if c["A"] == A)
-        first = startup_inverse(truth, "reduced", 2000, 10000, 3e-3)
-        form = Paper(**PAPER_STARTUP, w_data=100.0)
-        second = startup_inverse(truth, form, 0, args.warm_lbfgs, 1e-3,
-                                 warm_start="reduced", init=dict(A=first["A"]))
-        second["wall_s"] += first["wall_s"]
-        rows.append(dict(kind="inverse", scene="shear",
-                         formulation=f"paper, from the reduced inverse's A = "
-                         f"{first['A']:.4f} ({first['error']:+.2%}), w_data 100", **second))
-        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
-    return rows
+    """The paper formulation's inverse in two stages (`_two_stage`) for the paper's three
+    shear figure cases."""
+    return [_two_stage(args, next(c for c in SHEAR_CASES if c["A"] == A), "shear")[1]
+            for A in (0.84, 0.85, 1.03)]
 
 
 def startups_channel_inverse(args):
-    """The channel's A = 0.48 from its start-up readings (10 x 10 over 0.05-0.5 s): the
-    reduced (quasi-static) PINN at its defaults, then the paper network from its A."""
-    first = startup_inverse(CHANNEL, "reduced", 2000, 10000, 3e-3, scene_name="channel")
-    rows = [dict(kind="inverse", scene="channel", formulation="reduced (channel)", **first)]
-    print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
-    label = f"paper (channel), from the reduced inverse's A = {first['A']:.4f}, w_data 100"
-    try:
-        second = startup_inverse(CHANNEL, Paper(**PAPER_STARTUP, w_data=100.0), 0,
-                                 args.warm_lbfgs, 1e-3, warm_start="reduced",
-                                 init=dict(A=first["A"]), scene_name="channel")
-    except PinnBranchError as exc:  # the fit's own misfit check refused the result
-        rows.append(dict(kind="inverse", scene="channel", formulation=label,
-                         status=f"PinnBranchError: {str(exc)[:160]}"))
-        print(json.dumps(rows[-1]), flush=True)
-        return rows
-    second["wall_s"] += first["wall_s"]
-    rows.append(dict(kind="inverse", scene="channel", formulation=label, **second))
-    print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
-    return rows
+    """The channel's A = 0.48 from its start-up readings (10 x 10 over 0.05-0.5 s) in two
+    stages (`_two_stage`), with the reduced stage's own row."""
+    first, row = _two_stage(args, CHANNEL, "channel")
+    return [dict(kind="inverse", scene="channel", formulation="reduced (channel)", **first),
+            row]
 
 
 def startups_reduced(args):
