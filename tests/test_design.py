@@ -40,8 +40,7 @@ def seen():
     exp = Experiment.build(candidate.template(), None)
     x0, h = np.log([TRUTH[p] for p in NAMES]), 1e-4
     steps = np.concatenate([x0 + h * np.eye(3), x0 - h * np.eye(3)])
-    out, ok, _ = Evaluator().run("predict", exp, scene, exp.y_eval, NAMES, {"t0": 1e-3},
-                                 steps, len(y))
+    out, ok, _ = Evaluator().run("predict", exp, exp.sizes(), NAMES, {"t0": 1e-3}, steps)
     assert ok.all()
     whitened = out / np.append(np.full(len(y), sigma), sigma_tau)
     J = ((whitened[:3] - whitened[3:]) / (2 * h)).T

@@ -122,7 +122,8 @@ def test_default_noise_keeps_the_design(profile):
                   calib.StudentT(nu=4), calib.StudentT(nu=5)):
         exp = Experiment.build(calib.Data(scene, y, u, sigma=sigma, noise=noise), None)
         keys.append(design_key([exp], ("A",), KNOWN, calib._inference.priors.default_priors(), {}))
-        assert set(observations([exp], KNOWN)["data"][0]) == {"u", "sigma", "weight"}
+        assert set(observations([exp], KNOWN)["data"][0]) == {"design", "mask", "u", "sigma",
+                                                              "weight"}
     assert keys[0] == keys[1]
     assert len(set(keys[1:])) == 5
 
@@ -206,6 +207,19 @@ def test_gp_likelihood_is_the_multivariate_normal():
             jnp.asarray(data.u))
         expected = scipy.stats.multivariate_normal(mean, cov).logpdf(data.u)
         assert float(lp) == pytest.approx(expected, rel=1e-8, abs=1e-6)
+        # Padded (as the fit's programs pad readings to a bucket), with junk past the
+        # readings: the padding adds log(2 pi) / 2 per entry and nothing else.
+        extra = 5
+        padded = {k: jnp.concatenate([jnp.asarray(v), jnp.full(extra, 7.0)])
+                  if np.ndim(v) == 1 else v for k, v in o.items()}
+        padded["mask"] = jnp.arange(sigma.size + extra) < sigma.size
+        padded["u"] = jnp.concatenate([jnp.asarray(data.u), jnp.zeros(extra)])
+        s_pad = jnp.concatenate([jnp.broadcast_to(jnp.asarray(s), sigma.shape),
+                                 jnp.full(extra, 3.0)])
+        lp_pad = noise.likelihood(jnp.concatenate([jnp.asarray(mean), jnp.full(extra, 2.0)]),
+                                  s_pad, values, padded).log_prob(padded["u"])
+        assert float(lp_pad) + 0.5 * extra * np.log(2 * np.pi) == pytest.approx(
+            float(lp), rel=1e-12, abs=1e-9)
 
 
 def test_gp_loo_whitening_and_replicates_against_brute_force():

@@ -205,6 +205,24 @@ def test_stored_program_key_covers_every_source_file(tmp_path):
     assert {"_scenes", "_forward", "_inference"} <= {f.name for f in folders}
 
 
+def test_the_program_store_is_bounded(tmp_path):
+    """Storing beyond the limit removes the least recently used programs (oldest mtime;
+    a load touches its file), and nothing else in the folder."""
+    import os
+
+    from calib._inference.aot import _prune
+
+    for i in range(6):
+        path = tmp_path / f"{i}.jaxexport"
+        path.write_bytes(b"x")
+        os.utime(path, (1000 + i, 1000 + i))
+    os.utime(tmp_path / "0.jaxexport", (5000, 5000))  # used last
+    (tmp_path / "other.txt").write_text("kept")
+    _prune(tmp_path, limit=3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "0.jaxexport", "4.jaxexport", "5.jaxexport", "other.txt"]
+
+
 def test_a_user_built_material_is_validated(shear):
     y = jnp.linspace(0, shear.H, 5)
     bad = calib.Material(A=jnp.asarray(-0.8), mu_s=jnp.asarray(0.205), b=jnp.asarray(1.35),

@@ -27,7 +27,8 @@ def test_a_given_slip_is_the_scene_with_the_wall_at_s_U():
     y = heights(shear)
     mat = as_material(SHEAR_CASE)
     exp = Experiment.build(calib.Data(shear, y, np.zeros(N), sigma=1.0, slip=0.8), None)
-    u, tau, ok, _ = exp.predict(mat, jnp.asarray(0.8))
+    u, tau, ok, _ = exp.predict(mat, jnp.asarray(0.8), exp.arrays())
+    u = np.asarray(u)[:N]  # the readings' (the rest is padding)
     # The fit's own solver and heights (one compiled solve serves all three).
     slower = calib.Shear(U=0.8 * float(shear.U))
     sol = calib.solve(slower, SHEAR_CASE, exp.y_eval, model=exp.model)
@@ -35,13 +36,14 @@ def test_a_given_slip_is_the_scene_with_the_wall_at_s_U():
     np.testing.assert_allclose(u, sol.u[:-1], rtol=1e-9, atol=1e-12 * float(shear.U))
     assert float(tau) == pytest.approx(float(sol.tau[-1]), rel=1e-9)
     # ... and not the full-speed profile: the check can fail.
-    full, _, _, _ = exp.predict(mat)
-    assert np.max(np.abs(np.asarray(u) - np.asarray(full))) > 0.05 * float(shear.U)
+    full, _, _, _ = exp.predict(mat, None, exp.arrays())
+    assert np.max(np.abs(u - np.asarray(full)[:N])) > 0.05 * float(shear.U)
 
     channel = calib.Channel()
     y = heights(channel)
     exp = Experiment.build(calib.Data(channel, y, np.zeros(N), sigma=1.0, slip=1e-3), None)
-    u, tau, ok, _ = exp.predict(as_material(CHANNEL_CASE), jnp.asarray(1e-3))
+    u, tau, ok, _ = exp.predict(as_material(CHANNEL_CASE), jnp.asarray(1e-3), exp.arrays())
+    u = np.asarray(u)[:N]
     sol = calib.solve(channel, CHANNEL_CASE, exp.y_eval, model=exp.model)
     assert bool(ok)
     np.testing.assert_allclose(u, np.asarray(sol.u[:-1]) + 1e-3, rtol=1e-9)
@@ -95,7 +97,8 @@ def test_slip_designs():
 
     (k_none, o_none), (k_given, o_given), (k_other, o_other), (k_infer, o_infer) = (
         key_and_obs(s) for s in (None, 0.9, 0.7, calib.InferSlip()))
-    assert set(o_none) == {"u", "sigma", "weight"} and float(o_given["slip"]) == 0.9
+    assert set(o_none) == {"design", "mask", "u", "sigma", "weight"}
+    assert float(o_given["slip"]) == 0.9
     assert k_given == k_other and len({k_none, k_given, k_infer}) == 3
     assert "slip" not in o_infer
 

@@ -48,7 +48,7 @@ from collections.abc import Sequence
 import equinox as eqx
 import numpy as np
 
-from .._forward.sensitivities import Evaluator, pad_positions, shape_key
+from .._forward.sensitivities import Evaluator, group_sizes, shape_key
 from .._forward.status import Status
 from .._inference.experiments import Experiment
 from .._inference.programs import material as _material
@@ -314,8 +314,6 @@ def design(candidates, belief, *, infer=None, method: Fisher | NestedMC | str = 
     groups: dict = {}
     for k, exp in enumerate(experiments):
         groups.setdefault(shape_key(exp), []).append(k)
-    # Readings per candidate: the transient ones' observations are picked by index.
-    readings = [len(c) for c in candidates]
     evaluator = Evaluator()
     kind = "predict" if isinstance(method, NestedMC) else "sensitivity"
     outputs: list = [None] * len(candidates)
@@ -325,11 +323,10 @@ def design(candidates, belief, *, infer=None, method: Fisher | NestedMC | str = 
             print(f"[calib.design] {len(members)} candidate(s) like "
                   f"{candidates[members[0]].label!r} ({template.model.name} model), "
                   f"{len(used)} draws", flush=True)
-        size = max(experiments[k].y_eval.size for k in members)
+        sizes = group_sizes([experiments[k] for k in members])
         for k in members:
-            outputs[k] = evaluator.run(kind, template, candidates[k].scene,
-                                       pad_positions(experiments[k], size), belief.names,
-                                       belief.known, used.log_draws(), readings[k])
+            outputs[k] = evaluator.run(kind, experiments[k], sizes, belief.names,
+                                       belief.known, used.log_draws())
     t_score = time.perf_counter()
     score = _fisher_scores if isinstance(method, Fisher) else _nmc_scores
     rows = [score(c, out, used, belief, infer, method) | {"index": k}

@@ -10,9 +10,9 @@ theorem (`calib._forward.newton`) and transient ones in diffrax's forward mode; 
 draw serves both.
 
 Candidates of one *shape* share one compiled program: the scene's type and wall
-conditions, the number of positions, the times and the model are baked in; the scene's
-settings (wall speed, pressure, gap, driving force, ...), the positions and the material
-values are arguments. Draws are mapped over in turn (`lax.map`: a batched Newton
+conditions and the model are baked in (`Experiment.key`); the scene's settings (wall
+speed, pressure, gap, driving force, ...), the positions, the times and the material
+values are arguments, padded to the group's largest sizes. Draws are mapped over in turn (`lax.map`: a batched Newton
 iteration would run every member as long as the slowest, and the rigid channel draws
 take many steps), in chunks of a fixed size (one program serves any number of draws)
 and, with several JAX devices (`XLA_FLAGS=--xla_force_host_platform_device_count=2` on a
@@ -32,33 +32,20 @@ from jax.sharding import PartitionSpec
 from .._inference.aot import compile_program
 from .._inference.experiments import Experiment
 from .._inference.programs import material
-from .._scenes.boundary import conditions_key
-from .models import as_arrays
 from .status import solver_errors_as_nan
 
 
 def shape_key(exp: Experiment) -> tuple:
-    """What a compiled program of this experiment bakes in (see the module docstring).
-
-    Steady candidates that read different numbers of positions share a program: their
-    positions are padded to the group's longest list (`pad_positions`)."""
-    scene = exp.data.scene
-    key = (type(scene).__module__, type(scene).__qualname__, conditions_key(scene),
-           repr(exp.model))
-    if not exp.transient:
-        return key
-    return key + (int(exp.y_eval.size), np.asarray(exp.t_eval).tobytes(),
-                  tuple(np.asarray(i).tobytes() for i in exp.point_index))
+    """What a compiled program of this experiment bakes in, less its padded sizes:
+    candidates of one shape key share a program, their values padded to the group's
+    largest sizes (`group_sizes`)."""
+    return exp.key()[:-1]
 
 
-def pad_positions(exp: Experiment, size: int) -> np.ndarray:
-    """A steady experiment's positions (the readings', then the stress wall's) padded to
-    `size` by repeating its last reading: the extra predictions are computed and ignored
-    (`Evaluator.run` returns the readings' and the wall stress only)."""
-    y = np.asarray(exp.y_eval)
-    if exp.transient or y.size >= size:
-        return y
-    return np.concatenate([y[:-1], np.repeat(y[-2], size - y.size), y[-1:]])
+def group_sizes(experiments) -> tuple:
+    """The padded sizes that fit every experiment of a group (elementwise largest)."""
+    return tuple(int(max(sizes)) for sizes in zip(*(e.sizes() for e in experiments),
+                                                  strict=True))
 
 
 # The compiled programs of this process, by everything they bake in (a later design of
@@ -84,14 +71,11 @@ class Evaluator:
         if key in _PROGRAMS:
             return _PROGRAMS[key]
         start = time.perf_counter()
-        treedef = jax.tree.structure(as_arrays(exp.data.scene))
 
-        def one(known, leaves, y_eval, logs):
-            scene = jax.tree.unflatten(treedef, leaves)
-
+        def one(known, arrays, logs):
             def observe(logs):
                 mat = material(dict(zip(names, jnp.exp(logs), strict=True)), known)
-                u, tau, ok, status = exp.predict(mat, scene=scene, y_eval=y_eval)
+                u, tau, ok, status = exp.predict(mat, None, arrays)
                 out = jnp.append(u, tau)
                 return out, (out, ok, status)
 
@@ -101,8 +85,8 @@ class Evaluator:
             jac, (out, ok, status) = jax.jacfwd(observe, has_aux=True)(logs)
             return out, jac, ok, status
 
-        def over_draws(known, leaves, y_eval, logs):
-            return jax.lax.map(lambda x: one(known, leaves, y_eval, x), logs)
+        def over_draws(known, arrays, logs):
+            return jax.lax.map(lambda x: one(known, arrays, x), logs)
 
         fn = over_draws
         if devices > 1:
@@ -110,7 +94,7 @@ class Evaluator:
                                  axis_types=(jax.sharding.AxisType.Auto,),
                                  devices=jax.local_devices()[:devices])
             fn = jax.shard_map(over_draws, mesh=mesh,
-                               in_specs=(PartitionSpec(),) * 3 + (PartitionSpec("draw"),),
+                               in_specs=(PartitionSpec(),) * 2 + (PartitionSpec("draw"),),
                                out_specs=PartitionSpec("draw"), check_vma=False)
         tag = hashlib.sha256(repr(key).encode()).hexdigest()
         with solver_errors_as_nan():
@@ -121,12 +105,13 @@ class Evaluator:
         self.compile_seconds += time.perf_counter() - start
         return compiled
 
-    def run(self, kind: str, exp: Experiment, scene, y_eval, names: tuple, known: dict,
-            log_draws: np.ndarray, readings: int):
+    def run(self, kind: str, exp: Experiment, sizes: tuple, names: tuple, known: dict,
+            log_draws: np.ndarray):
         """`kind` "predict": (observations (draws, readings + 1), ok, status);
         "sensitivity": (observations, Jacobian (draws, readings + 1, parameters), ok,
-        status), as NumPy arrays. The observations are the `readings` velocities, then
-        the wall stress at `scene.stress_wall` (`y_eval` may be padded)."""
+        status), as NumPy arrays. The observations are the readings' velocities, then
+        the wall stress at `scene.stress_wall`; `sizes` the padded sizes of the group's
+        program (`group_sizes`)."""
         n = log_draws.shape[0]
         # Draws go in chunks of a fixed size, so that one program serves any number of
         # them; the last chunk is filled up with copies of the last draw.
@@ -134,7 +119,7 @@ class Evaluator:
         pad = -n % per_call
         logs = np.concatenate([log_draws, np.repeat(log_draws[-1:], pad, axis=0)])
         fixed = ({p: jnp.asarray(v, dtype=float) for p, v in known.items()},
-                 jax.tree.leaves(as_arrays(scene)), jnp.asarray(y_eval, dtype=float))
+                 exp.arrays(sizes))
         program = self._program(kind, exp, names, known, fixed + (jnp.asarray(
             logs[:per_call]),))
         start = time.perf_counter()
@@ -144,6 +129,7 @@ class Evaluator:
         self.solve_seconds += time.perf_counter() - start
         out = [np.concatenate([np.asarray(p[j]) for p in parts])[:n]
                for j in range(len(parts[0]))]
+        readings = len(exp.data)
         rows = np.r_[np.arange(readings), out[0].shape[1] - 1]  # the readings, the wall
         out[0] = out[0][:, rows]
         if kind == "sensitivity":

@@ -72,6 +72,23 @@ def _store() -> pathlib.Path | None:
     return None if not cache else pathlib.Path(cache).expanduser() / "ngf-calib-programs"
 
 
+# The store keeps at most this many traced programs; storing one more removes the least
+# recently used (a load touches its file). Programs are stored per kind of experiment,
+# not per data set, so a working set is a few dozen files (~0.1-2 MB each).
+STORE_LIMIT = 256
+
+
+def _prune(store: pathlib.Path, limit: int = STORE_LIMIT) -> None:
+    """Remove the least recently used stored programs beyond `limit`."""
+    try:
+        files = sorted(store.glob("*.jaxexport"), key=lambda p: p.stat().st_mtime)
+    except OSError:  # a file removed by a concurrent prune
+        return
+    for path in files[:max(0, len(files) - limit)]:
+        with contextlib.suppress(OSError):
+            path.unlink()
+
+
 def _path(tag: str) -> pathlib.Path | None:
     store = _store()
     if store is None:
@@ -162,7 +179,10 @@ def _compile_program(fn, args, *, tag, mesh, in_shardings, out_shardings, before
     if path is not None and path.exists():
         try:
             exported = jax.export.deserialize(bytearray(path.read_bytes()))
-            return _compile_exported(exported, args, mesh), "loaded"
+            compiled = _compile_exported(exported, args, mesh)
+            with contextlib.suppress(OSError):
+                os.utime(path)  # recently used: the last to be pruned
+            return compiled, "loaded"
         except Exception:  # a stale or unreadable file: trace instead, and rewrite it
             pass
     if before_tracing is not None:
@@ -180,6 +200,7 @@ def _compile_program(fn, args, *, tag, mesh, in_shardings, out_shardings, before
         with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as f:
             f.write(blob)
         os.replace(f.name, path)  # atomic: concurrent fits never read half a file
+        _prune(path.parent)
     except OSError as err:
         warnings.warn(f"calib.fit: could not store a compiled program in {path.parent}: "
                       f"{err}", RuntimeWarning, stacklevel=3)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -18,6 +19,8 @@ from .._data import Data
 from .._forward.models import Inertial, Steady, as_arrays, choose, solve_compiled
 from .._forward.slip import apply_slip_to_scene, apply_slip_to_velocity
 from .._forward.status import Status
+from .._scenes.boundary import conditions_key
+from .padding import bucket, pad
 
 # A transient fit's step tolerance follows the data's noise (`noise_tolerance`). Measured on
 # the quasi-static shear start-up (A = 0.83, 30 readings over 0.01-0.2 s, n = 24, against
@@ -50,13 +53,23 @@ def noise_tolerance(data: Data) -> float | None:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Experiment:
-    """A `Data` prepared for repeated solves."""
+    """A `Data` prepared for repeated solves.
+
+    What a compiled program may bake in (`key`) is the experiment's *structure*: the
+    scene's type and wall conditions, the model (steady, quasi-static or inertial, with
+    its resolution and step tolerance), and the padded sizes (`sizes`). Everything else
+    - the scene's values, the reading positions and times, the readings' indices - is
+    an *argument* (`arrays`), so that any data set of the same structure runs the same
+    programs. The model is structure on purpose: switching between the quasi-static and
+    the inertial model is a different program, and the step tolerance is rounded to a
+    power of ten (`noise_tolerance`) so that nearby noise levels share one.
+    """
 
     data: Data
     model: object
     reason: str
-    y_eval: jnp.ndarray  # heights solved for; the last one is `scene.stress_wall`
-    t_eval: jnp.ndarray | None
+    y_eval: np.ndarray  # positions solved for; the last one is `scene.stress_wall`
+    t_eval: np.ndarray | None
     point_index: tuple  # (time index, height index) of every observation
 
     @classmethod
@@ -64,7 +77,7 @@ class Experiment:
         # The wall whose shear stress a `wall_stress` observes is solved for last.
         wall = float(data.scene.stress_wall)
         if data.steady:
-            y_eval = jnp.asarray(np.append(data.y, wall))
+            y_eval = np.append(np.asarray(data.y, dtype=float), wall)
             return cls(data, Steady(n=data.scene.fit_degree),
                        "steady data: the steady model", y_eval, None,
                        (None, np.arange(len(data))))
@@ -88,35 +101,64 @@ class Experiment:
         if rtol is not None:
             model = dataclasses.replace(model, rtol=rtol, atol=_ATOL_PER_RTOL * rtol)
             reason += f"; step tolerance rtol {rtol:.0e}, from the noise"
-        return cls(data, model, reason, jnp.asarray(np.append(y_unique, wall)),
-                   jnp.asarray(t_unique), (t_idx, y_idx))
+        return cls(data, model, reason, np.append(y_unique.astype(float), wall),
+                   t_unique.astype(float), (t_idx, y_idx))
 
     @property
     def transient(self) -> bool:
         return self.t_eval is not None
 
-    def predict(self, material, slip=None, *, scene=None, y_eval=None):
-        """(velocity at the observed points, shear stress at `scene.stress_wall` (the top
-        wall of the planar scenes), ok flag, status).
+    def sizes(self) -> tuple:
+        """The padded sizes: (readings,) steady; (readings, heights, times) transient."""
+        readings = bucket(len(self.data))
+        if not self.transient:
+            return (readings,)
+        return (readings, bucket(self.y_eval.size - 1), bucket(self.t_eval.size))
+
+    def key(self) -> tuple:
+        """The structure a compiled program of this experiment bakes in (see the class
+        docstring): process-independent text and numbers."""
+        scene = self.data.scene
+        fields = tuple(name for name, value in vars(scene).items() if value is None)
+        return (type(scene).__module__, type(scene).__qualname__, conditions_key(scene),
+                fields, repr(self.model), self.sizes())
+
+    def arrays(self, sizes=None) -> dict:
+        """The experiment's traced values, padded to `sizes` (default `self.sizes()`):
+        the scene as float arrays, the positions solved for (readings', padded by
+        repeating the last, then the stress wall's) and, for a transient, the times
+        (padded by repeating the last) and the readings' (time, height) indices (padded
+        with 0)."""
+        sizes = self.sizes() if sizes is None else sizes
+        heights = sizes[0] if not self.transient else sizes[1]
+        y = np.append(pad(self.y_eval[:-1], heights), self.y_eval[-1])
+        # The scene as its leaves (a list: a stored program's arguments must be built-in
+        # containers); `predict` puts them back into this experiment's scene type.
+        out = {"scene": jax.tree.leaves(as_arrays(self.data.scene)), "y_eval": jnp.asarray(y)}
+        if self.transient:
+            t_idx, y_idx = self.point_index
+            out |= {"t_eval": jnp.asarray(pad(self.t_eval, sizes[2])),
+                    "t_idx": jnp.asarray(pad(t_idx, sizes[0], 0)),
+                    "y_idx": jnp.asarray(pad(y_idx, sizes[0], 0))}
+        return out
+
+    def predict(self, material, slip, arrays):
+        """(velocity at the (padded) observed points, shear stress at `scene.stress_wall`
+        (the top wall of the planar scenes), ok flag, status), from the traced values
+        `arrays` (`Experiment.arrays`: the scene, the positions, the times).
 
         `slip` (traced, or None for no slip): the shear wall's speed fraction, or the
         channel's slip speed (`calib._forward.slip`): the shear solve sees the wall at slip x U,
         the channel's velocity is shifted by the slip speed along the flow (its stress and
         fluidity are unchanged).
-
-        `scene`, `y_eval` (possibly traced): a scene of the same type and the positions to
-        solve at (the readings', then the stress wall's), in place of the data's, so that
-        planned experiments of one shape share one compiled program (`calib._design.design`).
         """
-        scene = self.data.scene if scene is None else scene
-        y_eval = self.y_eval if y_eval is None else y_eval
+        scene = jax.tree.unflatten(jax.tree.structure(self.data.scene), arrays["scene"])
         g_init = 1e-2 * scene.g_scale()
-        scene = apply_slip_to_scene(as_arrays(scene), slip)
-        sol = solve_compiled(self.model, scene, material, y_eval, self.t_eval,
-                             jnp.asarray(g_init))
+        scene = apply_slip_to_scene(scene, slip)
+        sol = solve_compiled(self.model, scene, material, arrays["y_eval"],
+                             arrays.get("t_eval"), jnp.asarray(g_init))
         if self.transient:
-            t_idx, y_idx = self.point_index
-            u = sol.u[jnp.asarray(t_idx), jnp.asarray(y_idx)]
+            u = sol.u[arrays["t_idx"], arrays["y_idx"]]
             tau_top = sol.tau[-1, -1]
         else:
             u = sol.u[:-1]

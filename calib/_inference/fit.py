@@ -199,8 +199,10 @@ def _predictive_groups(experiments, samples, predictions, rng):
     for k, (exp, (u, tau_top, ok, _)) in enumerate(zip(experiments, predictions,
                                                        strict=True)):
         ok = np.asarray(ok)
-        u = np.where(ok[:, None], np.asarray(u), 0.0)
         data = exp.data
+        # The programs' predictions are padded (`calib._inference.padding`): the readings'
+        # come first.
+        u = np.where(ok[:, None], np.asarray(u)[:, :len(data)], 0.0)
         # The replicated readings, the likelihood's scale per draw and point (Gaussian
         # sd; Student-t scale) and the log-likelihoods of the experiment's noise model.
         sigma, own = predictive_noise(data, k, len(experiments), samples)
@@ -798,6 +800,7 @@ def _with_noise(programs, obs, values):
         predictions = programs.predict(obs, {p: np.array([v]) for p, v in values.items()})
         for k, (o, (u, _, _, _)) in enumerate(zip(obs["data"], predictions, strict=True)):
             if "u_max" in o:
+                keep = np.asarray(o["mask"])
                 values[noise_site(k, len(obs["data"]))] = float(
-                    np.sqrt(np.mean((np.asarray(u)[0] - np.asarray(o["u"])) ** 2)))
+                    np.sqrt(np.mean((np.asarray(u)[0] - np.asarray(o["u"]))[keep] ** 2)))
     return values

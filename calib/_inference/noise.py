@@ -257,16 +257,26 @@ _JITTER = 1e-9
 _DRAWS_PER_BLOCK = 256  # predictive covariances are built this many draws at a time
 
 
-def gp_covariance(x, var, eta, length, xp=jnp):
+def gp_covariance(x, var, eta, length, xp=jnp, mask=None):
     """The readings' covariance K + diag(var) (+ jitter), K_ij = eta^2 exp(-(x_i - x_j)^2 /
     (2 length^2)), for heights `x` (n,) in the length's units; `var` (..., n) the noise
-    variances, `eta` and `length` of shape (...) (one covariance (..., n, n) per entry)."""
+    variances, `eta` and `length` of shape (...) (one covariance (..., n, n) per entry).
+    `mask` (n,) bool: the entries it drops (padding) get the identity's rows and columns,
+    and do not enter the jitter's scale."""
     n = x.shape[-1]
     eta2 = xp.asarray(eta)[..., None, None] ** 2
     r = (x[:, None] - x[None, :]) / xp.asarray(length)[..., None, None]
-    jitter = _JITTER * (eta2[..., 0, 0] + xp.mean(var, axis=-1))
+    if mask is None:
+        mean_var = xp.mean(var, axis=-1)
+    else:
+        mean_var = xp.sum(xp.where(mask, var, 0.0), axis=-1) / xp.sum(mask)
+    jitter = _JITTER * (eta2[..., 0, 0] + mean_var)
     diag = (var + jitter[..., None])[..., :, None] * xp.eye(n)
-    return eta2 * xp.exp(-0.5 * r**2) + diag
+    cov = eta2 * xp.exp(-0.5 * r**2) + diag
+    if mask is None:
+        return cov
+    both = mask[:, None] & mask[None, :]
+    return xp.where(both, cov, xp.eye(n))
 
 
 class GPDiscrepancy(AbstractNoise):
@@ -393,10 +403,16 @@ class GPDiscrepancy(AbstractNoise):
         return values["gp_length"] if self.length is None else self.length
 
     def likelihood(self, mean, sigma, values, o):
+        """One multivariate normal of the (padded) readings. The padding (`o["mask"]`
+        False) is decoupled: its rows and columns of the covariance are those of the
+        identity and its mean is the padded reading (0), so each padded entry adds the
+        constant -log(2 pi) / 2, which `calib._inference.programs` takes back."""
         n = mean.shape[-1]
+        keep = o.get("mask", jnp.ones(n, bool))
         var = jnp.broadcast_to(jnp.asarray(sigma) ** 2, (n,))
         eta = values["gp_amplitude"] * o["speed_scale"]
-        cov = gp_covariance(o["gp_x"], var, eta, self._length(values))
+        cov = gp_covariance(o["gp_x"], var, eta, self._length(values), mask=keep)
+        mean = jnp.where(keep, mean, o.get("u", 0.0))
         return dist.MultivariateNormal(mean, scale_tril=jnp.linalg.cholesky(cov))
 
     def predictive(self, data, mean, sigma, values, rng):

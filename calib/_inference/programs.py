@@ -1,12 +1,19 @@
-"""The compiled programs behind `calib.fit`, built once per experimental design.
+"""The compiled programs behind `calib.fit`, built once per *kind* of experiment.
 
 Compilation, not sampling, is what a steady fit spends its time on, so `calib.fit`
-compiles few programs and reuses them. The observations (velocities, their noise, the
-wall stress) are *arguments* of every program, never constants baked into it: a second
-fit with the same design — scenes, heights, times, inferred parameters, priors and
-budgets — runs the programs already compiled in this process, and a fresh process finds
-them in JAX's persistent compilation cache. Simulation-based calibration, which fits
-hundreds of data sets of one design, depends on this.
+compiles few programs and reuses them. Every value of the data is an *argument* of the
+programs, never a constant baked into them: the readings, their sigmas, the wall stress,
+the known parameter values, a given slip, and the experiment's design values (the
+scene's H, Pw, U, G, phi, d, rho_s, radii or angle, the reading positions and times,
+`Experiment.arrays`). The readings are padded to a few sizes (`calib._inference.padding`)
+and a mask drops the padding from the likelihood. What a program bakes in is its
+structure only (`design_key`): the scene's type and wall conditions, the model, what is
+inferred and known, the noise model and kind of slip, the priors, the method's budgets
+and the padded sizes. So a new data set of a kind already fitted — other positions,
+another scene, a few readings more or fewer — runs the programs already compiled in this
+process, and a fresh process finds them in JAX's persistent compilation cache and the
+store of traced programs (`calib._inference.aot`). Simulation-based calibration,
+`calib.fit_many` campaigns and `calib.design` depend on this.
 
 The programs (each compiled ahead of time, so that compile time is measured apart from
 run time):
@@ -30,6 +37,7 @@ probabilistic programming in NumPyro" (2019).
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 import weakref
 
@@ -48,9 +56,9 @@ from numpyro.infer.util import log_density, potential_energy
 from .._forward.params import Material
 from .._forward.slip import InferSlip, slip_observe, slip_prior, slip_start, slip_support
 from .._forward.status import solver_errors_as_nan
-from .._scenes.boundary import conditions_key
 from .aot import compile_program
 from .noise import KnownNoise, site_name
+from .padding import pad
 from .priors import noise_prior
 
 PARAMETERS = ("A", "mu_s", "b", "t0")
@@ -78,21 +86,30 @@ def observations(experiments, known: dict) -> dict:
     obs = []
     for exp in experiments:
         data = exp.data
-        # The weight of this experiment's likelihood (1): the tension check sets the
+        n, size = len(data), exp.sizes()[0]
+        # The experiment's values (scene, positions, times) are arguments too, padded to
+        # its bucket, with the mask that drops the padding from the likelihood. The
+        # weight of this experiment's likelihood (1): the tension check sets the
         # others' to 0 to see what one experiment alone says, with these programs.
-        entry = {"u": jnp.asarray(data.u), "weight": jnp.asarray(1.0)}
+        entry = {"design": exp.arrays(), "mask": jnp.asarray(np.arange(size) < n),
+                 "u": jnp.asarray(pad(np.asarray(data.u, dtype=float), size, 0.0)),
+                 "weight": jnp.asarray(1.0)}
         if data.sigma is None:
             # The unknown noise level's prior scale: the data's largest speed, but never
             # below the scene's speed scale (all-zero readings would make it vanish).
             entry["u_max"] = jnp.asarray(max(float(np.abs(data.u).max()),
                                              float(data.scene.speed_scale())))
         else:
-            entry["sigma"] = jnp.asarray(data.sigma)
+            entry["sigma"] = jnp.asarray(pad(np.asarray(data.sigma, dtype=float), size, 1.0))
         if data.wall_stress is not None:
             entry["wall_stress"] = jnp.asarray(data.wall_stress, dtype=float)
             entry["wall_stress_sigma"] = jnp.asarray(data.wall_stress_sigma, dtype=float)
-        # A noise model's and a slip's own data (none for the defaults).
-        entry |= data.noise.observe(data, data.scene) | slip_observe(data)
+        # A noise model's and a slip's own data (none for the defaults); entries with one
+        # value per reading are padded (by repeating the last: the mask drops them).
+        extra = data.noise.observe(data, data.scene) | slip_observe(data)
+        entry |= {name: jnp.asarray(pad(np.asarray(v), size))
+                  if np.ndim(v) == 1 and np.shape(v)[0] == n else v
+                  for name, v in extra.items()}
         obs.append(entry)
     return {"data": obs, "known": {p: jnp.asarray(v, dtype=float) for p, v in known.items()}}
 
@@ -131,19 +148,19 @@ def _prior_key(prior):
 
 
 def design_key(experiments, infer, known, priors, settings) -> tuple:
-    """Everything a compiled program bakes in: equal keys may share programs."""
+    """Everything a compiled program bakes in: equal keys share programs.
+
+    Only structure: per experiment its `Experiment.key` (scene type, wall conditions,
+    model, padded sizes), whether the noise level and a wall stress are given, the noise
+    model and the kind of slip; the names inferred and known, the priors, the method's
+    budgets. The values of the data (scene, positions, times, readings, sigmas, wall
+    stress, known values, a given slip) are arguments (`observations`), so a new data
+    set of the same structure compiles nothing.
+    """
     parts = []
     for exp in experiments:
-        scene = exp.data.scene
-        parts.append((
-            type(scene).__name__ + conditions_key(scene),  # static fields: not leaves
-            tuple(np.asarray(v).tobytes() for v in jax.tree.leaves(scene)),
-            np.asarray(exp.y_eval).tobytes(),
-            None if exp.t_eval is None else np.asarray(exp.t_eval).tobytes(),
-            tuple(None if i is None else np.asarray(i).tobytes() for i in exp.point_index),
-            repr(exp.model),
-            exp.data.sigma is None, np.shape(exp.data.sigma), exp.data.wall_stress is None,
-        ) + _options_key(exp.data))
+        parts.append(exp.key() + (exp.data.sigma is None, exp.data.wall_stress is None)
+                     + _options_key(exp.data))
     # Known values are arguments of the programs: only their names belong to the design.
     return (tuple(parts), tuple(infer), tuple(sorted(known)),
             tuple((p, _prior_key(priors[p])) for p in infer), tuple(sorted(settings.items())))
@@ -233,7 +250,7 @@ class Programs:
                                                    strict=True)) if infers_slip(exp)}
         slips = self._slips(obs, latent)
         for k, (exp, o) in enumerate(zip(self.experiments, obs["data"], strict=True)):
-            u, tau_top, ok, status = exp.predict(mat, slips[k])
+            u, tau_top, ok, status = exp.predict(mat, slips[k], o["design"])
             # Recorded for `potentials`, whose draws' predictive reuses these solves (unused
             # outputs of the other programs, which XLA drops).
             for part, value in zip(_FORWARD_PARTS, (u, tau_top, ok, status), strict=True):
@@ -250,8 +267,17 @@ class Programs:
                    for base in noise.latent(exp.data)}
             # Scaled by the experiment's weight (a traced observation, so weighing one
             # experiment alone reuses the joint programs; `calib._inference.checks.tension`).
+            likelihood = noise.likelihood(u, sigma, own, o)
             with numpyro.handlers.scale(scale=o["weight"]):
-                numpyro.sample(f"u_{k}", noise.likelihood(u, sigma, own, o), obs=o["u"])
+                if likelihood.event_shape:
+                    # Correlated readings (GPDiscrepancy): the noise model decouples the
+                    # padding into standard normals at 0; their constant is taken back.
+                    numpyro.sample(f"u_{k}", likelihood, obs=o["u"])
+                    numpyro.factor(f"u_padding_{k}",
+                                   0.5 * math.log(2 * math.pi) * jnp.sum(~o["mask"]))
+                else:
+                    with numpyro.handlers.mask(mask=o["mask"]):
+                        numpyro.sample(f"u_{k}", likelihood, obs=o["u"])
                 if "wall_stress" in o:
                     numpyro.sample(f"wall_stress_{k}",
                                    dist.Normal(jnp.where(ok, tau_top, 0.0),
@@ -534,10 +560,9 @@ class Programs:
         """`predict` of a batch: `draws` by site, each (B, draws); every output gains the
         leading batch axis."""
         values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
-        given = [{"slip": o["slip"]} if "slip" in o else {} for o in obs_batch["data"]]
         per_fit = jax.vmap(self._predict, in_axes=(None, None, 0, 0))
-        return self._run("predict_batch", jax.vmap(per_fit), obs_batch["known"], given,
-                         values, self._slip_draws(draws))
+        return self._run("predict_batch", jax.vmap(per_fit), obs_batch["known"],
+                         _solve_inputs(obs_batch["data"]), values, self._slip_draws(draws))
 
     def nuts_batch(self, obs_batch, starts: list[dict], rng_keys, report=None):
         """`nuts` of a batch: B fits' chains advanced together, one call per chunk; the
@@ -665,26 +690,25 @@ class Programs:
 
     # -- predictions -------------------------------------------------------------------
 
-    def _predict(self, known, given, values, latent):
+    def _predict(self, known, data, values, latent):
         mat = material(dict(zip(self.infer, values, strict=True)), known)
-        slips = self._slips({"data": given}, latent)
-        return [exp.predict(mat, slip) for exp, slip in zip(self.experiments, slips,
-                                                            strict=True)]
+        slips = self._slips({"data": data}, latent)
+        return [exp.predict(mat, slip, o["design"])
+                for exp, slip, o in zip(self.experiments, slips, data, strict=True)]
 
     def predict(self, obs, draws: dict):
         """Velocities, top-wall stresses, ok flags and status codes of every experiment,
         per draw (`draws` holds the inferred slips too, where there are)."""
         values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
-        # Only the given slips of the observations enter (none: no extra arguments).
-        given = [{"slip": o["slip"]} if "slip" in o else {} for o in obs["data"]]
         return self._run("predict", jax.vmap(self._predict, in_axes=(None, None, 0, 0)),
-                         obs["known"], given, values, self._slip_draws(draws))
+                         obs["known"], _solve_inputs(obs["data"]), values,
+                         self._slip_draws(draws))
 
     def fisher_jacobian(self, obs, scales, log_values, at):
         """d(whitened predictions)/d(log parameters): velocities over their noise, wall
         stresses over their sd, stacked over experiments; inferred slips held at their
         values in `at` (the point estimate)."""
-        given = [{"slip": o["slip"]} if "slip" in o else {} for o in obs["data"]]
+        given = _solve_inputs(obs["data"], mask=True)
         n = len(self.experiments)
         latent = {slip_site(k, n): jnp.asarray(float(at[slip_site(k, n)]))
                   for k, exp in enumerate(self.experiments) if infers_slip(exp)}
@@ -693,9 +717,11 @@ class Programs:
             mat = material(dict(zip(self.infer, jnp.exp(logs), strict=True)), known)
             rows = []
             slips = self._slips({"data": given}, latent)
-            for exp, scale, slip in zip(self.experiments, scales, slips, strict=True):
-                u, tau_top, _, _ = exp.predict(mat, slip)
-                rows.append(u / scale["u"])
+            for exp, scale, slip, o in zip(self.experiments, scales, slips, given,
+                                           strict=True):
+                u, tau_top, _, _ = exp.predict(mat, slip, o["design"])
+                # The padding's rows are zero: it adds no information.
+                rows.append(jnp.where(o["mask"], u / scale["u"], 0.0))
                 if "wall_stress" in scale:
                     rows.append(jnp.atleast_1d(tau_top / scale["wall_stress"]))
             return jnp.concatenate(rows)
@@ -705,6 +731,13 @@ class Programs:
 
         return np.asarray(self._run("fisher", jac, obs["known"], scales, log_values, given,
                                     latent))
+
+
+def _solve_inputs(data: list, mask=False) -> list:
+    """What the forward solves of each experiment read of its observations: its design
+    values and a given slip (and, with `mask`, the padding's mask)."""
+    names = ("design", "slip") + (("mask",) if mask else ())
+    return [{k: o[k] for k in names if k in o} for o in data]
 
 
 _CACHE: dict = {}

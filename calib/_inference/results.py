@@ -6,10 +6,12 @@ import contextlib
 import dataclasses
 import os
 import tempfile
+from typing import TYPE_CHECKING
 
-import arviz as az
 import numpy as np
-import xarray as xr
+
+if TYPE_CHECKING:  # ArviZ and xarray load where first used: they double the import
+    import xarray as xr
 
 from .checks import MISFIT_LEVEL, loo_checks, misfit, misfit_message, tension_message
 
@@ -144,6 +146,8 @@ class Fit:
               method, mode, timings, num_chains, num_samples, ppc_draws, ppc_thin=1,
               predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
               notes=None, tension=None, solves=None, importance=None, programs=None):
+        import arviz as az
+
         checks = misfit(experiments, predictive, method=method)
         shape = (num_chains, ppc_draws)
         posterior = dict(samples)
@@ -205,6 +209,8 @@ class Fit:
     def summary(self, prob=INTERVAL_PROB):
         """ArviZ's summary table (mean, sd, highest-density interval, MCSE, ESS, R-hat) of
         the parameters; the interval is the 94 % HDI, as in `interval` and the plots."""
+        import arviz as az
+
         return az.summary(self.posterior, var_names=list(self.estimate), ci_prob=prob,
                           ci_kind=INTERVAL_KIND)
 
@@ -217,6 +223,8 @@ class Fit:
         and LOO-PIT) and the tension between experiments (`tension`; see
         `calib._inference.checks`); with a verdict. `ok` is False on a significant misfit (1 %
         family-wise) or a tension above 3 sd."""
+        import arviz as az
+
         post = self.posterior["posterior"].to_dataset()
         names = list(self.estimate)
         if self.method == "pinn":  # one point: no chains to diagnose
@@ -315,6 +323,7 @@ class Fit:
         """
         import warnings
 
+        import arviz as az
         from arviz_stats.base.array import array_stats
 
         from .checks import _loo_tree
@@ -341,6 +350,8 @@ class Fit:
 
     def interval(self, name, prob=INTERVAL_PROB):
         """Highest-density interval of a parameter."""
+        import arviz as az
+
         hdi = az.hdi(self.posterior, prob=prob, var_names=[name])
         return tuple(float(v) for v in np.asarray(hdi["posterior"][name] if "posterior" in
                                                    hdi else hdi[name]).ravel())
@@ -419,6 +430,8 @@ class Fit:
         """The LOO-PIT ECDF of each experiment's readings against the uniform one
         (arviz_plots' `plot_ecdf_pit`, the Delta-ECDF with the "pot_c" test's p-value;
         the values and the test are `pit`'s); its path, or None without values."""
+        import xarray as xr
+
         checks = self.pit()
         values = {f"u_{k}": xr.DataArray(c["pit"], dims=[f"point_{k}"])
                   for k, c in enumerate(checks) if c is not None}

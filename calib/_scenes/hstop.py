@@ -23,6 +23,7 @@ import numpy as np
 
 from .._forward.status import Status
 from .._inference.noise import KnownNoise
+from .._inference.padding import bucket, pad
 from .incline import Incline, h_stop
 
 
@@ -115,7 +116,7 @@ class HStopExperiment:
 
     @property
     def y_eval(self):
-        return jnp.asarray(self.data.theta)
+        return np.asarray(self.data.theta)
 
     t_eval = None
     transient = False
@@ -124,9 +125,24 @@ class HStopExperiment:
     def point_index(self):
         return (None, np.arange(len(self.data)))
 
-    def predict(self, material, slip=None):
-        """(H_stop at each angle, 0 for the wall stress (none observed), ok, status)."""
-        hs = h_stop(material, self.y_eval, d=self.data.d)
+    def sizes(self) -> tuple:
+        """The padded number of angles (`calib._inference.experiments.bucket`)."""
+        return (bucket(len(self.data)),)
+
+    def key(self) -> tuple:
+        """The structure its compiled programs bake in: the closed form and the size."""
+        return (type(self).__qualname__, self.model.name, self.sizes())
+
+    def arrays(self, sizes=None) -> dict:
+        """Its traced values: the angles (padded by repeating the last) and d."""
+        sizes = self.sizes() if sizes is None else sizes
+        return {"theta": jnp.asarray(pad(self.data.theta, sizes[0])),
+                "d": jnp.asarray(self.data.d, dtype=float)}
+
+    def predict(self, material, slip, arrays):
+        """(H_stop at each (padded) angle, 0 for the wall stress (none observed), ok,
+        status)."""
+        hs = h_stop(material, arrays["theta"], d=arrays["d"])
         ok = jnp.all(jnp.isfinite(hs))
         status = jnp.where(ok, Status.SUCCESS, Status.NO_FLOW).astype(jnp.int32)
         return jnp.where(jnp.isfinite(hs), hs, 0.0), jnp.asarray(0.0), ok, status
