@@ -35,12 +35,30 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 _ROOT = os.path.dirname(_HERE)
 DEM = os.path.join(_ROOT, "examples", "dem", "profiles")
-KINDS = ("shear", "channel", "couette", "dem", "transient", "shear_nuts")
+KINDS = ("shear", "channel", "couette", "dem", "transient", "shear_nuts", "channel_nuts",
+         "couette_nuts", "dem_nuts", "transient_nuts")
+# NUTS of the kinds whose default run takes long here, at a smaller budget (the ratio of
+# a new data set to a repeat is what is measured).
+_SMALL_NUTS = dict(num_warmup=200, num_samples=300, num_chains=2)
 TRUTH = dict(A=0.83, mu_s=0.205, b=1.35)
 
 
 def _datasets(kind: str, rng):
-    """(fit options, first data set, repeat data sets, new data sets) of one kind."""
+    """(fit options, first data set, repeat data sets, new data sets) of one kind; a kind
+    "<base>_nuts" is <base>'s data sets fitted by NUTS (the default `calib.NUTS()` for the
+    steady single-parameter kinds, `_SMALL_NUTS` for the DEM and transient ones)."""
+    import calib
+
+    if kind.endswith("_nuts"):
+        base = kind[:-len("_nuts")]
+        options, first, repeat, new = _datasets(base, rng)
+        small = base in ("dem", "transient")
+        options = dict(options, method=calib.NUTS(**_SMALL_NUTS) if small else calib.NUTS())
+        return options, first, repeat, new[:3]
+    return _map_datasets(kind, rng)
+
+
+def _map_datasets(kind: str, rng):
     import jax.numpy as jnp
     import numpy as np
 
@@ -63,17 +81,13 @@ def _datasets(kind: str, rng):
 
     known = dict(mu_s=TRUTH["mu_s"], b=TRUTH["b"])
     a_only = dict(infer=("A",), known=known, method=calib.MAP())
-    if kind in ("shear", "shear_nuts"):
+    if kind == "shear":
         sh = calib.Shear()
         first = readings(sh)
         new = [readings(sh, shift=0.25), readings(calib.Shear(H=1.03 * sh.H, Pw=0.9 * sh.Pw)),
                readings(sh, n=28), readings(calib.Shear(U=0.8 * sh.U), shift=-0.3),
                readings(calib.Shear(phi=0.58), n=25)]
-        options = dict(a_only)
-        if kind == "shear_nuts":
-            options["method"] = calib.NUTS()
-            new = new[:3]
-        return options, first, [first] * 3, new
+        return dict(a_only), first, [first] * 3, new
     if kind == "channel":
         ch = calib.Channel()
         first = readings(ch)

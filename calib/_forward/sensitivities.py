@@ -12,11 +12,12 @@ draw serves both.
 Candidates of one *shape* share one compiled program: the scene's type and wall
 conditions and the model are baked in (`Experiment.key`); the scene's settings (wall
 speed, pressure, gap, driving force, ...), the positions, the times and the material
-values are arguments, padded to the group's largest sizes. Draws are mapped over in turn (`lax.map`: a batched Newton
-iteration would run every member as long as the slowest, and the rigid channel draws
-take many steps), in chunks of a fixed size (one program serves any number of draws)
-and, with several JAX devices (`XLA_FLAGS=--xla_force_host_platform_device_count=2` on a
-2-core CPU), split over the devices.
+values are arguments, padded to the group's largest sizes. Draws are mapped over in
+turn (`lax.map`: a batched Newton iteration would run every member as long as the
+slowest, and the rigid channel draws take many steps), in chunks of a fixed size (one
+program serves any number of draws) and, with several JAX devices
+(`XLA_FLAGS=--xla_force_host_platform_device_count=2` on a 2-core CPU), split over the
+devices.
 """
 
 from __future__ import annotations

@@ -111,7 +111,7 @@ class Experiment:
     def sizes(self) -> tuple:
         """The padded sizes: (readings,) steady; (readings, heights, times) transient."""
         readings = bucket(len(self.data))
-        if not self.transient:
+        if self.t_eval is None:
             return (readings,)
         return (readings, bucket(self.y_eval.size - 1), bucket(self.t_eval.size))
 

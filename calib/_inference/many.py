@@ -4,9 +4,10 @@ A lab's series of runs, a DEM campaign over loads and speeds, simulation-based
 calibration over hundreds of synthetic sets: many fits of few designs. Compilation is
 what a first fit costs, and one fit's programs leave most of the machine idle, so:
 
-* the data sets are grouped by design (scenes, readings' positions and times, what is
-  inferred, priors, noise and slip models: `calib._inference.programs.design_key`); each design
-  compiles its programs once;
+* the data sets are grouped by design: their structure only (scene types and wall
+  conditions, models, padded reading counts, what is inferred, priors, noise and slip
+  models: `calib._inference.programs.design_key`), not their scene values, positions or
+  times, which are arguments; each design compiles its programs once;
 * within a design, the data sets run in batches of `batch_size`: every program runs once
   per batch, with a leading data-set axis (`jax.vmap`; `calib._inference.fit.run_jobs`). NUTS is
   batched on an accelerator for designs whose chains are (steady shear, one device);

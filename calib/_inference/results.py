@@ -78,8 +78,8 @@ class Fit:
             trusted and fell back to NUTS is "nuts"; `importance` says so).
         timings: seconds per stage (setup, point_estimate, sampling,
             posterior_predictive, total), compilation included in each; `compile` is
-            the part of the total spent compiling (0 when this process had compiled the
-            same design before).
+            the part of the total spent compiling (0 when this process had compiled a fit of
+            the same kind before: the programs take the data's values as arguments).
         models: which forward model served each experiment, and why.
         solver_failures: posterior-predictive draws whose forward solve failed.
         rigid_shares: per experiment, the share of posterior-predictive draws that
