@@ -39,6 +39,7 @@ bench: $(VENV)/.installed
 
 lint: $(VENV)/.installed
 	$(BIN)/ruff check calib pinn tests benchmarks studies
+	$(BIN)/lint-imports
 
 # Pyright's standard rules (basedpyright: pyright with its Node runtime from PyPI) on calib
 # and pinn; the errors that predate the check are recorded in .basedpyright/baseline.json,

@@ -9,7 +9,7 @@ the cold one left, as `benchmarks/fit.py` runs them.
 
 * today: NUTS 2 chains x 300 draws after 200 warm-up steps with the step tolerance of
   before (rtol 1e-6, atol 1e-8; forced here by narrowing the tolerance range of
-  `calib._inference.experiments`);
+  `calib._observations.experiments`);
 * nuts: the same NUTS budget with the step tolerance from the noise (rtol 1e-3 here);
 * map: `calib.MAP(num_draws=600)`, the importance-corrected Laplace approximation (PSIS),
   tolerance from the noise.

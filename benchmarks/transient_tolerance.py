@@ -3,7 +3,7 @@
 The readings of `benchmarks/transient_fit.py` (30 heights, each at one of t = 0.01-0.2 s,
 the paper's first shear case, quasi-static model, forward-mode derivative in A as a fit
 takes it). For each Chebyshev degree n and relative tolerance rtol (atol = 1e-2 rtol, the
-rule of `calib._inference.experiments`): the largest velocity error at the readings
+rule of `calib._observations.experiments`): the largest velocity error at the readings
 against n = 32, rtol 1e-9, in units of the 1 % noise sigma; the median time of one value
 and of one value-and-derivative solve (15 repeats, jitted, after a warm-up call); the
 accepted steps. Backs the noise-following tolerance (`noise_tolerance`).

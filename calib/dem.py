@@ -32,7 +32,7 @@ import pathlib
 
 import numpy as np
 
-from ._data import Data
+from ._observations.data import Data
 from ._scenes.planar import Shear
 
 RHO_S = 4.0 / math.pi  # areal density of disks whose mass is diameter^2 (grain units)

@@ -79,7 +79,7 @@ def _discrepancy(fit):
     delta_hat = K C^-1 r and its conditional sd, r the readings less the model."""
     import numpy as np
 
-    from calib._inference.noise import gp_covariance
+    from calib._observations.noise import gp_covariance
 
     data = fit.experiments[0].data
     d, U = float(data.scene.d), float(data.scene.U)

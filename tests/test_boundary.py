@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import calib
-from calib._data import read_scene, write_scene
+from calib._observations.data import read_scene, write_scene
 
 from conftest import CHANNEL_CASE, SHEAR_CASE
 from scipy_reference import quasistatic_fd, steady_bvp
@@ -207,8 +207,8 @@ def test_compiled_programs_are_keyed_by_the_conditions():
     """Static fields are not leaves: without the conditions in the key two fits that differ
     only in them would share compiled programs."""
     from calib._forward.params import as_material
-    from calib._inference.experiments import Experiment
     from calib._inference.programs import design_key
+    from calib._observations.experiments import Experiment
 
     def key(scene):
         y = np.linspace(0.1, 0.9, 5) * float(scene.H)

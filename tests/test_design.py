@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import calib
-from calib._forward.sensitivities import Evaluator
-from calib._inference.experiments import Experiment
+from calib._design.sensitivities import Evaluator
+from calib._observations.experiments import Experiment
 
 TRUTH = dict(A=0.83, mu_s=0.205, b=1.35)
 NAMES = ("A", "mu_s", "b")

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import calib
-from calib._inference.padding import bucket, pad
+from calib._observations.padding import bucket, pad
 
 from conftest import SHEAR_CASE
 
@@ -89,7 +89,7 @@ def test_each_data_set_gets_its_own_answer(two_scenes):
 def test_padding_leaves_the_posterior_unchanged(two_scenes, monkeypatch):
     """The padded program's potential equals the unpadded one's: the same data fitted
     with exact sizes (the bucket patched to the readings' count)."""
-    import calib._inference.experiments as experiments
+    import calib._observations.experiments as experiments
     from calib._inference import fit as fit_module
 
     (_, second), _ = two_scenes

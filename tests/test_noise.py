@@ -9,8 +9,8 @@ import pytest
 import scipy.stats
 
 import calib
-from calib._inference.experiments import Experiment
 from calib._inference.programs import design_key, observations
+from calib._observations.experiments import Experiment
 
 from conftest import SHEAR_CASE
 

@@ -10,7 +10,7 @@ import pytest
 from jax.experimental.compilation_cache import compilation_cache
 
 import calib
-from calib._inference.aot import repair_compilation_cache
+from calib._forward.aot import repair_compilation_cache
 
 from conftest import CHANNEL_CASE, SHEAR_CASE
 
@@ -180,7 +180,7 @@ def test_throw_outside_jit_names_the_call(channel):
 def test_stored_program_key_covers_every_source_file(tmp_path):
     """The key of stored programs hashes every module, in sub-folders too (a moved module
     must not drop out of it and let a stale program load)."""
-    from calib._inference.aot import source_digest
+    from calib._forward.aot import source_digest
 
     (tmp_path / "forward").mkdir()
     (tmp_path / "_fit.py").write_text("a = 1\n")
@@ -198,7 +198,7 @@ def test_stored_program_key_covers_every_source_file(tmp_path):
     # The key digests the package's root, so every folder of calib is in it.
     import pathlib
 
-    from calib._inference.aot import PACKAGE_ROOT
+    from calib._forward.aot import PACKAGE_ROOT
 
     assert PACKAGE_ROOT == pathlib.Path(calib.__file__).resolve().parent
     folders = {p.parent for p in PACKAGE_ROOT.rglob("*.py")}
@@ -210,7 +210,7 @@ def test_the_program_store_is_bounded(tmp_path):
     a load touches its file), and nothing else in the folder."""
     import os
 
-    from calib._inference.aot import _prune
+    from calib._forward.aot import _prune
 
     for i in range(6):
         path = tmp_path / f"{i}.jaxexport"

@@ -8,8 +8,8 @@ import pytest
 
 import calib
 from calib._forward.params import as_material
-from calib._inference.experiments import Experiment
 from calib._inference.programs import design_key, observations
+from calib._observations.experiments import Experiment
 
 from conftest import CHANNEL_CASE, SHEAR_CASE
 

@@ -120,7 +120,7 @@ def test_a_transient_fit_solves_to_a_tolerance_that_follows_the_noise(shear):
     sigma / max|u|, to the nearest power of ten, in [1e-8, 1e-3]); the velocity error it
     leaves at the readings is below a tenth of sigma (measured: 0.02 sigma at 1 % noise,
     rtol 1e-3), checked against a solve at rtol 1e-9, and the fit says which it used."""
-    from calib._inference.experiments import Experiment, noise_tolerance
+    from calib._observations.experiments import Experiment, noise_tolerance
 
     y = np.linspace(0, float(shear.H), HEIGHTS)[1:-1]
     t = START_UP[np.arange(y.size) % START_UP.size]

@@ -22,9 +22,8 @@ import jax
 import numpy as np
 import numpyro.distributions as dist
 
-from .._forward.params import DEFAULT_T0
+from .._forward.params import DEFAULT_T0, PARAMETERS
 from .._inference.priors import default_priors
-from .._inference.programs import PARAMETERS
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -43,7 +43,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._data import Data
+from .._observations.data import Data
 from .._scenes.boundary import from_toml
 from .._scenes.planar import SCENES, Scene, check_scene
 
@@ -124,7 +124,7 @@ class Candidate:
         return int(np.size(self.y))
 
     def template(self) -> Data:
-        """A `calib.Data` of this design with zero readings: what `calib._inference.experiments`
+        """A `calib.Data` of this design with zero readings: what `calib._observations.experiments`
         builds its forward model from (the readings themselves do not enter it)."""
         return Data(self.scene, np.asarray(self.y), np.zeros(np.size(self.y)),
                     t=None if self.t is None else np.asarray(self.t),

@@ -16,7 +16,7 @@ Two estimators (method objects, like `calib.fit`'s):
   EIG(theta) = 1/2 [log det(C0^-1 + F(theta)) - log det C0^-1], averaged over the
   belief's draws. For a subset of the parameters (`infer`; the others are nuisances) it
   is 1/2 [log det C0_SS - log det C_post,SS] (Ds-optimality). J comes from the solver's
-  implicit derivatives (`calib._forward.sensitivities`), C0 is the belief's covariance of log
+  implicit derivatives (`calib._design.sensitivities`), C0 is the belief's covariance of log
   parameters (`calib.Belief`). The expected posterior sd of each parameter is the mean
   over draws of theta sqrt(C_post,ii) (in log parameters, sqrt(C_post,ii)).
 * `NestedMC()`: the nested Monte Carlo estimator (Ryan, J. Comput. Graph. Stat. 12, 585,
@@ -48,12 +48,12 @@ from collections.abc import Sequence
 import equinox as eqx
 import numpy as np
 
-from .._forward.sensitivities import Evaluator, group_sizes, shape_key
+from .._forward.params import material as _material
 from .._forward.status import Status
-from .._inference.experiments import Experiment
-from .._inference.programs import material as _material
+from .._observations.experiments import Experiment
 from .belief import Belief, as_belief
 from .candidates import Candidate
+from .sensitivities import Evaluator, group_sizes, shape_key
 
 
 class Fisher(eqx.Module):
@@ -294,7 +294,7 @@ def design(candidates, belief, *, infer=None, method: Fisher | NestedMC | str = 
     Raises:
         ValueError: bad candidates, belief, `infer`, `method` or `rank_by`.
     """
-    from .._forward.solve import require_float64
+    from .._solve import require_float64
 
     require_float64("calib.design")
     start = time.perf_counter()

@@ -1,5 +1,6 @@
-"""The forward problem: the NGF equations written once (`physics`), the material
-(`params`), the spectral discretisation (`chebyshev`, `newton`), the steady and transient
-solvers (`steady`, `transient`), the models a user picks (`models`), `calib.solve` and
-`calib.simulate` (`solve`, `solution`, `status`), sensitivities and wall slip.
+"""The core and the shared numerics: the NGF equations written once (`physics`), the
+material (`params`), status codes, the spectral discretisation (`chebyshev`, `newton`),
+the steady and transient machinery (`steady`, `transient`), the models a user picks
+(`models`), `solution`, wall slip, the store of compiled programs (`aot`) and the
+registry of in-process caches (`caches`). It imports no other floor of calib.
 """

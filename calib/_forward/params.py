@@ -60,3 +60,13 @@ def as_material(params, where: str = "params") -> Material:
                 "calib.simulate(scene, {**params, 'A': A}, y, model='steady'))(A_values)")
         finite_scalar(where, k, v)
     return Material(**{k: jnp.asarray(v, dtype=float) for k, v in values.items()})
+
+
+PARAMETERS = ("A", "mu_s", "b", "t0")
+"""The material parameters a fit may infer or be given, in this order."""
+
+
+def material(values: dict, known: dict) -> Material:
+    """The `Material` of inferred `values` over `known` ones (each as a float array)."""
+    merged = dict(known) | dict(values)
+    return Material(**{p: jnp.asarray(merged[p], dtype=float) for p in PARAMETERS})

@@ -1,5 +1,5 @@
-"""From observations to a posterior: one experiment's forward model (`experiments`),
-priors and noise models, the inference options (`methods`), the compiled programs of a
-design (`programs`, stored by `aot`), `calib.fit` and `calib.fit_many` (`fit`, `many`),
-the `Fit` (`results`), the model checks (`checks`) and `calib.sbc`.
+"""From observations to a posterior: priors, the inference options (`methods`), the
+compiled programs of a kind of experiment (`programs`), `calib.fit` and `calib.fit_many`
+(`fit`, `many`), the `Fit` (`results`), the model checks (`checks`), the importance
+correction and `calib.sbc`.
 """

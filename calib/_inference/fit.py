@@ -31,18 +31,18 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 
-from .._data import Data
-from .._forward.params import DEFAULT_T0
-from .._forward.solve import require_float64
+from .._forward.params import DEFAULT_T0, PARAMETERS
+from .._forward.params import material as _material
 from .._forward.status import Status
-from .._scenes.hstop import HStopData
-from .experiments import Experiment
+from .._observations.data import Data
+from .._observations.experiments import Experiment
+from .._observations.hstop import HStopData
+from .._observations.noise import predictive_noise
+from .._solve import require_float64
 from .importance import corrected, weigh
 from .methods import MAP, NUTS, as_method, first_stage
-from .noise import predictive_noise
 from .priors import default_priors
-from .programs import PARAMETERS, Programs, noise_site, observations, programs_for
-from .programs import material as _material
+from .programs import Programs, noise_site, observations, programs_for
 from .results import Fit
 
 
@@ -200,7 +200,7 @@ def _predictive_groups(experiments, samples, predictions, rng):
                                                        strict=True)):
         ok = np.asarray(ok)
         data = exp.data
-        # The programs' predictions are padded (`calib._inference.padding`): the readings'
+        # The programs' predictions are padded (`calib._observations.padding`): the readings'
         # come first.
         u = np.where(ok[:, None], np.asarray(u)[:, :len(data)], 0.0)
         # The replicated readings, the likelihood's scale per draw and point (Gaussian

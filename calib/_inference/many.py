@@ -16,7 +16,7 @@ what a first fit costs, and one fit's programs leave most of the machine idle, s
 * with an `executor` (a `dask.distributed.Client`, or any `concurrent.futures.Executor`)
   the batches are tasks on its workers, and each worker compiles each design it meets
   once. Workers that share a disk share the persistent compilation cache and the stored
-  programs (`calib._inference.aot`) when this process has one switched on.
+  programs (`calib._forward.aot`) when this process has one switched on.
 
 Reference for the distributed engine: Dask Development Team, "Dask: Library for dynamic
 task scheduling" (2016), https://distributed.dask.org.
@@ -30,7 +30,7 @@ from collections.abc import Sequence
 
 import jax
 
-from .._forward.solve import require_float64
+from .._solve import require_float64
 from .fit import _experiments_of, _job, plan_for, run_jobs
 from .programs import design_key
 from .results import Fit

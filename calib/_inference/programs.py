@@ -5,14 +5,14 @@ compiles few programs and reuses them. Every value of the data is an *argument* 
 programs, never a constant baked into them: the readings, their sigmas, the wall stress,
 the known parameter values, a given slip, and the experiment's design values (the
 scene's H, Pw, U, G, phi, d, rho_s, radii or angle, the reading positions and times,
-`Experiment.arrays`). The readings are padded to a few sizes (`calib._inference.padding`)
+`Experiment.arrays`). The readings are padded to a few sizes (`calib._observations.padding`)
 and a mask drops the padding from the likelihood. What a program bakes in is its
 structure only (`design_key`): the scene's type and wall conditions, the model, what is
 inferred and known, the noise model and kind of slip, the priors, the method's budgets
 and the padded sizes. So a new data set of a kind already fitted — other positions,
 another scene, a few readings more or fewer — runs the programs already compiled in this
 process, and a fresh process finds them in JAX's persistent compilation cache and the
-store of traced programs (`calib._inference.aot`). Simulation-based calibration,
+store of traced programs (`calib._forward.aot`). Simulation-based calibration,
 `calib.fit_many` campaigns and `calib.design` depend on this.
 
 The programs (each compiled ahead of time, so that compile time is measured apart from
@@ -53,15 +53,15 @@ from numpyro.distributions.transforms import biject_to
 from numpyro.infer.hmc import hmc
 from numpyro.infer.util import log_density, potential_energy
 
-from .._forward.params import Material
+from .._forward.aot import compile_program
+from .._forward.caches import register_cache
+from .._forward.params import material
 from .._forward.slip import InferSlip, slip_observe, slip_prior, slip_start, slip_support
 from .._forward.status import solver_errors_as_nan
-from .aot import compile_program
-from .noise import KnownNoise, site_name
-from .padding import pad
+from .._observations.noise import KnownNoise, site_name
+from .._observations.padding import pad
 from .priors import noise_prior
 
-PARAMETERS = ("A", "mu_s", "b", "t0")
 # The outputs of `Experiment.predict`, recorded in the model's trace per experiment.
 _FORWARD_PARTS = ("u", "tau_top", "ok", "status")
 
@@ -112,11 +112,6 @@ def observations(experiments, known: dict) -> dict:
                   for name, v in extra.items()}
         obs.append(entry)
     return {"data": obs, "known": {p: jnp.asarray(v, dtype=float) for p, v in known.items()}}
-
-
-def material(values: dict, known: dict) -> Material:
-    merged = dict(known) | dict(values)
-    return Material(**{p: jnp.asarray(merged[p], dtype=float) for p in PARAMETERS})
 
 
 def _describe(obj, depth=0):
@@ -240,7 +235,7 @@ class Programs:
 
     def model(self, obs):
         """Priors, forward solves, the likelihoods of each experiment's noise model
-        (`calib._inference.noise`; Gaussian by default) and of its wall stress (NumPyro)."""
+        (`calib._observations.noise`; Gaussian by default) and of its wall stress (NumPyro)."""
         values = {p: numpyro.sample(p, self.priors[p]) for p in self.infer}
         mat = material(values, obs["known"])
         n = len(self.experiments)
@@ -741,6 +736,7 @@ def _solve_inputs(data: list, mask=False) -> list:
 
 
 _CACHE: dict = {}
+register_cache(_CACHE.clear)
 _CACHE_SIZE = 8  # each design holds ~6 executables; processes have a memory-map limit
 
 
@@ -789,20 +785,3 @@ def programs_for(experiments, infer, known, priors, **settings) -> Programs:
         _CACHE[key] = Programs(experiments, infer, priors, key=key, **settings)
     # Same design, new data: the programs read the experiments only through their design.
     return _CACHE[key]
-
-
-def clear_caches() -> None:
-    """Free every compiled program this process holds: `calib.fit`'s (per design),
-    `calib.design`'s (per candidate shape) and JAX's own. A long session that fits many
-    designs, or trains many PINNs, otherwise accumulates executables until the kernel's
-    limit on memory maps (vm.max_map_count) stops LLVM ("Unable to allocate section
-    memory"). Stored programs on disk stay."""
-    import gc
-
-    from .._forward.sensitivities import _PROGRAMS  # calib.design's programs
-
-    _CACHE.clear()
-    _PROGRAMS.clear()
-    jax.clear_caches()
-    gc.collect()
-

@@ -108,7 +108,7 @@ class Fit:
             their solves). The tension check's single-experiment fits are not counted.
             `diagnostics["solves"]` repeats it.
         programs: the compiled programs this fit (or its batch) had to compile, by name,
-            and where each came from: "loaded" (a stored program, `calib._inference.aot`), "traced
+            and where each came from: "loaded" (a stored program, `calib._forward.aot`), "traced
             and stored" or "traced"; empty when every program was compiled before in
             this process.
         importance: a MAP fit's importance correction (None for plain Laplace, NUTS and

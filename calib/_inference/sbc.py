@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import Data
-from .._forward.solve import solve
 from .._forward.status import Status
+from .._observations.data import Data
+from .._solve import solve
 from .checks import MISFIT_LEVEL
 from .fit import _check_request
 

@@ -15,11 +15,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import Data
 from .._forward.models import Inertial, Steady, as_arrays, choose, solve_compiled
 from .._forward.slip import apply_slip_to_scene, apply_slip_to_velocity
 from .._forward.status import Status
 from .._scenes.boundary import conditions_key
+from .data import Data
 from .padding import bucket, pad
 
 # A transient fit's step tolerance follows the data's noise (`noise_tolerance`). Measured on

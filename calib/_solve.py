@@ -9,13 +9,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._inference.aot import repairing_compilation_cache
-from .._scenes.planar import check_scene
-from .._validate import finite_scalar, finite_vector, is_concrete
-from .models import MODELS, Inertial, QuasiStatic, Steady, as_arrays, choose, solve_compiled
-from .params import as_material
-from .solution import Solution
-from .status import MESSAGES, SolverError, Status, raise_if_failed
+from ._forward.aot import repairing_compilation_cache
+from ._forward.models import (
+    MODELS,
+    Inertial,
+    QuasiStatic,
+    Steady,
+    as_arrays,
+    choose,
+    solve_compiled,
+)
+from ._forward.params import as_material
+from ._forward.solution import Solution
+from ._forward.status import MESSAGES, SolverError, Status, raise_if_failed
+from ._scenes.planar import check_scene
+from ._validate import finite_scalar, finite_vector, is_concrete
 
 Model = Steady | QuasiStatic | Inertial
 

@@ -22,9 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._forward.status import Status
-from .._inference.noise import KnownNoise
-from .._inference.padding import bucket, pad
-from .incline import Incline, h_stop
+from .._scenes.incline import Incline, h_stop
+from .noise import KnownNoise
+from .padding import bucket, pad
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -126,7 +126,7 @@ class HStopExperiment:
         return (None, np.arange(len(self.data)))
 
     def sizes(self) -> tuple:
-        """The padded number of angles (`calib._inference.experiments.bucket`)."""
+        """The padded number of angles (`calib._observations.experiments.bucket`)."""
         return (bucket(len(self.data)),)
 
     def key(self) -> tuple:

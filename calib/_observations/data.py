@@ -19,7 +19,7 @@ small TOML file beside it (same name, `.toml`)::
     value = 22.5
     sigma = 0.2
 
-    [noise]               # optional (default: known): the noise model, calib._inference.noise
+    [noise]               # optional (default: known): the noise model, calib._observations.noise
     kind = "student_t"    # "known", "scaled", "floor" or "student_t", with its fields
     nu = 4.0
 
@@ -37,10 +37,10 @@ import tomllib
 
 import numpy as np
 
-from ._forward.slip import InferSlip, check_slip, slip_from_toml, slip_toml
-from ._inference.noise import AbstractNoise, KnownNoise, check_noise, noise_from_toml
-from ._scenes.boundary import ZeroFlux, from_toml
-from ._scenes.planar import SCENES, Scene, check_scene
+from .._forward.slip import InferSlip, check_slip, slip_from_toml, slip_toml
+from .._scenes.boundary import ZeroFlux, from_toml
+from .._scenes.planar import SCENES, Scene, check_scene
+from .noise import AbstractNoise, KnownNoise, check_noise, noise_from_toml
 
 
 def _vector(name, value, n=None):
@@ -78,8 +78,8 @@ class Data:
         wall_stress: measured shear stress at the top wall [Pa] (optional; the wall at
             `scene.stress_wall`: `calib.Couette`'s inner wall).
         wall_stress_sigma: its standard deviation [Pa] (required with `wall_stress`).
-        noise: the noise model of the readings (`calib._inference.noise`): `calib.KnownNoise()` (the
-            default: Gaussian with sd `sigma`), `calib.ScaledNoise()`,
+        noise: the noise model of the readings (`calib._observations.noise`):
+            `calib.KnownNoise()` (the default: Gaussian with sd `sigma`), `calib.ScaledNoise()`,
             `calib.NoiseFloor()`, `calib.StudentT(nu=...)` or `calib.GPDiscrepancy()`.
         slip: wall slip (`calib._forward.slip`): None (no slip, the default); a number (shear:
             the fraction in (0, 1] of the wall speed the first layer moves at; channel:

@@ -3,7 +3,7 @@
 `calib.design` needs, for each candidate and each draw, the predicted observations (the
 velocities at the positions read, the wall stress) and their Jacobian with respect to
 the log parameters, together with the solver's status. The forward model is the fits':
-`Experiment.predict` (`calib._inference.experiments`), through the same compiled solvers
+`Experiment.predict` (`calib._observations.experiments`), through the same compiled solvers
 (`calib._forward.models.solve_compiled`), with steady derivatives from the implicit function
 theorem (`calib._forward.newton`) and transient ones in diffrax's forward mode; the Jacobian is
 `jax.jacfwd` of it, the value coming with the Jacobian (`has_aux`), so one solve per
@@ -30,10 +30,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
-from .._inference.aot import compile_program
-from .._inference.experiments import Experiment
-from .._inference.programs import material
-from .status import solver_errors_as_nan
+from .._forward.aot import compile_program
+from .._forward.caches import register_cache
+from .._forward.params import material
+from .._forward.status import solver_errors_as_nan
+from .._observations.experiments import Experiment
 
 
 def shape_key(exp: Experiment) -> tuple:
@@ -53,6 +54,7 @@ def group_sizes(experiments) -> tuple:
 # the same shapes compiles nothing). Executables are large and a process has a limit on
 # memory maps: keep a few (`calib.clear_caches` frees them).
 _PROGRAMS: dict = {}
+register_cache(_PROGRAMS.clear)
 _CACHE_SIZE = 16
 CHUNK = 32  # draws per device and call
 
