@@ -297,7 +297,7 @@ def test_pit_ecdf_flags_the_wrong_model_and_not_the_right_one(pit_fits, tmp_path
     tails = {n: np.mean((c["pit"] < 0.005) | (c["pit"] > 0.995)) for n, c in checks.items()}
     assert tails["noise 3x"] > 0.2 and tails["right"] < 0.1, tails
     # What pit.png shows: arviz_plots computes its printed p-value from the same values.
-    texts = _captured(monkeypatch, "_save_figure",
+    texts = _captured(monkeypatch, "save_figure",
                       lambda fig, path: [t.get_text() for ax in fig.axes for t in ax.texts])
     for name, fit in pit_fits.items():
         path = fit._plot_pit(str(tmp_path), __import__("arviz_plots"))

@@ -398,7 +398,7 @@ def test_the_weighing_potential_is_numpyros(shear):
     draws."""
     import jax.flatten_util
 
-    from calib._inference.fit import _job, plan_for
+    from calib._inference.fit import make_job, plan_for
 
     data = synthetic(shear, SHEAR_CASE, n=8, seed=6)
     # Every kind of latent site, over two experiments: A (log-normal prior), an unknown
@@ -407,7 +407,7 @@ def test_the_weighing_potential_is_numpyros(shear):
     data = [calib.Data(shear, data.y, data.u),
             calib.Data(shear, data.y, data.u, sigma=data.sigma, noise=calib.NoiseFloor(),
                        slip=calib.InferSlip())]
-    job = _job(data, ("A",), known_of(SHEAR_CASE), None, plan_for("map", progress=False), 0)
+    job = make_job(data, ("A",), known_of(SHEAR_CASE), None, plan_for("map", progress=False), 0)
     assert set(job.programs.supports) == {"A", "sigma_0", "noise_floor_1", "slip_1"}
     programs = job.programs
     x0 = np.asarray(jax.flatten_util.ravel_pytree(programs.unconstrain(job.start_values))[0])
@@ -477,12 +477,12 @@ def test_the_mode_search_program_with_no_steps_is_a_value_and_gradient(shear):
     import jax
     import jax.numpy as jnp
 
-    from calib._inference.fit import _job, plan_for
+    from calib._inference.fit import make_job, plan_for
 
     y = np.linspace(0.0, float(shear.H), 12)[1:-1]
     u = np.asarray(calib.simulate(shear, dict(A=0.83, mu_s=0.205, b=1.35), jnp.asarray(y)))
     data = calib.Data(shear, y, u, sigma=0.01 * float(u.max()))
-    job = _job(data, ("A",), {"mu_s": 0.205, "b": 1.35}, None, plan_for("map"), 0)
+    job = make_job(data, ("A",), {"mu_s": 0.205, "b": 1.35}, None, plan_for("map"), 0)
     programs = job.programs
     x0 = jnp.array([np.log(0.9)])
     x, steps, value, g, evaluations = programs._run("map", programs._map, job.obs, x0,
@@ -503,7 +503,7 @@ def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(sh
     import jax
     import jax.numpy as jnp
 
-    from calib._inference.fit import _job, plan_for
+    from calib._inference.fit import make_job, plan_for
 
     start_up = np.array([0.002, 0.01, 0.05, 0.2])
     y = np.linspace(0, float(shear.H), 11)[1:-1]
@@ -514,7 +514,7 @@ def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(sh
     sigma = 0.01 * float(np.abs(u).max())
     noisy = u + sigma * np.random.default_rng(0).standard_normal(u.shape)
     data = calib.Data(shear, y, noisy, t=t, sigma=sigma)
-    job = _job(data, ("A", "mu_s"), {"b": 1.35}, None, plan_for("map"), 0)
+    job = make_job(data, ("A", "mu_s"), {"b": 1.35}, None, plan_for("map"), 0)
     programs = job.programs
     assert programs.forward_mode
     x, *_ = programs.find_mode(job.obs, job.start_values)

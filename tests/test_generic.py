@@ -97,7 +97,7 @@ def test_padding_leaves_the_posterior_unchanged(two_scenes, monkeypatch):
     x = np.linspace(-0.4, 0.2, 5)[:, None] + np.log(SHEAR_CASE["A"])
 
     def potentials():
-        job = fit_module._job(second, ("A",), KNOWN, None, plan, 0)
+        job = fit_module.make_job(second, ("A",), KNOWN, None, plan, 0)
         return job.obs["data"][0]["u"].shape, job.programs.potentials(job.obs, x)[0]
 
     shape, padded = potentials()
@@ -185,3 +185,38 @@ def test_a_fresh_process_fits_new_data_from_the_store(tmp_path):
     assert set(second["programs"]) == set(first["programs"])
     assert set(second["programs"].values()) == {"loaded"}
     assert abs(second["A"] - 0.83) < 0.05
+
+
+def test_the_solver_error_setting_is_scoped_and_thread_safe():
+    """`solver_errors_as_nan` restores equinox's setting (after an error too), and two
+    threads that trace and fit at once both get the answers they get one at a time."""
+    import concurrent.futures
+
+    import equinox._errors as eqx_errors
+
+    from calib._forward.status import solver_errors_as_nan
+
+    before = eqx_errors.EQX_ON_ERROR
+    with solver_errors_as_nan():
+        assert eqx_errors.EQX_ON_ERROR == "nan"
+        with solver_errors_as_nan():  # nested (a solve traced inside a program)
+            assert eqx_errors.EQX_ON_ERROR == "nan"
+        assert eqx_errors.EQX_ON_ERROR == "nan"
+    assert eqx_errors.EQX_ON_ERROR == before
+    with pytest.raises(RuntimeError), solver_errors_as_nan():
+        raise RuntimeError("inside")
+    assert eqx_errors.EQX_ON_ERROR == before
+
+    # Two kinds this module has not compiled (12 readings: another bucket), so that both
+    # threads trace at the same time.
+    datasets = [_data(calib.Shear(), 12, 0.05, 0.95, 5), _data(calib.Channel(), 11, 0.05, 0.95, 6)]
+    method = calib.MAP(num_draws=50, fallback="warn")
+
+    def fit(data):
+        return calib.fit(data, infer="A", known=KNOWN, method=method, progress=False).mode
+
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        together = list(pool.map(fit, datasets))
+    assert eqx_errors.EQX_ON_ERROR == before
+    for data, mode in zip(datasets, together, strict=True):
+        assert fit(data)["A"] == pytest.approx(mode["A"], rel=1e-12)

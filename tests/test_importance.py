@@ -22,7 +22,7 @@ def _potentials(points):
     return [(_log_banana(p), {"x1": p[:, 0]}) for p in points]
 
 
-def _job(seed):
+def make_job(seed):
     # The mode is (0, 0) and the Hessian there diag(1, 1 / S^2).
     return types.SimpleNamespace(x=np.zeros(2), hess=np.diag([1.0, 1.0 / S**2]), seed=seed)
 
@@ -34,7 +34,7 @@ def test_the_quadratic_map_follows_a_banana_where_an_ellipsoid_does_not(seed):
     weighted mean and covariance, the correction before the map) the weights' Pareto k is
     over 0.7: untrusted. With the quadratic map it is below 0.5, and the weighted draws
     give the exact moments of x2 (mean C, sd sqrt(2 C^2 + S^2)) to Monte Carlo error."""
-    job = _job(seed)
+    job = make_job(seed)
     chol = np.linalg.cholesky(job.hess)
     draws, records, forwards = corrected([job], [chol], _potentials, 700)
     draws, record = draws[0], records[0]
@@ -113,7 +113,7 @@ def test_a_correction_whose_first_round_finds_one_point_draws_its_second_from_th
     weight sits on one or two draws, too few to fit a map, so the second round draws from
     the first round's proposal again (`corrected`'s fall-back) and the record says the
     weights cannot be trusted, and why."""
-    job = _job(0)
+    job = make_job(0)
     chol = np.linalg.cholesky(job.hess)
     narrow = 1e-3 * np.array([1.0, S])
 

@@ -24,6 +24,7 @@ import numpyro.distributions as dist
 
 from .._forward.params import DEFAULT_T0, PARAMETERS
 from .._inference.priors import default_priors
+from .._inference.results import Fit
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -188,7 +189,6 @@ class Belief:
 
 def as_belief(belief) -> Belief:
     """A `Belief` from a `calib.Fit`, a saved fit's folder or a Belief."""
-    from .._inference.results import Fit
 
     if isinstance(belief, Belief):
         return belief

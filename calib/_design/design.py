@@ -50,9 +50,12 @@ import numpy as np
 
 from .._forward.params import material as _material
 from .._forward.status import Status
+from .._inference.results import atomic_path
 from .._observations.experiments import Experiment
+from .._solve import require_float64
 from .belief import Belief, as_belief
 from .candidates import Candidate
+from .plot import plot_table
 from .sensitivities import Evaluator, group_sizes, shape_key
 
 
@@ -207,8 +210,6 @@ class DesignTable:
         import json
         import os
 
-        from .._inference.results import atomic_path
-
         os.makedirs(out_dir, exist_ok=True)
         paths = [os.path.join(out_dir, f"design.{ext}") for ext in ("md", "csv", "json")]
         with atomic_path(paths[0]) as tmp, open(tmp, "w") as f:
@@ -227,7 +228,6 @@ class DesignTable:
         """Save a figure of the gains: the ranked candidates (bars, with their Monte Carlo
         error; unscored ones named in grey), and the gain against every numeric setting
         that varies over the grid (one panel each; logarithmic where it spans a decade)."""
-        from .plot import plot_table
 
         return plot_table(self, path, top=top)
 
@@ -294,7 +294,6 @@ def design(candidates, belief, *, infer=None, method: Fisher | NestedMC | str = 
     Raises:
         ValueError: bad candidates, belief, `infer`, `method` or `rank_by`.
     """
-    from .._solve import require_float64
 
     require_float64("calib.design")
     start = time.perf_counter()

@@ -6,6 +6,8 @@ import os
 
 import numpy as np
 
+from .._inference.results import save_figure
+
 
 def _numeric_axes(table, limit=4) -> list:
     """Grid settings that vary and are numbers (not flags), among the candidates that
@@ -28,8 +30,6 @@ def plot_table(table, path, *, top: int = 30):
     """Ranked bars (left) and the gain against each varying numeric setting; returns
     the path."""
     import matplotlib.pyplot as plt
-
-    from .._inference.results import _save_figure
 
     axes_keys = _numeric_axes(table)
     rows = table.rows[:top]
@@ -83,5 +83,5 @@ def plot_table(table, path, *, top: int = 30):
         ax2.set(xlabel=key, ylabel="gain [nats]")
         ax2.legend(fontsize=6)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    _save_figure(fig, path)
+    save_figure(fig, path)
     return path

@@ -33,7 +33,6 @@ from jax.sharding import PartitionSpec
 from .._forward.aot import compile_program
 from .._forward.caches import register_cache
 from .._forward.params import material
-from .._forward.status import solver_errors_as_nan
 from .._observations.experiments import Experiment
 
 
@@ -100,8 +99,7 @@ class Evaluator:
                                in_specs=(PartitionSpec(),) * 2 + (PartitionSpec("draw"),),
                                out_specs=PartitionSpec("draw"), check_vma=False)
         tag = hashlib.sha256(repr(key).encode()).hexdigest()
-        with solver_errors_as_nan():
-            compiled, _ = compile_program(fn, args, tag=f"design/{tag}")
+        compiled, _ = compile_program(fn, args, tag=f"design/{tag}")
         if len(_PROGRAMS) >= _CACHE_SIZE:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
         _PROGRAMS[key] = compiled

@@ -29,6 +29,8 @@ import jax
 from numpyro.infer.hmc import HMCState
 from numpyro.infer.hmc_util import HMCAdaptState
 
+from .status import solver_errors_as_nan
+
 for _cls in (HMCState, HMCAdaptState):
     try:
         jax.export.register_namedtuple_serialization(
@@ -167,7 +169,9 @@ def compile_program(fn, args, *, tag: str, mesh=None, in_shardings=None, out_sha
     traced (and stored, when the persistent cache is on). Returns (compiled, how), `how`
     one of "loaded", "traced and stored", "traced". `before_tracing` is called when `fn`
     must be traced."""
-    with repairing_compilation_cache():
+    # Traced with the libraries' runtime checks returning NaN: a failed solve inside a
+    # program is reported by its status, never by aborting (`solver_errors_as_nan`).
+    with repairing_compilation_cache(), solver_errors_as_nan():
         return _compile_program(fn, args, tag=tag, mesh=mesh, in_shardings=in_shardings,
                                 out_shardings=out_shardings, before_tracing=before_tracing)
 

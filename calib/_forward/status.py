@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import threading
 
 import equinox as eqx
+import equinox._errors as eqx_errors  # EQX_ON_ERROR: see solver_errors_as_nan
 import jax.numpy as jnp
 
 
@@ -96,6 +98,10 @@ def raise_if_failed(x, status, where: str):
     return eqx.branched_error_if(x, index != 0, index, msgs)
 
 
+# Held while equinox's EQX_ON_ERROR is patched (`solver_errors_as_nan`).
+_ON_ERROR_LOCK = threading.RLock()
+
+
 @contextlib.contextmanager
 def solver_errors_as_nan():
     """While calib traces a solve (`calib._forward.models.solve_compiled`) or a fit's
@@ -125,12 +131,17 @@ def solver_errors_as_nan():
     traced under NaN, calib's traces of these functions agree. One case is left: a
     user's own `jax.jvp` / `jax.jacfwd` of `calib.simulate` outside a fit traces the
     tangent checks (lineax's JVP rule runs when the derivative is taken, outside this
-    context) as raising, and a later fit of the same shapes reuses them."""
-    import equinox._errors as eqx_errors
+    context) as raising, and a later fit of the same shapes reuses them.
 
-    saved = eqx_errors.EQX_ON_ERROR
-    eqx_errors.EQX_ON_ERROR = "nan"
-    try:
-        yield
-    finally:
-        eqx_errors.EQX_ON_ERROR = saved
+    The setting is a module global of equinox, so it is held by a re-entrant lock (the
+    solve's trace nests inside a program's): a second thread tracing at the same time
+    waits, and never traces under a value the first one set or restored. Its two users
+    are the two places calib traces: `calib._forward.models.solve_compiled` and
+    `calib._forward.aot.compile_program` (every program of a fit or a design)."""
+    with _ON_ERROR_LOCK:
+        saved = eqx_errors.EQX_ON_ERROR
+        eqx_errors.EQX_ON_ERROR = "nan"
+        try:
+            yield
+        finally:
+            eqx_errors.EQX_ON_ERROR = saved

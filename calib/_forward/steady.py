@@ -111,7 +111,7 @@ def bisect_increasing(f, lo, hi, steps):
     return 0.5 * (lo + hi)
 
 
-def _wall_row(condition, value, slope, tau, P, g_s, material, scene):
+def wall_row(condition, value, slope, tau, P, g_s, material, scene):
     """The residual row of one wall, scaled like the unknowns: the scaled slope (zero
     flux) or the scaled value minus the prescribed one."""
     if condition.prescribes_value:
@@ -119,7 +119,7 @@ def _wall_row(condition, value, slope, tau, P, g_s, material, scene):
     return slope
 
 
-def _linear_row(condition, value_row, slope_row):
+def linear_row(condition, value_row, slope_row):
     """The row of one wall in the problem linearised about g = 0 (`homogeneous`)."""
     return value_row if condition.homogeneous().prescribes_value else slope_row
 
@@ -136,7 +136,7 @@ class _ScaledUnknowns:
         return self._scales(scene, material)[0] * z[:-1]
 
 
-class _WallDrivenSteady(_ScaledUnknowns):
+class WallDrivenSteady(_ScaledUnknowns):
     """What the steady problems of the wall-driven scenes share (this module's planar
     shear, `calib._scenes.couette`'s annular cell): the unknowns z = (g / g_s at nodes 0..n,
     the stress scalar / tau_s), the residual rows in that order (wall, interior, wall,
@@ -235,7 +235,7 @@ class _WallDrivenSteady(_ScaledUnknowns):
 
 
 @dataclasses.dataclass(frozen=True)
-class ShearSteady(_WallDrivenSteady):
+class ShearSteady(WallDrivenSteady):
     """Steady wall-driven shear: unknowns z = (g / g_s at n + 1 nodes, tau_w / tau_s)."""
 
     n: int = 32
@@ -263,7 +263,7 @@ class ShearSteady(_WallDrivenSteady):
         mu = phys.stress_ratio(tau, P)
         rate = phys.fluidity_rate(g, jac**2 * (cb.D2 @ g), mu, P, material, scene) / g_s
         dg = (cb.D[[0, -1]] @ z[:-1]) / self.n**2
-        walls = [_wall_row(c, z[:-1][i], dg[k], tau, P[i], g_s, material, scene)
+        walls = [wall_row(c, z[:-1][i], dg[k], tau, P[i], g_s, material, scene)
                  for k, (i, c) in enumerate(((0, scene.g_bottom), (-1, scene.g_top)))]
         u_top = self._u_top(g, tau, scene, cb, P)
         # Rows line up with the unknowns (see `mass`): wall, interior, wall, constraint.
@@ -298,8 +298,8 @@ class ShearSteady(_WallDrivenSteady):
         # one belongs to the positive ground state.
         K = -((material.A * scene.d * jac) ** 2) * cb.D2 + material.mu_s * jnp.eye(self.n + 1)
         eye = jnp.eye(self.n + 1)
-        K = K.at[0].set(_linear_row(scene.g_bottom, eye[0], cb.D[0]))
-        K = K.at[-1].set(_linear_row(scene.g_top, eye[-1], cb.D[-1]))
+        K = K.at[0].set(linear_row(scene.g_bottom, eye[0], cb.D[0]))
+        K = K.at[-1].set(linear_row(scene.g_top, eye[-1], cb.D[-1]))
         M = jnp.diag(1.0 / P).at[0, 0].set(0.0).at[-1, -1].set(0.0)
         return self._wall_driven_start(
             theta, K, M, y, P, lambda g, tau: self._u_top(g, tau, scene, cb, P), scene.U)
@@ -355,10 +355,10 @@ class ChannelSteady(_ScaledUnknowns):
         z = jnp.zeros(N)
         # Boundary and interface rows replace the first and last row of each piece.
         eye = jnp.eye(N)
-        L = L.at[0].set(jnp.concatenate([_linear_row(scene.g_bottom, eye[0], Dlo[0]), z]))
+        L = L.at[0].set(jnp.concatenate([linear_row(scene.g_bottom, eye[0], Dlo[0]), z]))
         L = L.at[N - 1].set(jnp.concatenate([z.at[-1].set(1.0), -jnp.eye(N)[0]]))
         L = L.at[N].set(jnp.concatenate([Dlo[-1], -Dhi[0]]))
-        L = L.at[2 * N - 1].set(jnp.concatenate([z, _linear_row(scene.g_top, eye[-1],
+        L = L.at[2 * N - 1].set(jnp.concatenate([z, linear_row(scene.g_top, eye[-1],
                                                                 Dhi[-1])]))
         B = B.at[jnp.array([0, N - 1, N, 2 * N - 1])].set(0.0)
         return L, jnp.diag(B)
@@ -455,9 +455,9 @@ class ChannelSteady(_ScaledUnknowns):
             u_top = u_top + jnp.dot(cb.weights, phys.shear_rate(g, tau, P)) / jac
         mu_w = 0.5 * scene.G * scene.H / scene.Pw
         u_scale = g_s * mu_w * scene.H
-        bottom = _wall_row(scene.g_bottom, parts[0][0], slopes[0][0], tau0,
+        bottom = wall_row(scene.g_bottom, parts[0][0], slopes[0][0], tau0,
                            scene.pressure(0.0), g_s, material, scene)
-        top = _wall_row(scene.g_top, parts[1][-1], slopes[1][-1], tau0 - scene.G * scene.H,
+        top = wall_row(scene.g_top, parts[1][-1], slopes[1][-1], tau0 - scene.G * scene.H,
                         scene.Pw, g_s, material, scene)
         # Rows line up with the unknowns (see `mass`): wall, interior, interface (value and
         # slope), interior, wall, constraint.

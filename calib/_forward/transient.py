@@ -77,10 +77,10 @@ from .steady import ChannelSteady
 
 def _neumann_extension(n: int) -> np.ndarray:
     """Matrix X with g = X g_interior satisfying (D g)_0 = (D g)_n = 0."""
-    return _wall_extension(n, False, False)[0]
+    return wall_extension(n, False, False)[0]
 
 
-def _wall_extension(n: int, value_bottom: bool, value_top: bool):
+def wall_extension(n: int, value_bottom: bool, value_top: bool):
     """Matrices X, Y with g = X g_interior + Y (g_0, g_n): the walls that prescribe a value
     take it from the second vector, the zero-flux walls satisfy (D g)_wall = 0."""
     D = basis(n).D
@@ -105,7 +105,7 @@ def _conditions(scene):
 
 def _wall_values(scene, material, tau_walls, P_walls):
     """(g_0, g_n) prescribed at the walls for the wall stresses (0 at zero-flux walls,
-    whose entries `_wall_extension` ignores)."""
+    whose entries `wall_extension` ignores)."""
     return jnp.stack([c.wall_value(t, p, material, scene) if c.prescribes_value
                       else jnp.zeros_like(jnp.asarray(t, dtype=float))
                       for c, t, p in zip(_conditions(scene), tau_walls, P_walls, strict=True)])
@@ -190,7 +190,7 @@ def _at_points(u, g, tau, E, sol):
 def solve_quasistatic(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_steps, adjoint):
     """u, g, tau at times `ts` and heights `y_out` (quasi-static model, one domain)."""
     cb, y, P, jac = _grid(scene, n)
-    X, Y = (jnp.asarray(a) for a in _wall_extension(
+    X, Y = (jnp.asarray(a) for a in wall_extension(
         n, *(c.prescribes_value for c in _conditions(scene))))
     D2 = jnp.asarray(cb.D2) * jac**2
     w = jnp.asarray(cb.weights) / jac
@@ -206,7 +206,7 @@ def solve_quasistatic(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_
         return rate[1:-1] / g_s
 
     z0 = jnp.broadcast_to(g_init / g_s, (n - 1,))
-    sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
+    sol = integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
 
     def nodal(z, t):
         g, tau = state(z, t)
@@ -292,7 +292,7 @@ def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_ste
     geo = geometry(scene, n)
     P, rate_of, div, lap = geo.P, geo.rate, geo.divergence, geo.laplacian
     values = [c.prescribes_value for c in conditions]
-    X, Y = (jnp.asarray(a) for a in _wall_extension(n, *values))
+    X, Y = (jnp.asarray(a) for a in wall_extension(n, *values))
     g_s, u_s = _scales(scene, material)
     floor = fluidity_floor(scene, g_floor)
     m = n - 1
@@ -332,12 +332,12 @@ def solve_inertial(scene, material, ts, y_out, g_init, *, n, rtol, atol, max_ste
 
     k = 0 if local is None else 1
     z0 = jnp.concatenate([jnp.zeros(m), jnp.broadcast_to(g_init / g_s, (m + k,))])
-    sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
+    sol = integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
     u, g, tau, _, _ = jax.vmap(fields)(sol.ys, ts)
     return _at_points(u, g, tau, geo.to_points(y_out), sol)
 
 
-def _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material):
+def integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material):
     t_end = ts[-1]
     return diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
@@ -455,7 +455,7 @@ def solve_quasistatic_channel(scene, material, ts, y_out, g_init, *, n, rtol, at
     ys0, jacs0 = pieces(0.5 * H)
     s0 = integrals(ones, ys0, jacs0, lambda y: y) / integrals(ones, ys0, jacs0, lambda y: 1.0)
     z0 = jnp.concatenate([jnp.broadcast_to(g_init / g_s, (2 * m,)), (s0 / H)[None]])
-    sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
+    sol = integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
 
     steady = ChannelSteady(n=n)
     theta = (scene, material)

@@ -65,6 +65,8 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 
+from .programs import observations, programs_for
+
 MISFIT_LEVEL = 0.01
 TENSION_SD = 3.0
 IDENTIFIED = 0.02
@@ -193,7 +195,7 @@ def loo_checks(tree, experiments, *, independent) -> list[dict | None]:
     """
     import arviz as az
 
-    sub = _loo_tree(tree)
+    sub = loo_tree(tree)
     if sub is None:
         return [None] * len(experiments)
     out = []
@@ -269,7 +271,7 @@ def _loo(sub, name, *, reff=None):
     return full
 
 
-def _loo_tree(tree):
+def loo_tree(tree):
     """posterior (at the predictive draws), log_likelihood, posterior_predictive and
     observed_data, as one DataTree for ArviZ's LOO; None with fewer than 2 draws."""
     import xarray as xr
@@ -310,7 +312,6 @@ def _alone(experiments, k, infer, known, priors, start, settings):
     0 (`observations`' "weight"): their latent sites (noise level, slip) then feel their
     priors only and decouple from the shared parameters, so the shared block of the
     inverse Hessian is that of experiment k alone; nothing new is compiled."""
-    from .programs import observations, programs_for
 
     programs = programs_for(experiments, infer, known, priors, **settings)
     obs = observations(experiments, known)
@@ -477,7 +478,7 @@ def _elpd(fit, name):
     import xarray as xr
 
     tree = fit.posterior
-    sub = _loo_tree(tree)
+    sub = loo_tree(tree)
     if sub is None:
         raise ValueError("calib.compare: a fit with a single draw (method='pinn') has no "
                          "LOO; compare fits made with method='nuts' or 'map'")

@@ -38,7 +38,9 @@ from .._observations.data import Data
 from .._observations.experiments import Experiment
 from .._observations.hstop import HStopData
 from .._observations.noise import predictive_noise
+from .._pinn.ngf import pinn_estimate
 from .._solve import require_float64
+from .checks import tension
 from .importance import corrected, weigh
 from .methods import MAP, NUTS, as_method, first_stage
 from .priors import default_priors
@@ -54,7 +56,7 @@ def _is_data(d) -> bool:
     return isinstance(d, Data | HStopData)
 
 
-def _experiments_of(data) -> list:
+def experiments_of(data) -> list:
     if _is_data(data):
         return [data]
     if isinstance(data, Sequence) and data and all(_is_data(d) for d in data):
@@ -63,7 +65,7 @@ def _experiments_of(data) -> list:
                      "non-empty list of them")
 
 
-def _check_request(infer, known, priors, experiments):
+def check_request(infer, known, priors, experiments):
     if isinstance(infer, str):  # one name: infer="mu_s" means ("mu_s",), not its letters
         infer = (infer,)
     if not isinstance(infer, Sequence) or not all(isinstance(p, str) for p in infer):
@@ -287,7 +289,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     plan = plan_for(method, max_predictive=max_predictive,
                     check_identifiability=check_identifiability, check_tension=check_tension,
                     progress=progress)
-    job = _job(data, infer, known, priors, plan, seed)
+    job = make_job(data, infer, known, priors, plan, seed)
     return run_jobs([job], plan)[0]
 
 
@@ -375,10 +377,10 @@ def plan_for(method, *, max_predictive=1000, check_identifiability=True,
                  progress=progress)
 
 
-def _job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
+def make_job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
     """Check a fit's request and prepare its experiments, programs and observations."""
     start = time.perf_counter()
-    datasets = _experiments_of(data)
+    datasets = experiments_of(data)
     if plan.method == "pinn" and any(d.slip is not None for d in datasets):
         raise ValueError("calib.fit: method='pinn' takes no wall slip (`calib.Data(..., "
                          "slip=...)`: its problems have no-slip walls); use method='map' or "
@@ -386,7 +388,7 @@ def _job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
     if plan.method == "pinn" or plan.point == "pinn":
         for k, d in enumerate(datasets):
             d.scene.check_pinn(f"calib.fit (`method`, experiment {k})")
-    infer, known, priors = _check_request(infer, known, priors, datasets)
+    infer, known, priors = check_request(infer, known, priors, datasets)
     # Prior medians: the point the forward model is chosen at, the identifiability
     # checked at, and the mode searched from.
     medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
@@ -431,7 +433,6 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
     infer = jobs[0].infer
 
     if plan.method == "pinn" or plan.point == "pinn":
-        from .._pinn.ngf import pinn_estimate
 
         for job in jobs:
             _progress(progress, f"point estimate (inverse PINN) of {list(infer)}")
@@ -590,7 +591,6 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
             job.timings["batch"] = len(jobs)
         tension_entries = None
         if plan.check_tension and len(job.experiments) > 1:
-            from .checks import tension
 
             _progress(progress, "tension: each experiment alone (MAP + Laplace)")
             t = time.perf_counter()

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 import jax
 
 from .._solve import require_float64
-from .fit import _experiments_of, _job, plan_for, run_jobs
+from .fit import experiments_of, make_job, plan_for, run_jobs
 from .programs import design_key
 from .results import Fit
 
@@ -71,7 +71,7 @@ def fit_many(datasets, *, infer=("A",), known=None, priors=None, method="map", s
     entries = list(datasets)
     for i, entry in enumerate(entries):
         try:
-            _experiments_of(entry)
+            experiments_of(entry)
         except ValueError:
             raise ValueError(f"calib.fit_many: `datasets[{i}]` must be a calib.Data (or "
                              "calib.HStopData) or a non-empty list of them, got "
@@ -88,7 +88,7 @@ def fit_many(datasets, *, infer=("A",), known=None, priors=None, method="map", s
                     check_identifiability=check_identifiability, check_tension=check_tension,
                     progress=False)
     # Group by design: the key of the programs each data set would compile.
-    jobs = [_job(entry, infer, known, priors, plan, seed + i)
+    jobs = [make_job(entry, infer, known, priors, plan, seed + i)
             for i, entry in enumerate(entries)]
     groups: dict = {}
     for i, job in enumerate(jobs):
@@ -152,7 +152,7 @@ def _fit_batch(entries, seeds, options, cache) -> list[Fit]:
     options = dict(options)
     infer, known, priors = options.pop("infer"), options.pop("known"), options.pop("priors")
     plan = plan_for(options.pop("method"), progress=False, **options)
-    jobs = [_job(entry, infer, known, priors, plan, s)
+    jobs = [make_job(entry, infer, known, priors, plan, s)
             for entry, s in zip(entries, seeds, strict=True)]
     return run_jobs(jobs, plan)
 

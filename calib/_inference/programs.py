@@ -57,7 +57,6 @@ from .._forward.aot import compile_program
 from .._forward.caches import register_cache
 from .._forward.params import material
 from .._forward.slip import InferSlip, slip_observe, slip_prior, slip_start, slip_support
-from .._forward.status import solver_errors_as_nan
 from .._observations.noise import KnownNoise, site_name
 from .._observations.padding import pad
 from .priors import noise_prior
@@ -336,10 +335,9 @@ class Programs:
                           + (chains,) * (len(args) - 1))
             prepare = {"nuts_chunk": self._prepare_chunk,
                        "nuts_chunk_batch": self._prepare_chunk_batch}.get(name)
-            with solver_errors_as_nan():
-                self._compiled[key], self.origins[name] = compile_program(
-                    fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
-                    before_tracing=prepare, **kw)
+            self._compiled[key], self.origins[name] = compile_program(
+                fn, args, tag=f"{self.digest}/{name}/{shapes}/{self.devices}",
+                before_tracing=prepare, **kw)
             seconds = time.perf_counter() - start
             self.compile_seconds += seconds
             self.compile_log[name] = self.compile_log.get(name, 0.0) + seconds

@@ -13,7 +13,7 @@ import numpy as np
 if TYPE_CHECKING:  # ArviZ and xarray load where first used: they double the import
     import xarray as xr
 
-from .checks import MISFIT_LEVEL, loo_checks, misfit, misfit_message, tension_message
+from .checks import MISFIT_LEVEL, loo_checks, loo_tree, misfit, misfit_message, tension_message
 
 _RHAT_OK = 1.01
 _ESS_OK = 400
@@ -326,9 +326,7 @@ class Fit:
         import arviz as az
         from arviz_stats.base.array import array_stats
 
-        from .checks import _loo_tree
-
-        sub = _loo_tree(self.posterior)
+        sub = loo_tree(self.posterior)
         out = []
         for k in range(len(self.experiments)):
             if sub is None:
@@ -398,7 +396,7 @@ class Fit:
         axes[0, 0].legend(fontsize=7)
         fig.suptitle("posterior predictive", fontsize=10)
         paths.append(os.path.join(out_dir, "posterior_predictive.png"))
-        _save_figure(fig, paths[-1])
+        save_figure(fig, paths[-1])
 
         # The posterior's own plots are ArviZ's (arviz_plots, matplotlib backend): the
         # marginals with their pairs, the traces beside their densities, and the rank
@@ -454,7 +452,7 @@ class Fit:
         fig.suptitle(f"LOO-PIT of the readings (uniform if the model made them; "
                      f"flagged at p < {level:g})", fontsize=9)
         path = os.path.join(out_dir, "pit.png")
-        _save_figure(fig, path)
+        save_figure(fig, path)
         return path
 
     def _plot_posterior(self, out_dir, azp, names, chains, draws):
@@ -467,14 +465,14 @@ class Fit:
             else:
                 pc = azp.plot_dist(self.posterior, var_names=names, backend="matplotlib")
             paths.append(os.path.join(out_dir, "posterior.png"))
-            _save_figure(_arviz_figure(pc), paths[-1])
+            save_figure(_arviz_figure(pc), paths[-1])
             pc = azp.plot_trace_dist(self.posterior, var_names=names, backend="matplotlib")
             paths.append(os.path.join(out_dir, "trace.png"))
-            _save_figure(_arviz_figure(pc), paths[-1])
+            save_figure(_arviz_figure(pc), paths[-1])
             if chains > 1:
                 pc = azp.plot_rank(self.posterior, var_names=names, backend="matplotlib")
                 paths.append(os.path.join(out_dir, "rank.png"))
-                _save_figure(_arviz_figure(pc), paths[-1])
+                save_figure(_arviz_figure(pc), paths[-1])
         return paths
 
     def _plot_log_predictive(self, out_dir, prob):
@@ -523,7 +521,7 @@ class Fit:
             ax.legend(fontsize=7)
         fig.suptitle("posterior predictive, logarithmic velocity", fontsize=10)
         path = os.path.join(out_dir, "posterior_predictive_log.png")
-        _save_figure(fig, path)
+        save_figure(fig, path)
         return path
 
     def _plot_residuals(self, out_dir):
@@ -561,7 +559,7 @@ class Fit:
             ax.legend(fontsize=7)
         fig.suptitle("standardized residuals at the posterior-mean model", fontsize=10)
         path = os.path.join(out_dir, "residuals.png")
-        _save_figure(fig, path)
+        save_figure(fig, path)
         return path
 
     def save(self, out_dir):
@@ -591,7 +589,7 @@ def _arviz_figure(plot_collection):
     return plot_collection.viz["figure"].item()
 
 
-def _save_figure(fig, path):
+def save_figure(fig, path):
     import matplotlib.pyplot as plt
 
     try:

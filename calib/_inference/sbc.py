@@ -28,7 +28,8 @@ from .._forward.status import Status
 from .._observations.data import Data
 from .._solve import solve
 from .checks import MISFIT_LEVEL
-from .fit import _check_request
+from .fit import check_request
+from .many import fit_many
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +127,6 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
         fit_options: passed to `calib.fit_many` (method=calib.NUTS(...), batch_size=...,
             executor=... for a Dask client, ...).
     """
-    from .many import fit_many
 
     if int(n_datasets) != n_datasets or n_datasets < 1:
         raise ValueError(f"calib.sbc: `n_datasets` must be a positive integer, got {n_datasets}")
@@ -136,7 +136,7 @@ def sbc(scene, y, *, infer=("A",), known=None, priors=None, n_datasets=100, nois
         raise ValueError(f"calib.sbc: `noise` must be positive, got {noise}")
     y = np.asarray(y, dtype=float)
     probe = Data(scene, y, np.zeros_like(y), t=t, sigma=1.0)
-    infer, known, priors = _check_request(infer, known, priors, [probe])
+    infer, known, priors = check_request(infer, known, priors, [probe])
     rng = np.random.default_rng(seed)
     key = jax.random.PRNGKey(seed)
     # The far end of the domain: solved with the readings (the top wall of a planar

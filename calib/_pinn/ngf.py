@@ -29,7 +29,7 @@ from .._forward.solution import Solution
 from .._observations.data import Data
 from .._scenes.boundary import LocalFluidity, conditions_key
 from .._scenes.planar import Scene, check_scene
-from .._solve import require_float64
+from .._solve import require_float64, solve
 from .problems import Paper, PaperProblem, Reduced, ReducedProblem, as_formulation
 from .problems import scene_scales as _scene_scales
 
@@ -331,7 +331,6 @@ def _spectral_seed(scene, material, shrink=0.8, tries=12):
     rigid (A above the channel's critical A_c), at A lowered by `shrink` until it flows:
     nonlocal diffusion only stiffens a layer, so a smaller A always flows where any A
     does. Returns (solution, the A it was solved at)."""
-    from .._solve import solve
 
     A = float(material.A)
     y = jnp.linspace(0.0, float(scene.H), 96)

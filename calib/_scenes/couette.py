@@ -74,13 +74,28 @@ import jax.numpy as jnp
 
 from .._forward import physics as phys
 from .._forward.chebyshev import basis, interpolation_matrix
-from .._forward.steady import _linear_row, _wall_row, _WallDrivenSteady
+from .._forward.steady import WallDrivenSteady, linear_row, wall_row
+from .._forward.transient import (
+    InertialGeometry,
+    TransientResult,
+    integrate,
+    solve_inertial,
+    wall_extension,
+)
 from .._validate import finite_scalar, is_concrete
 from .boundary import ZeroFlux
-from .planar import _D, _GRAV, _PHI, _RHO_S, _check_common, _check_given, _Scene
+from .planar import (
+    DEFAULT_D,
+    DEFAULT_GRAV,
+    DEFAULT_PHI,
+    DEFAULT_RHO_S,
+    AbstractScene,
+    check_common,
+    check_given,
+)
 
 
-class Couette(_Scene):
+class Couette(AbstractScene):
     """Annular Couette cell: the inner wall (r = R_in) moves at speed V, the outer one is
     fixed; uniform pressure Pw (module `calib._scenes.couette` for the physics).
 
@@ -124,9 +139,10 @@ class Couette(_Scene):
     steady_degree = 32
     fit_degree = 24
 
-    def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, R_in=None, R_out=None,
+    def __init__(self, *, d=DEFAULT_D, rho_s=DEFAULT_RHO_S, phi=DEFAULT_PHI, grav=DEFAULT_GRAV,
+                 R_in=None, R_out=None,
                  Pw=None, V=None, ramp=1e-3, g_bottom=ZeroFlux(), g_top=ZeroFlux()):
-        _check_given("Couette", d=d, rho_s=rho_s, phi=phi, grav=grav, R_in=R_in, R_out=R_out,
+        check_given("Couette", d=d, rho_s=rho_s, phi=phi, grav=grav, R_in=R_in, R_out=R_out,
                      Pw=Pw, V=V, ramp=ramp)
         self.d, self.rho_s, self.phi, self.grav = d, rho_s, phi, grav
         self.g_bottom, self.g_top = g_bottom, g_top
@@ -144,7 +160,7 @@ class Couette(_Scene):
         finite_scalar("Couette", "Pw", self.Pw)
         finite_scalar("Couette", "rho_s", self.rho_s)
         self.V = 1e-3 * (self.Pw / self.rho_s) ** 0.5 if V is None else V
-        _check_common("Couette", self)
+        check_common("Couette", self)
         finite_scalar("Couette", "V", self.V)
         self.ramp = ramp
         finite_scalar("Couette", "ramp", self.ramp)
@@ -210,8 +226,6 @@ class Couette(_Scene):
         return solve_quasistatic_couette
 
     def inertial_solver(self):
-        from .._forward.transient import solve_inertial  # only needed for transients
-
         return functools.partial(solve_inertial, geometry=inertial_geometry)
 
 
@@ -241,8 +255,6 @@ def inertial_geometry(scene, n):
     """The annulus's operators for `calib._forward.transient.solve_inertial`: the shear rate
     v/r - dv/dr, the momentum divergence -(d/dr + 2/r) (that is -(1/r^2) d(r^2 .)/dr)
     and the polar Laplacian, on the radii of `_grid`."""
-    from .._forward.transient import InertialGeometry  # only needed for transients
-
     cb, r, P, jac = _grid(scene, n)
     D = jnp.asarray(cb.D) * jac
     return InertialGeometry(r, P, jnp.diag(1.0 / r) - D, -(D + jnp.diag(2.0 / r)),
@@ -250,7 +262,7 @@ def inertial_geometry(scene, n):
 
 
 @dataclasses.dataclass(frozen=True)
-class CouetteSteady(_WallDrivenSteady):
+class CouetteSteady(WallDrivenSteady):
     """Steady annular Couette flow: unknowns z = (g / g_s at n + 1 nodes, tau_in / tau_s),
     node 0 at the inner wall (module `calib._scenes.couette`)."""
 
@@ -278,7 +290,7 @@ class CouetteSteady(_WallDrivenSteady):
         lap = _laplacian(cb, r, jac)
         rate = phys.fluidity_rate(g, lap @ g, mu, P, material, scene) / g_s
         dg = (cb.D[[0, -1]] @ z[:-1]) / self.n**2
-        walls = [_wall_row(c, z[:-1][i], dg[k], tau, P[i], g_s, material, scene)
+        walls = [wall_row(c, z[:-1][i], dg[k], tau, P[i], g_s, material, scene)
                  for k, (i, c, tau) in enumerate(zip((0, -1), (scene.g_bottom, scene.g_top),
                                                      _wall_stresses(scene, tau_in),
                                                      strict=True))]
@@ -310,8 +322,8 @@ class CouetteSteady(_WallDrivenSteady):
         # generalised eigenproblem whose smallest eigenvalue has the positive ground state.
         eye = jnp.eye(n + 1)
         K = -((material.A * scene.d) ** 2) * _laplacian(cb, r, jac) + material.mu_s * eye
-        K = K.at[0].set(_linear_row(scene.g_bottom, eye[0], cb.D[0]))
-        K = K.at[-1].set(_linear_row(scene.g_top, eye[-1], cb.D[-1]))
+        K = K.at[0].set(linear_row(scene.g_bottom, eye[0], cb.D[0]))
+        K = K.at[-1].set(linear_row(scene.g_top, eye[-1], cb.D[-1]))
         M = jnp.diag((scene.R_in / r) ** 2 / P).at[0, 0].set(0.0).at[-1, -1].set(0.0)
         return self._wall_driven_start(
             theta, K, M, r, P, lambda g, tau: self._omega_in(g, tau, scene, cb, r, P, jac),
@@ -339,17 +351,14 @@ def solve_quasistatic_couette(scene, material, ts, y_out, g_init, *, n, rtol, at
     """v, g, tau at times `ts` and radii `y_out`: the quasi-static model in the annulus.
 
     The state is g at the interior nodes; the wall values follow from the wall conditions
-    (`calib._forward.transient._wall_extension`), and tau_in(t) from the velocity constraint
+    (`calib._forward.transient.wall_extension`), and tau_in(t) from the velocity constraint
     V / R_in = tau_in int g R_in^2 / (P r^3) dr, linear in tau_in unless a wall prescribes
     g_loc at its stress (then Newton's method on it, exact in a few steps: g_loc tau is
     piecewise linear in tau).
     """
-    # Imported here: `calib._forward.transient` is only needed for transients.
-    from .._forward.transient import TransientResult, _integrate, _wall_extension
-
     cb, r, P, jac = _grid(scene, n)
     conditions = (scene.g_bottom, scene.g_top)
-    X, Y = (jnp.asarray(a) for a in _wall_extension(n, *(c.prescribes_value
+    X, Y = (jnp.asarray(a) for a in wall_extension(n, *(c.prescribes_value
                                                           for c in conditions)))
     lap = _laplacian(cb, r, jac)
     w = jnp.asarray(cb.weights) / jac
@@ -387,7 +396,7 @@ def solve_quasistatic_couette(scene, material, ts, y_out, g_init, *, n, rtol, at
         return rate[1:-1] / g_s
 
     z0 = jnp.broadcast_to(g_init / g_s, (n - 1,))
-    sol = _integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
+    sol = integrate(vector_field, z0, ts, rtol, atol, max_steps, adjoint, material)
     E = _interpolate(scene, n, y_out)
 
     def at_radii(z):

@@ -67,14 +67,23 @@ from typing import ClassVar
 import jax.numpy as jnp
 
 from .._forward.chebyshev import basis, interpolation_matrix
+from .._forward.params import as_material
 from .._validate import finite_scalar, is_concrete
 from .boundary import ZeroFluidity, ZeroFlux
-from .planar import _D, _GRAV, _PHI, _RHO_S, _check_common, _check_given, _Scene
+from .planar import (
+    DEFAULT_D,
+    DEFAULT_GRAV,
+    DEFAULT_PHI,
+    DEFAULT_RHO_S,
+    AbstractScene,
+    check_common,
+    check_given,
+)
 
 _THETA = math.radians(25.0)
 
 
-class Incline(_Scene):
+class Incline(AbstractScene):
     """A layer of thickness H on a rough base inclined at `theta`, free surface on top
     (module `calib._scenes.incline` for the physics, H_stop and the discretisation).
 
@@ -119,9 +128,10 @@ class Incline(_Scene):
     steady_degree = 40
     fit_degree = 24
 
-    def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, H=None, theta=_THETA,
+    def __init__(self, *, d=DEFAULT_D, rho_s=DEFAULT_RHO_S, phi=DEFAULT_PHI, grav=DEFAULT_GRAV,
+                 H=None, theta=_THETA,
                  g_bottom=ZeroFluidity(), g_top=ZeroFlux()):
-        _check_given("Incline", d=d, rho_s=rho_s, phi=phi, grav=grav, H=H, theta=theta)
+        check_given("Incline", d=d, rho_s=rho_s, phi=phi, grav=grav, H=H, theta=theta)
         self.d, self.rho_s, self.phi, self.grav = d, rho_s, phi, grav
         self.g_bottom, self.g_top = g_bottom, g_top
         self.H = 20.0 * d if H is None else H
@@ -133,7 +143,7 @@ class Incline(_Scene):
         # Stored, not a property: the base class declares Pw a field.
         cos = math.cos(float(theta)) if is_concrete(theta) else jnp.cos(theta)
         self.Pw = phi * rho_s * grav * cos * self.H  # pyright: ignore[reportAttributeAccessIssue]
-        _check_common("Incline", self)
+        check_common("Incline", self)
 
     @property
     def G(self):
@@ -218,8 +228,6 @@ def h_stop(params, theta, *, d):
         d: grain diameter [m].
     """
     from collections.abc import Mapping
-
-    from .._forward.params import as_material
 
     if isinstance(params, Mapping) and "b" not in params:
         params = {**params, "b": 1.0}  # b does not enter H_stop

@@ -18,7 +18,7 @@ defaults (`example_params`), and its name in scene files (`kind`, `toml_fields`)
 forward models, the experiments, the PINN problems, the plots, the command line and the
 files ask the scene and do not branch on its type. Every scene class registers itself
 by `kind` (`SCENES`), which is how files and the command line find it; a new scene is one
-module that subclasses `_Scene` (e.g. `calib._scenes.couette`).
+module that subclasses `AbstractScene` (e.g. `calib._scenes.couette`).
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .._forward import physics as phys
+from .._forward.steady import ChannelSteady, ShearSteady
+from .._forward.transient import solve_inertial, solve_quasistatic, solve_quasistatic_channel
 from .._validate import finite_scalar, is_concrete
 from .boundary import FluidityCondition, ZeroFlux, check_condition
 
@@ -36,13 +38,13 @@ SCENES: dict = {}
 """Scene classes by their `kind` (the name in scene files), filled as they are defined
 (alphabetical by kind)."""
 
-_D = 0.8e-3
-_RHO_S = 2450.0
-_PHI = 0.6
-_GRAV = 9.81
+DEFAULT_D = 0.8e-3
+DEFAULT_RHO_S = 2450.0
+DEFAULT_PHI = 0.6
+DEFAULT_GRAV = 9.81
 
 
-def _check_given(name: str, **fields) -> None:
+def check_given(name: str, **fields) -> None:
     """Each given field is a real number: checked before the defaults (H = 20 d, ...) are
     computed from them, so that `Shear(d="0.8mm")` names `d` instead of failing in an
     arithmetic expression."""
@@ -51,7 +53,7 @@ def _check_given(name: str, **fields) -> None:
             finite_scalar(name, field, value, positive=False)
 
 
-def _check_common(name: str, scene) -> None:
+def check_common(name: str, scene) -> None:
     # The given fields first: H and Pw default to expressions in them.
     finite_scalar(name, "phi", scene.phi)
     if is_concrete(scene.phi) and not 0.0 < float(scene.phi) < 1.0:
@@ -62,7 +64,7 @@ def _check_common(name: str, scene) -> None:
         check_condition(name, field, getattr(scene, field))
 
 
-class _Scene(eqx.Module):
+class AbstractScene(eqx.Module):
     """Fields shared by every scene, and the physics each scene supplies (abstract).
 
     Class attributes a scene sets: `kind` (its name in scene files), `toml_fields` (the
@@ -215,8 +217,6 @@ class _Scene(eqx.Module):
     def inertial_solver(self):
         """The inertial transient solver function: `calib._forward.transient.solve_inertial` on the
         planar geometry (a scene in other coordinates passes its own `geometry`)."""
-        from .._forward.transient import solve_inertial
-
         return solve_inertial
 
     def with_wall_speed(self, fraction):
@@ -230,7 +230,7 @@ class _Scene(eqx.Module):
         return jnp.asarray(1.0)
 
 
-class Shear(_Scene):
+class Shear(AbstractScene):
     """Wall-driven planar shear with gravity (Henann & Kamrin's ShearGrav setup).
 
     The bottom wall is fixed, u(0) = 0; the top wall moves at u(H) = U and
@@ -265,16 +265,17 @@ class Shear(_Scene):
     # spectral.md), far below any noise, for less per NUTS step than the default 32.
     fit_degree = 24
 
-    def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, H=None, Pw=None, U=None,
+    def __init__(self, *, d=DEFAULT_D, rho_s=DEFAULT_RHO_S, phi=DEFAULT_PHI, grav=DEFAULT_GRAV,
+                 H=None, Pw=None, U=None,
                  ramp=1e-3, g_bottom=ZeroFlux(), g_top=ZeroFlux()):
-        _check_given("Shear", d=d, rho_s=rho_s, phi=phi, grav=grav, H=H, Pw=Pw, U=U)
+        check_given("Shear", d=d, rho_s=rho_s, phi=phi, grav=grav, H=H, Pw=Pw, U=U)
         self.d, self.rho_s, self.phi, self.grav = d, rho_s, phi, grav
         self.g_bottom, self.g_top = g_bottom, g_top
         self.H = 20.0 * d if H is None else H
         self.Pw = 6.67 * phi * rho_s * grav * d if Pw is None else Pw
         self.U = 1e-3 * (grav * d) ** 0.5 if U is None else U
         self.ramp = ramp
-        _check_common("Shear", self)
+        check_common("Shear", self)
         finite_scalar("Shear", "U", self.U)
         finite_scalar("Shear", "ramp", self.ramp)
 
@@ -306,17 +307,13 @@ class Shear(_Scene):
         return eqx.tree_at(lambda s: s.U, self, self.U * fraction)
 
     def steady_problem(self, n=None, **options):
-        from .._forward.steady import ShearSteady
-
         return ShearSteady(n=n or self.steady_degree, **options)
 
     def quasistatic_solver(self):
-        from .._forward.transient import solve_quasistatic
-
         return solve_quasistatic
 
 
-class Channel(_Scene):
+class Channel(AbstractScene):
     """Pressure-driven planar channel: a uniform driving force G along x.
 
     Both walls are fixed, u(0) = u(H) = 0; the top wall presses with normal
@@ -340,15 +337,16 @@ class Channel(_Scene):
     steady_degree = 24  # on each of the two pieces split at the kink of |tau|
     inertial_degree = 64  # one domain across the kink: algebraic convergence there
 
-    def __init__(self, *, d=_D, rho_s=_RHO_S, phi=_PHI, grav=_GRAV, H=None, Pw=None, G=8.0e4,
+    def __init__(self, *, d=DEFAULT_D, rho_s=DEFAULT_RHO_S, phi=DEFAULT_PHI, grav=DEFAULT_GRAV,
+                 H=None, Pw=None, G=8.0e4,
                  g_bottom=ZeroFlux(), g_top=ZeroFlux()):
-        _check_given("Channel", d=d, rho_s=rho_s, phi=phi, grav=grav, H=H, Pw=Pw, G=G)
+        check_given("Channel", d=d, rho_s=rho_s, phi=phi, grav=grav, H=H, Pw=Pw, G=G)
         self.d, self.rho_s, self.phi, self.grav = d, rho_s, phi, grav
         self.g_bottom, self.g_top = g_bottom, g_top
         self.H = 20.0 * d if H is None else H
         self.Pw = 100.0 * phi * rho_s * grav * d if Pw is None else Pw
         self.G = G
-        _check_common("Channel", self)
+        check_common("Channel", self)
         finite_scalar("Channel", "G", self.G)
 
     def speed_scale(self):
@@ -372,27 +370,21 @@ class Channel(_Scene):
         return g_s, g_s * material.mu_s * self.H
 
     def steady_problem(self, n=None, **options):
-        from .._forward.steady import ChannelSteady
-
         return ChannelSteady(n=n or self.steady_degree, **options)
 
     def quasistatic_solver(self):
-        from .._forward.transient import solve_quasistatic_channel
-
         return solve_quasistatic_channel
 
     def growth_rate_if(self, material, tau0, wanted):
-        from .._forward.steady import ChannelSteady
-
         return ChannelSteady(n=24).growth_rate_if(self, material, tau0, wanted)
 
 
-Scene = _Scene
+Scene = AbstractScene
 """Any scene (the type of `scene` arguments)."""
 
 
 def check_scene(where: str, scene) -> None:
     """Raise a ValueError naming `scene` unless it is one of calib's scenes."""
-    if not isinstance(scene, _Scene) or not type(scene).kind:
+    if not isinstance(scene, AbstractScene) or not type(scene).kind:
         names = " or ".join(f"calib.{cls.__name__}" for cls in SCENES.values())
         raise ValueError(f"{where}: `scene` must be {names}, got {type(scene).__name__}")
