@@ -58,6 +58,7 @@ from ._scenes.boundary import FluidityCondition as FluidityCondition
 from ._scenes.boundary import LocalFluidity as LocalFluidity
 from ._scenes.boundary import ZeroFluidity as ZeroFluidity
 from ._scenes.boundary import ZeroFlux as ZeroFlux
+from ._scenes.chute import Chute as Chute
 from ._scenes.couette import Couette as Couette
 from ._scenes.incline import Incline as Incline
 from ._scenes.incline import h_stop as h_stop
