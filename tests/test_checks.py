@@ -220,7 +220,7 @@ def test_the_pinn_point_gets_the_plain_chi2_test():
     exp, mean, _ = _fake()
     predictive = {"u_mean_0": mean[None, :], "u_sd_0": np.ones((1, mean.size)),
                   "u_0": mean[None, :]}
-    entry = misfit([exp], predictive, method="pinn")[0]
+    entry = misfit([exp], predictive, single_point=True)[0]
     chi2 = float(np.sum((exp.data.u - mean) ** 2))
     assert entry["chi2"] == pytest.approx(chi2)
     assert entry["p_value"] == pytest.approx(scipy.stats.chi2.sf(chi2, mean.size), rel=1e-10)
@@ -234,22 +234,22 @@ def test_the_posterior_predictive_p_value_and_the_worst_reading():
     S = 4000
     predictive = {"u_mean_0": np.tile(mean, (S, 1)), "u_sd_0": np.ones((S, mean.size)),
                   "u_0": mean + rng.standard_normal((S, mean.size))}
-    entry = misfit([exp], predictive, method="map")[0]
+    entry = misfit([exp], predictive, single_point=False)[0]
     expected = scipy.stats.chi2.sf(entry["chi2"], mean.size)
     assert entry["p_value"] == pytest.approx(expected, abs=0.03)
     assert not entry["flagged"] and entry["note"] is None
     u = exp.data.u.copy()
     u[7] += 8.0
     bad = types.SimpleNamespace(data=calib.Data(exp.data.scene, exp.data.y, u, sigma=1.0))
-    entry = misfit([bad], predictive, method="map")[0]
+    entry = misfit([bad], predictive, single_point=False)[0]
     assert entry["flagged"]
     assert entry["worst"][0]["y"] == exp.data.y[7] and entry["worst"][0]["residual"] > 7
     # Two experiments share the level (Bonferroni); too few draws cannot resolve it.
     both = misfit([exp, bad], {**predictive, **{k[:-1] + "1": v for k, v in
-                                               predictive.items()}}, method="map")
+                                               predictive.items()}}, single_point=False)
     assert [e["level"] for e in both] == [0.005, 0.005]
     few = {k: v[:50] for k, v in predictive.items()}
-    assert "cannot resolve" in misfit([exp], few, method="map")[0]["note"]
+    assert "cannot resolve" in misfit([exp], few, single_point=False)[0]["note"]
 
 
 @pytest.fixture(scope="module")
@@ -338,7 +338,7 @@ def test_a_transients_worst_readings_name_their_times():
     S = 1000
     predictive = {"u_mean_0": np.tile(mean, (S, 1)), "u_sd_0": np.ones((S, mean.size)),
                   "u_0": mean + rng.standard_normal((S, mean.size))}
-    entry = misfit([types.SimpleNamespace(data=d)], predictive, method="nuts")[0]
+    entry = misfit([types.SimpleNamespace(data=d)], predictive, single_point=False)[0]
     assert entry["flagged"]
     assert entry["worst"][0]["t"] == t[4] and entry["worst"][0]["residual"] < -6
     from calib._inference.checks import misfit_message

@@ -139,9 +139,10 @@ def solver_errors_as_nan():
     are the two places calib traces: `calib._forward.models.solve_compiled` and
     `calib._forward.aot.compile_program` (every program of a fit or a design)."""
     with _ON_ERROR_LOCK:
-        saved = eqx_errors.EQX_ON_ERROR
-        eqx_errors.EQX_ON_ERROR = "nan"
+        # equinox's module global, not exported: read and set by name.
+        saved = getattr(eqx_errors, "EQX_ON_ERROR")  # noqa: B009
+        setattr(eqx_errors, "EQX_ON_ERROR", "nan")  # noqa: B010
         try:
             yield
         finally:
-            eqx_errors.EQX_ON_ERROR = saved
+            setattr(eqx_errors, "EQX_ON_ERROR", saved)  # noqa: B010

@@ -90,7 +90,7 @@ def _equivalent_sd(p):
 # -- misfit ------------------------------------------------------------------------------
 
 
-def misfit(experiments, predictive, *, method, level=MISFIT_LEVEL) -> list[dict]:
+def misfit(experiments, predictive, *, single_point, level=MISFIT_LEVEL) -> list[dict]:
     """Per experiment: the chi^2 discrepancy, its posterior-predictive p-value, the
     standardized residuals and where they are worst (see the module docstring).
 
@@ -103,7 +103,7 @@ def misfit(experiments, predictive, *, method, level=MISFIT_LEVEL) -> list[dict]
             make the chi^2), and with a wall stress
             `wall_stress_{k}`, `wall_stress_mean_{k}` (and optionally
             `wall_stress_sd_{k}`; else the data's `wall_stress_sigma`).
-        method: the fit's method ("pinn": one point, the chi^2 test).
+        single_point: the fit is one point (a PINN estimate): the chi^2 test there.
         level: the family-wise level, shared over the experiments.
     """
     K = len(experiments)
@@ -135,7 +135,7 @@ def misfit(experiments, predictive, *, method, level=MISFIT_LEVEL) -> list[dict]
         readings = n + (wall is not None)
         alpha = level / K
         note = None
-        if method == "pinn" or S == 1:
+        if single_point or S == 1:
             p = _chi2_sf(float(d_obs[0]), readings)
             p_flag = p
             kind = f"chi^2 test at the point estimate ({readings} degrees of freedom)"
@@ -490,7 +490,7 @@ def _elpd(fit, name):
                           coords={"chain": ll["chain"], "draw": ll["draw"]})
     one = xr.DataTree.from_dict({"posterior": sub["posterior"].to_dataset(),
                                  "log_likelihood": xr.Dataset({"readings": joined})})
-    res = _loo(one, "readings", reff=1.0 if fit.method == "map" else None)
+    res = _loo(one, "readings", reff=1.0 if fit.sampler.independent_draws else None)
     if isinstance(res, str):
         raise ValueError(f"calib.compare: no LOO for {name!r}: {res}")
     return res

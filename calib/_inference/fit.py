@@ -42,7 +42,7 @@ from .._pinn.ngf import pinn_estimate
 from .._solve import require_float64
 from .checks import tension
 from .importance import corrected, weigh
-from .methods import MAP, NUTS, as_method, first_stage
+from .methods import MAP, PINN, as_method
 from .priors import default_priors
 from .programs import Programs, noise_site, observations, programs_for
 from .results import Fit
@@ -298,11 +298,7 @@ class _Plan:
     """What every fit of a `calib.fit` or `calib.fit_many` call does (its method and
     budgets), apart from the data."""
 
-    options: object
-    method: str
-    point: str
-    pinn_options: dict | None
-    searches: bool
+    options: Any  # the method object (`calib._inference.methods`), which runs its stages
     num_samples: int  # MAP: its draws (the chains' shape comes from what ran)
     budget: dict
     max_predictive: int
@@ -333,10 +329,10 @@ class _Job:
     x: Any = None  # the flat unconstrained mode
     hess: Any = None
     # Potential evaluations per stage (`Fit.solves`), the MAP's importance correction
-    # (`Fit.importance`), and the method the fit ends as (a MAP that fell back: "nuts").
+    # (`Fit.importance`), and the method object the fit ends as (a MAP that fell back: its NUTS).
     solves: dict = dataclasses.field(default_factory=dict)
     importance: dict | None = None
-    method: str | None = None
+    method: Any = None  # the method object the fit ends as (a MAP that fell back: NUTS)
     # The forward solves of the fit's draws, when the draws were weighed (MAP: the
     # corrected or the checked plain draws): per experiment `Programs.predict`'s outputs,
     # one per draw.
@@ -347,31 +343,16 @@ def plan_for(method, *, max_predictive=1000, check_identifiability=True,
              check_tension=True, progress=True) -> _Plan:
     """The `_Plan` of a method (object or shorthand), as `fit` makes it."""
     options = as_method(method)
-    method, point, pinn_options = options.name, "map", None
     # A MAP or PINN fit compiles no sampler: it takes the default NUTS budgets into the
     # programs' key, so that it shares their programs with default NUTS fits (a MAP that
     # may fall back to NUTS: that sampler's budgets).
-    fallback = options.fallback_sampler() if isinstance(options, MAP) else None
-    sampler = options if isinstance(options, NUTS) else fallback or NUTS()
+    sampler = options.sampler()
     budget = dict(num_warmup=sampler.num_warmup, num_samples=sampler.num_samples,
                   num_chains=sampler.num_chains, target_accept=float(sampler.target_accept))
-    num_samples = sampler.num_samples
-    first = first_stage(options)
-    if first is not None:
-        point, pinn_options = "pinn", first.options()
-    if isinstance(options, NUTS):
-        # NUTS from a PINN's estimate skips the mode search; from MAP(start=PINN(...))
-        # the search starts at the PINN's estimate.
-        searches = isinstance(options.start, MAP)
-    elif isinstance(options, MAP):
-        num_samples, searches = options.num_draws, True
-    else:
-        num_samples, searches = 1, False
     if int(max_predictive) != max_predictive or max_predictive < 1:
         raise ValueError(f"calib.fit: `max_predictive` must be a positive integer, got "
                          f"{max_predictive}")
-    return _Plan(options=options, method=method, point=point, pinn_options=pinn_options,
-                 searches=searches, num_samples=num_samples, budget=budget,
+    return _Plan(options=options, num_samples=options.posterior_draws(), budget=budget,
                  max_predictive=int(max_predictive),
                  check_identifiability=check_identifiability, check_tension=check_tension,
                  progress=progress)
@@ -381,11 +362,11 @@ def make_job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
     """Check a fit's request and prepare its experiments, programs and observations."""
     start = time.perf_counter()
     datasets = experiments_of(data)
-    if plan.method == "pinn" and any(d.slip is not None for d in datasets):
+    if isinstance(plan.options, PINN) and any(d.slip is not None for d in datasets):
         raise ValueError("calib.fit: method='pinn' takes no wall slip (`calib.Data(..., "
                          "slip=...)`: its problems have no-slip walls); use method='map' or "
                          "'nuts'")
-    if plan.method == "pinn" or plan.point == "pinn":
+    if plan.options.first_stage() is not None:
         for k, d in enumerate(datasets):
             d.scene.check_pinn(f"calib.fit (`method`, experiment {k})")
     infer, known, priors = check_request(infer, known, priors, datasets)
@@ -417,52 +398,91 @@ def _share(jobs, name, seconds):
 
 
 def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
-    """Run the fits `jobs` (one design: they share `jobs[0].programs`) stage by stage.
+    """Run the fits `jobs` (one design: they share `jobs[0].programs`) stage by stage:
+    the first stage (a PINN, where the method has one), the point estimate and the draws
+    (each as the method object says: `calib._inference.methods`), the posterior
+    predictive, and the `Fit`s.
 
     One fit runs each program on its own data; several run each program once on all of
     them (`Programs.find_modes`, ...: the same computation with a leading data-set axis),
     except the PINN and the per-fit checks, which run one fit after another.
     """
-    programs = jobs[0].programs
-    batched = len(jobs) > 1
-    progress = plan.progress and not batched
-    compiled_before = programs.compile_seconds
-    log_before = dict(programs.compile_log)
-    start = time.perf_counter()
-    obs_batch = _stack([j.obs for j in jobs]) if batched else None
-    infer = jobs[0].infer
+    stages = Stages(jobs, plan)
+    method = plan.options
+    first = method.first_stage()
+    if first is not None:
+        stages.pinn_points(first)
+    method.point_estimate(stages)
+    stages.check_points()
+    t = time.perf_counter()
+    for job in jobs:
+        job.method = method
+    samples, stats = method.infer(stages)
+    for job in jobs:
+        job.solves["inference"] = sum(job.solves.values())
+    _share(jobs, "sampling", time.perf_counter() - t)
+    return stages.finish(samples, stats)
 
-    if plan.method == "pinn" or plan.point == "pinn":
 
-        for job in jobs:
-            _progress(progress, f"point estimate (inverse PINN) of {list(infer)}")
+class Stages:
+    """The stages of the fits of one `calib.fit` or `calib.fit_many` call, on their
+    shared compiled programs; the method objects call them (`calib._inference.methods`)."""
+
+    def __init__(self, jobs: list[_Job], plan: _Plan):
+        self.jobs, self.plan = jobs, plan
+        self.programs = programs = jobs[0].programs
+        self.batched = len(jobs) > 1
+        self.progress = plan.progress and not self.batched
+        self.compiled_before = programs.compile_seconds
+        self.log_before = dict(programs.compile_log)
+        self.start = time.perf_counter()
+        self.obs_batch = _stack([j.obs for j in jobs]) if self.batched else None
+        self.infer = jobs[0].infer
+
+    def _say(self, msg):
+        _progress(self.progress, msg)
+
+    # -- point estimates -----------------------------------------------------------------
+
+    def pinn_points(self, pinn):
+        """Each fit's inverse-PINN estimate, which the later stages start from."""
+        for job in self.jobs:
+            self._say(f"point estimate (inverse PINN) of {list(self.infer)}")
             t = time.perf_counter()
-            job.pinn_result = pinn_estimate(job.datasets, infer, job.known, seed=job.seed,
-                                            progress=progress, **(plan.pinn_options or {}))
+            job.pinn_result = pinn_estimate(job.datasets, self.infer, job.known,
+                                            seed=job.seed, progress=self.progress,
+                                            **pinn.options())
             job.timings["pinn"] = time.perf_counter() - t
             job.points["pinn"] = dict(job.pinn_result.estimate)
-            _progress(progress, "PINN " + ", ".join(f"{p} = {v:.6g}" for p, v in
-                                                    job.points["pinn"].items())
+            self._say("PINN " + ", ".join(f"{p} = {v:.6g}" for p, v in
+                                          job.points["pinn"].items())
                       + f" ({job.pinn_result.iterations} steps, {job.timings['pinn']:.1f} s)")
             job.start_values.update(job.points["pinn"])
 
-    if plan.method == "pinn":
-        for job in jobs:
-            job.mode = _with_noise(programs, job.obs, job.points["pinn"])
-            if len(programs.supports) > len(job.infer):  # the noise levels from one solve
+    def noise_at_points(self):
+        """The PINN's estimates as the fits' points, the noise levels from one solve."""
+        for job in self.jobs:
+            job.mode = _with_noise(self.programs, job.obs, job.points["pinn"])
+            if len(self.programs.supports) > len(job.infer):
                 job.solves["noise_levels"] = 1
-    elif not plan.searches:
-        for job in jobs:
+
+    def starts(self):
+        """The starting values (a first stage's estimate) as the fits' points."""
+        for job in self.jobs:
             job.mode = dict(job.start_values)
-    else:
-        first = jobs[0]
-        _progress(progress, f"point estimate (MAP) of {list(infer)} from "
-                            f"{len(first.datasets)} experiment(s), "
-                            f"{sum(len(d) for d in first.datasets)} points")
+
+    def search(self, *, hessians: bool):
+        """The posterior modes by L-BFGS from the starting values (batched), and, with
+        `hessians`, the Hessians there in one batched call (a Laplace approximation
+        needs each)."""
+        programs, jobs, first = self.programs, self.jobs, self.jobs[0]
+        self._say(f"point estimate (MAP) of {list(self.infer)} from "
+                  f"{len(first.datasets)} experiment(s), "
+                  f"{sum(len(d) for d in first.datasets)} points")
         t = time.perf_counter()
-        if batched:
+        if self.batched:
             xs, steps, _, g_maxes, evaluations = programs.find_modes(
-                obs_batch, [j.start_values for j in jobs])
+                self.obs_batch, [j.start_values for j in jobs])
             values = programs.values(xs)
             found = [(xs[i], int(steps[i]), float(g_maxes[i]),
                       {k: float(v[i]) for k, v in values.items()}) for i in range(len(jobs))]
@@ -473,58 +493,65 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
                                                                           first.start_values)
             found = [(x, steps, g_max, {k: float(v) for k, v in programs.values(x).items()})]
         _share(jobs, "point_estimate", time.perf_counter() - t)
-        if batched and plan.method == "map":
-            # Every Laplace approximation needs its Hessian: one batched call.
+        if self.batched and hessians:
             t = time.perf_counter()
-            hessians, solves = programs.hessians(obs_batch, np.stack([f[0] for f in found]))
+            hess, solves = programs.hessians(self.obs_batch, np.stack([f[0] for f in found]))
             _share(jobs, "sampling", time.perf_counter() - t)
-            for job, h in zip(jobs, hessians, strict=True):
+            for job, h in zip(jobs, hess, strict=True):
                 job.hess = _symmetric(h)
                 job.solves["hessian"] = solves
         for job, (x, map_iters, g_max, mode) in zip(jobs, found, strict=True):
             job.x, job.mode = x, mode
             job.points["map"] = dict(mode)
-            _progress(progress, "mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
+            self._say("mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
                       + f" ({map_iters} L-BFGS steps, {job.timings['point_estimate']:.1f} s)")
-            _check_convergence(programs, job, map_iters, g_max, plan.method)
-    for job in jobs:
-        if not all(np.isfinite(v) for v in job.mode.values()):
-            raise RuntimeError("calib.fit: the point estimate is not finite: every solve "
-                               "near the prior medians failed; give priors closer to the "
-                               "data")
-        # At the point estimate rather than the prior medians: there a scene may be rigid
-        # (a channel above its critical A) and blind to parameters the data do fix.
-        if plan.check_identifiability:
-            if len(job.infer) > 1:  # one forward-mode Jacobian of the predictions
-                job.solves["identifiability"] = 1
-            note = _check_identifiability(programs, job.obs, job.mode)
-            if note:
-                job.notes.append(note)
+            _check_convergence(programs, job, map_iters, g_max, laplace=hessians)
 
-    t = time.perf_counter()
-    for job in jobs:
-        job.method = plan.method
-    samples: list = [None] * len(jobs)
-    stats: list = [{} for _ in jobs]
-    if plan.method == "pinn":
-        samples = [{k: np.full((1, 1), v) for k, v in job.mode.items()} for job in jobs]
-    elif plan.method == "map":
-        samples = _laplace(programs, jobs, obs_batch, plan, progress)
-    keys = {i: jax.random.fold_in(jax.random.PRNGKey(job.seed), 1)
-            for i, job in enumerate(jobs) if job.method == "nuts"}
-    if keys:
+    def check_points(self):
+        """Refuse a non-finite point; check identifiability there (not at the prior
+        medians, where a scene may be rigid and blind to parameters the data fix)."""
+        for job in self.jobs:
+            if not all(np.isfinite(v) for v in job.mode.values()):
+                raise RuntimeError("calib.fit: the point estimate is not finite: every solve "
+                                   "near the prior medians failed; give priors closer to the "
+                                   "data")
+            if self.plan.check_identifiability:
+                if len(job.infer) > 1:  # one forward-mode Jacobian of the predictions
+                    job.solves["identifiability"] = 1
+                note = _check_identifiability(self.programs, job.obs, job.mode)
+                if note:
+                    job.notes.append(note)
+
+    # -- draws ---------------------------------------------------------------------------
+
+    def single_points(self):
+        """Each fit's point as its only draw (one chain, one draw)."""
+        return ([{k: np.full((1, 1), v) for k, v in job.mode.items()} for job in self.jobs],
+                [{} for _ in self.jobs])
+
+    def laplace(self, options):
+        """`_laplace`: per fit its draws, or None where it falls back to a sampler."""
+        samples = _laplace(self.programs, self.jobs, self.obs_batch, options,
+                           self.plan.num_samples, self.progress)
+        return samples, [{} for _ in self.jobs]
+
+    def nuts(self, which=None):
+        """NUTS from each fit's point (`which`: those fits only), batched where the
+        design allows it (`_batches_nuts`)."""
+        programs, jobs = self.programs, self.jobs
+        order = list(range(len(jobs))) if which is None else list(which)
+        samples: list = [None] * len(jobs)
+        stats: list = [{} for _ in jobs]
+        keys = {i: jax.random.fold_in(jax.random.PRNGKey(jobs[i].seed), 1) for i in order}
         layout = ("batched" if programs.batch_chains else "in turn") + (
             f", split over {programs.devices} devices" if programs.devices > 1 else "")
-        _progress(progress, f"NUTS: {programs.num_chains} chains ({layout}), "
-                            f"{programs.num_warmup} warm-up + {programs.num_samples} draws "
-                            "each")
+        self._say(f"NUTS: {programs.num_chains} chains ({layout}), {programs.num_warmup} "
+                  f"warm-up + {programs.num_samples} draws each")
 
         def report(done, total, seconds):
             phase = "warm-up" if done <= programs.num_warmup else "sampling"
-            _progress(progress, f"  NUTS {done}/{total} transitions ({phase}), "
-                                f"{seconds:.1f} s")
+            self._say(f"  NUTS {done}/{total} transitions ({phase}), {seconds:.1f} s")
 
-        order = list(keys)
         if _batches_nuts(programs, len(order)):
             draws, out, steps = programs.nuts_batch(_stack([jobs[i].obs for i in order]),
                                                     [jobs[i].mode for i in order],
@@ -537,78 +564,87 @@ def run_jobs(jobs: list[_Job], plan: _Plan) -> list[Fit]:
         for i, (draws, out, (warm, sampled)) in zip(order, runs, strict=True):
             samples[i], stats[i] = draws, out
             jobs[i].solves["nuts_warmup"], jobs[i].solves["nuts"] = warm, sampled
-    for job in jobs:
-        job.solves["inference"] = sum(job.solves.values())
-    _share(jobs, "sampling", time.perf_counter() - t)
+        return samples, stats
 
-    t = time.perf_counter()
-    # The predictive needs a solve per draw: thin the draws of each chain to at most
-    # `max_predictive` in all (ArviZ keeps the groups' draw axes apart).
-    shapes = [np.shape(s_[infer[0]]) for s_ in samples]
-    thins = [max(1, -(-c * n // plan.max_predictive)) for c, n in shapes]
-    ppc = [{k: v[:, ::thin] for k, v in s_.items()} for s_, thin in zip(samples, thins,
-                                                                         strict=True)]
-    flat = [{k: v.reshape(-1, *v.shape[2:]) for k, v in p.items()} for p in ppc]
-    _progress(progress, f"posterior predictive of {flat[0][infer[0]].shape[0]} draws")
-    # Weighed draws (MAP + importance) come with their solves; the others need theirs.
-    predictions: list = [None if job.forward is None else
-                         jax.tree.map(lambda a, t=thin: a[::t], job.forward)
-                         for job, thin in zip(jobs, thins, strict=True)]
-    unsolved = [i for i, p in enumerate(predictions) if p is None]
-    if batched and len(unsolved) == len(jobs) and len(set(shapes)) == 1:
-        out = programs.predict_batch(obs_batch, {k: np.stack([f[k] for f in flat])
-                                                 for k in flat[0]})
-        predictions = [jax.tree.map(lambda a, i=i: np.asarray(a)[i], out)
-                       for i in range(len(jobs))]
-    else:  # one fit, or fits whose draws differ in number (a MAP that fell back)
-        for i in unsolved:
-            predictions[i] = programs.predict(jobs[i].obs, flat[i])
-    for i, (job, f) in enumerate(zip(jobs, flat, strict=True)):
-        job.solves["posterior_predictive"] = len(f[infer[0]]) if i in unsolved else 0
-    _share(jobs, "posterior_predictive", time.perf_counter() - t)
-    compiled = programs.compile_seconds - compiled_before
-    # Where the programs compiled for these fits came from (a stored program loaded, or
-    # traced): what tells a fresh process or a worker that its cache served it.
-    origins = {name: programs.origins[name] for name, seconds in programs.compile_log.items()
-               if seconds > log_before.get(name, 0.0)}
+    # -- the predictive and the fits -------------------------------------------------------
 
-    fits = []
-    for job, s, st, f, pred, thin in zip(jobs, samples, stats, flat, predictions, thins,
-                                         strict=True):
+    def predictive(self, samples):
+        """Per fit: its draws thinned to at most `max_predictive`, flattened (by site),
+        the thinning, and the forward solves of those draws."""
+        programs, jobs, infer = self.programs, self.jobs, self.infer
         t = time.perf_counter()
-        predictive, loglik = _predictive_groups(job.experiments, f, pred,
-                                                np.random.default_rng(job.seed + 1))
-        failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in pred))
-        rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
-                 for _, _, _, status in pred]
-        _posterior_notes(job, s, rigid)
-        job.timings["posterior_predictive"] = (job.timings.get("posterior_predictive", 0.0)
-                                               + time.perf_counter() - t)
-        job.timings["compile"] = compiled / len(jobs)
-        job.timings["total"] = (job.timings["setup"] + (time.perf_counter() - start)
-                                / len(jobs))
-        if batched:
-            job.timings["batch"] = len(jobs)
-        tension_entries = None
-        if plan.check_tension and len(job.experiments) > 1:
+        # The predictive needs a solve per draw: thin the draws of each chain to at most
+        # `max_predictive` in all (ArviZ keeps the groups' draw axes apart).
+        shapes = [np.shape(s_[infer[0]]) for s_ in samples]
+        thins = [max(1, -(-c * n // self.plan.max_predictive)) for c, n in shapes]
+        ppc = [{k: v[:, ::thin] for k, v in s_.items()}
+               for s_, thin in zip(samples, thins, strict=True)]
+        flat = [{k: v.reshape(-1, *v.shape[2:]) for k, v in p.items()} for p in ppc]
+        self._say(f"posterior predictive of {flat[0][infer[0]].shape[0]} draws")
+        # Weighed draws (MAP + importance) come with their solves; the others need theirs.
+        predictions: list = [None if job.forward is None else
+                             jax.tree.map(lambda a, t=thin: a[::t], job.forward)
+                             for job, thin in zip(jobs, thins, strict=True)]
+        unsolved = [i for i, p in enumerate(predictions) if p is None]
+        if self.batched and len(unsolved) == len(jobs) and len(set(shapes)) == 1:
+            out = programs.predict_batch(self.obs_batch, {k: np.stack([f[k] for f in flat])
+                                                          for k in flat[0]})
+            predictions = [jax.tree.map(lambda a, i=i: np.asarray(a)[i], out)
+                           for i in range(len(jobs))]
+        else:  # one fit, or fits whose draws differ in number (a MAP that fell back)
+            for i in unsolved:
+                predictions[i] = programs.predict(jobs[i].obs, flat[i])
+        for i, (job, f) in enumerate(zip(jobs, flat, strict=True)):
+            job.solves["posterior_predictive"] = len(f[infer[0]]) if i in unsolved else 0
+        _share(jobs, "posterior_predictive", time.perf_counter() - t)
+        return flat, thins, predictions
 
-            _progress(progress, "tension: each experiment alone (MAP + Laplace)")
+    def finish(self, samples, stats) -> list[Fit]:
+        """The posterior predictive, the per-fit checks, and the `Fit`s."""
+        programs, jobs, infer, plan = self.programs, self.jobs, self.infer, self.plan
+        flat, thins, predictions = self.predictive(samples)
+        compiled = programs.compile_seconds - self.compiled_before
+        # Where the programs compiled for these fits came from (a stored program loaded, or
+        # traced): what tells a fresh process or a worker that its cache served it.
+        origins = {name: programs.origins[name] for name, seconds in
+                   programs.compile_log.items() if seconds > self.log_before.get(name, 0.0)}
+        fits = []
+        for job, s, st, f, pred, thin in zip(jobs, samples, stats, flat, predictions, thins,
+                                             strict=True):
             t = time.perf_counter()
-            tension_entries = tension(job.experiments, infer, job.known, job.priors,
-                                      job.mode, plan.budget)
-            job.timings["tension"] = time.perf_counter() - t
-            job.timings["total"] += job.timings["tension"]
-        num_chains, num_samples = np.shape(s[infer[0]])
-        fits.append(Fit.build(
-            samples=s, sample_stats=st, predictive=predictive, loglik=loglik,
-            experiments=job.experiments, infer=infer, known=job.known, method=job.method,
-            mode=job.mode, timings=job.timings, num_chains=num_chains,
-            num_samples=num_samples, ppc_draws=np.shape(f[infer[0]])[0] // num_chains,
-            ppc_thin=thin, predictive_failures=failures, point_estimates=job.points,
-            pinn=job.pinn_result, rigid_shares=rigid, notes=job.notes,
-            tension=tension_entries, solves=job.solves, importance=job.importance,
-            programs=origins))
-    return fits
+            predictive, loglik = _predictive_groups(job.experiments, f, pred,
+                                                    np.random.default_rng(job.seed + 1))
+            failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in pred))
+            rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
+                     for _, _, _, status in pred]
+            _posterior_notes(job, s, rigid)
+            job.timings["posterior_predictive"] = (
+                job.timings.get("posterior_predictive", 0.0) + time.perf_counter() - t)
+            job.timings["compile"] = compiled / len(jobs)
+            job.timings["total"] = (job.timings["setup"] + (time.perf_counter() - self.start)
+                                    / len(jobs))
+            if self.batched:
+                job.timings["batch"] = len(jobs)
+            tension_entries = None
+            if plan.check_tension and len(job.experiments) > 1:
+                self._say("tension: each experiment alone (MAP + Laplace)")
+                t = time.perf_counter()
+                tension_entries = tension(job.experiments, infer, job.known, job.priors,
+                                          job.mode, plan.budget)
+                job.timings["tension"] = time.perf_counter() - t
+                job.timings["total"] += job.timings["tension"]
+            num_chains, num_samples = np.shape(s[infer[0]])
+            fits.append(Fit.build(
+                samples=s, sample_stats=st, predictive=predictive, loglik=loglik,
+                experiments=job.experiments, infer=infer, known=job.known,
+                method=job.method, mode=job.mode, timings=job.timings,
+                num_chains=num_chains, num_samples=num_samples,
+                ppc_draws=np.shape(f[infer[0]])[0] // num_chains, ppc_thin=thin,
+                predictive_failures=failures, point_estimates=job.points,
+                pinn=job.pinn_result, rigid_shares=rigid, notes=job.notes,
+                tension=tension_entries, solves=job.solves, importance=job.importance,
+                programs=origins))
+        return fits
 
 
 def _batches_nuts(programs, fits: int) -> bool:
@@ -621,7 +657,7 @@ def _batches_nuts(programs, fits: int) -> bool:
             and jax.default_backend() != "cpu")
 
 
-def _check_convergence(programs, job: _Job, map_iters, g_max, method):
+def _check_convergence(programs, job: _Job, map_iters, g_max, *, laplace: bool):
     """A note when the mode search stopped short of the mode by a material distance."""
     # A gradient g (per unit of log-parameter) shifts the potential by g w across a
     # posterior of width w <= ~0.5 (the priors' log-sd): below 0.01 it is immaterial.
@@ -642,15 +678,14 @@ def _check_convergence(programs, job: _Job, map_iters, g_max, method):
             f"{g_max:.1e}" + (f" (up to {step:.1e} posterior sd from the mode)"
                               if math.isfinite(step) else "")
             + ": the mode may be inexact"
-            + (" (the Laplace approximation with it)" if method == "map" else ""))
+            + (" (the Laplace approximation with it)" if laplace else ""))
 
 
-def _laplace(programs, jobs, obs_batch, plan, progress):
+def _laplace(programs, jobs, obs_batch, options, num_draws, progress):
     """Each fit's draws from its Laplace approximation (chains x draws by site, one
     chain): importance-corrected (`calib._inference.importance`), or plain and checked
     (`MAP(importance=False)`). A fit whose correction cannot be trusted is marked to run
     NUTS instead (`job.method`), or keeps its plain draws with a note."""
-    options, num_draws = plan.options, plan.num_samples
     chols = []
     for job in jobs:
         if job.hess is None:
@@ -703,7 +738,7 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
             continue
         if options.importance and fallback is not None:
             job.importance["fallback"] = "nuts"
-            job.method, job.forward = "nuts", None
+            job.method, job.forward = fallback, None
             _progress(progress, f"the Laplace approximation cannot be trusted here "
                                 f"({record['reason']}): NUTS from the mode instead")
             continue
@@ -714,7 +749,7 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
         draws[i] = None  # the plain draws, with the note
     stacked = [plain[i] if d is None else d for i, d in enumerate(draws)]
     values = programs.values(np.concatenate(stacked))
-    return [None if job.method == "nuts" else
+    return [None if job.method is fallback else
             {k: v[i * num_draws:(i + 1) * num_draws].reshape(1, num_draws)
              for k, v in values.items()} for i, job in enumerate(jobs)]
 
@@ -722,7 +757,7 @@ def _laplace(programs, jobs, obs_batch, plan, progress):
 def _posterior_notes(job: _Job, samples, rigid):
     """Notes on a fit's posterior: a Laplace approximation across the flow threshold,
     prior-driven posteriors, all-zero readings without a noise scale."""
-    if job.method == "map" and not (job.importance and job.importance["trusted"]):
+    if isinstance(job.method, MAP) and not (job.importance and job.importance["trusted"]):
         edge = [k for k, share in enumerate(rigid) if _RIGID_EDGE < share < 1 - _RIGID_EDGE]
         if edge:
             job.notes.append(

@@ -13,11 +13,18 @@ The strings "nuts", "map" and "pinn" stay as shorthands for the defaults.
   posterior (`calib._inference.fit`), with NUTS as the fallback where that cannot be trusted.
 * `PINN`: the inverse PINN's point estimate only (no uncertainty), with the formulation
   (`calib.Reduced(...)` or `calib.Paper(...)`) and training budgets.
+
+Each object also runs its stages of a fit: `point_estimate(stages)` makes the point the
+sampler starts from, `infer(stages)` the draws, and `diagnose(fit)` the checks that
+belong to the method (chain statistics for NUTS; what a Laplace approximation or a
+single point cannot say). `stages` is `calib._inference.fit.Stages`, which holds the
+fits of one call and their compiled programs; nothing compares method names.
 """
 
 from __future__ import annotations
 
 import equinox as eqx
+import numpy as np
 
 from .._pinn.problems import Paper, Reduced, as_formulation
 
@@ -71,6 +78,37 @@ class PINN(eqx.Module):
         self.adam_steps, self.lbfgs_steps = adam_steps, lbfgs_steps
         self.learning_rate, self.tol = float(learning_rate), float(tol)
         self.warm_start, self.init = warm_start, init
+
+    single_point = True  # one point: no draws, no chains
+    independent_draws = False
+    searches = False
+
+    def first_stage(self) -> PINN:
+        return self
+
+    def sampler(self) -> NUTS:
+        """The NUTS whose budgets key this fit's programs (a PINN fit compiles no
+        sampler; with the defaults it shares the default NUTS fits' programs)."""
+        return NUTS()
+
+    def posterior_draws(self) -> int:
+        return 1
+
+    def point_estimate(self, stages):
+        stages.noise_at_points()
+
+    def infer(self, stages):
+        return stages.single_points()
+
+    def diagnose(self, fit):
+        """(chain statistics (NaN: one point), caveats, problems)."""
+        nan = {n: float("nan") for n in fit.estimate}
+        problems = []
+        if fit.pinn is not None and not fit.pinn.converged:
+            problems.append(f"the PINN did not converge: {fit.pinn.message}")
+        return (nan, nan, nan), ["PINN point estimate: no uncertainty; use method=calib."
+                                 "NUTS(start=calib.PINN(...)) to sample from it for "
+                                 "credible intervals"], problems
 
     def options(self) -> dict:
         """Keyword arguments of `calib._pinn.ngf.pinn_estimate`."""
@@ -142,12 +180,54 @@ class MAP(eqx.Module):
                              f"{self.start!r}")
 
     name = "map"
+    single_point = False
+    independent_draws = True  # importance-resampled (or plain Laplace) draws
+    searches = True
 
     def fallback_sampler(self) -> NUTS | None:
         """The NUTS that replaces an untrusted correction (None: "warn")."""
         if isinstance(self.fallback, NUTS):
             return self.fallback
         return NUTS() if self.fallback == "nuts" else None
+
+    def first_stage(self) -> PINN | None:
+        return self.start
+
+    def sampler(self) -> NUTS:
+        """The NUTS whose budgets key this fit's programs: the fallback's."""
+        return self.fallback_sampler() or NUTS()
+
+    def posterior_draws(self) -> int:
+        return self.num_draws
+
+    def point_estimate(self, stages):
+        stages.search(hessians=True)
+
+    def infer(self, stages):
+        """The importance-corrected Laplace draws; the fits whose correction cannot be
+        trusted run the fallback sampler from their mode."""
+        samples, stats = stages.laplace(self)
+        fallen = [i for i, s in enumerate(samples) if s is None]
+        if fallen:
+            sampler = self.fallback_sampler()
+            assert sampler is not None  # "warn" keeps its plain draws
+            more, more_stats = sampler.infer(stages, fallen)
+            for i in fallen:
+                samples[i], stats[i] = more[i], more_stats[i]
+        return samples, stats
+
+    def diagnose(self, fit):
+        """(chain statistics (none), caveats, problems)."""
+        nan = {n: float("nan") for n in fit.estimate}
+        imp = fit.importance
+        if imp is not None and imp["trusted"]:
+            caveat = (f"MAP + importance sampling (PSIS: Pareto k = {imp['pareto_k']:.2f}, "
+                      f"efficiency {imp['efficiency']:.0%} of {imp['proposals']} Laplace "
+                      "draws): no chain diagnostics")
+        else:
+            caveat = ("Laplace approximation: no chain diagnostics; check with "
+                      "method='nuts' when the posterior may be skewed")
+        return (nan, nan, nan), [caveat], []
 
 
 class NUTS(eqx.Module):
@@ -180,6 +260,61 @@ class NUTS(eqx.Module):
                              f"got {self.start!r}")
 
     name = "nuts"
+    single_point = False
+    independent_draws = False
+    # R-hat below this, and bulk and tail ESS above `ESS_OK`, or the fit is flagged.
+    RHAT_OK = 1.01
+    ESS_OK = 400
+
+    @property
+    def searches(self) -> bool:
+        """From MAP(...) the chains start at the mode; from a PINN, at its estimate."""
+        return isinstance(self.start, MAP)
+
+    def first_stage(self) -> PINN | None:
+        return self.start if isinstance(self.start, PINN) else self.start.start
+
+    def sampler(self) -> NUTS:
+        return self
+
+    def posterior_draws(self) -> int:
+        return self.num_samples
+
+    def point_estimate(self, stages):
+        if self.searches:
+            stages.search(hessians=False)
+        else:
+            stages.starts()
+
+    def infer(self, stages, which=None):
+        """NUTS chains from each fit's point estimate (`which`: those fits only)."""
+        return stages.nuts(which)
+
+    def diagnose(self, fit):
+        """(R-hat, bulk ESS, tail ESS by parameter; caveats (none); problems: chains that
+        disagree, too few effective draws, divergences)."""
+        import arviz as az  # ArviZ loads where first used (`calib._inference.results`)
+
+        post = fit.posterior["posterior"].to_dataset()
+        names = list(fit.estimate)
+        rhat = {n: float(az.rhat(post[n])) for n in names}
+        ess_bulk = {n: float(az.ess(post[n], method="bulk")) for n in names}
+        ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
+        problems = []
+        for n in names:
+            if not rhat[n] < self.RHAT_OK:
+                problems.append(f"R-hat of {n} is {rhat[n]:.3f} >= {self.RHAT_OK}: chains "
+                                "disagree; run more warm-up and draws "
+                                "(calib.NUTS(num_warmup=..., num_samples=...))")
+            if not min(ess_bulk[n], ess_tail[n]) >= self.ESS_OK:
+                problems.append(f"ESS of {n} is {min(ess_bulk[n], ess_tail[n]):.0f} < "
+                                f"{self.ESS_OK}: draw more samples")
+        divergences = int(np.asarray(fit.posterior["sample_stats"]["diverging"]).sum())
+        if divergences:
+            problems.append(f"{divergences} divergent transitions (rejected proposals, "
+                            "including failed solves): raise target_accept (e.g. 0.95) or "
+                            "give a tighter prior")
+        return (rhat, ess_bulk, ess_tail), [], problems
 
 
 Method = NUTS | MAP | PINN
@@ -200,9 +335,4 @@ def as_method(method) -> Method:
 
 def first_stage(method: Method) -> PINN | None:
     """The PINN that gives the point estimate, if any (the method itself, or its start)."""
-    if isinstance(method, PINN):
-        return method
-    start = method.start
-    if isinstance(start, MAP):
-        return start.start
-    return start
+    return method.first_stage()

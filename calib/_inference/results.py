@@ -6,7 +6,7 @@ import contextlib
 import dataclasses
 import os
 import tempfile
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -139,6 +139,9 @@ class Fit:
     solves: dict = dataclasses.field(default_factory=dict)
     importance: dict | None = dataclasses.field(default=None, repr=False)
     programs: dict = dataclasses.field(default_factory=dict, repr=False)
+    # The method object that made the draws (`calib._inference.methods`): it states the
+    # checks that belong to it (`diagnostics`).
+    sampler: Any = dataclasses.field(default=None, repr=False)
     _loo: list | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @classmethod
@@ -148,7 +151,7 @@ class Fit:
               notes=None, tension=None, solves=None, importance=None, programs=None):
         import arviz as az
 
-        checks = misfit(experiments, predictive, method=method)
+        checks = misfit(experiments, predictive, single_point=method.single_point)
         shape = (num_chains, ppc_draws)
         posterior = dict(samples)
         observed, ppc, ll, constant = {}, {}, {}, {}
@@ -197,7 +200,8 @@ class Fit:
         models = [f"experiment {k}: {exp.model.name} ({exp.reason})"
                   for k, exp in enumerate(experiments)]
         return cls(posterior=tree, estimate=estimate, mode=mode, infer=tuple(infer),
-                   known=dict(known), method=method, timings=dict(timings), models=models,
+                   known=dict(known), method=method.name, sampler=method,
+                   timings=dict(timings), models=models,
                    experiments=list(experiments), solver_failures=int(predictive_failures),
                    point_estimates=dict(point_estimates or {}), pinn=pinn,
                    rigid_shares=list(rigid_shares or []), notes=list(notes or []),
@@ -223,50 +227,11 @@ class Fit:
         and LOO-PIT) and the tension between experiments (`tension`; see
         `calib._inference.checks`); with a verdict. `ok` is False on a significant misfit (1 %
         family-wise) or a tension above 3 sd."""
-        import arviz as az
-
-        post = self.posterior["posterior"].to_dataset()
-        names = list(self.estimate)
-        if self.method == "pinn":  # one point: no chains to diagnose
-            rhat = ess_bulk = ess_tail = {n: float("nan") for n in names}
-        else:
-            rhat = {n: float(az.rhat(post[n])) for n in names}
-            ess_bulk = {n: float(az.ess(post[n], method="bulk")) for n in names}
-            ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
+        (rhat, ess_bulk, ess_tail), caveats, advice = self.sampler.diagnose(self)
         stats = self.posterior["sample_stats"].to_dataset()
         divergences = int(np.asarray(stats["diverging"]).sum())
         failures = self.solver_failures
         # A physical no-flow prediction is information, not a failure of the fit.
-        advice = []
-        corrected = self.importance is not None and self.importance["trusted"]
-        if self.method == "map" and corrected:
-            imp = self.importance
-            assert imp is not None
-            advice.append(f"MAP + importance sampling (PSIS: Pareto k = {imp['pareto_k']:.2f}"
-                          f", efficiency {imp['efficiency']:.0%} of {imp['proposals']} "
-                          "Laplace draws): no chain diagnostics")
-        elif self.method == "map":
-            advice.append("Laplace approximation: no chain diagnostics; check with "
-                          "method='nuts' when the posterior may be skewed")
-        elif self.method == "pinn":
-            advice.append("PINN point estimate: no uncertainty; use method=calib.NUTS("
-                          "start=calib.PINN(...)) to sample from it for credible "
-                          "intervals")
-            if self.pinn is not None and not self.pinn.converged:
-                advice.append(f"the PINN did not converge: {self.pinn.message}")
-        else:
-            for n in names:
-                if not rhat[n] < _RHAT_OK:
-                    advice.append(f"R-hat of {n} is {rhat[n]:.3f} >= {_RHAT_OK}: chains "
-                                  "disagree; run more warm-up and draws "
-                                  "(calib.NUTS(num_warmup=..., num_samples=...))")
-                if not min(ess_bulk[n], ess_tail[n]) >= _ESS_OK:
-                    advice.append(f"ESS of {n} is {min(ess_bulk[n], ess_tail[n]):.0f} < "
-                                  f"{_ESS_OK}: draw more samples")
-            if divergences:
-                advice.append(f"{divergences} divergent transitions (rejected proposals, "
-                              "including failed solves): raise target_accept (e.g. 0.95) "
-                              "or give a tighter prior")
         if failures:
             advice.append(f"{failures} posterior-predictive draws hold a failed solve")
         advice.extend(self.notes)
@@ -281,10 +246,12 @@ class Fit:
             tense = [e for e in tense if e["kind"] == "parameter"]
         advice.extend(tension_message(e) for e in tense)
         problems = [a for a in advice if "predict no flow" not in a]
-        ok = not problems or (self.method in ("map", "pinn") and len(problems) == 1)
+        ok = not problems
+        # What the method cannot say (a Laplace approximation, a single point) leads.
+        advice = list(caveats) + advice
         # Cautions that do not fail the fit: the verdict names them.
         advice.extend(e["note"] for e in misfit if e["note"] and not e["flagged"])
-        if self.importance is not None and self.importance.get("fallback") == "nuts":
+        if self.importance is not None and not self.sampler.independent_draws:
             advice.append(f"MAP fell back to NUTS: the Laplace approximation cannot be "
                           f"trusted here ({self.importance['reason']})")
         return {"rhat": rhat, "ess_bulk": ess_bulk, "ess_tail": ess_tail,
@@ -299,7 +266,7 @@ class Fit:
         above ArviZ's reliable range, LOO-PIT values; None for the PINN's single point)."""
         if self._loo is None:
             self._loo = loo_checks(self.posterior, self.experiments,
-                                   independent=self.method == "map")
+                                   independent=self.sampler.independent_draws)
         return [dict(e, loo=loo) for e, loo in zip(self.misfit, self._loo, strict=True)]
 
     def pit(self, level=MISFIT_LEVEL) -> list[dict | None]:
