@@ -131,7 +131,8 @@ def _map_datasets(kind: str, rng):
         first = readings(sh, t=times)
         new = [readings(sh, t=times, shift=0.25), readings(sh, t=times * 1.1),
                readings(calib.Shear(U=0.9 * sh.U), t=np.linspace(0.01, 0.2, 5), n=28)]
-        return dict(a_only, method=calib.MAP(num_draws=600)), first, [first] * 3, new
+        return (dict(a_only, method=calib.MAP(num_draws=600, fallback="warn")), first,
+                [first] * 3, new)
     raise ValueError(kind)
 
 
@@ -269,8 +270,9 @@ def fresh_process(kind: str) -> dict:
     jax.config.update("jax_enable_x64", True)
     rng = np.random.default_rng(12345)
     options, unseen = _unseen(kind, rng)
-    a = _timed_fit(unseen, options)
-    b = _timed_fit(unseen, options)
+    data = unseen()  # one data set, fitted twice: the second is the repeat
+    a = _timed_fit(lambda: data, options)
+    b = _timed_fit(lambda: data, options)
     return {"new": a, "repeat": b, "ratio": a["seconds"] / b["seconds"]}
 
 
@@ -291,6 +293,12 @@ def main(argv=None):
     parser.add_argument("--fresh-kinds", nargs="*", default=["shear", "dem", "transient"])
     parser.add_argument("--import-runs", type=int, default=5)
     parser.add_argument("--no-campaigns", action="store_true")
+    parser.add_argument("--store", default=None,
+                        help="the compilation cache to use (default: a new temporary one)")
+    parser.add_argument("--previous", default=None,
+                        help="with --fresh-only: the JSON of a run whose store --store is")
+    parser.add_argument("--fresh-only", action="store_true",
+                        help="only the fresh-process and import sections, on --store")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -298,12 +306,18 @@ def main(argv=None):
         return
     import jax
 
-    cache = tempfile.mkdtemp(prefix="ngf-new-data-")
+    cache = args.store or tempfile.mkdtemp(prefix="ngf-new-data-")
     jax.config.update("jax_compilation_cache_dir", cache)
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=cache)
-    results = {"in_process": in_process(args.kinds, args.repeats), "fresh": {}}
-    if not args.no_campaigns:
-        results["campaigns"] = campaigns()
+    if args.fresh_only:
+        with open(args.previous) as f:
+            results = json.load(f)
+        results["fresh"] = {}
+        args.kinds = list(results["in_process"])
+    else:
+        results = {"in_process": in_process(args.kinds, args.repeats), "fresh": {}}
+        if not args.no_campaigns:
+            results["campaigns"] = campaigns()
     for kind in args.fresh_kinds:
         if kind not in args.kinds:
             continue
