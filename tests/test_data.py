@@ -57,8 +57,12 @@ def test_reading_bad_files(tmp_path):
         calib.Data.read(tmp_path / "b.csv", scene=calib.Shear())
     (tmp_path / "c.csv").write_text("y,u\n0.001,1e-6\n")
     (tmp_path / "c.toml").write_text('[scene]\nkind = "silo"\n')
-    with pytest.raises(ValueError,
-                       match='kind = "channel" or "couette" or "incline" or "shear", got .silo'):
+    # Every registered kind, in the registry's (alphabetical) order.
+    from calib._scenes.planar import SCENES
+
+    kinds = " or ".join(f'"{k}"' for k in SCENES)
+    assert {"channel", "chute", "couette", "incline", "shear"} <= set(SCENES)
+    with pytest.raises(ValueError, match=f"kind = {kinds}, got .silo"):
         calib.Data.read(tmp_path / "c.csv")
     (tmp_path / "c.toml").write_text('[scene]\nkind = "shear"\nG = 5.0\n')
     with pytest.raises(ValueError, match=r"unknown shear fields \['G'\]"):

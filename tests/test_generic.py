@@ -189,9 +189,7 @@ def test_a_fresh_process_fits_new_data_from_the_store(tmp_path):
 
 def test_the_solver_error_setting_is_scoped_and_thread_safe():
     """`solver_errors_as_nan` restores equinox's setting (after an error too), and two
-    threads that trace and fit at once both get the answers they get one at a time."""
-    import concurrent.futures
-
+    threads that fit at once both get the answers they get one at a time."""
     import equinox._errors as eqx_errors
 
     from calib._forward.status import solver_errors_as_nan
@@ -207,16 +205,35 @@ def test_the_solver_error_setting_is_scoped_and_thread_safe():
         raise RuntimeError("inside")
     assert eqx_errors.EQX_ON_ERROR == before
 
-    # Two kinds this module has not compiled (12 readings: another bucket), so that both
-    # threads trace at the same time.
-    datasets = [_data(calib.Shear(), 12, 0.05, 0.95, 5), _data(calib.Channel(), 11, 0.05, 0.95, 6)]
-    method = calib.MAP(num_draws=50, fallback="warn")
+    # Two threads fitting at once, on this module's compiled kind (so that CI stays
+    # short; `test_two_threads_that_trace_at_once` has them trace at the same time).
+    datasets = [_data(calib.Shear(), 30, 0.03, 0.97, 7), _data(calib.Shear(U=2.0), 29,
+                                                                0.05, 0.95, 8)]
+    _fit_in_two_threads(datasets, METHOD)
+    assert eqx_errors.EQX_ON_ERROR == before
+
+
+def _fit_in_two_threads(datasets, method):
+    """Fit `datasets` in two threads at once, and each again alone: the same modes."""
+    import concurrent.futures
 
     def fit(data):
         return calib.fit(data, infer="A", known=KNOWN, method=method, progress=False).mode
 
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
         together = list(pool.map(fit, datasets))
-    assert eqx_errors.EQX_ON_ERROR == before
     for data, mode in zip(datasets, together, strict=True):
         assert fit(data)["A"] == pytest.approx(mode["A"], rel=1e-12)
+
+
+@pytest.mark.heavy
+def test_two_threads_that_trace_at_once():
+    """Two kinds this process has not compiled (12 and 11 readings: other buckets), so
+    that both threads trace while the other does: each gets its own answer."""
+    import equinox._errors as eqx_errors
+
+    before = eqx_errors.EQX_ON_ERROR
+    _fit_in_two_threads([_data(calib.Shear(), 12, 0.05, 0.95, 5),
+                         _data(calib.Channel(), 11, 0.05, 0.95, 6)],
+                        calib.MAP(num_draws=50, fallback="warn"))
+    assert eqx_errors.EQX_ON_ERROR == before

@@ -174,9 +174,9 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     # What would break the symmetry: each scene names what breaks its own (the planar
     # and annular scenes: a stress-driven scene, the wall stress, a transient; the
     # incline: a second angle, H_stop data), less what the data already have.
-    have = {"stress_driven": any(e.data.scene.can_stop for e in experiments),
-            "wall_stress": any(e.data.wall_stress is not None for e in experiments),
-            "transient": any(e.transient for e in experiments)}
+    have = {key: True for e in experiments for key in type(e.data.scene).supplies}
+    have |= {"wall_stress": any(e.data.wall_stress is not None for e in experiments),
+             "transient": any(e.transient for e in experiments)}
     hint = []
     for e in experiments:
         for key, text in type(e.data.scene).identifiability_hints:

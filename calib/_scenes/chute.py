@@ -15,10 +15,10 @@ where mu > mu_s, a plug in the middle, while NGF's nonlocal term fluidises the p
 (the size effect Kamrin & Koval fit to DEM). The velocity u(x) >= 0 is the downward
 speed; `stress_wall` (what `calib.Data(wall_stress=...)` observes) is the wall at x = W.
 
-Everything the chute needs is here: the steady problem, the quasi-static and inertial
-transients are the channel's (`calib._forward.steady.ChannelSteady`,
-`calib._forward.transient.solve_quasistatic_channel`, the planar inertial model), which
-ask the scene for its pressure, body force and walls.
+Everything the chute needs is here, on the base it shares with the channel
+(`calib._scenes.planar.BodyForceDriven`: walls at rest, a body force; the two-piece
+steady problem, the quasi-static channel transient, the planar inertial model), which
+asks the scene for its pressure, body force and walls.
 """
 
 from __future__ import annotations
@@ -27,8 +27,6 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from .._forward.steady import ChannelSteady
-from .._forward.transient import solve_quasistatic_channel
 from .._validate import finite_scalar
 from .boundary import ZeroFlux
 from .planar import (
@@ -36,13 +34,13 @@ from .planar import (
     DEFAULT_GRAV,
     DEFAULT_PHI,
     DEFAULT_RHO_S,
-    AbstractScene,
+    BodyForceDriven,
     check_common,
     check_given,
 )
 
 
-class Chute(AbstractScene):
+class Chute(BodyForceDriven):
     """A vertical chute: downward flow under gravity between two rough fixed walls.
 
     The coordinate x runs across the gap from the wall at x = 0 to the wall at x = W;
@@ -68,12 +66,9 @@ class Chute(AbstractScene):
 
     kind = "chute"
     toml_fields = ("d", "rho_s", "phi", "grav", "W", "Pw")
-    can_stop = True
     coordinate = "x"
     domain_label = "[0, W]"
     example_params: ClassVar[dict] = dict(A=0.48, mu_s=0.382, b=0.938)  # glass beads
-    steady_degree = 24  # on each of the two pieces split at the centre line
-    inertial_degree = 64  # one domain across the kink of |tau|
 
     def __init__(self, *, d=DEFAULT_D, rho_s=DEFAULT_RHO_S, phi=DEFAULT_PHI, grav=DEFAULT_GRAV,
                  W=None, Pw=None, g_bottom=ZeroFlux(), g_top=ZeroFlux()):
@@ -104,32 +99,6 @@ class Chute(AbstractScene):
         """The uniform pressure P = Pw [Pa] (no gravity across the gap)."""
         return self.Pw + 0.0 * jnp.asarray(y)
 
-    def speed_scale(self):
-        """The scene's velocity scale [m/s]: no wall moves, so the speed of a gap W
-        sheared at inertial number 1e-3, 1e-3 sqrt(Pw / rho_s) W / d."""
-        return 1e-3 * jnp.sqrt(self.Pw / self.rho_s) * self.H / self.d
-
-    def wall_velocity(self, t, ramp: bool):
-        """0: both walls are at rest."""
-        return 0.0
-
-    def stress_scale(self, mu):
-        """rho grav W / 2: the wall stress of the symmetric flow."""
-        return self.G * self.H / 2
-
     def stress(self, tau0, y):
         """tau(x) = tau0 - rho grav x for the stress scalar tau0 = tau(0)."""
         return tau0 - self.G * y
-
-    def transient_scales(self, material):
-        g_s = self.g_scale()
-        return g_s, g_s * material.mu_s * self.H
-
-    def steady_problem(self, n=None, **options):
-        return ChannelSteady(n=n or self.steady_degree, **options)
-
-    def quasistatic_solver(self):
-        return solve_quasistatic_channel
-
-    def growth_rate_if(self, material, tau0, wanted):
-        return ChannelSteady(n=24).growth_rate_if(self, material, tau0, wanted)

@@ -23,7 +23,7 @@ module that subclasses `AbstractScene` (e.g. `calib._scenes.couette`).
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -100,6 +100,9 @@ class AbstractScene(eqx.Module):
         ("stress_driven", "a channel (stress-driven) experiment"),
         ("wall_stress", "a measured wall shear stress"),
         ("transient", "transient data"))
+    # The keys of those hints that an experiment in this scene supplies by itself (a
+    # stress-driven scene: "stress_driven"); the check asks the scene, not its type.
+    supplies: ClassVar[tuple] = ()
     # Whether a fit's chains of steady solves may run batched on one device: not when a
     # solve makes a host call (the channel's eigenvalue check) or is costly to batch.
     batches_chains: ClassVar[bool] = False
@@ -313,7 +316,54 @@ class Shear(AbstractScene):
         return solve_quasistatic
 
 
-class Channel(AbstractScene):
+class BodyForceDriven(AbstractScene):
+    """A flow between walls at rest, driven by a body force `G` along it (abstract): the
+    channel (a pressure gradient) and the vertical chute (gravity, `calib.Chute`).
+
+    Quasi-statically tau = tau0 - G y, tau0 fixed by u = 0 at both walls; |tau| has a
+    kink where tau = 0, so the steady problem is the two-piece Chebyshev one
+    (`calib._forward.steady.ChannelSteady`), and below a critical A the state is rigid
+    (`can_stop`). A subclass supplies `G` (a field or a property) and its pressure.
+    """
+
+    if TYPE_CHECKING:  # a field of the channel, a property of the chute: not one here
+        G: Any
+    can_stop = True
+    supplies = ("stress_driven",)
+    steady_degree = 24  # on each of the two pieces split at the kink of |tau|
+    inertial_degree = 64  # one domain across the kink: algebraic convergence there
+
+    def speed_scale(self):
+        """The scene's velocity scale [m/s]: no wall moves, so the speed of a layer of
+        thickness H sheared at inertial number 1e-3, 1e-3 sqrt(Pw / rho_s) H / d (0.014
+        m/s for the default channel, whose peak speed is 0.087 m/s at A = 0.48 and
+        0.0026 m/s at A = 0.82)."""
+        return 1e-3 * jnp.sqrt(self.Pw / self.rho_s) * self.H / self.d
+
+    def wall_velocity(self, t, ramp: bool):
+        """0: both walls are at rest."""
+        return 0.0
+
+    def stress_scale(self, mu):
+        """G H / 2: the wall stress of a flow symmetric about the middle (tau0 = G H / 2
+        puts the kink of |tau| there)."""
+        return self.G * self.H / 2
+
+    def transient_scales(self, material):
+        g_s = self.g_scale()
+        return g_s, g_s * material.mu_s * self.H
+
+    def steady_problem(self, n=None, **options):
+        return ChannelSteady(n=n or self.steady_degree, **options)
+
+    def quasistatic_solver(self):
+        return solve_quasistatic_channel
+
+    def growth_rate_if(self, material, tau0, wanted):
+        return ChannelSteady(n=24).growth_rate_if(self, material, tau0, wanted)
+
+
+class Channel(BodyForceDriven):
     """Pressure-driven planar channel: a uniform driving force G along x.
 
     Both walls are fixed, u(0) = u(H) = 0; the top wall presses with normal
@@ -331,11 +381,8 @@ class Channel(AbstractScene):
     G: float
     kind = "channel"
     toml_fields = ("d", "rho_s", "phi", "grav", "H", "Pw", "G")
-    can_stop = True
     pinn = True
     example_params: ClassVar[dict] = dict(A=0.48, mu_s=0.382, b=0.938)  # glass beads
-    steady_degree = 24  # on each of the two pieces split at the kink of |tau|
-    inertial_degree = 64  # one domain across the kink: algebraic convergence there
 
     def __init__(self, *, d=DEFAULT_D, rho_s=DEFAULT_RHO_S, phi=DEFAULT_PHI, grav=DEFAULT_GRAV,
                  H=None, Pw=None, G=8.0e4,
@@ -348,35 +395,6 @@ class Channel(AbstractScene):
         self.G = G
         check_common("Channel", self)
         finite_scalar("Channel", "G", self.G)
-
-    def speed_scale(self):
-        """The scene's velocity scale [m/s]: no wall moves, so the speed of a layer of
-        height H sheared at inertial number 1e-3, 1e-3 sqrt(Pw / rho_s) H / d (0.014 m/s
-        for the defaults, whose peak speed is 0.087 m/s at A = 0.48 and 0.0026 m/s at
-        A = 0.82)."""
-        return 1e-3 * jnp.sqrt(self.Pw / self.rho_s) * self.H / self.d
-
-    def wall_velocity(self, t, ramp: bool):
-        """0: both walls are fixed."""
-        return 0.0
-
-    def stress_scale(self, mu):
-        """G H / 2: the wall stress of a flow symmetric about mid-height (tau0 = G H / 2
-        puts the kink of |tau| there)."""
-        return self.G * self.H / 2
-
-    def transient_scales(self, material):
-        g_s = self.g_scale()
-        return g_s, g_s * material.mu_s * self.H
-
-    def steady_problem(self, n=None, **options):
-        return ChannelSteady(n=n or self.steady_degree, **options)
-
-    def quasistatic_solver(self):
-        return solve_quasistatic_channel
-
-    def growth_rate_if(self, material, tau0, wanted):
-        return ChannelSteady(n=24).growth_rate_if(self, material, tau0, wanted)
 
 
 Scene = AbstractScene
