@@ -10,10 +10,10 @@ Files: a CSV with columns y, u and optionally t, sigma (SI units), and the scene
 small TOML file beside it (same name, `.toml`)::
 
     [scene]
-    kind = "shear"        # or "channel", "couette"
+    kind = "shear"        # any registered scene kind (`calib._scenes.planar.SCENES`)
     d = 0.0008
     H = 0.016
-    U = 8.86e-05          # any field of calib.Shear / calib.Channel; the rest default
+    U = 8.86e-05          # any field of that scene (its `toml_fields`); the rest default
 
     [wall_stress]         # optional: the measured shear stress at the top wall [Pa]
     value = 22.5
@@ -68,9 +68,11 @@ class Data:
     """Velocity observations of one experiment.
 
     Args:
-        scene: the `calib.Shear`, `calib.Channel` or `calib.Couette` of the experiment.
-        y: heights of the readings [m], in [0, H] (`calib.Couette`: radii in [R_in, R_out];
-            `scene.domain`).
+        scene: the scene of the experiment (`calib.Shear`, `calib.Channel`,
+            `calib.Couette`, `calib.Incline`, `calib.Chute`: any registered kind).
+        y: positions of the readings along the scene's coordinate, in `scene.domain` [m]
+            (heights in [0, H]; `calib.Couette`: radii in [R_in, R_out]; `calib.Chute`:
+            x across the gap, in [0, W]).
         u: velocities [m/s], one per height.
         t: times [s] of a transient, one per reading (None: a steady profile).
         sigma: noise standard deviation [m/s], a scalar or one per reading (None: unknown,
