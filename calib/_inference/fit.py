@@ -650,9 +650,9 @@ class Stages:
 def _batches_nuts(programs, fits: int) -> bool:
     """Whether `fits` NUTS fits of one design run batched (`Programs.nuts_batch`): on an
     accelerator, for designs whose chains batch on one device. On a CPU they go one after
-    another: batched, every transition costs the deepest tree among all the batch's chains
-    (measured: SBC of 300 data sets in batches of 100 ran over 10 min, against 0.81 s a
-    fit one by one)."""
+    another: batched, every transition costs the deepest tree among all the batch's
+    chains, so a batch runs at the pace of its slowest fit (docs/benchmarks.md, "Many
+    fits")."""
     return (fits > 1 and programs.batch_chains and programs.devices == 1
             and jax.default_backend() != "cpu")
 

@@ -17,13 +17,13 @@ Vehtari et al., JMLR 25, 2024), and the draws are a systematic resample of the
 proposals (`systematic_resample`).
 
 Why the map: the shear + channel (A, mu_s, b) posterior of benchmarks/laplace.py is a
-banana. One Laplace sd along its softest direction, the ridge of the log density sits
-0.8 sd (of the stiffest direction) off the straight line, 3.4 sd off at two sd, and
-6 sd off at three. With two Student-t rounds (the second about the first's weighted mean
-and covariance), 7 of 12 fits had Pareto k > 0.7 (fell back to NUTS) and the posterior
-sd came out 0.96 (median; 0.85-1.02) of a long NUTS run's. With the map as the second
-round, over 24 fits (benchmarks/laplace.py): k 0.27 (median; at most 0.49), none over
-0.7, sd 0.97-0.98 (median; 0.90-1.04), for the same 910 solves.
+banana: along its softest direction the ridge of the log density bends away from the
+Laplace approximation's straight line by several sd of the stiffest direction. Two
+Student-t rounds (the second about the first's weighted mean and covariance) leave heavy
+weights on that ridge and often fall back to NUTS; with the map as the second round the
+Pareto k stays in ArviZ's reliable range and the sd matches a long NUTS run's, for the
+same solves (docs/benchmarks.md, "MAP + importance sampling";
+benchmarks/results/laplace.md).
 """
 
 from __future__ import annotations

@@ -441,7 +441,8 @@ class Programs:
         forward mode, one solve) for steady designs; for transient ones by central
         differences of the mode search's exact gradients (`_hessian_by_differences`),
         whose program is compiled already, where a forward-over-forward program through the
-        time stepper took 8.9 s to compile, a third of a cold transient fit."""
+        time stepper costs a large share of a cold transient fit's compilation
+        (docs/benchmarks.md, "Transient posteriors")."""
         if self.forward_mode:
             def gradients(points):
                 return np.stack([np.asarray(self._run(

@@ -584,11 +584,9 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
         t: None for the steady state; else the end of the time window [s] (a number, or
             times whose maximum is used) of a transient from g = g_init (quasi-static
             reduced model, whose initial fluidity is built into the output; the paper's
-            formulation starts from rest). On the shear start-up (A = 0.97,
-            t <= 0.05 s = 50 t0) the reduced PINN at 2000 Adam + 8000 L-BFGS (~30 s)
-            matches `calib.simulate(..., model="quasistatic")` to 0.3 % of U
-            (benchmarks/results/pinn.md); the default 3000 L-BFGS steps are not enough
-            there (~1 % at 1000 + 3000).
+            formulation starts from rest). A start-up needs more L-BFGS steps than the
+            default to meet `calib.simulate(..., model="quasistatic")` closely (budgets
+            and errors: benchmarks/results/pinn.md).
         adam_steps, lbfgs_steps: the two training budgets (the paper: 10 000 Adam then
             L-BFGS).
         seed: PRNG seed of the initialisation and the collocation points.
@@ -608,8 +606,8 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             lithostatic P, sigma_xy = -tau and log g over 2000 Adam + 500 L-BFGS
             steps), a reduced `PinnSolution` of the same window or a `calib.Solution`
             (steady, or a transient that covers the window); "auto" is no seed there.
-            From a random start the paper's start-up settles ~50 % of U off; the
-            reduced seed puts it in the basin of the true start-up
+            From a random start the paper's start-up settles far from the reference;
+            the reduced seed puts it in the basin of the true start-up
             (benchmarks/pinn_diagnosis.py, benchmarks/results/pinn.md).
         check_branch: for a steady channel, compare the learned flow rate with the
             spectral solver's and raise `PinnBranchError` beyond 10 % (a false branch).

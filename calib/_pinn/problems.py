@@ -70,24 +70,23 @@ class Reduced(eqx.Module):
             noise: 1e-4 / (sigma / U)^2 clipped to [1, 100], so that a misfit at the
             noise level costs what a converged residual does (1e-4). Clean data (no
             sigma, or sigma <= 1e-3 U) get 100, not 1: A moves a shear profile only by
-            ~1e-3 U per 0.5 % (the creeping zone's decay length), so a misfit that
-            decides A to 0.5 % is a mean square of ~1e-6, below the residual floor
-            (~1e-5) a 3 x 32 network reaches; with w_data = 1 the residual won that
-            trade-off and A settled 0.8 % off on the paper's case A = 0.84, with 100 all
-            five cases are within 0.05 % (benchmarks/pinn.py). Data with 1 % noise get 1:
-            with 100 the network fits the noise (A 1.4-1.9 % off on the paper's cases
-            0.83-0.85 at 30 points, 2000 + 8000 steps; 0.2-0.5 % with 1, as close as the
-            MAP). The misfit is relative to the scene's speed.
+            about 1e-3 U per 0.5 % (the creeping zone's decay length), so the misfit
+            that decides A is a mean square far below the residual floor a small
+            network reaches, and with equal weights the residual wins that trade-off.
+            Noisy data get 1: with 100 the network fits the noise. The measured effect
+            of both choices: benchmarks/results/pinn.md. The misfit is relative to the
+            scene's speed.
         time_map: how a transient's t enters the network and is sampled: "linear"
             (t / T, points uniform in t), "log" (tau = log(1 + t/t0) / log(1 + T/t0),
             points uniform in tau) or "linear-early" (t / T with half the points in the
-            first tenth of the window: the former default). On the shear start-up
-            (t <= 50 t0) "log" was worse than "linear" (1.3 % vs 0.27 % of U): log g
-            falls nearly linearly in t (rate ~ mu_s / t0), there is no layer at t ~ t0.
+            first tenth of the window: the former default). "linear" is the default:
+            on the quasi-static start-up log g falls nearly linearly in t (rate ~ mu_s /
+            t0), there is no layer at t ~ t0 for "log" to resolve (the comparison:
+            benchmarks/results/pinn.md).
         hard_ic: build g(y, 0) = g_init into the output of a transient ("exp" only):
             log g = log g_init + t / (t + t0) (log(g_ref / g_init) + raw), so the start
-            cannot be traded against the residual. This is what made the quasi-static
-            shear start-up accurate (4.1 % -> 0.22 % of U at 2000 Adam + 8000 L-BFGS).
+            cannot be traded against the residual (with it the quasi-static shear
+            start-up is accurate; without, the start drifts: benchmarks/results/pinn.md).
     """
 
     width: int = 32
@@ -119,22 +118,20 @@ class Paper(eqx.Module):
     """Options of the paper-faithful 2D formulation: 6 hidden layers of 60 tanh units,
     outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), loss = residuals + 50 IC + 20 BC.
 
-    Three choices the paper does not state decide whether it converges (steady shear
-    A = 0.97: 0.63 % of U at 8000 Adam + 500 L-BFGS with all three, 31 % at 1000 + 100
-    without; benchmarks/results/pinn.md). Two are options, the third is built in: the
-    shear scene's sigma_xy starts at -tau_ref (raw output 0), not at 0, where
-    g = P gamma_dot / tau_eq is unbounded (from 0 it stayed there: tau ~ 0, loss ~100).
+    Three choices the paper does not state decide whether it converges on steady shear
+    (with and without them: benchmarks/results/pinn.md). Two are options, the third is
+    built in: the shear scene's sigma_xy starts at -tau_ref (raw output 0), not at 0,
+    where g = P gamma_dot / tau_eq is unbounded (from 0 the training stays there).
 
     * fluidity_norm: the fluidity residual divided by g itself ("relative", default)
       or by the scene's g_ref ("absolute"). g = P gamma_dot / tau_eq follows from the
       network's derivatives and spans orders of magnitude, so the absolute residual
-      started at ~1e3-1e4 and dominated the loss (loss 5e5 at the start, ~1e3 after
-      400 Adam steps; relative: 25 -> 0.7).
+      starts orders of magnitude above the other terms and dominates the loss.
     * periodic_x: x enters the network as (cos, sin)(2 pi x / H), so every field is
       periodic in the dummy direction (the planar cell is unbounded in x). Without it
       the x-momentum balance admits 2D states in which dP/dx balances a non-uniform
-      shear stress: with the relative norm the loss fell to 0.18 while u was 50 % of U
-      off (nearly linear, g nearly uniform, tau falling from 32 to 12 Pa).
+      shear stress: the loss falls while u stays far from the profile (nearly linear,
+      g nearly uniform, tau falling across the layer).
 
     Start-ups from rest (a transient, `t`; the paper's figures). The ablation behind
     these options is benchmarks/pinn_ablation.py (results/pinn_ablation.md); none of
@@ -147,35 +144,33 @@ class Paper(eqx.Module):
       else t0), so rest holds exactly, g stays finite as t -> 0 (phi cancels in the
       ratio), and the initial condition is the missing one, g(y, 0+) = g_init.
     * hard_bc: no slip and P(H) = Pw built into the output. Off by default: with it
-      the shear start-up's training diverged (loss 280 at 3000 Adam steps against 1.6
-      with soft walls; with log time 13 against 0.27). A likely cause, not shown: the
+      the shear start-up's training diverges (results/pinn_ablation.md). A likely
+      cause, not shown: the
       exact wall speed forces u / phi towards a step at the moving wall as t -> 0 (the
       momentum layer is sqrt(nu t) thin), which the soft condition lets the network
       smooth over.
     * time_map: "log" (default) feeds and samples t as log(1 + t / t0) / log(1 + T / t0),
       so the first t0 (the ramp, the momentum layer) gets log 2 / log(1 + T / t0) of the
-      points (15 % for T = 100 t0, against 1 % linear); "linear" is t / T, as in the
-      paper.
+      points (against t0 / T linear); "linear" is t / T, as in the paper.
     * causal, causal_bins: causal weighting of the residual in time (Wang, Sankaran &
       Perdikaris 2024): slice i of `causal_bins` (in mapped time) counts with
       w_i = exp(-causal sum_{k<i} L_k); 0 (default) switches it off.
     * time_features: n Fourier features of the mapped time, sin / cos (k pi tau) for
-      k = 1..n, appended to a transient's inputs (0, default: none; 8 changed nothing
-      in the ablation, 0.52 of U against 0.50). Deterministic harmonics of t alone,
+      k = 1..n, appended to a transient's inputs (0, default: none; see the ablation
+      for what they changed). Deterministic harmonics of t alone,
       beside the raw inputs, unlike `pinn.MLP(fourier=...)`, whose random features
       mix every input (x, y and t) and replace them.
 
     * wall_flux: add the zero-flux condition dg/dy = 0 at the walls (the scenes' default,
       MODEL.md; the paper states only no slip, and its fluidity equation, second order
       in y, is left without a boundary condition) as a wall residual H (dg/dy) / g.
-      Off by default: on the shear start-up A = 0.97 it ended 3.5 % of U off on the
-      figure's times against 2.3 % without (1000 L-BFGS from the reduced seed;
-      benchmarks/results/pinn.md).
+      Off by default: on the seeded shear start-up it ended further off the reference
+      than without (benchmarks/results/pinn.md).
 
     From a random start every variant settles on the same state without a band. It is
-    not the loss's minimum: on one batch the plateau's PINN loss is 0.31 (55 % of U
-    off), a network fitted to the reference start-up's 0.11, and descent from there
-    reaches 0.0066 within 7 % of U (benchmarks/pinn_diagnosis.py). So the paper
+    not the loss's minimum: descent from a network fitted to the reference start-up
+    reaches a far lower loss nearer the reference (benchmarks/pinn_diagnosis.py,
+    results/pinn_diagnosis.md). So the paper
     formulation needs a start in the right basin, `pinn_forward(...,
     warm_start="reduced")`: the reduced PINN's quasi-static start-up, to which the
     paper network is fitted before its own loss takes over.
