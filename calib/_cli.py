@@ -23,7 +23,7 @@ and wrote its outputs but its diagnostics are not ok (the verdict is printed: sa
 trouble, misfit, tension, an unreliable Laplace approximation, ...); 2 a usage or input
 error (bad option, missing or invalid data file, unwritable output folder), printed as one
 line; 3 the calculation failed (e.g. the data cannot identify the parameters asked for, or
-every solve failed).
+every solve failed); 130 interrupted (Ctrl-C), with one line and no traceback.
 
 JAX's persistent compilation cache is on (in ~/.cache/ngf-calib/jax, or
 $NGF_CALIB_CACHE), so repeated runs skip most of the compilation.
@@ -38,6 +38,7 @@ import tempfile
 import time
 
 EXIT_OK, EXIT_NOT_OK, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
+EXIT_INTERRUPTED = 130  # the shell's 128 + SIGINT
 
 
 class UsageError(Exception):
@@ -236,6 +237,8 @@ def simulate(args) -> int:
 
 
 _MATERIAL = ("A", "mu_s", "b")
+# The names --infer and --known take (calib.fit's; t0 from transient data only).
+_PARAMETER_NAMES = ("A", "mu_s", "b", "t0")
 
 
 def _parse_known(items) -> dict:
@@ -252,9 +255,21 @@ def _parse_known(items) -> dict:
     return known
 
 
+def _check_names(option, names) -> None:
+    """Refuse names that are not material parameters, suggesting the one meant."""
+    for name in names:
+        if name not in _PARAMETER_NAMES:
+            close = [p for p in _PARAMETER_NAMES if p.lower() == name.lower()]
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise UsageError(f"{option}: {name!r} is not a parameter{hint}; the parameters "
+                             f"are {', '.join(_PARAMETER_NAMES)}")
+
+
 def fit_command(args) -> int:
     known = _parse_known(args.known)
     infer = tuple(args.infer)
+    _check_names("--infer", infer)
+    _check_names("--known", known)
     clash = sorted(set(known) & set(infer))
     if clash:
         raise UsageError(f"{', '.join(clash)} given both in --infer and in --known; "
@@ -265,6 +280,9 @@ def fit_command(args) -> int:
             f"no value for {', '.join(missing)}: give it with --known "
             + " ".join(f"{p}=VALUE" for p in missing) + " or infer it with --infer "
             + " ".join(list(infer) + missing) + " (there are no built-in material values)")
+    if os.path.isdir(args.data):
+        raise UsageError(f"{args.data!r} is a folder; give the data file (a CSV with "
+                         "columns y,u[,sigma][,t]) inside it")
     if not os.path.isfile(args.data):
         raise UsageError(f"data file {args.data!r} not found")
     _check_out_dir(args.out)
@@ -398,6 +416,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's code for SIGINT
+        print(f"calib {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except UsageError as err:
         print(f"calib {args.command}: {err}", file=sys.stderr)
         return EXIT_USAGE

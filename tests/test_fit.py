@@ -532,3 +532,11 @@ def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(sh
     exact = np.asarray(jax.jit(jax.jacfwd(jax.jacfwd(programs._flat_potential(job.obs))))(x))
     assert solves == 8 and calls == ["map"] * 8  # value-and-gradient calls, nothing compiled
     np.testing.assert_allclose(got, exact, rtol=1e-3, atol=1e-3 * np.abs(exact).max())
+
+
+def test_the_interval_of_a_known_parameter_says_so(noisy_fits):
+    """issue #29: `fit.interval` of a parameter given in `known` names it, not ArviZ."""
+    _, _, fit = noisy_fits[0]
+    with pytest.raises(ValueError, match=r"'mu_s' was not inferred \(mu_s was given in "
+                                         r"`known`: 0.205\); the posterior holds \['A'\]"):
+        fit.interval("mu_s")

@@ -136,8 +136,10 @@ def test_h_stop_does_not_depend_on_b_and_takes_arrays():
 def test_a_local_fluidity_base_always_flows():
     """g = g_loc > 0 at a base above yield: no H_stop, a thin layer flows (against the
     same shooting with g(0) = g_loc is not needed: the threshold test is enough)."""
-    hs = float(calib.h_stop(GLASS, math.radians(25.0), d=0.8e-3))
-    scene = calib.Incline(H=0.5 * hs, g_bottom=calib.LocalFluidity())
+    # Near the yield angle, so that half of H_stop (4.2 d) is still two grains deep.
+    hs = float(calib.h_stop(GLASS, math.radians(22.5), d=0.8e-3))
+    scene = calib.Incline(H=0.5 * hs, theta=math.radians(22.5),
+                          g_bottom=calib.LocalFluidity())
     sol = calib.solve(scene, GLASS, jnp.linspace(0.0, scene.H, 5), model="steady")
     assert float(sol.u[-1]) > 0.0
 

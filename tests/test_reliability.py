@@ -229,3 +229,78 @@ def test_a_user_built_material_is_validated(shear):
                          t0=jnp.asarray(1e-3))
     with pytest.raises(ValueError, match=r"calib.Material\(A=...\).*`A` must be positive"):
         calib.simulate(shear, bad, y)
+
+
+# -- issue #29's reproductions: each was silent, a crash or an unclear error -------------
+
+def test_a_layer_thinner_than_two_grains_is_refused():
+    with pytest.raises(ValueError, match=r"`H` = 0.0004 m is 0.5 grain diameters.*continuum"):
+        calib.Shear(H=0.0004)
+    with pytest.raises(ValueError, match="`W`"):
+        calib.Chute(W=0.001)
+    calib.Shear(H=0.0016)  # two grains: allowed
+
+
+def test_stopping_heights_below_a_grain_are_refused():
+    with pytest.raises(ValueError, match="below one grain diameter"):
+        calib.HStopData(theta=np.radians([22, 26, 30]), h_stop=[1e-6] * 3, sigma=1e-7,
+                        d=8e-4)
+
+
+def _written(tmp_path, toml_text, csv_text="y,u\n0.001,1e-6\n0.002,2e-6\n"):
+    (tmp_path / "d.csv").write_text(csv_text)
+    (tmp_path / "d.toml").write_text(toml_text)
+    return tmp_path / "d.csv"
+
+
+@pytest.mark.parametrize("table", ["wall_stres", "noize"])
+def test_a_misspelt_toml_table_is_an_error(tmp_path, table):
+    path = _written(tmp_path, f'[scene]\nkind = "shear"\n\n[{table}]\nvalue = 1.0\n')
+    with pytest.raises(ValueError, match=rf"unknown table\(s\) \['{table}'\].*\[wall_stress\]"):
+        calib.Data.read(path)
+
+
+def test_a_scene_field_with_units_names_the_file_and_field(tmp_path):
+    path = _written(tmp_path, '[scene]\nkind = "shear"\nH = "0.016 m"\n')
+    with pytest.raises(ValueError, match=r"d.toml: \[scene\] H = '0.016 m' must be a number"):
+        calib.Data.read(path)
+
+
+def test_csv_files_as_spreadsheets_write_them(tmp_path):
+    """A byte-order mark is read past; a semicolon file says what it found; a binary file
+    is named."""
+    toml = '[scene]\nkind = "shear"\n'
+    path = _written(tmp_path, toml, "\ufeffy,u\n0.001,1e-6\n0.002,2e-6\n")
+    assert calib.Data.read(path).y.tolist() == [0.001, 0.002]
+    path = _written(tmp_path, toml, "y;u\n0,001;1e-6\n")
+    with pytest.raises(ValueError, match=r"header, split at commas: 'y;u'\).*';'-separated"):
+        calib.Data.read(path)
+    (tmp_path / "d.csv").write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe")
+    with pytest.raises(ValueError, match=r"d.csv is not a text CSV file"):
+        calib.Data.read(tmp_path / "d.csv")
+    with pytest.raises(ValueError, match="is a folder"):
+        calib.Data.read(tmp_path)
+
+
+def test_the_command_line_names_a_wrong_parameter_and_a_folder(tmp_path, capsys):
+    from calib._cli import EXIT_USAGE, main
+
+    data = _written(tmp_path, '[scene]\nkind = "shear"\n')
+    assert main(["fit", str(data), "--infer", "a", "--known", "mu_s=0.2", "b=1"]) \
+        == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "'a' is not a parameter (did you mean A?)" in err and len(err.splitlines()) == 1
+    assert main(["fit", str(tmp_path), "--known", "mu_s=0.2", "b=1"]) == EXIT_USAGE
+    assert "is a folder" in capsys.readouterr().err
+
+
+def test_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
+    from calib import _cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    data = _written(tmp_path, '[scene]\nkind = "shear"\n')
+    monkeypatch.setattr(_cli, "fit_command", interrupted)
+    assert _cli.main(["fit", str(data), "--known", "mu_s=0.2", "b=1"]) == 130
+    assert capsys.readouterr().err.strip() == "calib fit: interrupted"

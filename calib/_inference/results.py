@@ -317,6 +317,11 @@ class Fit:
         """Highest-density interval of a parameter."""
         import arviz as az
 
+        if name not in self.posterior["posterior"]:
+            given = (f" ({name} was given in `known`: {self.known[name]:g})"
+                     if name in self.known else "")
+            raise ValueError(f"calib.Fit.interval: {name!r} was not inferred{given}; the "
+                             f"posterior holds {sorted(self.posterior['posterior'].data_vars)}")
         hdi = az.hdi(self.posterior, prob=prob, var_names=[name])
         return tuple(float(v) for v in np.asarray(hdi["posterior"][name] if "posterior" in
                                                    hdi else hdi[name]).ravel())

@@ -171,17 +171,30 @@ class Data:
         (a TOML path or a scene object), by default the `.toml` beside the CSV."""
         path = pathlib.Path(path)
         try:
-            with path.open(newline="") as f:
+            # utf-8-sig: a byte-order mark (as spreadsheets write) is not part of "y".
+            with path.open(newline="", encoding="utf-8-sig") as f:
                 lines = list(csv.reader(f))
         except FileNotFoundError:
             raise ValueError(f"calib.Data.read: data file {path} not found") from None
+        except IsADirectoryError:
+            raise ValueError(f"calib.Data.read: {path} is a folder, not a data file") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"calib.Data.read: {path} is not a text CSV file (it does not "
+                             "decode as UTF-8: a binary or spreadsheet file?)") from None
         if not lines:
             raise ValueError(f"calib.Data.read: {path} is empty (it needs a header y,u[,t]"
                              "[,sigma] and data rows)")
         header = [h.strip() for h in lines[0]]
         missing = {"y", "u"} - set(header)
         if missing:
-            raise ValueError(f"calib.Data.read: {path} lacks the column(s) {sorted(missing)}")
+            found = ", ".join(repr(h) for h in header)
+            other = next((c for c in ";\t|" if c in lines[0][0]), None) if len(
+                header) == 1 else None
+            hint = (f"; it looks {'tab' if other == chr(9) else repr(other)}-separated: "
+                    "calib reads comma-separated values with '.' decimals"
+                    if other else "")
+            raise ValueError(f"calib.Data.read: {path} lacks the column(s) {sorted(missing)} "
+                             f"(its header, split at commas: {found}){hint}")
         unknown = set(header) - {"y", "u", "t", "sigma"}
         if unknown:
             raise ValueError(f"calib.Data.read: {path} has unknown columns {sorted(unknown)}; "
@@ -222,6 +235,11 @@ class Data:
                    t=column("t") if "t" in header else None,
                    sigma=column("sigma") if "sigma" in header else None,
                    wall_stress=wall[0], wall_stress_sigma=wall[1], **extras)
+
+
+# The tables a scene file may hold: the scene, a measured wall stress, a noise model, a
+# wall slip, and the provenance of particle data (`calib.dem`).
+TOML_TABLES = ("scene", "wall_stress", "noise", "slip", "dem")
 
 
 def write_scene(scene, path, wall_stress=None, wall_stress_sigma=None, *, noise=None,
@@ -281,6 +299,10 @@ def read_scene(path):
     default), "zero" or "local" (`calib.ZeroFlux`, `ZeroFluidity`, `LocalFluidity`)."""
     path = pathlib.Path(path)
     doc = _load_toml(path)
+    unknown_tables = sorted(set(doc) - set(TOML_TABLES))
+    if unknown_tables:
+        raise ValueError(f"calib: {path}: unknown table(s) {unknown_tables}; a scene file "
+                         f"has {', '.join(f'[{t}]' for t in TOML_TABLES)}")
     table = dict(doc.get("scene", {}))
     kind = table.pop("kind", None)
     conditions = {w: from_toml(f"calib: {path}: [scene]", w, table.pop(w))
@@ -292,6 +314,10 @@ def read_scene(path):
     unknown = set(table) - set(cls.toml_fields)
     if unknown:
         raise ValueError(f"calib: {path}: unknown {kind} fields {sorted(unknown)}")
+    for name, value in table.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"calib: {path}: [scene] {name} = {value!r} must be a number "
+                             "in SI units (e.g. H = 0.016, not \"16 mm\")")
     scene = cls(**{k: float(v) for k, v in table.items()}, **conditions)
     wall = doc.get("wall_stress")
     if wall is None:

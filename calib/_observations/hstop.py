@@ -66,6 +66,12 @@ class HStopData:
         if not (np.isfinite(float(self.d)) and float(self.d) > 0):
             raise ValueError(f"calib.HStopData: `d` must be a positive grain diameter, got "
                              f"{self.d!r}")
+        if np.any(hs < float(self.d)):
+            thin = hs[hs < float(self.d)] / float(self.d)
+            raise ValueError(
+                f"calib.HStopData: `h_stop` below one grain diameter ({thin.tolist()} d, "
+                f"d = {float(self.d):g} m): a stopping height is a layer of grains, at least "
+                "one deep; check the units of h_stop and d")
         object.__setattr__(self, "theta", theta)
         object.__setattr__(self, "h_stop", hs)
         object.__setattr__(self, "sigma", sigma)

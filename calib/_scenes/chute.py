@@ -27,7 +27,6 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from .._validate import finite_scalar
 from .boundary import ZeroFlux
 from .planar import (
     DEFAULT_D,
@@ -77,8 +76,7 @@ class Chute(BodyForceDriven):
         self.g_bottom, self.g_top = g_bottom, g_top
         self.H = 20.0 * d if W is None else W
         self.Pw = 15.0 * phi * rho_s * grav * d if Pw is None else Pw
-        finite_scalar("Chute", "W", self.H)  # by its own name, before the common checks
-        check_common("Chute", self)
+        check_common("Chute", self, thickness="W")
 
     @property
     def W(self):

@@ -160,7 +160,7 @@ class Couette(AbstractScene):
         finite_scalar("Couette", "Pw", self.Pw)
         finite_scalar("Couette", "rho_s", self.rho_s)
         self.V = 1e-3 * (self.Pw / self.rho_s) ** 0.5 if V is None else V
-        check_common("Couette", self)
+        check_common("Couette", self, thickness="R_out - R_in")
         finite_scalar("Couette", "V", self.V)
         self.ramp = ramp
         finite_scalar("Couette", "ramp", self.ramp)

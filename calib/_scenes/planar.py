@@ -53,15 +53,28 @@ def check_given(name: str, **fields) -> None:
             finite_scalar(name, field, value, positive=False)
 
 
-def check_common(name: str, scene) -> None:
+# A layer (gap) thinner than this many grain diameters is refused: NGF is a continuum
+# model, and across fewer than two grains there is no continuum to describe.
+MIN_GRAINS = 2.0
+
+
+def check_common(name: str, scene, *, thickness: str = "H") -> None:
+    """The checks every scene shares; `thickness` names the layer's field in messages
+    (the chute's gap `W`, the Couette cell's radii)."""
     # The given fields first: H and Pw default to expressions in them.
     finite_scalar(name, "phi", scene.phi)
     if is_concrete(scene.phi) and not 0.0 < float(scene.phi) < 1.0:
         raise ValueError(f"{name}: `phi` must lie in (0, 1), got {float(scene.phi)}")
     for field in ("d", "rho_s", "grav", "H", "Pw"):
-        finite_scalar(name, field, getattr(scene, field))
+        finite_scalar(name, thickness if field == "H" else field, getattr(scene, field))
     for field in ("g_bottom", "g_top"):
         check_condition(name, field, getattr(scene, field))
+    if is_concrete(scene.H) and is_concrete(scene.d) and \
+            float(scene.H) < MIN_GRAINS * float(scene.d):
+        raise ValueError(
+            f"{name}: `{thickness}` = {float(scene.H):g} m is {float(scene.H / scene.d):.2g} "
+            f"grain diameters (d = {float(scene.d):g} m): fewer than {MIN_GRAINS:g} grains "
+            "across, the continuum (NGF) does not hold; check the units of H and d")
 
 
 class AbstractScene(eqx.Module):
