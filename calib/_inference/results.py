@@ -320,8 +320,9 @@ class Fit:
         if name not in self.posterior["posterior"]:
             given = (f" ({name} was given in `known`: {self.known[name]:g})"
                      if name in self.known else "")
+            held = sorted(str(v) for v in self.posterior["posterior"].data_vars)
             raise ValueError(f"calib.Fit.interval: {name!r} was not inferred{given}; the "
-                             f"posterior holds {sorted(self.posterior['posterior'].data_vars)}")
+                             f"posterior holds {held}")
         hdi = az.hdi(self.posterior, prob=prob, var_names=[name])
         return tuple(float(v) for v in np.asarray(hdi["posterior"][name] if "posterior" in
                                                    hdi else hdi[name]).ravel())
