@@ -232,7 +232,12 @@ def simulate(args) -> int:
     params = dict(A=args.A, mu_s=args.mu_s, b=args.b)
     data = _synthetic(calib, scene, params, args.points, args.noise, args.seed, t=args.t)
     path = data.to_csv(args.out)
-    _progress(f"wrote {path} and {path.with_suffix('.toml')}")
+    defaults = params == {p: _DEFAULT[p] for p in _MATERIAL}
+    _progress(f"wrote {path} and {path.with_suffix('.toml')}: {args.points} readings of the "
+              f"{args.scene} scene's defaults at A = {args.A:g}, mu_s = {args.mu_s:g}, "
+              f"b = {args.b:g}" + (" (the paper's first shear case: the default material "
+                                   "whatever the scene; set --A, --mu-s, --b)"
+                                   if defaults else ""))
     return 0
 
 
@@ -290,6 +295,9 @@ def fit_command(args) -> int:
     import calib
 
     data = calib.Data.read(args.data, scene=args.scene)
+    held = ", ".join(f"{p} = {v:g}" for p, v in known.items())
+    _progress(f"inferring {', '.join(infer)} from {len(data)} readings of a "
+              f"{data.scene.kind} scene" + (f"; held at {held} (--known)" if held else ""))
     if args.method == "nuts":
         method = calib.NUTS(num_samples=args.samples, num_chains=args.chains)
     else:  # the Laplace approximation draws as many as the chains would

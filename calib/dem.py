@@ -106,6 +106,9 @@ def read_chunk_file(path):
         text = path.read_text()
     except FileNotFoundError:
         raise ValueError(f"calib.dem: profile file {path} not found") from None
+    except (UnicodeDecodeError, IsADirectoryError):
+        raise ValueError(f"calib.dem: profile file {path} is not a text file (a LAMMPS "
+                         "fix ave/chunk output is)") from None
     lines = text.splitlines()
     if (len(lines) < 3 or not lines[0].startswith("# Chunk-averaged data")
             or not lines[1].startswith("# Timestep Number-of-chunks")
@@ -161,6 +164,9 @@ def read_time_file(path):
         lines = path.read_text().splitlines()
     except FileNotFoundError:
         raise ValueError(f"calib.dem: wall file {path} not found") from None
+    except (UnicodeDecodeError, IsADirectoryError):
+        raise ValueError(f"calib.dem: wall file {path} is not a text file (a LAMMPS fix "
+                         "ave/time output is)") from None
     if (len(lines) < 2 or not lines[0].startswith("# Time-averaged data")
             or not lines[1].startswith("# TimeStep ")):
         raise ValueError(f"calib.dem: {path} is not a LAMMPS fix ave/time file (its first two "

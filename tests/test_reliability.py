@@ -2,6 +2,8 @@
 (the reliability issue): each case here once returned a wrong answer as a success, or an
 error that did not say what was wrong."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -304,3 +306,42 @@ def test_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(_cli, "fit_command", interrupted)
     assert _cli.main(["fit", str(data), "--known", "mu_s=0.2", "b=1"]) == 130
     assert capsys.readouterr().err.strip() == "calib fit: interrupted"
+
+
+def test_lammps_readers_name_a_binary_file(tmp_path):
+    from calib.dem import read_lammps
+
+    binary = tmp_path / "profile.txt"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe")
+    with pytest.raises(ValueError, match=r"profile file .*profile.txt is not a text file"):
+        read_lammps(binary, binary)
+
+
+def test_simulate_and_fit_echo_the_material(tmp_path, capsys, monkeypatch):
+    """`calib simulate --scene channel` says which material it used (the shear case's,
+    by default); `calib fit` echoes the values --known holds."""
+    import calib
+    from calib import _cli
+
+    monkeypatch.setenv("NGF_CALIB_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+    saved = {name: getattr(jax.config, name) for name in (
+        "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")}
+    try:
+        out = tmp_path / "c.csv"
+        assert _cli.main(["simulate", "--scene", "channel", "--points", "6",
+                          "--out", str(out)]) == 0
+        err = capsys.readouterr().err
+        assert "the channel scene's defaults at A = 0.83, mu_s = 0.205, b = 1.35" in err
+        assert "set --A, --mu-s, --b" in err
+
+        def interrupted(*args, **kwargs):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(calib, "fit", interrupted)
+        assert _cli.main(["fit", str(out), "--known", "mu_s=0.2", "b=1"]) == 130
+        assert "held at mu_s = 0.2, b = 1 (--known)" in capsys.readouterr().err
+    finally:  # as tests/test_cli.py's fixture: the command line's cache stays its own
+        for name, value in saved.items():
+            jax.config.update(name, value)
+        compilation_cache.reset_cache()
