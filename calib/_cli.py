@@ -37,6 +37,13 @@ import sys
 import tempfile
 import time
 
+# The package is loaded before this module runs (it is `calib._cli`), so importing it
+# here costs nothing; JAX reads XLA_FLAGS when its backend starts, at the first
+# computation, which `_setup_jax` precedes in every command.
+import calib
+from calib._inference.results import INTERVAL_PROB
+from calib._scenes.planar import SCENES
+
 EXIT_OK, EXIT_NOT_OK, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130  # the shell's 128 + SIGINT
 
@@ -79,9 +86,7 @@ def _setup_jax():
 
 
 def _scene_class(kind):
-    """The scene class of a `--scene` kind (after JAX is set up: calib imports it)."""
-    from calib._scenes.planar import SCENES
-
+    """The scene class of a `--scene` kind (the registry's)."""
     if kind not in SCENES:
         raise UsageError(f"--scene {kind!r} is not a scene kind; give one of "
                          + ", ".join(sorted(SCENES)))
@@ -97,8 +102,6 @@ def forward(args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-
-    import calib
 
     scene = _scene_class(args.scene)()
     params = dict(scene.example_params)
@@ -186,8 +189,6 @@ def _synthetic(calib, scene, params, n, noise, seed, t=None):
 
 
 def _report(calib, fit, out, truth=None):
-    from calib._inference.results import INTERVAL_PROB
-
     summary = fit.summary()
     print(summary.to_string())
     if truth:
@@ -212,8 +213,6 @@ def _report(calib, fit, out, truth=None):
 def demo(args) -> int:
     _check_out_dir(args.out)
     _setup_jax()
-    import calib
-
     scene = calib.Shear()
     _progress(f"simulating {args.points} readings of the default shear scene {_DEFAULT}, "
               f"{args.noise:.0%} noise")
@@ -226,8 +225,6 @@ def demo(args) -> int:
 def simulate(args) -> int:
     _check_out_dir(os.path.dirname(os.path.abspath(args.out)))
     _setup_jax()
-    import calib
-
     scene = _scene_class(args.scene)()
     params = dict(A=args.A, mu_s=args.mu_s, b=args.b)
     data = _synthetic(calib, scene, params, args.points, args.noise, args.seed, t=args.t)
@@ -292,8 +289,6 @@ def fit_command(args) -> int:
         raise UsageError(f"data file {args.data!r} not found")
     _check_out_dir(args.out)
     _setup_jax()
-    import calib
-
     data = calib.Data.read(args.data, scene=args.scene)
     held = ", ".join(f"{p} = {v:g}" for p, v in known.items())
     _progress(f"inferring {', '.join(infer)} from {len(data)} readings of a "
@@ -320,8 +315,6 @@ def design_command(args) -> int:
     known = _parse_known(args.known)
     _check_out_dir(args.out)
     _setup_jax()
-    import calib
-
     candidates = calib.read_candidates(args.candidates)
     if args.prior:
         if not args.infer:
@@ -431,8 +424,6 @@ def main(argv=None) -> int:
         print(f"calib {args.command}: {err}", file=sys.stderr)
         return EXIT_USAGE
     except ValueError as err:  # bad data, bad scene file, a request calib.fit refuses
-        import calib
-
         code = EXIT_FAILED if isinstance(err, calib.NotIdentifiableError) else EXIT_USAGE
         print(f"calib {args.command}: {err}", file=sys.stderr)
         return code

@@ -2,8 +2,7 @@
 import-linter's `layers` contract in pyproject.toml):
 
 * no function-level import of calib's own modules: every dependency between floors is
-  visible at the top of a file (the command line is the exception: it must set up JAX's
-  environment before anything imports JAX, so it imports calib inside its commands);
+  visible at the top of a file;
 * no import of another module's private names (a leading underscore): what a floor
   offers the floors above is named without one.
 """
@@ -14,10 +13,6 @@ import pathlib
 import calib
 
 PACKAGE = pathlib.Path(calib.__file__).resolve().parent
-# Files allowed function-level imports of calib, and why (see the module docstring).
-DEFERRED = {"_cli.py": "sets XLA_FLAGS and JAX's cache before importing calib"}
-
-
 def _own(node: ast.ImportFrom | ast.Import) -> bool:
     if isinstance(node, ast.ImportFrom):
         return node.level > 0 or (node.module or "").split(".")[0] == "calib"
@@ -43,8 +38,6 @@ def _under_type_checking(tree, target) -> bool:
 def test_no_function_level_imports_of_calib():
     found = []
     for path in sorted(PACKAGE.rglob("*.py")):
-        if path.name in DEFERRED:
-            continue
         for node, at_top in _imports(path):
             if not at_top:
                 found.append(f"{path.relative_to(PACKAGE)}:{node.lineno}")
