@@ -6,11 +6,9 @@ import json
 import os
 import types
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 
 import calib
 from calib._cli import EXIT_OK, main
@@ -108,23 +106,14 @@ def test_bad_fields_are_named():
         calib.Chute(Pw="high")
 
 
-def test_the_command_line_takes_it(tmp_path, monkeypatch):
-    monkeypatch.setenv("NGF_CALIB_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
-    saved = {name: getattr(jax.config, name) for name in (
-        "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")}
-    try:
-        csv = tmp_path / "chute.csv"
-        truth = ["--A", "0.48", "--mu-s", "0.382", "--b", "0.938"]
-        assert main(["simulate", "--scene", "chute", "--points", "12", *truth,
-                     "--out", str(csv)]) == EXIT_OK
-        assert 'kind = "chute"' in csv.with_suffix(".toml").read_text()
-        out = tmp_path / "fit"
-        assert main(["fit", str(csv), "--method", "map", "--samples", "100",
-                     "--known", "mu_s=0.382", "b=0.938", "--out", str(out)]) == EXIT_OK
-        lo, hi = json.loads((out / "summary.json").read_text())["intervals_94"]["A"]
-        assert lo < 0.48 < hi
-    finally:
-        for name, value in saved.items():
-            jax.config.update(name, value)
-        compilation_cache.reset_cache()
+def test_the_command_line_takes_it(tmp_path, cli_cache):
+    csv = tmp_path / "chute.csv"
+    truth = ["--A", "0.48", "--mu-s", "0.382", "--b", "0.938"]
+    assert main(["simulate", "--scene", "chute", "--points", "12", *truth,
+                 "--out", str(csv)]) == EXIT_OK
+    assert 'kind = "chute"' in csv.with_suffix(".toml").read_text()
+    out = tmp_path / "fit"
+    assert main(["fit", str(csv), "--method", "map", "--samples", "100",
+                 "--known", "mu_s=0.382", "b=0.938", "--out", str(out)]) == EXIT_OK
+    lo, hi = json.loads((out / "summary.json").read_text())["intervals_94"]["A"]
+    assert lo < 0.48 < hi

@@ -2,31 +2,18 @@
 
 import errno
 import json
-import os
 
-import jax
 import matplotlib.figure
 import numpy as np
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 
 import calib
 from calib._cli import EXIT_FAILED, EXIT_NOT_OK, EXIT_OK, EXIT_USAGE, main
 
 
 @pytest.fixture(autouse=True)
-def _private_cache(tmp_path, monkeypatch):
-    """The command line turns on JAX's persistent cache: keep it in this test's folder and
-    switch it off again, so the rest of the suite neither reads nor fills ~/.cache. It
-    also sets XLA_FLAGS (host devices), restored here for any later subprocess."""
-    monkeypatch.setenv("NGF_CALIB_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
-    saved = {name: getattr(jax.config, name) for name in (
-        "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")}
-    yield
-    for name, value in saved.items():
-        jax.config.update(name, value)
-    compilation_cache.reset_cache()  # JAX keeps the cache it opened until told to forget it
+def _private_cache(cli_cache):
+    """Every test here runs the command line: its cache is the test's own (conftest)."""
 
 
 @pytest.mark.slow

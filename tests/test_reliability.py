@@ -210,7 +210,6 @@ def test_stored_program_key_covers_every_source_file(tmp_path):
 def test_the_program_store_is_bounded(tmp_path):
     """Storing beyond the limit removes the least recently used programs (oldest mtime;
     a load touches its file), and nothing else in the folder."""
-    import os
 
     from calib._forward.aot import _prune
 
@@ -317,31 +316,21 @@ def test_lammps_readers_name_a_binary_file(tmp_path):
         read_lammps(binary, binary)
 
 
-def test_simulate_and_fit_echo_the_material(tmp_path, capsys, monkeypatch):
+def test_simulate_and_fit_echo_the_material(tmp_path, capsys, monkeypatch, cli_cache):
     """`calib simulate --scene channel` says which material it used (the shear case's,
     by default); `calib fit` echoes the values --known holds."""
-    import calib
     from calib import _cli
 
-    monkeypatch.setenv("NGF_CALIB_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
-    saved = {name: getattr(jax.config, name) for name in (
-        "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")}
-    try:
-        out = tmp_path / "c.csv"
-        assert _cli.main(["simulate", "--scene", "channel", "--points", "6",
-                          "--out", str(out)]) == 0
-        err = capsys.readouterr().err
-        assert "the channel scene's defaults at A = 0.83, mu_s = 0.205, b = 1.35" in err
-        assert "set --A, --mu-s, --b" in err
+    out = tmp_path / "c.csv"
+    assert _cli.main(["simulate", "--scene", "channel", "--points", "6",
+                      "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "the channel scene's defaults at A = 0.83, mu_s = 0.205, b = 1.35" in err
+    assert "set --A, --mu-s, --b" in err
 
-        def interrupted(*args, **kwargs):
-            raise KeyboardInterrupt
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
 
-        monkeypatch.setattr(calib, "fit", interrupted)
-        assert _cli.main(["fit", str(out), "--known", "mu_s=0.2", "b=1"]) == 130
-        assert "held at mu_s = 0.2, b = 1 (--known)" in capsys.readouterr().err
-    finally:  # as tests/test_cli.py's fixture: the command line's cache stays its own
-        for name, value in saved.items():
-            jax.config.update(name, value)
-        compilation_cache.reset_cache()
+    monkeypatch.setattr(calib, "fit", interrupted)
+    assert _cli.main(["fit", str(out), "--known", "mu_s=0.2", "b=1"]) == 130
+    assert "held at mu_s = 0.2, b = 1 (--known)" in capsys.readouterr().err
