@@ -40,15 +40,9 @@ def _check_scene(where, scene):
     check_scene(where, scene)
 
 
-def _check_heights(where, scene, y):
-    y = finite_vector(where, "y", y)
-    lo, hi = scene.domain
-    if is_concrete(y) and is_concrete(lo) and is_concrete(hi):
-        lo, hi = float(lo), float(hi)
-        if np.min(y) < lo * (1 - 1e-12) or np.max(y) > hi * (1 + 1e-12):
-            raise ValueError(f"{where}: `y` must lie in {scene.domain_label} = [{lo:g}, "
-                             f"{hi:g}] m, got values in [{np.min(y):g}, {np.max(y):g}]")
-    return jnp.asarray(y, dtype=float)
+def _check_positions(where, scene, y):
+    # The scene checks its own positions (shape (n, scene.dim), inside the scene).
+    return jnp.asarray(scene.check_positions(where, "y", y), dtype=float)
 
 
 def _check_times(where, t):
@@ -109,13 +103,15 @@ def _as_model(where, model, scene, material, t):
 
 def solve(scene, params, y, t=None, *, model: str | Model = "auto", g_init=None,
           throw=True) -> Solution:
-    """Solve the NGF model in a planar scene and return every field.
+    """Solve the NGF model in a scene and return every field.
 
     Args:
-        scene: `calib.Shear`, `calib.Channel` or `calib.Couette`.
+        scene: any registered scene (`calib.Shear`, `calib.Channel`, `calib.Couette`,
+            `calib.Incline`, `calib.Chute`).
         params: mapping with keys "A", "mu_s", "b" and optionally "t0" (default 1e-3 s).
-        y: heights in [0, H] [m] where the fields are returned (`calib.Couette`: radii in
-            [R_in, R_out]; `scene.domain`).
+        y: the n positions [m] where the fields are returned, an (n, scene.dim) array (a
+            1D scene also takes a vector): heights in [0, H] (`calib.Couette`: radii in
+            [R_in, R_out]; `calib.Chute`: x in [0, W]; `scene.domain`).
         t: None for the steady state, or strictly increasing times >= 0 [s] of a transient
             that starts at t = 0 from g = g_init (and, inertial model, u = 0).
         model: "auto" (the least model the scene needs, see `choose_model`), "steady",
@@ -143,7 +139,7 @@ def _solve(scene, params, y, t, *, model, g_init, throw):
     require_float64(where)
     _check_scene(where, scene)
     material = as_material(params)
-    y = _check_heights(where, scene, y)
+    y = _check_positions(where, scene, y)
     if t is not None:
         t = _check_times(where, t)
     m, reason = _as_model(where, model, scene, material, t)
@@ -186,7 +182,8 @@ def _raise_if_failed_here(where, scene, material, model, status):
 
 
 def simulate(scene, params, y, t=None, *, model="auto", g_init=None, throw=True):
-    """Velocity u [m/s] of the NGF model: shape (len(y),) steady, (len(t), len(y)) transient.
+    """Velocity u [m/s] of the NGF model at n positions `y`: shape (n,) steady, (len(t), n)
+    transient.
 
     Same arguments as `calib.solve`, which returns every field and the status.
     """

@@ -71,8 +71,23 @@ def test_heights_outside_the_layer(shear):
         calib.simulate(shear, SHEAR_CASE, np.array([-1e-4, 0.0]))
     with pytest.raises(ValueError, match="`y` contains NaN"):
         calib.simulate(shear, SHEAR_CASE, np.array([0.0, math.nan]))
-    with pytest.raises(ValueError, match="`y` must be a non-empty 1-D array"):
+    with pytest.raises(ValueError, match=r"`y` must be a non-empty array of shape \(n,\) or "
+                       r"\(n, 1\) \(positions in calib.Shear\), got shape \(2, 2\)"):
         calib.simulate(shear, SHEAR_CASE, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="`y` must be a non-empty array"):
+        calib.simulate(shear, SHEAR_CASE, np.zeros(0))
+
+
+def test_positions_are_n_by_dim(shear):
+    """A 1D scene takes its positions as a vector or as an (n, 1) array, with the same
+    answer; the solution and the data hold them as (n, dim)."""
+    y = np.linspace(0, shear.H, 7)
+    sol = calib.solve(shear, SHEAR_CASE, y[:, None])
+    assert sol.positions.shape == (7, 1) and sol.y.shape == (7,)
+    np.testing.assert_array_equal(sol.u, calib.simulate(shear, SHEAR_CASE, y))
+    data = calib.Data(shear, y[:, None], np.asarray(sol.u), sigma=1e-6)
+    assert data.positions.shape == (7, 1) and data.y.shape == (7,)
+    assert shear.dim == 1
 
 
 def test_bad_times(shear):

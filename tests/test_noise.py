@@ -210,8 +210,8 @@ def test_gp_likelihood_is_the_multivariate_normal():
         # Padded (as the fit's programs pad readings to a bucket), with junk past the
         # readings: the padding adds log(2 pi) / 2 per entry and nothing else.
         extra = 5
-        padded = {k: jnp.concatenate([jnp.asarray(v), jnp.full(extra, 7.0)])
-                  if np.ndim(v) == 1 else v for k, v in o.items()}
+        padded = {k: jnp.concatenate([jnp.asarray(v), jnp.full((extra, *np.shape(v)[1:]), 7.0)])
+                  if np.ndim(v) >= 1 else v for k, v in o.items()}
         padded["mask"] = jnp.arange(sigma.size + extra) < sigma.size
         padded["u"] = jnp.concatenate([jnp.asarray(data.u), jnp.zeros(extra)])
         s_pad = jnp.concatenate([jnp.broadcast_to(jnp.asarray(s), sigma.shape),

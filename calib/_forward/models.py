@@ -121,7 +121,8 @@ class Steady(eqx.Module):
         return scene.steady_problem(self.n, max_iter=self.max_iter, start=self.start,
                                     first_step=self.first_step)
 
-    def solve(self, scene, material, y, t=None, g_init=None):
+    def solve(self, scene, material, positions, t=None, g_init=None):
+        y = coordinate(positions)
         problem = self.problem(scene)
         theta = (scene, material)
         z, info = root(problem, theta)
@@ -138,7 +139,7 @@ class Steady(eqx.Module):
         status = jnp.where(converged, flow, Status.NOT_CONVERGED)
         mu = scene.stress_ratio(tau, P)
         return Solution(
-            y=y, t=None, u=u, g=g, tau=tau, P=P, mu=mu,
+            positions=positions, t=None, u=u, g=g, tau=tau, P=P, mu=mu,
             inertial_number=phys.inertial_number(scene.shear_rate(g, tau, P), P, scene),
             status=_finish(status, z, u, g), iterations=info.steps.astype(jnp.int32),
             model=self.name, reason="",
@@ -158,7 +159,8 @@ class _Transient(eqx.Module):
     def __check_init__(self):
         _check_options(type(self).__name__, self)
 
-    def _solution(self, scene, material, y, t, res):
+    def _solution(self, scene, material, positions, t, res):
+        y = coordinate(positions)
         u, g, tau = res.u, res.g, res.tau
         P = jnp.broadcast_to(scene.pressure(y)[None, :], u.shape)
         mu = phys.stress_ratio(tau, P)
@@ -167,7 +169,7 @@ class _Transient(eqx.Module):
         rate = _growth_rate(scene, material, res.tau0_last, rigid)
         status = jnp.where(res.ok, _flow_status(g_last, rate, rigid), Status.NOT_CONVERGED)
         return Solution(
-            y=y, t=t, u=u, g=g, tau=tau, P=P, mu=mu,
+            positions=positions, t=t, u=u, g=g, tau=tau, P=P, mu=mu,
             inertial_number=phys.inertial_number(phys.shear_rate(g, tau, P), P, scene),
             status=_finish(status, u, g, tau), iterations=jnp.asarray(res.steps, jnp.int32),
             model=self.name, reason="",
@@ -190,12 +192,12 @@ class QuasiStatic(_Transient):
 
     name = "quasistatic"
 
-    def solve(self, scene, material, y, t, g_init):
+    def solve(self, scene, material, positions, t, g_init):
         solver = scene.quasistatic_solver()
-        res = solver(scene, material, t, y, g_init, n=self.n or scene.quasistatic_degree,
-                     rtol=self.rtol, atol=self.atol, max_steps=self.max_steps,
-                     adjoint=self.adjoint)
-        return self._solution(scene, material, y, t, res)
+        res = solver(scene, material, t, coordinate(positions), g_init,
+                     n=self.n or scene.quasistatic_degree, rtol=self.rtol, atol=self.atol,
+                     max_steps=self.max_steps, adjoint=self.adjoint)
+        return self._solution(scene, material, positions, t, res)
 
 
 class Inertial(_Transient):
@@ -217,12 +219,21 @@ class Inertial(_Transient):
     g_floor: float = eqx.field(default=1e-9, static=True)
     name = "inertial"
 
-    def solve(self, scene, material, y, t, g_init):
+    def solve(self, scene, material, positions, t, g_init):
         n = self.n or scene.inertial_degree
-        res = scene.inertial_solver()(scene, material, t, y, g_init, n=n, rtol=self.rtol,
-                                atol=self.atol, max_steps=self.max_steps, adjoint=self.adjoint,
-                                g_floor=self.g_floor)
-        return self._solution(scene, material, y, t, res)
+        res = scene.inertial_solver()(scene, material, t, coordinate(positions), g_init, n=n,
+                                      rtol=self.rtol, atol=self.atol, max_steps=self.max_steps,
+                                      adjoint=self.adjoint, g_floor=self.g_floor)
+        return self._solution(scene, material, positions, t, res)
+
+
+def coordinate(positions):
+    """The one coordinate of (n, 1) positions: these models discretise one coordinate
+    (Chebyshev in y); a scene of more dimensions brings models of its own."""
+    if positions.shape[-1] != 1:
+        raise ValueError(f"the 1D spectral models take positions of shape (n, 1), got "
+                         f"{positions.shape}")
+    return positions[..., 0]
 
 
 MODELS = {"steady": Steady, "quasistatic": QuasiStatic, "inertial": Inertial}
@@ -234,7 +245,7 @@ def as_arrays(scene):
 
 
 @eqx.filter_jit
-def solve_compiled(model, scene, material, y, t, g_init):
+def solve_compiled(model, scene, material, positions, t, g_init):
     """`model.solve`, compiled once per model, scene type and array shapes.
 
     The `Solution.reason` it returns is empty: callers fill it in outside, so that a new
@@ -243,7 +254,7 @@ def solve_compiled(model, scene, material, y, t, g_init):
     in the status, never by aborting.
     """
     with solver_errors_as_nan():
-        return model.solve(scene, material, y, t, g_init)
+        return model.solve(scene, material, positions, t, g_init)
 
 
 def inertia_ratio(scene, steady: Solution, material):
@@ -265,7 +276,7 @@ def choose(scene, material, t, *, tolerance: float = 0.1):
     if t is None:
         return Steady(), "t is None: a steady profile needs only the steady model"
     scene.quasistatic_solver()  # a scene without transient models says why (it raises)
-    y = jnp.linspace(*scene.domain, 65)
+    y = jnp.linspace(*scene.domain, 65)[:, None]
     steady = solve_compiled(Steady(), as_arrays(scene), material, y, None, None)
     status = Status(int(steady.status))
     if status not in (Status.SUCCESS, Status.NO_FLOW):

@@ -107,7 +107,7 @@ def observations(experiments, known: dict) -> dict:
         # value per reading are padded (by repeating the last: the mask drops them).
         extra = data.noise.observe(data, data.scene) | slip_observe(data)
         entry |= {name: jnp.asarray(pad(np.asarray(v), size))
-                  if np.ndim(v) == 1 and np.shape(v)[0] == n else v
+                  if np.ndim(v) >= 1 and np.shape(v)[0] == n else v
                   for name, v in extra.items()}
         obs.append(entry)
     return {"data": obs, "known": {p: jnp.asarray(v, dtype=float) for p, v in known.items()}}

@@ -59,7 +59,8 @@ def _vector(name, value, n=None):
         raise ValueError(f"calib.Data: `{name}` has NaN or infinite values at index "
                          f"{bad[:5].tolist()}")
     if n is not None and arr.size != n:
-        raise ValueError(f"calib.Data: `{name}` has {arr.size} values but `y` has {n}")
+        raise ValueError(f"calib.Data: `{name}` has {arr.size} values but `y` has {n} "
+                         "positions")
     return arr
 
 
@@ -70,9 +71,10 @@ class Data:
     Args:
         scene: the scene of the experiment (`calib.Shear`, `calib.Channel`,
             `calib.Couette`, `calib.Incline`, `calib.Chute`: any registered kind).
-        y: positions of the readings along the scene's coordinate, in `scene.domain` [m]
-            (heights in [0, H]; `calib.Couette`: radii in [R_in, R_out]; `calib.Chute`:
-            x across the gap, in [0, W]).
+        y: positions of the n readings [m], an (n, scene.dim) array, or in a 1D scene
+            (every scene so far) a vector of the coordinate, in `scene.domain` (heights in
+            [0, H]; `calib.Couette`: radii in [R_in, R_out]; `calib.Chute`: x across the
+            gap, in [0, W]). `Data.positions` is always (n, dim).
         u: velocities [m/s], one per height.
         t: times [s] of a transient, one per reading (None: a steady profile).
         sigma: noise standard deviation [m/s], a scalar or one per reading (None: unknown,
@@ -105,22 +107,21 @@ class Data:
 
     def __post_init__(self):
         check_scene("calib.Data", self.scene)
-        y = _vector("y", self.y)
-        if y.size == 0:
+        if np.size(self.y) == 0:
             raise ValueError("calib.Data: no points (`y` is empty)")
-        lo, hi = (float(v) for v in self.scene.domain)
-        if y.min() < lo * (1 - 1e-12) or y.max() > hi * (1 + 1e-12):
-            raise ValueError(f"calib.Data: `y` must lie in {self.scene.domain_label} = "
-                             f"[{lo:g}, {hi:g}] m, got values in [{y.min():g}, {y.max():g}]")
-        u = _vector("u", self.u, y.size)
-        t = None if self.t is None else _vector("t", self.t, y.size)
+        # The scene checks its positions: shape (n, scene.dim) (a vector in a 1D scene),
+        # inside the scene.
+        positions = self.scene.check_positions("calib.Data", "y", self.y)
+        n = positions.shape[0]
+        y = positions[:, 0] if self.scene.dim == 1 else positions
+        u = _vector("u", self.u, n)
+        t = None if self.t is None else _vector("t", self.t, n)
         if t is not None and t.min() < 0:
             raise ValueError("calib.Data: `t` must be non-negative")
         sigma = self.sigma
         if sigma is not None:
             sigma = _vector("sigma", sigma)
-            sigma = np.full(y.shape, sigma[0]) if sigma.size == 1 else _vector(
-                "sigma", sigma, y.size)
+            sigma = np.full(n, sigma[0]) if sigma.size == 1 else _vector("sigma", sigma, n)
             if np.any(sigma <= 0):
                 raise ValueError("calib.Data: `sigma` must be positive (a zero or negative "
                                  "noise level has no likelihood)")
@@ -142,11 +143,17 @@ class Data:
         object.__setattr__(self, "slip", check_slip(self.scene, self.slip))
 
     @property
+    def positions(self) -> np.ndarray:
+        """The readings' positions as an (n, scene.dim) array (`y` is the same positions,
+        a vector of their one coordinate in a 1D scene)."""
+        return self.y.reshape(len(self.u), self.scene.dim)
+
+    @property
     def steady(self) -> bool:
         return self.t is None
 
     def __len__(self) -> int:
-        return self.y.size
+        return self.u.size
 
     def to_csv(self, path) -> pathlib.Path:
         """Write the readings to `path` (CSV) and the scene to the `.toml` beside it."""

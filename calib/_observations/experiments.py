@@ -68,20 +68,22 @@ class Experiment:
     data: Data
     model: object
     reason: str
-    y_eval: np.ndarray  # positions solved for; the last one is `scene.stress_wall`
+    y_eval: np.ndarray  # (m, dim) positions solved for; the last is `scene.stress_wall`
     t_eval: np.ndarray | None
     point_index: tuple  # (time index, height index) of every observation
 
     @classmethod
     def build(cls, data: Data, material_guess) -> Experiment:
         # The wall whose shear stress a `wall_stress` observes is solved for last.
-        wall = float(data.scene.stress_wall)
+        scene = data.scene
+        wall = np.reshape(np.asarray(scene.stress_wall, dtype=float), (1, scene.dim))
         if data.steady:
-            y_eval = np.append(np.asarray(data.y, dtype=float), wall)
+            y_eval = np.concatenate([data.positions, wall])
             return cls(data, Steady(n=data.scene.fit_degree),
                        "steady data: the steady model", y_eval, None,
                        (None, np.arange(len(data))))
-        y_unique, y_idx = np.unique(data.y, return_inverse=True)
+        y_unique, y_idx = np.unique(data.positions, axis=0, return_inverse=True)
+        y_idx = y_idx.reshape(-1)
         t_unique, t_idx = np.unique(data.t, return_inverse=True)
         if t_unique[-1] <= 0:
             raise ValueError("calib.fit: transient data need a time after t = 0")
@@ -101,7 +103,7 @@ class Experiment:
         if rtol is not None:
             model = dataclasses.replace(model, rtol=rtol, atol=_ATOL_PER_RTOL * rtol)
             reason += f"; step tolerance rtol {rtol:.0e}, from the noise"
-        return cls(data, model, reason, np.append(y_unique.astype(float), wall),
+        return cls(data, model, reason, np.concatenate([y_unique.astype(float), wall]),
                    t_unique.astype(float), (t_idx, y_idx))
 
     @property
@@ -113,7 +115,7 @@ class Experiment:
         readings = bucket(len(self.data))
         if self.t_eval is None:
             return (readings,)
-        return (readings, bucket(self.y_eval.size - 1), bucket(self.t_eval.size))
+        return (readings, bucket(self.y_eval.shape[0] - 1), bucket(self.t_eval.size))
 
     def key(self) -> tuple:
         """The structure a compiled program of this experiment bakes in (see the class
@@ -131,7 +133,7 @@ class Experiment:
         with 0)."""
         sizes = self.sizes() if sizes is None else sizes
         heights = sizes[0] if not self.transient else sizes[1]
-        y = np.append(pad(self.y_eval[:-1], heights), self.y_eval[-1])
+        y = np.concatenate([pad(self.y_eval[:-1], heights), self.y_eval[-1:]])
         # The scene as its leaves (a list: a stored program's arguments must be built-in
         # containers); `predict` puts them back into this experiment's scene type.
         out = {"scene": jax.tree.leaves(as_arrays(self.data.scene)), "y_eval": jnp.asarray(y)}

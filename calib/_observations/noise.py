@@ -258,21 +258,22 @@ _DRAWS_PER_BLOCK = 256  # predictive covariances are built this many draws at a 
 
 
 def gp_covariance(x, var, eta, length, xp=jnp, mask=None):
-    """The readings' covariance K + diag(var) (+ jitter), K_ij = eta^2 exp(-(x_i - x_j)^2 /
-    (2 length^2)), for heights `x` (n,) in the length's units; `var` (..., n) the noise
+    """The readings' covariance K + diag(var) (+ jitter), K_ij = eta^2 exp(-|x_i - x_j|^2 /
+    (2 length^2)), for positions `x` (n, dim) in the length's units; `var` (..., n) the noise
     variances, `eta` and `length` of shape (...) (one covariance (..., n, n) per entry).
     `mask` (n,) bool: the entries it drops (padding) get the identity's rows and columns,
     and do not enter the jitter's scale."""
-    n = x.shape[-1]
+    n = x.shape[0]
     eta2 = xp.asarray(eta)[..., None, None] ** 2
-    r = (x[:, None] - x[None, :]) / xp.asarray(length)[..., None, None]
+    r2 = xp.sum((x[:, None, :] - x[None, :, :]) ** 2, axis=-1) / xp.asarray(
+        length)[..., None, None] ** 2
     if mask is None:
         mean_var = xp.mean(var, axis=-1)
     else:
         mean_var = xp.sum(xp.where(mask, var, 0.0), axis=-1) / xp.sum(mask)
     jitter = _JITTER * (eta2[..., 0, 0] + mean_var)
     diag = (var + jitter[..., None])[..., :, None] * xp.eye(n)
-    cov = eta2 * xp.exp(-0.5 * r**2) + diag
+    cov = eta2 * xp.exp(-0.5 * r2) + diag
     if mask is None:
         return cov
     both = mask[:, None] & mask[None, :]
@@ -361,12 +362,15 @@ class GPDiscrepancy(AbstractNoise):
             raise ValueError("calib.Data: `noise=calib.GPDiscrepancy()` models a discrepancy "
                              "in height only and refuses transient data (readings at (y, t)); "
                              "use calib.ScaledNoise() or calib.NoiseFloor() there")
-        x = np.unique(np.asarray(data.y) / float(data.scene.d))
-        if x.size < 2:
+        x = np.unique(data.positions / float(data.scene.d), axis=0)
+        if x.shape[0] < 2:
             return
         name, value = (("length", self.length) if self.length is not None
                        else ("length_median", self.length_median))
-        spacing, span = float(np.min(np.diff(x))), float(x[-1] - x[0])
+        # The closest and the farthest pair of distinct positions (in grain diameters).
+        dist_ij = np.sqrt(np.sum((x[:, None, :] - x[None, :, :]) ** 2, axis=-1))
+        spacing = float(np.min(dist_ij[np.triu_indices(x.shape[0], 1)]))
+        span = float(np.max(dist_ij))
         if value < spacing:
             raise ValueError(
                 f"calib.GPDiscrepancy: `{name}` = {value:g} d is below the readings' spacing "
@@ -385,7 +389,7 @@ class GPDiscrepancy(AbstractNoise):
 
     def observe(self, data, scene):
         return {"speed_scale": jnp.asarray(speed_scale(data, scene), dtype=float),
-                "gp_x": jnp.asarray(np.asarray(data.y) / float(scene.d), dtype=float)}
+                "gp_x": jnp.asarray(data.positions / float(scene.d), dtype=float)}
 
     def prior(self, base, o):
         if base == "gp_amplitude":
@@ -417,7 +421,7 @@ class GPDiscrepancy(AbstractNoise):
 
     def predictive(self, data, mean, sigma, values, rng):
         S, n = mean.shape
-        x = np.asarray(data.y) / float(data.scene.d)
+        x = data.positions / float(data.scene.d)
         var = np.broadcast_to(np.asarray(sigma, dtype=float) ** 2, (S, n))
         eta = np.asarray(values["gp_amplitude"], dtype=float).reshape(S) * speed_scale(
             data, data.scene)

@@ -26,10 +26,12 @@ def bucket(n: int) -> int:
 
 
 def pad(values, size: int, fill=None) -> np.ndarray:
-    """`values` (n,) padded to `size` with `fill` (default: the last value)."""
+    """`values` (n, ...) padded along its first axis to `size` with `fill` (default: the
+    last entry, e.g. the last row of (n, dim) positions)."""
     values = np.asarray(values)
     extra = size - values.shape[0]
     if extra < 0:
         raise ValueError(f"pad: {values.shape[0]} entries do not fit in {size}")
     fill = values[-1] if fill is None else fill
-    return np.concatenate([values, np.full(extra, fill, dtype=values.dtype)])
+    filler = np.broadcast_to(np.asarray(fill, dtype=values.dtype), (extra, *values.shape[1:]))
+    return np.concatenate([values, filler])

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .._forward import physics as phys
 from .._forward.steady import ChannelSteady, ShearSteady
@@ -147,11 +148,50 @@ class AbstractScene(eqx.Module):
     # The coordinate y of every position argument (heights here, radii in `calib.Couette`)
     # and its range as error messages spell it.
     domain_label: ClassVar[str] = "[0, H]"
+    # The number of coordinates of a position. Positions travel as (n, dim) arrays through
+    # `Data.positions`, the experiments, the noise models and `Solution.positions`; a
+    # scene of more dimensions overrides `dim`, `check_positions` and its discretisation.
+    dim: ClassVar[int] = 1
 
     @property
     def domain(self):
         """(lo, hi): the range of the coordinate y, here the heights [0, H] [m]."""
         return 0.0, self.H
+
+    def check_positions(self, where: str, name: str, x):
+        """`x` as an (n, dim) float array of positions inside the scene, else a ValueError
+        from `where` naming the argument `name`. A 1D scene also takes a vector of n
+        coordinates. Traced values are only reshaped (they cannot be checked)."""
+        if not is_concrete(x):
+            x = jnp.asarray(x, dtype=float)
+            return x[:, None] if x.ndim == 1 and self.dim == 1 else x
+        arr = np.asarray(x)
+        if np.iscomplexobj(arr):
+            raise ValueError(f"{where}: `{name}` must be real, got complex values")
+        try:
+            arr = np.atleast_1d(arr.astype(float))
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: `{name}` must be numbers, got {type(x).__name__} "
+                             f"{str(x)[:40]!r}") from None
+        if arr.ndim == 1 and self.dim == 1:
+            arr = arr[:, None]
+        if arr.ndim != 2 or arr.shape[1] != self.dim or arr.shape[0] == 0:
+            shapes = "(n,) or (n, 1)" if self.dim == 1 else f"(n, {self.dim})"
+            raise ValueError(f"{where}: `{name}` must be a non-empty array of shape {shapes} "
+                             f"(positions in calib.{type(self).__name__}), got shape "
+                             f"{arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+            raise ValueError(f"{where}: `{name}` contains NaN or infinite values at index "
+                             f"{bad[:5].tolist()}")
+        lo, hi = self.domain
+        if is_concrete(lo) and is_concrete(hi):
+            lo, hi = float(lo), float(hi)
+            if arr.min() < lo * (1 - 1e-12) or arr.max() > hi * (1 + 1e-12):
+                raise ValueError(f"{where}: `{name}` must lie in {self.domain_label} = "
+                                 f"[{lo:g}, {hi:g}] m, got values in [{arr.min():g}, "
+                                 f"{arr.max():g}]")
+        return arr
 
     @property
     def stress_wall(self):
