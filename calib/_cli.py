@@ -44,6 +44,9 @@ import calib
 from calib._inference.results import INTERVAL_PROB
 from calib._scenes.planar import SCENES
 
+# The scene kinds, read from the registry (a new scene shows up here by itself).
+_KINDS = ", ".join(sorted(SCENES))
+
 EXIT_OK, EXIT_NOT_OK, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130  # the shell's 128 + SIGINT
 
@@ -89,7 +92,7 @@ def _scene_class(kind):
     """The scene class of a `--scene` kind (the registry's)."""
     if kind not in SCENES:
         raise UsageError(f"--scene {kind!r} is not a scene kind; give one of "
-                         + ", ".join(sorted(SCENES)))
+                         + _KINDS)
     return SCENES[kind]
 
 
@@ -355,16 +358,15 @@ def main(argv=None) -> int:
 
     p = sub.add_parser("forward", help="solve a scene with its defaults and plot it")
     p.add_argument("--scene", default="shear",
-                   help="scene kind as in scene files, e.g. shear, channel, couette, with "
-                        "its defaults and example material (default: shear, the paper's "
-                        "first case)")
+                   help=f"scene kind as in scene files ({_KINDS}), with its defaults and "
+                        "example material (default: shear, the paper's first case)")
     p.add_argument("--out", default="out/forward", help="output folder (out/forward)")
     p.set_defaults(func=forward)
 
     p = sub.add_parser("simulate", help="write synthetic data (CSV + scene TOML)")
     p.add_argument("--scene", default="shear",
-                   help="scene kind as in scene files, e.g. shear, channel, couette, with "
-                        "its defaults (shear)")
+                   help=f"scene kind as in scene files ({_KINDS}), with its defaults "
+                        "(shear)")
     p.add_argument("--A", type=float, default=_DEFAULT["A"], help="nonlocal amplitude (0.83)")
     p.add_argument("--mu-s", dest="mu_s", type=float, default=_DEFAULT["mu_s"],
                    help="static friction (0.205)")

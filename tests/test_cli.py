@@ -9,6 +9,7 @@ import pytest
 
 import calib
 from calib._cli import EXIT_FAILED, EXIT_NOT_OK, EXIT_OK, EXIT_USAGE, main
+from calib._scenes.planar import SCENES
 
 
 @pytest.fixture(autouse=True)
@@ -144,7 +145,12 @@ def test_help_documents_every_command(capsys):
         with pytest.raises(SystemExit) as exit_info:
             main([command, "--help"])
         assert exit_info.value.code == 0
-        assert "--out" in capsys.readouterr().out
+        printed = capsys.readouterr().out
+        assert "--out" in printed
+        if command in ("forward", "simulate"):
+            # The scene kinds come from the registry: every registered scene is listed.
+            listed = " ".join(printed.split())
+            assert all(kind in listed for kind in SCENES), (command, sorted(SCENES))
 
 
 @pytest.mark.slow

@@ -29,29 +29,20 @@ at a g = 0 wall the floor carries it). A `LocalFluidity` wall (one at most) need
 
 * Its stress. Written through the wall's shear rate the condition is g_w = |u_y| /
   (mu_s + b I), i.e. tau_w = P (mu_s + b I) sign(u_y) — a sign function of u_y,
-  regularised by the floor over |u_y| ~ mu_s g_floor (~5e-8 /s in the default shear).
-  A stuck wall sits inside that width with a stiffness P / g_floor, and the implicit
-  stage solves diverge ("Nonlinear solve diverged", at any dt above ~1e-9 s; 16384 steps
-  end before 5e-5 s; a smooth |u_y|, rtol 1e-8, a full Newton root finder or Kvaerno3
-  change nothing). So the wall stress is not taken from u_y: it is the one the momentum
-  equation gives at the wall node, the wall row of rho du/dt = d tau/dy + G solved for
-  tau_w with the wall's known acceleration. At a steady state tau is then exactly
-  tau0 - G y at every node.
+  regularised by the floor over |u_y| ~ mu_s g_floor. A stuck wall sits inside that
+  width with a stiffness P / g_floor, and the implicit stage solves diverge. So the
+  wall stress is not taken from u_y: it is the one the momentum equation gives at the
+  wall node, the wall row of rho du/dt = d tau/dy + G solved for tau_w with the wall's
+  known acceleration. At a steady state tau is then exactly tau0 - G y at every node.
 * Its fluidity. g_w = g_loc(|tau_w| / P_w) taken algebraically couples the wall value
   to the near-wall stresses with a large gain (g_loc rises by sqrt(P / (rho_s d^2)) /
   (b mu_s) per unit mu, and the near-wall stresses vary as 1 / g), and the stage solves
-  diverge at g_loc's yield kink (0.018 s) and, with the kink rounded, at 0.057 s
-  (n = 32; the residual stalls at round-off above the tolerance). g_w is instead an ODE
-  state relaxing to g_loc on t_w = 0.1 t0 (`_WALL_TIME`), with the kink rounded by a
-  softplus over 1e-4 mu_s (`_YIELD_WIDTH`; 1e-5 still diverges). The lag vanishes at a
-  steady state, the rounding once mu_w is more than ~10 widths from mu_s (the steady
-  wall of the default shear sits 14 widths above it). That shear, g = g_loc at the moving
-  wall, ends within 7e-10 U of the steady solution and is within 4e-6 U of the
-  quasi-static run at 0.05 s (1e-3 and 2e-3 U at 0.01 and 0.02 s, around the wall's
-  stick-slip transition); the channel with g = g_loc at its base is within 3e-8 of the
-  steady solution (relative to its peak velocity) at 2 s. (An earlier form relaxing g_w
-  to |u_y| / (mu_s + b I) ran, but a wall that had stuck had to regrow g_w from the
-  floor, exponentially, and slipped ~10 ms late.)
+  diverge at g_loc's yield kink. g_w is instead an ODE state relaxing to g_loc on
+  t_w = 0.1 t0 (`_WALL_TIME`), with the kink rounded by a softplus over 1e-4 mu_s
+  (`_YIELD_WIDTH`). The lag vanishes at a steady state, the rounding once mu_w is more
+  than ~10 widths from mu_s. What was measured for both choices (where the alternatives
+  diverge, how close the result comes to the steady and quasi-static solutions):
+  docs/reference/numerics.md, "Local-fluidity walls in the inertial model".
 * Not both walls: with both wall stresses from the momentum balance nothing restores
   the velocity mode 1 - T_n(x) (zero shear rate at every interior node); the Jacobian
   is singular and the run fails at once, so that case raises NotImplementedError.

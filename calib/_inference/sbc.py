@@ -82,9 +82,8 @@ class Calibration:
         with a Cauchy combination, `arviz_stats` "pot_c"). Coverage of one central
         interval misses a posterior that is too wide (it covers more, and the binomial
         range's upper end is often n itself); the ranks then pile up in the middle and this
-        test fails on them (measured on made-up ranks, tests/test_calibration.py: 40 data
-        sets from a posterior 3x too wide cover 40 of 40 and give p = 3e-6 to 9e-4 over three
-        seeds, 2x too narrow p = 5e-4 to 3e-15, the exact one p = 0.03 to 0.44)."""
+        test fails on them (tests/test_calibration.py builds such ranks; what it
+        measured: docs/reference/verification.md, "Simulation-based calibration")."""
         from arviz_stats.base import array_stats
 
         return {p: float(array_stats.uniformity_test(np.asarray(r, dtype=float))[0])
@@ -206,9 +205,8 @@ def randomized_rank(draws, truth, rng) -> float:
     (0, 1) itself, as the continuous order-statistic test of `rank_uniformity` assumes.
     The bare fraction of draws below the truth is not: it ties, and it reaches 0 and 1
     (a truth above every draw, 1 time in L + 1), where that test's Beta tail probability
-    is 0 and its Cauchy combination gives p ~ 1e-15 whatever the other ranks are
-    (measured: 300 NUTS fits of 1000 draws, one rank of 1.0, p = 6e-15 where a
-    Kolmogorov-Smirnov test gave 0.48).
+    is 0 and its Cauchy combination gives p ~ 1e-15 whatever the other ranks are (an
+    example: docs/reference/verification.md, "Simulation-based calibration").
     """
     draws = np.asarray(draws).ravel()
     below = int(np.sum(draws < truth))

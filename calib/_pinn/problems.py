@@ -402,8 +402,8 @@ class ReducedProblem(eqx.Module):
         under the moving wall of a shear mu_w exceeds mu_s by 0.15 % (A = 0.97), and a
         1e-3 relative change of a trainable tau0 moves g_w by ~5 g_ref. With tau0 trained
         and g_w = g_loc(tau0) built into g (`fields`), the network drifted to tau0 at
-        yield, g_w ~ 0, onto a false state 87 % of U off (300 Adam + 700 L-BFGS; from
-        the local-rheology stress it needed 1000 Adam steps to avoid it). Inverted, |tau_w|
+        yield, g_w ~ 0, onto a false state (docs/reference/numerics.md, "PINN wall
+        conditions", has the run). Inverted, |tau_w|
         = `LocalFluidity.wall_stress`(g_n,w) = P_w mu_s / (1 - b g_n,w sqrt(rho_s d^2 /
         P_w)) with g_n,w the network's own wall value, it is smooth (tau_w moves by 0.15 %
         per unit of log g_n,w) and above yield, as the top wall of a flowing shear is
@@ -467,9 +467,9 @@ class ReducedProblem(eqx.Module):
         likewise at the bottom: a layer that is the wall point alone at t = 0, so that
         the hard initial condition g(y, 0) = g_init holds everywhere else, and ~ y / H
         for t >> t0. (With phi = y / H from t = 0 the start was (1 - y / H) g_init, and
-        the initial-condition term took the log of g = 0 at the wall: the shear start-up
-        with g = 0 at the top turned NaN; now 0.7 % of U at t = 50 t0, 3.6 % at 2 t0,
-        2000 Adam + 8000 L-BFGS.)"""
+        the initial-condition term took the log of g = 0 at the wall, and the shear
+        start-up with g = 0 at the top turned NaN; docs/reference/numerics.md, "PINN wall
+        conditions", has the run with this form.)"""
         field = part[0]
         walls = [(c, y_w) for c, y_w in self._walls()
                  if c.prescribes_value and (c, y_w) != self.anchor]
