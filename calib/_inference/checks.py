@@ -150,7 +150,7 @@ def misfit(experiments, predictive, *, single_point, level=MISFIT_LEVEL) -> list
                         f"calib.MAP(num_draws=...)) or raise max_predictive")
         resid = (data.u - mean.mean(axis=0)) / np.sqrt(np.mean(sd**2, axis=0))
         order = np.argsort(-np.abs(resid))[:_WORST]
-        worst = [{"y": float(data.y[i]), "y_over_d": float(data.y[i] / float(data.scene.d)),
+        worst = [{**_where(data, i),
                   **({} if data.t is None else {"t": float(data.t[i])}),
                   "residual": float(resid[i])} for i in order]
         out.append({
@@ -457,6 +457,14 @@ def tension_message(entry) -> str:
 
 
 # -- comparison --------------------------------------------------------------------------
+
+
+def _where(data, i) -> dict:
+    """Where reading i was taken: its coordinate y (and y / d) in a 1D scene, else its
+    position."""
+    if data.scene.dim == 1:
+        return {"y": float(data.y[i]), "y_over_d": float(data.y[i] / float(data.scene.d))}
+    return {"position": [float(v) for v in data.positions[i]]}
 
 
 def _readings(fit):

@@ -178,7 +178,8 @@ class Fit:
         for k, exp in enumerate(experiments):
             for name in (f"u_{k}", f"u_mean_{k}", f"u_sd_{k}"):
                 dims[name] = [f"point_{k}"]
-            dims[f"y_{k}"] = [f"point_{k}"]
+            dims[f"y_{k}"] = [f"point_{k}"] + ([f"coordinate_{k}"] if np.ndim(
+                exp.data.y) == 2 else [])
             dims[f"t_{k}"] = [f"point_{k}"]
             dims[f"wall_stress_{k}"] = [f"wall_{k}"]
             dims[f"wall_stress_mean_{k}"] = [f"wall_{k}"]
