@@ -23,7 +23,8 @@ and wrote its outputs but its diagnostics are not ok (the verdict is printed: sa
 trouble, misfit, tension, an unreliable Laplace approximation, ...); 2 a usage or input
 error (bad option, missing or invalid data file, unwritable output folder), printed as one
 line; 3 the calculation failed (e.g. the data cannot identify the parameters asked for, or
-every solve failed); 130 interrupted (Ctrl-C), with one line and no traceback.
+every solve failed) or its outputs could not be written (a full disk: no partial file is
+left); 130 interrupted (Ctrl-C), with one line and no traceback.
 
 JAX's persistent compilation cache is on (in ~/.cache/ngf-calib/jax, or
 $NGF_CALIB_CACHE), so repeated runs skip most of the compilation.
@@ -231,7 +232,11 @@ def simulate(args) -> int:
     scene = _scene_class(args.scene)()
     params = dict(A=args.A, mu_s=args.mu_s, b=args.b)
     data = _synthetic(calib, scene, params, args.points, args.noise, args.seed, t=args.t)
-    path = data.to_csv(args.out)
+    try:
+        path = data.to_csv(args.out, overwrite=args.force)
+    except FileExistsError as err:
+        raise UsageError(f"--out: {str(err).split(': ', 1)[1].split('; ')[0]}; pass --force "
+                         "to replace (the scene TOML goes beside the CSV)") from None
     defaults = params == {p: _DEFAULT[p] for p in _MATERIAL}
     _progress(f"wrote {path} and {path.with_suffix('.toml')}: {args.points} readings of the "
               f"{args.scene} scene's defaults at A = {args.A:g}, mu_s = {args.mu_s:g}, "
@@ -377,6 +382,9 @@ def main(argv=None) -> int:
                    help="times [s] for transient data, cycled over the readings (steady)")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
     p.add_argument("--out", default="data.csv", help="CSV path; the TOML goes beside it")
+    p.add_argument("--force", action="store_true",
+                   help="replace the CSV and the TOML beside it if they exist (refused "
+                        "otherwise)")
     p.set_defaults(func=simulate)
 
     p = sub.add_parser("fit", help="calibrate to a data file")

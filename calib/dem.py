@@ -32,7 +32,7 @@ import pathlib
 
 import numpy as np
 
-from ._observations.data import Data
+from ._observations.data import Data, write_data_files
 from ._scenes.planar import Shear
 
 RHO_S = 4.0 / math.pi  # areal density of disks whose mass is diameter^2 (grain units)
@@ -55,13 +55,12 @@ class DemRun:
     data: Data
     info: dict
 
-    def to_csv(self, path) -> pathlib.Path:
-        """Write `data` with `calib.Data.to_csv` (CSV + scene TOML with
-        `[wall_stress]`) and append a `[dem]` table of the scalar entries of `info`
-        the wall-pocket bins (`[dem.pocket_bins]`, one array per column) and the
-        edge bins (`[dem.edge_bins]`)."""
-        path = self.data.to_csv(path)
-        toml = path.with_suffix(".toml")
+    def to_csv(self, path, *, overwrite: bool = False) -> pathlib.Path:
+        """Write `data` as `calib.Data.to_csv` does (CSV + scene TOML with
+        `[wall_stress]`; refusing to replace either unless `overwrite=True`, each written
+        atomically), the TOML with a `[dem]` table of the scalar entries of `info`, the
+        wall-pocket bins (`[dem.pocket_bins]`, one array per column) and the edge bins
+        (`[dem.edge_bins]`)."""
         lines = ["", "[dem]"]
         for key, value in self.info.items():
             if isinstance(value, bool | int | float | str):
@@ -74,9 +73,9 @@ class DemRun:
         lines += ["", "[dem.edge_bins]"]
         for col in ("wall", "y", "overlap"):
             lines.append(f"{col} = [{', '.join(_toml_value(p[col]) for p in edges)}]")
-        with toml.open("a") as f:
-            f.write("\n".join(lines) + "\n")
-        return path
+        return write_data_files("calib.dem.DemRun.to_csv", path, self.data.csv_text(),
+                                self.data.toml_text() + "\n".join(lines) + "\n",
+                                overwrite=overwrite)
 
 
 def _toml_value(v):

@@ -2,12 +2,14 @@
 
 import errno
 import json
+import resource
 
 import matplotlib.figure
 import numpy as np
 import pytest
 
 import calib
+import calib._files as calib_files
 from calib._cli import EXIT_FAILED, EXIT_NOT_OK, EXIT_OK, EXIT_USAGE, main
 from calib._scenes.planar import SCENES
 
@@ -56,6 +58,23 @@ def test_simulate_then_fit_writes_summary_posterior_and_plots(tmp_path, capsys, 
         "pit.png", "posterior.nc", "posterior.png", "posterior_predictive.png", "summary.json"]
     assert "No space left" in capsys.readouterr().err
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", original)
+
+    # A file-size limit (`ulimit -f 60`) or a disk too full for posterior.nc: HDF5 crashed
+    # there (rc 139) leaving a hidden partial file. Now the room is checked first: one
+    # line, exit 3, no posterior.nc and no temporary file.
+    limited = (resource, "getrlimit", lambda which: (60 * 1024, resource.RLIM_INFINITY))
+    full_disk = (calib_files, "_free_bytes", lambda folder: 1000)
+    for name, patch, said in (("limited", limited, "file-size limit (ulimit -f)"),
+                              ("full_disk", full_disk, "MB free")):
+        folder = tmp_path / name
+        with monkeypatch.context() as m:
+            m.setattr(*patch)
+            assert main(["fit", str(csv), "--method", "map", "--out", str(folder),
+                         *known]) == EXIT_FAILED
+        err = capsys.readouterr().err
+        errors = [line for line in err.splitlines() if line.startswith("calib fit:")]
+        assert len(errors) == 1 and said in errors[0] and "posterior.nc" in errors[0], err
+        assert not any(folder.iterdir()), sorted(p.name for p in folder.iterdir())
 
 
 @pytest.mark.slow

@@ -132,7 +132,8 @@ def test_noise_models_round_trip_through_files(tmp_path, profile):
     scene, y, u, sigma = profile
     for noise in (calib.KnownNoise(), calib.ScaledNoise(log_sd=0.5),
                   calib.NoiseFloor(prior_scale=0.05), calib.StudentT(nu=3)):
-        path = calib.Data(scene, y, u, sigma=sigma, noise=noise).to_csv(tmp_path / "d.csv")
+        data = calib.Data(scene, y, u, sigma=sigma, noise=noise)
+        path = data.to_csv(tmp_path / "d.csv", overwrite=True)
         back = calib.Data.read(path)
         assert back.noise == noise
         if isinstance(noise, calib.KnownNoise):  # the default writes no [noise] table
@@ -296,7 +297,8 @@ def test_gp_round_trips_through_files(tmp_path, profile):
     scene, y, u, sigma = profile
     for noise in (calib.GPDiscrepancy(), calib.GPDiscrepancy(4.0, amplitude_scale=0.05),
                   calib.GPDiscrepancy(length_median=2.0, length_log_sd=0.3)):
-        path = calib.Data(scene, y, u, sigma=sigma, noise=noise).to_csv(tmp_path / "d.csv")
+        data = calib.Data(scene, y, u, sigma=sigma, noise=noise)
+        path = data.to_csv(tmp_path / "d.csv", overwrite=True)
         assert calib.Data.read(path).noise == noise
     assert '[noise]\nkind = "gp"' in path.with_suffix(".toml").read_text()
 

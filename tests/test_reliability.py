@@ -334,3 +334,53 @@ def test_simulate_and_fit_echo_the_material(tmp_path, capsys, monkeypatch, cli_c
     monkeypatch.setattr(calib, "fit", interrupted)
     assert _cli.main(["fit", str(out), "--known", "mu_s=0.2", "b=1"]) == 130
     assert "held at mu_s = 0.2, b = 1 (--known)" in capsys.readouterr().err
+
+
+# -- data loss ------------------------------------------------------------------------------
+
+def test_to_csv_refuses_to_overwrite_and_writes_atomically(tmp_path, shear, monkeypatch):
+    """`Data.to_csv` once replaced the CSV and the TOML beside it (which the caller never
+    named), neither atomically: now it refuses unless asked, and a write that fails
+    half-way (a full disk) leaves the old file whole and no temporary file behind."""
+    y, u, sigma = _shear_data(shear, n=6)
+    data = calib.Data(shear, y, u, sigma=sigma)
+    precious = tmp_path / "precious.csv"
+    precious.write_text("y,u\n0.001,1e-5\n")
+    with pytest.raises(FileExistsError, match=r"calib.Data.to_csv: .*precious.csv already "
+                                              r"exists; pass overwrite=True"):
+        data.to_csv(precious)
+    assert precious.read_text() == "y,u\n0.001,1e-5\n"
+    # Only the TOML beside it exists: refused too, naming it.
+    (tmp_path / "other.toml").write_text("[scene]\n")
+    with pytest.raises(FileExistsError, match=r"other.toml already exists"):
+        data.to_csv(tmp_path / "other.csv")
+    assert not (tmp_path / "other.csv").exists()
+    # Asked to: replaced, and read back as written.
+    data.to_csv(precious, overwrite=True)
+    np.testing.assert_array_equal(calib.Data.read(precious).u, data.u)
+    before = precious.read_text()
+
+    def disk_full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        calib.Data(shear, y, 2 * u, sigma=sigma).to_csv(precious, overwrite=True)
+    assert precious.read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.toml", "precious.csv",
+                                                          "precious.toml"]
+
+
+def test_simulate_refuses_to_overwrite_without_force(tmp_path, capsys):
+    """`calib simulate --out keep.csv` once replaced keep.csv and keep.toml, rc 0."""
+    from calib import _cli
+
+    keep = tmp_path / "keep.csv"
+    keep.write_text("mine\n")
+    args = ["simulate", "--points", "4", "--out", str(keep)]
+    assert _cli.main(args) == _cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "keep.csv already exists; pass --force to replace" in err
+    assert err.count("\n") == 1 and keep.read_text() == "mine\n"
+    assert _cli.main([*args, "--force"]) == _cli.EXIT_OK
+    assert calib.Data.read(keep).u.size == 4

@@ -108,7 +108,7 @@ def test_slip_round_trips_through_files(tmp_path):
     y = heights(channel)
     for slip in (None, 2e-3, calib.InferSlip()):
         path = calib.Data(channel, y, np.ones(N), sigma=0.1, slip=slip).to_csv(
-            tmp_path / "d.csv")
+            tmp_path / "d.csv", overwrite=True)
         assert calib.Data.read(path).slip == slip
     text = path.with_suffix(".toml").read_text()
     assert "[slip]\ninfer = true" in text

@@ -48,9 +48,9 @@ from collections.abc import Sequence
 import equinox as eqx
 import numpy as np
 
+from .._files import atomic_path
 from .._forward.params import material as _material
 from .._forward.status import Status
-from .._inference.results import atomic_path
 from .._observations.experiments import Experiment
 from .._solve import require_float64
 from .belief import Belief, as_belief

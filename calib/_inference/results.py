@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import os
-import tempfile
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -13,6 +11,7 @@ import numpy as np
 if TYPE_CHECKING:  # ArviZ and xarray load where first used: they double the import
     import xarray as xr
 
+from .._files import atomic_path, check_room
 from .checks import MISFIT_LEVEL, loo_checks, loo_tree, misfit, misfit_message, tension_message
 
 _RHAT_OK = 1.01
@@ -36,28 +35,6 @@ def _hdi_band(draws, prob):
 def _position_label(scene):
     """The axis label of a scene's coordinate in grain diameters: y / d, r / d."""
     return f"{scene.coordinate} / d"
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary name beside `path`; on success rename it to `path`, on failure
-    remove it. A full disk or an interrupted run then never leaves a truncated file
-    under the real name (the rename is atomic on one file system)."""
-    path = os.fspath(path)
-    folder, name = os.path.split(path)
-    suffix = os.path.splitext(name)[1]  # writers such as savefig read the format from it
-    fd, tmp = tempfile.mkstemp(dir=folder or ".", prefix=f".{name}.", suffix=suffix)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the result is an ordinary file
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
 
 
 @dataclasses.dataclass
@@ -542,6 +519,10 @@ class Fit:
 
         os.makedirs(out_dir, exist_ok=True)
         nc = os.path.join(out_dir, "posterior.nc")
+        # HDF5 may crash (not raise) when the disk or the file-size limit runs out
+        # mid-write: check for room first (the arrays, plus HDF5's headers).
+        arrays = sum(node.dataset.nbytes for node in self.posterior.subtree)
+        check_room("calib.Fit.save: posterior.nc", out_dir, int(1.1 * arrays) + 2**20)
         with atomic_path(nc) as tmp:
             self.posterior.to_netcdf(tmp)
         summary = self.summary()

@@ -31,12 +31,14 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import math
 import pathlib
 import tomllib
 
 import numpy as np
 
+from .._files import replace_atomically
 from .._forward.slip import InferSlip, check_slip, slip_from_toml, slip_toml
 from .._scenes.boundary import ZeroFlux, from_toml
 from .._scenes.planar import SCENES, Scene, check_scene
@@ -155,22 +157,34 @@ class Data:
     def __len__(self) -> int:
         return self.u.size
 
-    def to_csv(self, path) -> pathlib.Path:
-        """Write the readings to `path` (CSV) and the scene to the `.toml` beside it."""
-        path = pathlib.Path(path)
+    def to_csv(self, path, *, overwrite: bool = False) -> pathlib.Path:
+        """Write the readings to `path` (CSV) and the scene to the `.toml` beside it.
+
+        Refuses to replace either file unless `overwrite=True` (the TOML is named by the
+        CSV, not by the caller). Each file is written beside itself and moved into place,
+        so an interrupted or failed write (a full disk) leaves the old file or none,
+        never half of one."""
+        return write_data_files("calib.Data.to_csv", path, self.csv_text(), self.toml_text(),
+                                overwrite=overwrite)
+
+    def csv_text(self) -> str:
+        """The readings as `to_csv` writes them: columns y, u and, where given, t, sigma."""
         columns = {"y": self.y, "u": self.u}
         if self.t is not None:
             columns["t"] = self.t
         if self.sigma is not None:
             columns["sigma"] = self.sigma
-        with path.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(columns)
-            for row in zip(*columns.values(), strict=True):
-                writer.writerow([repr(float(v)) for v in row])
-        write_scene(self.scene, path.with_suffix(".toml"), self.wall_stress,
-                    self.wall_stress_sigma, noise=self.noise, slip=self.slip)
-        return path
+        out = io.StringIO(newline="")
+        writer = csv.writer(out)
+        writer.writerow(columns)
+        for row in zip(*columns.values(), strict=True):
+            writer.writerow([repr(float(v)) for v in row])
+        return out.getvalue()
+
+    def toml_text(self) -> str:
+        """The scene file `to_csv` writes beside the CSV (`write_scene`)."""
+        return scene_toml(self.scene, self.wall_stress, self.wall_stress_sigma,
+                          noise=self.noise, slip=self.slip)
 
     @classmethod
     def read(cls, path, scene=None) -> Data:
@@ -252,7 +266,14 @@ TOML_TABLES = ("scene", "wall_stress", "noise", "slip", "dem")
 def write_scene(scene, path, wall_stress=None, wall_stress_sigma=None, *, noise=None,
                 slip=None) -> None:
     """Write a scene (and an optional wall-stress measurement, a noise model other than
-    the default, a wall slip) as TOML."""
+    the default, a wall slip) as TOML (`scene_toml`), replacing `path` atomically."""
+    replace_atomically(pathlib.Path(path), scene_toml(
+        scene, wall_stress, wall_stress_sigma, noise=noise, slip=slip))
+
+
+def scene_toml(scene, wall_stress=None, wall_stress_sigma=None, *, noise=None,
+               slip=None) -> str:
+    """The TOML text of a scene file: `[scene]` and the optional tables."""
     lines = ["[scene]", f'kind = "{scene.kind}"']
     lines += [f"{name} = {float(getattr(scene, name))!r}" for name in scene.toml_fields]
     # Fluidity wall conditions by name ("zero_flux", "zero", "local"); the default is left out.
@@ -266,7 +287,25 @@ def write_scene(scene, path, wall_stress=None, wall_stress_sigma=None, *, noise=
     for name, table in tables:
         if table is not None:
             lines += ["", f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
-    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def write_data_files(where: str, path, csv_text: str, toml_text: str, *,
+                     overwrite: bool = False) -> pathlib.Path:
+    """Write a data set's CSV to `path` and its scene TOML beside it (`.toml`), each
+    atomically; refuse (FileExistsError naming both) to replace either unless
+    `overwrite`."""
+    path = pathlib.Path(path)
+    toml = path.with_suffix(".toml")
+    if not overwrite:
+        taken = [str(p) for p in (path, toml) if p.exists()]
+        if taken:
+            raise FileExistsError(f"{where}: {' and '.join(taken)} already exist"
+                                  f"{'s' if len(taken) == 1 else ''}; pass overwrite=True to "
+                                  "replace them (the scene TOML goes beside the CSV)")
+    replace_atomically(path, csv_text)
+    replace_atomically(toml, toml_text)
+    return path
 
 
 def _toml_value(v):

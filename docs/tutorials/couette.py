@@ -76,6 +76,6 @@ fit = calib.fit([plain, torqued], infer=("A", "mu_s"), known={"b": glass["b"]},
                 progress=False)
 print(fit.summary())
 print("verdict:", fit.diagnostics["verdict"])
-plain.to_csv(OUT / "cell.csv")
+plain.to_csv(OUT / "cell.csv", overwrite=True)
 print((OUT / "cell.toml").read_text())
 # --8<-- [end:fit]

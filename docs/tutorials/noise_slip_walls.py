@@ -90,7 +90,8 @@ print(text, f"| slip s = {fit.estimate['slip']:.3f} (planted 0.85)")
 
 # --8<-- [start:files]
 # The choices travel with the data file: [noise], [slip], and g_top in [scene].
-dataclasses.replace(pinned, noise=calib.StudentT(nu=4), slip=0.9).to_csv(OUT / "choices.csv")
+chosen = dataclasses.replace(pinned, noise=calib.StudentT(nu=4), slip=0.9)
+chosen.to_csv(OUT / "choices.csv", overwrite=True)  # a rerun replaces its own files
 print((OUT / "choices.toml").read_text())
 back = calib.Data.read(OUT / "choices.csv")
 print(type(back.noise).__name__, back.slip, type(back.scene.g_top).__name__)

@@ -37,7 +37,8 @@ print(len(run.data), "bins in the gap; wall stress", round(run.data.wall_stress,
       round(run.data.wall_stress_sigma, 4))
 print("slip of the first layer:", round(run.info["slip"], 3), "| I at the wall:",
       f"{run.info['I_wall']:.1e}")
-run.to_csv(OUT / "short_run.csv")  # calib's CSV + TOML, with a [dem] provenance table
+# calib's CSV + TOML, with a [dem] provenance table (a rerun replaces its own files)
+run.to_csv(OUT / "short_run.csv", overwrite=True)
 # --8<-- [end:read_lammps]
 
 # --8<-- [start:fit]

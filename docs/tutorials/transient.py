@@ -41,7 +41,7 @@ sigma = 0.01 * np.abs(u).max()
 u = u + sigma * np.random.default_rng(5).standard_normal(u.size)
 data = calib.Data(scene, y, u, t=t, sigma=sigma)
 print(len(data), "readings at times", sorted(set(data.t.tolist())))
-data.to_csv(OUT / "startup.csv")  # columns y, u, t, sigma; startup.toml beside it
+data.to_csv(OUT / "startup.csv", overwrite=True)  # columns y, u, t, sigma; startup.toml beside it
 print((OUT / "startup.csv").read_text().splitlines()[0])
 # --8<-- [end:data]
 

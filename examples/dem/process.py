@@ -52,7 +52,7 @@ def main(args):
         info["profile_file"] = f"runs/{folder.name}/profile.txt"
         info["wall_file"] = f"runs/{folder.name}/wall.txt"
         run = dem.DemRun(data=run.data, info=info)
-        run.to_csv(out / f"{folder.name}.csv")
+        run.to_csv(out / f"{folder.name}.csv", overwrite=True)
         rows.append(info)
     head = ("| run | Pw | U | steps | wall s | steps/s | travel kept [d] | H | phi | I_wall "
             "| slip | tau/Pw top | tau/Pw bottom | tau_b/sigma_b | tau top-bottom [sd] "
