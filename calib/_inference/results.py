@@ -520,7 +520,7 @@ class Fit:
         os.makedirs(out_dir, exist_ok=True)
         nc = os.path.join(out_dir, "posterior.nc")
         # HDF5 may crash (not raise) when the disk or the file-size limit runs out
-        # mid-write: check for room first (the arrays, plus HDF5's headers: 24 kB on 500 kB measured).
+        # mid-write: check for room first (the arrays plus HDF5's headers, a few per cent).
         arrays = sum(node.dataset.nbytes for node in self.posterior.subtree)
         check_room("calib.Fit.save: posterior.nc", out_dir, int(1.05 * arrays) + 2**16)
         with atomic_path(nc) as tmp:
