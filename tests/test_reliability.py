@@ -40,6 +40,39 @@ def test_map_at_the_edge_of_no_flow_is_not_ok(channel):
     assert "use method='nuts'" in diag["verdict"]
 
 
+@pytest.mark.heavy
+@pytest.mark.slow
+def test_map_at_the_edge_of_no_flow_with_a_small_budget_is_not_ok(channel):
+    """The same with 200 draws: Pareto k 0.68 at 20 % efficiency slipped under the trust
+    rule and the fit said ok True, [0.8289, 0.8300] (NUTS: [0.829, 1.94]). The edge is now
+    found by what it is (draws on both sides of the flow threshold), whatever k says."""
+    y = np.linspace(0.02, 0.98, 30) * float(channel.H)
+    fit = calib.fit(calib.Data(channel, y, np.zeros(30), sigma=1e-4), infer="A",
+                    known={"mu_s": 0.382, "b": 0.938}, method=calib.MAP(num_draws=200),
+                    seed=0, progress=False)
+    assert fit.importance["trusted"]  # the budget's luck, as in the report
+    assert not fit.diagnostics["ok"]
+    assert "straddles the flow/no-flow threshold" in fit.diagnostics["verdict"]
+
+
+@pytest.mark.heavy
+@pytest.mark.slow
+def test_nuts_on_no_flow_readings_says_what_they_measure(channel):
+    """No-flow channel readings under NUTS were flagged only by 2134 divergences with
+    "raise target_accept". Now the verdict leads with what is true (every draw is rigid:
+    the readings say only that the layer does not flow; the far end is the prior's), and
+    the divergences are put at the flow threshold, without the step-size advice."""
+    y = np.linspace(0.02, 0.98, 30) * float(channel.H)
+    fit = calib.fit(calib.Data(channel, y, np.zeros(30), sigma=1e-4), infer="A",
+                    known={"mu_s": 0.382, "b": 0.938}, seed=0, progress=False)
+    verdict = fit.diagnostics["verdict"]
+    assert not fit.diagnostics["ok"]
+    assert verdict.startswith("every posterior draw predicts no flow")
+    assert "the far end of each interval is the prior's" in verdict
+    if fit.diagnostics["divergences"]:
+        assert "at the flow/no-flow threshold" in verdict and "raise target_accept" not in verdict
+
+
 def test_steady_shear_at_tiny_A_is_not_a_success(shear):
     """A d far below the node spacing: the profile rang negative between the nodes yet the
     status was SUCCESS (A <= 1e-4)."""
@@ -384,3 +417,86 @@ def test_simulate_refuses_to_overwrite_without_force(tmp_path, capsys):
     assert err.count("\n") == 1 and keep.read_text() == "mine\n"
     assert _cli.main([*args, "--force"]) == _cli.EXIT_OK
     assert calib.Data.read(keep).u.size == 4
+
+
+# -- right flag, wrong advice ---------------------------------------------------------------
+
+def test_one_reading_cannot_identify_a_noise_parameter(shear):
+    """ScaledNoise on one reading was fitted and flagged with "R-hat 1.23, run more
+    warm-up": the sampler's advice for what is an unidentifiable noise parameter."""
+    y, u = np.array([0.5 * float(shear.H)]), np.array([1e-5])
+    for kwargs, named in ((dict(sigma=1e-6, noise=calib.ScaledNoise()), "noise_scale"),
+                          (dict(sigma=1e-6, noise=calib.NoiseFloor()), "noise_floor"),
+                          (dict(sigma=None), "unknown noise level")):
+        with pytest.raises(ValueError, match=rf"one reading cannot identify .*{named}.*"
+                                             r"give more readings"):
+            calib.Data(shear, y, u, **kwargs)
+    # One reading with its error bar is data, as before; two readings may scale theirs.
+    calib.Data(shear, y, u, sigma=1e-6)
+    calib.Data(shear, np.array([0.4, 0.6]) * float(shear.H), np.array([1e-5, 2e-5]),
+               sigma=1e-6, noise=calib.ScaledNoise())
+
+
+def test_one_sided_check_on_built_likelihoods():
+    """`one_sided` on draws whose log-likelihood is built to be: Gaussian (bounded both
+    ways: nothing), flat above the middle (the upper end is the prior's), flat below,
+    flat everywhere (the prior's posterior: not one-sided, the no-information note's)."""
+    from calib._inference.checks import one_sided
+
+    rng = np.random.default_rng(0)
+    a = rng.lognormal(0.0, 0.3, 2000)
+    z = (np.log(a) - np.log(a).mean()) / np.log(a).std()
+    cases = {"gaussian": -0.5 * z**2, "flat above": -0.5 * np.minimum(z, 0.0) ** 2,
+             "flat below": -0.5 * np.maximum(z, 0.0) ** 2, "flat": 0.0 * z}
+    found = {name: one_sided({"A": a}, {"u_0": ll[:, None]}, ["A"])
+             for name, ll in cases.items()}
+    assert found["gaussian"] == [] and found["flat"] == []
+    assert [e["side"] for e in found["flat above"]] == ["upper"]
+    assert [e["side"] for e in found["flat below"]] == ["lower"]
+    assert found["flat above"][0]["edge"] == pytest.approx(np.quantile(a, 0.95), rel=0.02)
+    # Draws whose solve failed (their predictions set to 0) are left out: here the upper
+    # tail's, whose junk log-likelihood would otherwise read as a flat side.
+    failed = (a > np.quantile(a, 0.9)) & (rng.uniform(size=a.size) < 0.8)
+    broken = np.where(failed, 0.0, cases["gaussian"])
+    assert one_sided({"A": a}, {"u_0": broken[:, None]}, ["A"]) != []
+    assert one_sided({"A": a}, {"u_0": broken[:, None]}, ["A"], ~failed) == []
+
+
+@pytest.mark.slow
+def test_large_A_says_the_upper_end_is_the_prior(shear):
+    """Readings made at A = 1e3 cannot tell A >= 50 from 1000: the fit gave A = 15
+    [11.5, 19.2] with ok True. Now the verdict leads with the one-sided likelihood and the
+    prior-data conflict (A sits far up the prior's tail)."""
+    y, u, sigma = _shear_data(shear, A=1e3)
+    fit = calib.fit(calib.Data(shear, y, u, sigma=sigma), infer=("A",),
+                    known={"mu_s": 0.205, "b": 1.35}, method="map", progress=False)
+    diag = fit.diagnostics
+    assert not diag["ok"]
+    assert diag["verdict"].startswith("the readings bound A on one side only: above ")
+    assert "the upper end of the interval" in diag["verdict"]
+    assert "is the prior's, not the data's: report A > " in diag["verdict"]
+    assert [(e["parameter"], e["side"]) for e in fit.one_sided] == [("A", "upper")]
+    assert "prior-data conflict" in diag["verdict"]
+
+
+def test_hstop_reports_speak_of_angles_and_conflicts():
+    """H_stop data: at an angle below atan(mu_s) (mu_s known) nothing can stop; a misfit
+    speaks of stopping heights at angles, not of "velocity residuals at y = 654 d"; data
+    that put A eight prior sd up its tail say so (a prior-data conflict)."""
+    theta = np.radians([22.0, 26.0, 30.0])
+    known = {"mu_s": 0.382, "b": 0.938}
+    with pytest.raises(ValueError, match=r"theta = \[18.0\] deg lie at or below atan\(mu_s\) "
+                                         r"= 20.91 deg \(mu_s = 0.382, known\)"):
+        calib.fit(calib.HStopData(np.radians([18.0, 26.0, 30.0]), [2e-3] * 3, 1e-4, d=8e-4),
+                  infer="A", known=known, progress=False)
+    misfit = calib.fit(calib.HStopData(theta, [2e-3] * 3, 1e-5, d=8e-4), infer="A",
+                       known=known, progress=False).diagnostics["verdict"]
+    assert misfit.startswith("misfit: experiment 0 (Incline)")
+    assert "stopping-height residuals worst at theta = 30 deg" in misfit
+    assert "velocity" not in misfit and " d (" not in misfit
+    hs = np.asarray(calib.h_stop(dict(A=50.0, mu_s=0.382), theta, d=8e-4))
+    fit = calib.fit(calib.HStopData(theta, hs, 0.01 * hs, d=8e-4), infer="A", known=known,
+                    progress=False)
+    assert fit.interval("A")[0] > 40
+    assert not fit.diagnostics["ok"]
+    assert "sits 8 prior sd from the prior's centre" in fit.diagnostics["verdict"]

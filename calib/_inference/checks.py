@@ -53,6 +53,16 @@ checks do:
   agreement, is turned into the normal sd of equal tail probability and reported with
   its worst combination. Above `TENSION_SD` = 3 sd the fit is flagged.
 
+* **One-sided likelihood** (`one_sided`): a posterior that the readings bound on one
+  side only, its other end set by the prior. The draws are ordered by a parameter, and
+  the log-likelihood of the readings (the pointwise values of the predictive, summed) is
+  compared between the middle fifth of the draws and each outer twentieth: in a posterior
+  the data bound on both sides it falls by ~1.9 towards either end (z ~ 1.96 in the
+  tails, chi^2 / 2); where the likelihood is flat (no-flow readings, whose every A above
+  the critical value predicts the same rigid layer; or readings that cannot tell A = 50
+  from A = 1000) it does not fall at all. Flagged when it falls by less than
+  `FLAT_DROP` on one side and by more than `BOUNDED_DROP` on the other.
+
 * **Comparison** (`compare`): ArviZ's PSIS-LOO comparison of fits of the same readings
   under different models (noise models, slip, boundary conditions).
 """
@@ -150,11 +160,10 @@ def misfit(experiments, predictive, *, single_point, level=MISFIT_LEVEL) -> list
                         f"calib.MAP(num_draws=...)) or raise max_predictive")
         resid = (data.u - mean.mean(axis=0)) / np.sqrt(np.mean(sd**2, axis=0))
         order = np.argsort(-np.abs(resid))[:_WORST]
-        worst = [{**_where(data, i),
-                  **({} if data.t is None else {"t": float(data.t[i])}),
-                  "residual": float(resid[i])} for i in order]
+        worst = [{**data.reading(i), "residual": float(resid[i])} for i in order]
         out.append({
             "experiment": k, "scene": type(data.scene).__name__, "n": int(readings),
+            "quantity": data.quantity,
             "chi2": float(np.mean(d_obs)), "chi2_replicated": float(np.mean(d_rep)),
             "p_value": float(p), "level": alpha, "flagged": bool(p_flag < alpha), "draws": S,
             "method": kind, "residuals": [float(r) for r in resid],
@@ -166,19 +175,14 @@ def misfit(experiments, predictive, *, single_point, level=MISFIT_LEVEL) -> list
 def misfit_message(entry) -> str:
     """The verdict's words for a flagged experiment: which, how badly, and where."""
     k = entry["experiment"]
-    where = []
-    for w in entry["worst"]:
-        at = f"y = {w['y_over_d']:.3g} d"
-        if "t" in w:
-            at += f", t = {w['t']:.3g} s"
-        where.append(f"{at} ({w['residual']:+.1f} sd)")
+    where = [f"{w['at']} ({w['residual']:+.1f} sd)" for w in entry["worst"]]
     p = entry["p_value"]
     p = f"p = {p:.2g}" if p > 0 else f"p < {1 / entry['draws']:.1g}"
     text = (f"misfit: experiment {k} ({entry['scene']}) disagrees with the model: chi^2 = "
             f"{entry['chi2']:.1f} for {entry['n']} readings, {p} < {entry['level']:.2g} "
             f"({entry['method']}); ")
     wall = entry["wall_stress_residual"]
-    velocity = "velocity residuals worst at " + ", ".join(where)
+    velocity = f"{entry['quantity']} residuals worst at " + ", ".join(where)
     if wall is not None and abs(wall) > max(abs(w["residual"]) for w in entry["worst"]):
         text += f"worst: the wall stress ({wall:+.1f} sd); " + velocity
     else:
@@ -459,14 +463,6 @@ def tension_message(entry) -> str:
 # -- comparison --------------------------------------------------------------------------
 
 
-def _where(data, i) -> dict:
-    """Where reading i was taken: its coordinate y (and y / d) in a 1D scene, else its
-    position."""
-    if data.scene.dim == 1:
-        return {"y": float(data.y[i]), "y_over_d": float(data.y[i] / float(data.scene.d))}
-    return {"position": [float(v) for v in data.positions[i]]}
-
-
 def _readings(fit):
     out = []
     for exp in fit.experiments:
@@ -552,3 +548,59 @@ def compare(fits, **options):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return az.compare(elpd, **options)
+
+
+# The fall of the log-likelihood from the middle of the draws to an outer twentieth below
+# which that side counts as flat, and above which it counts as bounded (a Gaussian
+# likelihood falls by ~1.9 there; a prior as informative as the data halves that).
+FLAT_DROP = 0.25
+BOUNDED_DROP = 0.75
+
+
+def one_sided(draws: dict, loglik: dict, infer, ok=None) -> list[dict]:
+    """Parameters whose likelihood is flat towards one end of their posterior (see the
+    module docstring): one entry per such parameter with its `side` ("upper" or "lower"),
+    the quantile `edge` beyond which the readings no longer discriminate, and the falls
+    `flat_drop`, `bounded_drop` of the log-likelihood.
+
+    `draws`: parameter -> (S,) values; `loglik`: name -> (S, n) pointwise
+    log-likelihoods of the same draws; `ok`: (S,) draws whose solves succeeded (the
+    others are left out)."""
+    total = sum(np.asarray(v, dtype=float).reshape(np.shape(v)[0], -1).sum(axis=1)
+                for v in loglik.values())
+    keep = np.isfinite(total) if ok is None else np.isfinite(total) & np.asarray(ok)
+    out = []
+    for name in infer:
+        values = np.asarray(draws[name], dtype=float).ravel()[keep]
+        ll = total[keep]
+        if values.size < 100 or np.ptp(values) == 0:
+            continue  # too few draws for twentieths of 5 or more
+        order = np.argsort(values)
+        ll, values = ll[order], values[order]
+        S = values.size
+        mid = np.median(ll[int(0.4 * S):int(0.6 * S)])
+        low, high = mid - np.median(ll[:S // 20]), mid - np.median(ll[-(S // 20):])
+        for side, flat, bounded, edge in (("upper", high, low, values[int(0.95 * S)]),
+                                          ("lower", low, high, values[S // 20])):
+            if flat < FLAT_DROP and bounded > BOUNDED_DROP:
+                out.append({"parameter": name, "side": side, "edge": float(edge),
+                            "flat_drop": float(flat), "bounded_drop": float(bounded)})
+    return out
+
+
+def one_sided_message(entry, interval, no_flow: bool) -> str:
+    """The verdict on a one-sided likelihood: which end of the interval is the prior's."""
+    name, side = entry["parameter"], entry["side"]
+    end = interval[1] if side == "upper" else interval[0]
+    beyond = "above" if side == "upper" else "below"
+    why = (" (the readings show no flow where these draws predict the rigid layer: every "
+           f"{name} past the critical value fits them alike)" if no_flow else "")
+    return (f"the readings bound {name} on one side only: {beyond} {entry['edge']:.3g} every "
+            f"value fits them as well as the middle of the posterior does (their "
+            f"log-likelihood changes by {-entry['flat_drop']:+.2f} towards that end, by "
+            f"{-entry['bounded_drop']:+.2f} towards the other){why}, so the "
+            f"{side} end of the interval, {end:.3g}, is the prior's, not the data's: report "
+            f"{name} {'>' if side == 'upper' else '<'} "
+            f"{(interval[0] if side == 'upper' else interval[1]):.3g}, or add readings "
+            "that the far values would change")
+

@@ -40,7 +40,7 @@ from .._observations.hstop import HStopData
 from .._observations.noise import predictive_noise
 from .._pinn.ngf import pinn_estimate
 from .._solve import require_float64
-from .checks import tension
+from .checks import one_sided, tension
 from .importance import corrected, weigh
 from .methods import MAP, PINN, as_method
 from .priors import default_priors
@@ -370,6 +370,8 @@ def make_job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
         for k, d in enumerate(datasets):
             d.scene.check_pinn(f"calib.fit (`method`, experiment {k})")
     infer, known, priors = check_request(infer, known, priors, datasets)
+    for k, d in enumerate(datasets):
+        d.check_known(known, f"calib.fit (experiment {k})")
     # Prior medians: the point the forward model is chosen at, the identifiability
     # checked at, and the mode searched from.
     medians = {p: float(np.median(priors[p].sample(jax.random.PRNGKey(0), (2001,))))
@@ -617,6 +619,8 @@ class Stages:
             failures = int(sum(np.sum(~np.asarray(ok)) for _, _, ok, _ in pred))
             rigid = [float(np.mean(np.asarray(status) == Status.NO_FLOW))
                      for _, _, _, status in pred]
+            solved = np.all([np.asarray(ok) for _, _, ok, _ in pred], axis=0)
+            flat_sides = one_sided(f, loglik, infer, solved)
             _posterior_notes(job, s, rigid)
             job.timings["posterior_predictive"] = (
                 job.timings.get("posterior_predictive", 0.0) + time.perf_counter() - t)
@@ -641,7 +645,8 @@ class Stages:
                 num_chains=num_chains, num_samples=num_samples,
                 ppc_draws=np.shape(f[infer[0]])[0] // num_chains, ppc_thin=thin,
                 predictive_failures=failures, point_estimates=job.points,
-                pinn=job.pinn_result, rigid_shares=rigid, notes=job.notes,
+                pinn=job.pinn_result, rigid_shares=rigid, one_sided=flat_sides,
+                notes=job.notes,
                 tension=tension_entries, solves=job.solves, importance=job.importance,
                 programs=origins))
         return fits
@@ -757,15 +762,18 @@ def _laplace(programs, jobs, obs_batch, options, num_draws, progress):
 def _posterior_notes(job: _Job, samples, rigid):
     """Notes on a fit's posterior: a Laplace approximation across the flow threshold,
     prior-driven posteriors, all-zero readings without a noise scale."""
-    if isinstance(job.method, MAP) and not (job.importance and job.importance["trusted"]):
+    # Whatever the importance weights say: proposals drawn about a mode on the edge of a
+    # flat region see little of it, and a trusted Pareto k there was the budget's luck
+    # (k 0.68 at 200 draws, an interval 1000x too narrow).
+    if isinstance(job.method, MAP):
         edge = [k for k, share in enumerate(rigid) if _RIGID_EDGE < share < 1 - _RIGID_EDGE]
         if edge:
             job.notes.append(
                 f"the Laplace approximation straddles the flow/no-flow threshold: in "
                 f"experiment(s) {edge} {', '.join(f'{rigid[k]:.0%}' for k in edge)} of its "
                 "draws are rigid (no flow) and the rest flow, so the mode sits on the edge of a "
-                "region where the likelihood is flat and a Gaussian there is not the "
-                "posterior; use method='nuts'")
+                "region where the likelihood is flat and neither a Gaussian there nor draws "
+                "weighed about it describe the posterior; use method='nuts'")
     job.notes.extend(_prior_notes(samples, job.priors, job.infer))
     for k, d in enumerate(job.datasets):
         if d.sigma is None and not np.any(d.u):
@@ -774,6 +782,10 @@ def _posterior_notes(job: _Job, samples, rigid):
                 "carry no noise scale: the unknown noise level's prior is set by the scene's "
                 f"speed scale ({float(d.scene.speed_scale()):.3g} m/s); give `sigma` if known")
 
+
+# A posterior centre this many prior sd (in log) from the prior's is a prior-data conflict:
+# a 1-in-15000 draw of the prior, or data (and units) that are not what the prior expects.
+_CONFLICT_SD = 4.0
 
 # A share of no-flow predictions strictly between these bounds means the draws straddle the
 # threshold A_c (MAP: the mode is at the kink where the flow starts).
@@ -809,6 +821,13 @@ def _prior_notes(samples, priors, infer):
                 "information is ~0, e.g. readings only where a boundary condition fixes "
                 "the velocity)")
             continue
+        if shift > _CONFLICT_SD * sd_prior:
+            notes.append(
+                f"the posterior of {name} sits {shift / sd_prior:.0f} prior sd from the prior's "
+                f"centre (median {np.median(draws):.3g} against {np.median(prior):.3g}): the "
+                "data and the prior disagree (a prior-data conflict; M. Evans & H. Moshonov, "
+                "Bayesian Analysis 1, 893, 2006); check the units of the readings and of the "
+                "scene, or widen the prior if such values are physical")
         support = priors[name].support
         sd = np.std(draws)
         for side in ("lower_bound", "upper_bound"):

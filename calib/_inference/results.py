@@ -12,9 +12,19 @@ if TYPE_CHECKING:  # ArviZ and xarray load where first used: they double the imp
     import xarray as xr
 
 from .._files import atomic_path, check_room
-from .checks import MISFIT_LEVEL, loo_checks, loo_tree, misfit, misfit_message, tension_message
+from .checks import (
+    MISFIT_LEVEL,
+    loo_checks,
+    loo_tree,
+    misfit,
+    misfit_message,
+    one_sided_message,
+    tension_message,
+)
 
 _RHAT_OK = 1.01
+# The share of no-flow predictions above which every draw counts as rigid.
+_ALL_RIGID = 0.99
 _ESS_OK = 400
 # One interval convention everywhere (summary, interval, the plots' marginals and
 # predictive bands, the command line): the 94 % highest-density interval, ArviZ's
@@ -109,6 +119,7 @@ class Fit:
     solver_failures: int = 0
     point_estimates: dict = dataclasses.field(default_factory=dict)
     rigid_shares: list = dataclasses.field(default_factory=list)
+    one_sided: list = dataclasses.field(default_factory=list)
     notes: list = dataclasses.field(default_factory=list)
     pinn: object = dataclasses.field(default=None, repr=False)
     misfit: list = dataclasses.field(default_factory=list, repr=False)
@@ -125,6 +136,7 @@ class Fit:
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
               method, mode, timings, num_chains, num_samples, ppc_draws, ppc_thin=1,
               predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
+              one_sided=None,
               notes=None, tension=None, solves=None, importance=None, programs=None):
         import arviz as az
 
@@ -182,7 +194,8 @@ class Fit:
                    timings=dict(timings), models=models,
                    experiments=list(experiments), solver_failures=int(predictive_failures),
                    point_estimates=dict(point_estimates or {}), pinn=pinn,
-                   rigid_shares=list(rigid_shares or []), notes=list(notes or []),
+                   rigid_shares=list(rigid_shares or []), one_sided=list(one_sided or []),
+                   notes=list(notes or []),
                    misfit=checks, tension=None if tension is None else list(tension),
                    solves=dict(solves or {}),
                    importance=None if importance is None else dict(importance),
@@ -205,28 +218,44 @@ class Fit:
         and LOO-PIT) and the tension between experiments (`tension`; see
         `calib._inference.checks`); with a verdict. `ok` is False on a significant misfit (1 %
         family-wise) or a tension above 3 sd."""
-        (rhat, ess_bulk, ess_tail), caveats, advice = self.sampler.diagnose(self)
+        (rhat, ess_bulk, ess_tail), caveats, sampling = self.sampler.diagnose(self)
         stats = self.posterior["sample_stats"].to_dataset()
         divergences = int(np.asarray(stats["diverging"]).sum())
         failures = self.solver_failures
-        # A physical no-flow prediction is information, not a failure of the fit.
+        no_flow = any(share > 0 for share in self.rigid_shares)
+        # The consequences lead (the model does not make the data; experiments disagree;
+        # an end of an interval is the prior's), then the notes, then what the sampler's
+        # statistics say.
+        misfit = self.misfit_checks()
+        consequences = [misfit_message(e) for e in misfit if e["flagged"]]
+        tense = [e for e in self.tension or [] if e.get("flagged")]
+        if any(e["kind"] == "parameter" for e in tense):  # the combination says it again
+            tense = [e for e in tense if e["kind"] == "parameter"]
+        consequences += [tension_message(e) for e in tense]
+        consequences += [one_sided_message(e, self.interval(e["parameter"]), no_flow)
+                         for e in self.one_sided]
+        if self.rigid_shares and min(self.rigid_shares) >= _ALL_RIGID:
+            consequences.append(self._all_rigid_message())
+        advice = consequences + list(self.notes)
         if failures:
             advice.append(f"{failures} posterior-predictive draws hold a failed solve")
-        advice.extend(self.notes)
+        if no_flow and divergences:
+            # The divergences sit at the kink where the flow starts: not a step-size issue.
+            sampling = [a if "divergent transitions" not in a else
+                        f"{divergences} divergent transitions, at the flow/no-flow threshold "
+                        "(the likelihood has a kink where the flow starts): a higher "
+                        "target_accept does not remove them" for a in sampling]
+        advice += sampling
+        # A physical no-flow prediction is information, not a failure of the fit.
+        problems = list(advice)
         for k, share in enumerate(self.rigid_shares):
             if share > 0:
                 advice.append(f"experiment {k}: {share:.0%} of the draws predict no flow "
                               "(the rigid state: A above the critical value of the scene)")
-        misfit = self.misfit_checks()
-        advice.extend(misfit_message(e) for e in misfit if e["flagged"])
-        tense = [e for e in self.tension or [] if e.get("flagged")]
-        if any(e["kind"] == "parameter" for e in tense):  # the combination says it again
-            tense = [e for e in tense if e["kind"] == "parameter"]
-        advice.extend(tension_message(e) for e in tense)
-        problems = [a for a in advice if "predict no flow" not in a]
         ok = not problems
-        # What the method cannot say (a Laplace approximation, a single point) leads.
-        advice = list(caveats) + advice
+        # What the method cannot say (a Laplace approximation, a single point) follows the
+        # consequences.
+        advice = advice[:len(consequences)] + list(caveats) + advice[len(consequences):]
         # Cautions that do not fail the fit: the verdict names them.
         advice.extend(e["note"] for e in misfit if e["note"] and not e["flagged"])
         if self.importance is not None and not self.sampler.independent_draws:
@@ -237,6 +266,18 @@ class Fit:
                 "misfit": misfit, "tension": self.tension, "solves": dict(self.solves),
                 "importance": self.importance, "ok": ok,
                 "verdict": "all checks passed" if not advice else "; ".join(advice)}
+
+    def _all_rigid_message(self) -> str:
+        """Every draw predicts the rigid layer: the likelihood is the same for all of them,
+        and the posterior is the prior cut to the no-flow region."""
+        post = self.posterior["posterior"].to_dataset()
+        ranges = ", ".join(f"{n} in [{float(post[n].min()):.3g}, {float(post[n].max()):.3g}]"
+                           for n in self.infer if n in post)
+        return ("every posterior draw predicts no flow (the rigid layer), so the readings "
+                "fit every draw alike: they say only that the material does not flow here "
+                f"(the draws span {ranges}; for A, the lowest draw is the critical value of "
+                "the scene), and the far end of each interval is the prior's, not the data's; "
+                "readings of a flowing state would measure A")
 
     def misfit_checks(self) -> list[dict]:
         """`misfit` with each experiment's PSIS-LOO and LOO-PIT added ("loo": per

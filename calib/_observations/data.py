@@ -141,6 +141,16 @@ class Data:
         object.__setattr__(self, "sigma", sigma)
         noise = check_noise(self.noise)
         noise.check(self)
+        if n == 1 and (sigma is None or noise.latent(self)):
+            # Refused here: the fit would return the prior's noise parameter and its chains
+            # would disagree, for which the sampler's advice (more warm-up) is wrong.
+            what = ("an unknown noise level (`sigma=None`)" if sigma is None else
+                    f"the noise parameter of calib.{type(noise).__name__}() "
+                    f"({', '.join(noise.latent(self))})")
+            raise ValueError(f"calib.Data: one reading cannot identify {what}: a noise "
+                             "parameter is inferred from the readings' scatter about the "
+                             "model, and one reading has none; give more readings, or its "
+                             "error bar `sigma` with the default calib.KnownNoise()")
         object.__setattr__(self, "noise", noise)
         object.__setattr__(self, "slip", check_slip(self.scene, self.slip))
 
@@ -153,6 +163,27 @@ class Data:
     @property
     def steady(self) -> bool:
         return self.t is None
+
+    # What the readings are, in the misfit report.
+    quantity = "velocity"
+
+    def check_known(self, known: dict, where: str) -> None:
+        """Raise a ValueError from `where` when the known parameters cannot make these
+        readings (none to check for velocity profiles: the fit's checks judge them)."""
+
+    def reading(self, i: int) -> dict:
+        """Where reading i was taken, for the misfit report: its coordinate y (and y / d)
+        in a 1D scene, else its position; its time in a transient; `at` says it in words."""
+        d = float(self.scene.d)
+        if self.scene.dim == 1:
+            out = {"y": float(self.y[i]), "y_over_d": float(self.y[i]) / d,
+                   "at": f"{self.scene.coordinate} = {float(self.y[i]) / d:.3g} d"}
+        else:
+            out = {"position": [float(v) for v in self.positions[i]],
+                   "at": "(" + ", ".join(f"{v / d:.3g}" for v in self.positions[i]) + ") d"}
+        if self.t is not None:
+            out |= {"t": float(self.t[i]), "at": out["at"] + f", t = {float(self.t[i]):.3g} s"}
+        return out
 
     def __len__(self) -> int:
         return self.u.size

@@ -101,6 +101,29 @@ class HStopData:
     def __len__(self) -> int:
         return self.theta.size
 
+    def check_known(self, known: dict, where: str) -> None:
+        """Raise a ValueError from `where` when a known mu_s leaves an angle where no layer
+        flows (tan(theta) <= mu_s: H_stop is infinite, nothing stops there)."""
+        if "mu_s" not in known:
+            return
+        mu_s = float(known["mu_s"])
+        still = self.theta[np.tan(self.theta) <= mu_s]
+        if still.size:
+            raise ValueError(
+                f"{where}: H_stop data at theta = {np.round(np.degrees(still), 2).tolist()} "
+                f"deg lie at or below atan(mu_s) = {np.degrees(np.arctan(mu_s)):.2f} deg (mu_s "
+                f"= {mu_s:g}, known): no layer of any thickness flows there, so no stopping "
+                "height can be measured; drop those angles, or check mu_s and that theta is "
+                "in radians")
+
+    def reading(self, i: int) -> dict:
+        """Where reading i was taken, for the misfit report: its angle."""
+        return {"theta_deg": float(np.degrees(self.theta[i])),
+                "at": f"theta = {np.degrees(self.theta[i]):.3g} deg"}
+
+    # What the readings are, in the misfit report.
+    quantity = "stopping-height"
+
     def build_experiment(self, material_guess) -> HStopExperiment:
         return HStopExperiment(self)
 
