@@ -73,6 +73,10 @@ class DemRun:
         lines += ["", "[dem.edge_bins]"]
         for col in ("wall", "y", "overlap"):
             lines.append(f"{col} = [{', '.join(_toml_value(p[col]) for p in edges)}]")
+        empty = self.info.get("empty_bins", [])
+        lines += ["", "[dem.empty_bins]"]
+        for col in ("y", "lo", "hi"):
+            lines.append(f"{col} = [{', '.join(_toml_value(p[col]) for p in empty)}]")
         return write_data_files("calib.dem.DemRun.to_csv", path, self.data.csv_text(),
                                 self.data.toml_text() + "\n".join(lines) + "\n",
                                 overwrite=overwrite)
@@ -260,8 +264,10 @@ def read_lammps(profile_file, wall_file, *, U=None, dt=7.0e-4, skip=50.0, L=None
     flagged in `info["edge_bins"]` (wall, y, overlap). Every other bin that ever
     holds grains lies mostly in the layer of a wall's disks: these *wall-pocket
     bins* are not in `data` (their centre lies outside [0, H]) and are returned
-    in `info["pocket_bins"]` with their speed and error. `DemRun.to_csv` writes
-    both lists to the TOML (`[dem.pocket_bins]`, `[dem.edge_bins]`). Nothing is
+    in `info["pocket_bins"]` with their speed and error. In-gap bins that no block
+    ever filled have no speed: they are left out of `data` and listed in
+    `info["empty_bins"]` (y, lo, hi). `DemRun.to_csv` writes the three lists to the
+    TOML (`[dem.pocket_bins]`, `[dem.edge_bins]`, `[dem.empty_bins]`). Nothing is
     dropped without a record.
 
     Errors. Blocks before `skip` diameters of wall travel (U dt timestep) are
@@ -428,6 +434,10 @@ def read_lammps(profile_file, wall_file, *, U=None, dt=7.0e-4, skip=50.0, L=None
     edge_bins = [dict(wall="bottom" if yc[j] < H / 2 else "top", y=float(yc[j]),
                       overlap=float(over[j]))
                  for j in np.flatnonzero(sel & (over > 1e-9))]
+    # Bins in the gap that no block ever filled (a bin narrower than the grains' layering,
+    # or a hole in the packing): no speed to read, left out of `data`, and recorded.
+    empty_bins = [dict(y=float(yc[j]), lo=float(lo[j]), hi=float(hi[j]))
+                  for j in np.flatnonzero(in_gap & ~occupied)]
     if np.any(~np.isfinite(prof["sigma"][sel]) | (prof["sigma"][sel] <= 0)):
         bad = yc[sel][~(prof["sigma"][sel] > 0)]
         raise ValueError(f"calib.dem: {profile_file}: no error for the bins at y = "
@@ -494,7 +504,7 @@ def read_lammps(profile_file, wall_file, *, U=None, dt=7.0e-4, skip=50.0, L=None
                       f"halves differ by more than {drift_z:g} of their errors (in every bin "
                       f"when their mean z^2 exceeds {drift_chi2:g}), half their difference "
                       "added in quadrature"),
-        pocket_bins=pocket_bins, edge_bins=edge_bins,
+        pocket_bins=pocket_bins, edge_bins=edge_bins, empty_bins=empty_bins,
         profile_halves_z=z_prof,
     )
     for nb, e in prof["errs"].items():

@@ -150,6 +150,28 @@ def test_drift_adds_half_difference(tmp_path):
     assert edge.data.y[-1] == 10.5
     assert edge.info["edge_bins"] == [dict(wall="top", y=10.5, overlap=pytest.approx(0.25))]
     assert [p["y"] for p in edge.info["pocket_bins"]] == [-0.5]
+    assert steady.info["empty_bins"] == []
+
+
+def test_an_empty_mid_gap_bin_is_recorded(tmp_path):
+    """A bin in the gap empty in every block was dropped from the profile with no record
+    in `info`: now it is listed (`empty_bins`) and written to the TOML."""
+    prof, wall = _synthetic(tmp_path)
+    lines = prof.read_text().splitlines()
+    # Chunk 7 (Coord1 = 5.5, mid-gap between the surfaces at 0 and 10.3): empty throughout.
+    emptied = []
+    for line in lines:
+        parts = line.split()
+        if len(parts) == 5 and not line.startswith("#") and parts[0] == "7":
+            parts[2], parts[3], parts[4] = "0", "0", "0.0"
+            line = "  " + " ".join(parts)
+        emptied.append(line)
+    prof.write_text("\n".join(emptied) + "\n")
+    run = dem.read_lammps(prof, wall, skip=0.0)
+    assert run.info["empty_bins"] == [dict(y=5.5, lo=5.0, hi=6.0)]
+    assert 5.5 not in list(run.data.y) and len(run.data) == 9
+    toml = run.to_csv(tmp_path / "run.csv").with_suffix(".toml").read_text()
+    assert "[dem.empty_bins]\ny = [5.5]\nlo = [5.0]\nhi = [6.0]" in toml
 
 
 def test_bad_files_raise(tmp_path):
