@@ -500,3 +500,16 @@ def test_hstop_reports_speak_of_angles_and_conflicts():
     assert fit.interval("A")[0] > 40
     assert not fit.diagnostics["ok"]
     assert "sits 8 prior sd from the prior's centre" in fit.diagnostics["verdict"]
+
+
+@pytest.mark.slow
+def test_wrong_sign_readings_lead_with_the_misfit(shear):
+    """Readings of the wrong sign: the verdict led with ESS and divergences and named the
+    misfit last. The consequence leads now (here MAP falls back to NUTS: the sampler's
+    statistics, if any, come after it)."""
+    y, u, sigma = _shear_data(shear)
+    fit = calib.fit(calib.Data(shear, y, -u, sigma=sigma), infer=("A",),
+                    known={"mu_s": 0.205, "b": 1.35}, method="map", progress=False)
+    verdict = fit.diagnostics["verdict"]
+    assert not fit.diagnostics["ok"]
+    assert verdict.startswith("misfit: experiment 0 (Shear) disagrees with the model")
