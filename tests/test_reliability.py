@@ -425,16 +425,20 @@ def test_one_reading_cannot_identify_a_noise_parameter(shear):
     """ScaledNoise on one reading was fitted and flagged with "R-hat 1.23, run more
     warm-up": the sampler's advice for what is an unidentifiable noise parameter."""
     y, u = np.array([0.5 * float(shear.H)]), np.array([1e-5])
+    known = {"mu_s": 0.205, "b": 1.35}
     for kwargs, named in ((dict(sigma=1e-6, noise=calib.ScaledNoise()), "noise_scale"),
                           (dict(sigma=1e-6, noise=calib.NoiseFloor()), "noise_floor"),
                           (dict(sigma=None), "unknown noise level")):
-        with pytest.raises(ValueError, match=rf"one reading cannot identify .*{named}.*"
-                                             r"give more readings"):
-            calib.Data(shear, y, u, **kwargs)
-    # One reading with its error bar is data, as before; two readings may scale theirs.
-    calib.Data(shear, y, u, sigma=1e-6)
-    calib.Data(shear, np.array([0.4, 0.6]) * float(shear.H), np.array([1e-5, 2e-5]),
-               sigma=1e-6, noise=calib.ScaledNoise())
+        # Refused by the fit (before anything compiles), not by Data: a design's template
+        # of one planned reading has no sigma yet.
+        data = calib.Data(shear, y, u, **kwargs)
+        with pytest.raises(ValueError, match=rf"calib.fit \(experiment 0\): one reading "
+                                             rf"cannot identify .*{named}.*give more readings"):
+            calib.fit(data, infer="A", known=known, progress=False)
+    # Two readings may scale their error bars (no refusal: the check passes).
+    two = calib.Data(shear, np.array([0.4, 0.6]) * float(shear.H), np.array([1e-5, 2e-5]),
+                     sigma=1e-6, noise=calib.ScaledNoise())
+    two.check_known(known, "calib.fit")
 
 
 def test_one_sided_check_on_built_likelihoods():

@@ -141,16 +141,6 @@ class Data:
         object.__setattr__(self, "sigma", sigma)
         noise = check_noise(self.noise)
         noise.check(self)
-        if n == 1 and (sigma is None or noise.latent(self)):
-            # Refused here: the fit would return the prior's noise parameter and its chains
-            # would disagree, for which the sampler's advice (more warm-up) is wrong.
-            what = ("an unknown noise level (`sigma=None`)" if sigma is None else
-                    f"the noise parameter of calib.{type(noise).__name__}() "
-                    f"({', '.join(noise.latent(self))})")
-            raise ValueError(f"calib.Data: one reading cannot identify {what}: a noise "
-                             "parameter is inferred from the readings' scatter about the "
-                             "model, and one reading has none; give more readings, or its "
-                             "error bar `sigma` with the default calib.KnownNoise()")
         object.__setattr__(self, "noise", noise)
         object.__setattr__(self, "slip", check_slip(self.scene, self.slip))
 
@@ -168,8 +158,18 @@ class Data:
     quantity = "velocity"
 
     def check_known(self, known: dict, where: str) -> None:
-        """Raise a ValueError from `where` when the known parameters cannot make these
-        readings (none to check for velocity profiles: the fit's checks judge them)."""
+        """Raise a ValueError from `where` when these readings cannot answer a fit with
+        the `known` parameters: one reading with a noise parameter to infer (the posterior
+        would be the prior's and the chains would disagree, for which the sampler's advice,
+        more warm-up, is wrong)."""
+        if len(self) == 1 and (self.sigma is None or self.noise.latent(self)):
+            what = ("an unknown noise level (`sigma=None`)" if self.sigma is None else
+                    f"the noise parameter of calib.{type(self.noise).__name__}() "
+                    f"({', '.join(self.noise.latent(self))})")
+            raise ValueError(f"{where}: one reading cannot identify {what}: a noise "
+                             "parameter is inferred from the readings' scatter about the "
+                             "model, and one reading has none; give more readings, or its "
+                             "error bar `sigma` with the default calib.KnownNoise()")
 
     def reading(self, i: int) -> dict:
         """Where reading i was taken, for the misfit report: its coordinate y (and y / d)
