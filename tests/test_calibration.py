@@ -89,27 +89,6 @@ def test_ranks_of_exact_posterior_draws_pass_the_uniformity_test():
         assert p_value(ranks) > 1e-3
 
 
-@pytest.mark.slow
-def test_a_second_data_set_of_the_same_design_compiles_nothing(shear):
-    """New readings and new known values (another of the paper's cases): the programs
-    compiled for the first fit serve the second."""
-    y = readings(shear)
-    fits = []
-    for seed, case in enumerate((SHEAR_CASE, dict(A=1.03, mu_s=0.29, b=1.2))):
-        u = np.asarray(calib.simulate(shear, case, y))
-        rng = np.random.default_rng(seed)
-        data = calib.Data(shear, y, u + 0.01 * u.max() * rng.standard_normal(y.size),
-                          sigma=0.01 * u.max())
-        fits.append((case, calib.fit(data, known=dict(mu_s=case["mu_s"], b=case["b"]),
-                                     method=calib.NUTS(num_chains=2, num_warmup=100,
-                                                       num_samples=100),
-                                     progress=False)))
-    assert fits[1][1].timings["compile"] == 0.0
-    for case, fit in fits:  # each fit saw its own data and known values
-        lo, hi = fit.interval("A", 0.99)
-        assert lo <= case["A"] <= hi, (case, lo, hi)
-
-
 @pytest.mark.heavy
 @pytest.mark.slow
 def test_transient_data_recover_A(shear):

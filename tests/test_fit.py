@@ -354,6 +354,15 @@ def test_a_one_sided_posterior_makes_map_fall_back_to_nuts(channel):
     assert A.size == 150 and np.mean(A > 0.825) > 0.99
     assert fell.diagnostics["solver_failures"] == 0
     assert "no flow" in fell.diagnostics["verdict"]
+    # What the readings measure leads (the reliability issue: the fallback's fit was
+    # flagged only by its divergences, with "raise target_accept"), and the divergences
+    # are put at the flow threshold; one chain is said to be one chain.
+    verdict = fell.diagnostics["verdict"]
+    assert verdict.startswith("every posterior draw predicts no flow")
+    assert "the far end of each interval is the prior's" in verdict
+    assert fell.diagnostics["divergences"] > 0
+    assert "at the flow/no-flow threshold" in verdict and "raise target_accept" not in verdict
+    assert "needs two or more chains" in verdict and "chains disagree" not in verdict
     solves = fell.solves
     n_steps = np.asarray(fell.posterior["sample_stats"]["n_steps"])
     assert solves["nuts"] == int(n_steps.sum()) and solves["nuts_warmup"] >= 100

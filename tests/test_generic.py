@@ -68,6 +68,19 @@ def test_a_new_data_set_of_a_kind_compiles_nothing(two_scenes):
     (_, _), (_, second) = two_scenes
     assert second.programs == {}
     assert second.timings["compile"] == 0.0
+    # New known values (another of the paper's cases) are arguments too: a third data set
+    # of the kind, made and fitted with them, compiles nothing and finds its own A.
+    case = dict(A=1.03, mu_s=0.29, b=1.2)
+    scene = calib.Shear()
+    y = np.linspace(0.1, 0.9, 28) * float(scene.H)
+    u = np.asarray(calib.simulate(scene, case, jnp.asarray(y)))
+    noisy = u + 0.01 * u.max() * np.random.default_rng(2).standard_normal(y.size)
+    third = calib.fit(calib.Data(scene, y, noisy, sigma=0.01 * u.max()), infer="A",
+                      known=dict(mu_s=case["mu_s"], b=case["b"]), method=METHOD,
+                      progress=False)
+    assert third.timings["compile"] == 0.0
+    lo, hi = third.interval("A", 0.999)
+    assert lo < case["A"] < hi
 
 
 def test_each_data_set_gets_its_own_answer(two_scenes):

@@ -301,8 +301,12 @@ class NUTS(eqx.Module):
         ess_bulk = {n: float(az.ess(post[n], method="bulk")) for n in names}
         ess_tail = {n: float(az.ess(post[n], method="tail")) for n in names}
         problems = []
+        chains = int(post.sizes.get("chain", 1))
         for n in names:
-            if not rhat[n] < self.RHAT_OK:
+            if chains < 2:
+                problems.append(f"R-hat of {n} needs two or more chains to compare, and this "
+                                "fit ran one: run calib.NUTS(num_chains=2 or more)")
+            elif not rhat[n] < self.RHAT_OK:
                 problems.append(f"R-hat of {n} is {rhat[n]:.3f} >= {self.RHAT_OK}: chains "
                                 "disagree; run more warm-up and draws "
                                 "(calib.NUTS(num_warmup=..., num_samples=...))")
