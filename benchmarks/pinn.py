@@ -10,7 +10,7 @@ Measures:
   * the accuracy table: forward shear cases (A = 0.97, 1.05), the pressure-driven
     channel (seeded from the spectral solution at A = 0.3, not the truth 0.48) and the
     quasi-static shear start-up (against calib.simulate(..., model="quasistatic"))
-    against calib.simulate; inverse A on the paper's five shear cases (MODEL.md Table 1)
+    against calib.simulate; inverse A on the paper's five shear cases (docs/model.md Table 1)
     and on the channel (default warm start: the spectral state at the starting guess)
     from 30 clean velocity readings, at pinn_estimate's default budget;
   * the paper-faithful formulation's forward accuracy on the shear case A = 0.97 at a

@@ -58,7 +58,7 @@ def _check_times(where, t):
 
 
 def choose_model(scene, params, t=None) -> tuple[Model, str]:
-    """The least model a scene needs (MODEL.md, "Which model a scene needs"), and why.
+    """The least model a scene needs (docs/model.md, "Which model a scene needs"), and why.
 
     Steady when `t` is None. For a transient, a steady solve measures how fast momentum
     relaxes across the layer, t_m = rho H int_0^H g / P dy (the NGF viscosity P / g in
@@ -117,7 +117,7 @@ def solve(scene, params, y, t=None, *, model: str | Model = "auto", g_init=None,
         model: "auto" (the least model the scene needs, see `choose_model`), "steady",
             "quasistatic", "inertial", or a configured `calib.Steady`/`QuasiStatic`/`Inertial`.
         g_init: uniform initial fluidity [1/s] of a transient (default
-            1e-2 sqrt(Pw / (rho_s d^2)), MODEL.md).
+            1e-2 sqrt(Pw / (rho_s d^2)), docs/model.md).
         throw: raise (also inside jit) when the solve did not succeed — no convergence,
             collapse onto g = 0, no flowing state, a wrong branch, NaN. Under vmap one
             failing member raises for the whole batch. With `throw=False` inspect

@@ -9,7 +9,7 @@ profile). It returns a `DemRun` whose `data` is a steady `calib.Data` of the
 made; `DemRun.to_csv` writes calib's CSV + TOML with a `[dem]` provenance table
 (`calib.Data.read` ignores it).
 
-Grain units (MODEL.md, "Particle data, units"): mean diameter d = 1, gravity
+Grain units (docs/model.md, "Particle data, units"): mean diameter d = 1, gravity
 g = 1, a grain of diameter d has mass 1, so a 2D disk material has areal density
 rho_s = 4/pi and stresses are forces per length [m g / d].
 

@@ -28,7 +28,7 @@ matplotlib.use("Agg")
 
 BUDGETS = ("tiny", "small", "full")
 
-# MODEL.md, "Reference cases from the paper": Table 1 (true A, paper's estimate).
+# docs/model.md, "Reference cases from the paper": Table 1 (true A, paper's estimate).
 TABLE1 = [
     (dict(A=0.83, mu_s=0.205, b=1.35), 0.8307),
     (dict(A=0.84, mu_s=0.290, b=1.50), 0.8410),

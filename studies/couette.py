@@ -122,7 +122,7 @@ def identifiability(cfg, out, seed):
         try:
             fit = calib.fit(data, infer=("A", "mu_s", "b"), method="map", progress=False)
         except calib.NotIdentifiableError as err:
-            row["identified"] = "no: " + str(err).split(" (MODEL.md")[0].split(": ", 1)[1]
+            row["identified"] = "no: " + str(err).split(" (docs/model.md")[0].split(": ", 1)[1]
             rows.append(row)
             continue
         row["identified"] = "yes"

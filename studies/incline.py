@@ -149,7 +149,7 @@ def identifiability(cfg, out, seed):
         try:
             fit = calib.fit(data, infer=infer, known=known, method="map", progress=False)
         except calib.NotIdentifiableError as err:
-            row["identified"] = "no: " + str(err).split(" (MODEL.md")[0].split(": ", 1)[1]
+            row["identified"] = "no: " + str(err).split(" (docs/model.md")[0].split(": ", 1)[1]
             rows.append(row)
             continue
         row["identified"] = "yes"

@@ -1,7 +1,7 @@
 """Model no more than the scene needs: steady vs quasi-static vs inertial vs the paper's
 2D six-output PINN, per scene, in cost and in error against the most complete model.
 
-Reference: MODEL.md, "Which model a scene needs" (steady after the transient;
+Reference: docs/model.md, "Which model a scene needs" (steady after the transient;
 quasi-static when momentum relaxes much faster than fluidity; inertial for fast flows)
 and the paper's 2D (x, y, t) formulation with outputs (u, v, P, sigma_xx, sigma_yy,
 sigma_xy) (Zolfaghari & Jamali, arXiv 2602.16081), which reduces exactly to the planar

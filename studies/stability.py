@@ -1,7 +1,7 @@
 """Where the methods fail: noise, sparsity, time windows, the channel's critical A, a wrong
 "known" mu_s, and joint (A, mu_s, b) from one experiment against several.
 
-Reference: MODEL.md, "Four things every solver must respect" (g = 0 always solves,
+Reference: docs/model.md, "Four things every solver must respect" (g = 0 always solves,
 wrong branches, the bifurcation in A, identifiability) and the paper's inverse setting
 (Zolfaghari & Jamali, arXiv 2602.16081: mu_s and b known). Base case: the paper's first
 shear case (A = 0.83, mu_s = 0.205, b = 1.35); channel: A_c ~ 0.83 for mu_s = 0.382,

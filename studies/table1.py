@@ -2,7 +2,7 @@
 
 Reference: Zolfaghari & Jamali, arXiv 2602.16081, Table 1 (inverse shear-driven cases,
 mu_s and b known, A inferred from velocity) and its pressure-driven inverse case
-(A = 0.48, paper's estimate 0.476); MODEL.md, "Reference cases from the paper".
+(A = 0.48, paper's estimate 0.476); docs/model.md, "Reference cases from the paper".
 
 Two data sets per case: clean dense readings (the paper's setting) and 30 readings with
 1 % Gaussian noise. For each: the PINN's point estimate, the MAP with its Laplace sd and

@@ -1,4 +1,4 @@
-"""The three NGF models of MODEL.md ("Which model a scene needs") as solver objects.
+"""The three NGF models of docs/model.md ("Which model a scene needs") as solver objects.
 
 Each is an immutable `eqx.Module` whose `solve(scene, material, y, t)` returns a
 `Solution`; `"steady"`, `"quasistatic"` and `"inertial"` name their defaults.
@@ -93,7 +93,7 @@ class Steady(eqx.Module):
             iteration), channel from the local rheology with tau0 balanced. "local"
             (shear: the local rheology at 1.2 mu_s Pw) and "flat" (uniform g) are poor
             guesses, there to study the iteration (`studies/stability.py`): from them
-            Newton can end on a sign-changing higher mode (shear, MODEL.md) or on g = 0,
+            Newton can end on a sign-changing higher mode (shear, docs/model.md) or on g = 0,
             and the status says so.
         first_step: the first pseudo-time step of the continuation, in relaxation times
             t0 (it grows as the residual falls); None: inf (plain Newton) from the shear

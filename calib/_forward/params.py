@@ -10,7 +10,7 @@ from jaxtyping import Array, Float
 
 from .._validate import finite_scalar, is_concrete
 
-DEFAULT_T0 = 1e-3  # fluidity time scale [s], MODEL.md
+DEFAULT_T0 = 1e-3  # fluidity time scale [s], docs/model.md
 _KEYS = ("A", "mu_s", "b", "t0")
 
 

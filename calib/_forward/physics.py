@@ -1,4 +1,4 @@
-"""The NGF equations of MODEL.md, written once and used by every solver.
+"""The NGF equations of docs/model.md, written once and used by every solver.
 
 Planar scenes: u(y, t), shear stress tau(y, t) and fluidity g(y, t) >= 0, with
 the lithostatic pressure P(y). References: K. Kamrin & G. Koval, PRL 108,

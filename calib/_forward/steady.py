@@ -11,7 +11,7 @@ default), g = 0, or g = g_loc at the wall's stress — one residual row per wall
 prescribed value may depend on the unknown stress (Newton and the implicit derivative
 see that dependence).
 
-Branch selection (MODEL.md, "Four things"). Shear: Newton starts from the positive
+Branch selection (docs/model.md, "Four things"). Shear: Newton starts from the positive
 ground state of the fluidity operator linearised about g = 0, found by inverse
 iteration (with g = 0 rows at walls that prescribe a value); the ground state fixes
 the wall stress (the eigenvalue) and the amplitude follows from U, so the

@@ -48,7 +48,7 @@ checks do:
   data that beat the prior at least 49-fold in that direction (the prior's pull on the
   mode is then below ~1/7 of the prior-to-data distance). Each parameter so identified
   by both is compared, |m_i - m_j| / sqrt(s_i^2 + s_j^2); and on the whole subspace both
-  identify (e.g. mu_s / A^2 and b / A^2 for two steady shear profiles, MODEL.md,
+  identify (e.g. mu_s / A^2 and b / A^2 for two steady shear profiles, docs/model.md,
   "Identifiability"), the Mahalanobis distance, chi^2 with r degrees of freedom under
   agreement, is turned into the normal sd of equal tail probability and reported with
   its worst combination. Above `TENSION_SD` = 3 sd the fit is flagged.

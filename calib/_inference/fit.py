@@ -13,9 +13,9 @@ velocities (and of a measured wall stress, where given). Inference:
   each device batched (steady shear) or one after another (see `calib._inference.programs`).
 
 Before sampling, the Fisher information of the data at the starting point is checked:
-a direction of parameter space that the data do not see (MODEL.md, "Identifiability":
-steady shear velocity is invariant under (A, mu_s, b) -> (lam A, lam^2 mu_s, lam^2 b))
-raises `NotIdentifiableError` naming it and what would identify it.
+a direction of parameter space that the data do not see (docs/model.md, "Four
+things", identifiability: steady shear velocity is invariant under (A, mu_s, b) ->
+(lam A, lam^2 mu_s, lam^2 b)) raises `NotIdentifiableError` naming it and what would identify it.
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     raise NotIdentifiableError(
         f"calib.fit: the data cannot separate {names}: the predictions do not change (to "
         f"{eigval[0]:.1e} of the best-determined direction) under ({', '.join(names)}) -> "
-        f"({moves}). Add " + ", ".join(hint) + " (MODEL.md, 'Identifiability'). Pass "
+        f"({moves}). Add " + ", ".join(hint) + " (docs/model.md, 'Identifiability'). Pass "
         "check_identifiability=False to sample the ridge anyway.")
 
 

@@ -11,7 +11,7 @@ before any experiment. Any NumPyro distribution may replace them
   the paper's cases 0.11-0.29). Median 0.25, factor 1.65 at one sd.
 * b, the rate sensitivity: of order one (glass beads 0.94, the paper's 1.2-1.5).
   Median 1.0, factor 1.65 at one sd.
-* t0, the fluidity time scale: MODEL.md's 1e-3 s, within a decade at one sd.
+* t0, the fluidity time scale: docs/model.md's 1e-3 s, within a decade at one sd.
 * the noise level, when not given: half-normal with scale 10 % of the largest
   observed speed of the experiment (set per experiment in `calib.fit`).
 """

@@ -4,7 +4,7 @@ Only the velocity is observed, u_i = u(y_i [, t_i]) + noise, with Gaussian noise
 known standard deviation `sigma` (one value, or one per point) or, with
 `sigma=None`, of one unknown level that `calib.fit` infers. Optionally the wall shear
 stress is measured too (what a rheometer records as torque or force), which is what
-separates A from mu_s in a velocity-driven scene (MODEL.md, "Identifiability").
+separates A from mu_s in a velocity-driven scene (docs/model.md, "Four things", identifiability).
 
 Files: a CSV with columns y, u and optionally t, sigma (SI units), and the scene in a
 small TOML file beside it (same name, `.toml`)::

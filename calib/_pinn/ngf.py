@@ -670,9 +670,10 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
     The parameters in `infer` become trainable positive scalars (log-parameterised)
     shared by one network per dataset; the loss adds each dataset's velocity misfit (and
     its wall stress, when measured) to the residuals of the equations. Identifiability
-    is the model's (MODEL.md, "Identifiability"): one steady shear profile fixes A only
-    given mu_s and b. Before training the gradient of the loss with respect to each
-    trained scalar is compared with the network's; a negligible one is warned about
+    is the model's (docs/model.md, "Four things", identifiability): one steady shear
+    profile fixes A only given mu_s and b. Before training the gradient of the loss
+    with respect to each trained scalar is compared with the network's; a negligible
+    one is warned about
     (`pinn.NegligibleGradientWarning`) and recorded in `gradient_ratios`.
 
     Args:

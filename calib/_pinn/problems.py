@@ -1,6 +1,6 @@
 """The NGF equations as PINN problems (built on the general `pinn` engine).
 
-Two formulations of the same physics (MODEL.md):
+Two formulations of the same physics (docs/model.md):
 
 * `Reduced` (the default): the planar reduction. Inputs y (steady) or (y, t)
   (quasi-static transient); outputs u and g >= 0; the scene's stress law
@@ -16,7 +16,7 @@ Two formulations of the same physics (MODEL.md):
   are hard constraints of the output.
 * `Paper`: the paper's 2D system (Zolfaghari & Jamali, arXiv 2602.16081): inputs
   (x, y[, t]), outputs (u, v, P, sigma_xx, sigma_yy, sigma_xy), continuity, both
-  momentum equations with gravity, the tensorial NGF closure of MODEL.md and the
+  momentum equations with gravity, the tensorial NGF closure of docs/model.md and the
   fluidity equation with g = P gamma_dot / tau_eq. It imposes no fluidity condition at
   the walls (g follows from the stresses), so it takes only the default zero-flux scenes.
 
@@ -162,7 +162,7 @@ class Paper(eqx.Module):
       mix every input (x, y and t) and replace them.
 
     * wall_flux: add the zero-flux condition dg/dy = 0 at the walls (the scenes' default,
-      MODEL.md; the paper states only no slip, and its fluidity equation, second order
+      docs/model.md; the paper states only no slip, and its fluidity equation, second order
       in y, is left without a boundary condition) as a wall residual H (dg/dy) / g.
       Off by default: on the seeded shear start-up it ended further off the reference
       than without (benchmarks/results/pinn.md).
@@ -668,7 +668,7 @@ class PaperProblem(eqx.Module):
     gamma_dot = sqrt(2 u_x^2 + 2 v_y^2 + (u_y + v_x)^2) and
     tau_eq = sqrt(sigma_xy^2 + ((sigma_xx - sigma_yy) / 2)^2), so the fluidity equation
     needs third derivatives of u. Residuals: continuity, x- and y-momentum (the sign
-    convention of MODEL.md: rho Dv/Dt = -grad P - div sigma + body force), the closure
+    convention of docs/model.md: rho Dv/Dt = -grad P - div sigma + body force), the closure
     g sigma = -P (grad v + grad v^T) and the fluidity equation. The walls (no slip,
     u(H) = U for shear, P(H) = Pw) are soft constraints weighted w_bc; a transient starts
     from rest (u = v = 0, w_ic), as in the paper, with the moving wall ramped up.
@@ -839,7 +839,7 @@ class PaperProblem(eqx.Module):
         r_p = jnp.where(top, (f[:, 2] - scene.Pw) / self.P_scale, 0.0)
         r = [(f[:, 0] - wall_u) / s.U, f[:, 1] / s.U, r_p]
         if self.options.wall_flux:
-            # Zero fluidity flux, dg/dy = 0 (the scenes' default, MODEL.md), relative to
+            # Zero fluidity flux, dg/dy = 0 (the scenes' default, docs/model.md), relative to
             # g / H: g = P gamma_dot / tau_eq, so this is a second derivative of u.
             field = part[0]
             g, g_y = jax.vmap(lambda z: jax.jvp(lambda w: self._fluidity(field, w), (z,),

@@ -2,18 +2,18 @@
 
 The fluidity equation is second order in y and needs one condition per wall. Three are
 in use in the NGF literature, and which fits particle data best is an empirical
-question (MODEL.md, "Fluidity at walls"), so each scene takes one per wall
+question (docs/model.md, "Fluidity at the walls"), so each scene takes one per wall
 (`calib.Shear(g_bottom=..., g_top=...)`, likewise `calib.Channel`):
 
 * `ZeroFlux()`: dg/dn = 0 (the default). Henann & Kamrin's finite-element
   implementation of the 3D model (PNAS 110, 6730, 2013) imposes zero fluidity flux on
-  every boundary; MODEL.md takes it from there, and the shear and channel benchmarks
+  every boundary; docs/model.md takes it from there, and the shear and channel benchmarks
   of this project use it. With it the operator linearised about g = 0 has no
   threshold from the walls (a uniform layer above mu_s flows at any height).
 * `ZeroFluidity()`: g = 0. For flows down a rough incline, Kamrin & Henann (Soft Matter
   11, 179, 2015, "Nonlocal modeling of granular flows down inclines") combine g = 0 at
   the base with zero flux at the free surface; the linearised problem then has a
-  threshold, H_stop = pi A d / (2 sqrt(tan(theta) - mu_s)) (MODEL.md, "Inclined plane").
+  threshold, H_stop = pi A d / (2 sqrt(tan(theta) - mu_s)) (docs/model.md, "Inclined plane").
   g = 0 at a wall is not "rigid": the layer next to it can flow; only the wall point has
   an infinite viscosity P / g.
 * `LocalFluidity()`: g = g_loc(mu_w, P_w) = sqrt(P_w / (rho_s d^2)) (mu_w - mu_s) /
@@ -27,7 +27,7 @@ What we could and could not confirm. This tool's search corpus holds the title p
 the granular fluidity field in nonlocal flow modeling", PRL 118, 058001 (2017), but
 not the passages that state their boundary conditions; the assignments above for
 Henann & Kamrin 2013 (zero flux) and Kamrin & Henann 2015 (g = 0 at the base, zero
-flux at the surface) are those this project's MODEL.md and issue texts give, not
+flux at the surface) are those this project's docs/model.md and issue texts give, not
 re-read here. Which condition Zhang & Kamrin 2017 and the heap- and size-effect papers
 of Liu & Henann (e.g. Soft Matter 13, 2017; J. Fluid Mech. 2018) use at each wall, and
 where g = g_loc(wall) appears in print, we could not check: treat `LocalFluidity` as

@@ -6,9 +6,9 @@ annular shear cell is one of the geometries in which Henann & Kamrin (PNAS 110, 
 2013, "A predictive, size-dependent continuum model for dense granular flows") tested
 the nonlocal model against discrete-element data: the shear band hugs the inner wall and
 the velocity creeps, roughly exponentially, far into the gap where the stress is below
-yield, a profile the local rheology cannot give (MODEL.md, "Annular Couette cell").
+yield, a profile the local rheology cannot give (docs/model.md, "Annular Couette cell").
 
-Physics (planar NGF of MODEL.md in polar coordinates; in-plane gravity neglected, so the
+Physics (planar NGF of docs/model.md in polar coordinates; in-plane gravity neglected, so the
 pressure is the wall pressure Pw everywhere; per unit height):
 
     torque balance     tau(r) = tau_in (R_in / r)^2           (d(r^2 tau)/dr = 0)
@@ -29,8 +29,8 @@ unknowns g at the nodes and tau_in, solved by `calib._forward.newton.root` like 
 generalised eigenproblem K g = tau_in M g, K = -A^2 d^2 (D^2 + (1/r) D) + mu_s,
 M = diag(R_in^2 / (P r^2)); Newton starts from its positive ground state (inverse
 iteration), whose eigenvalue fixes tau_in and V its amplitude, so the sign-changing
-higher modes are never approached (MODEL.md, "Wrong branches"). The scene is velocity
-driven and cannot stop (`can_stop = False`).
+higher modes are never approached (docs/model.md, "Four things", wrong branches). The
+scene is velocity driven and cannot stop (`can_stop = False`).
 
 Quasi-static transient (`solve_quasistatic_couette`): the method of lines of
 `calib._forward.transient.solve_quasistatic` on the same grid, tau_in(t) algebraic from the

@@ -2,7 +2,7 @@
 
 A layer of thickness H lies on a rough base inclined at angle theta; z is measured from
 the base (z = 0) up to the free surface (z = H). Steady, uniform flow along the slope
-has (MODEL.md, "Inclined plane"; Kamrin & Henann, Soft Matter 11, 179 (2015), "Nonlocal
+has (docs/model.md, "Inclined plane"; Kamrin & Henann, Soft Matter 11, 179 (2015), "Nonlocal
 modeling of granular flows down inclines"):
 
     pressure       P(z) = phi rho_s grav cos(theta) (H - z)

@@ -1,4 +1,4 @@
-"""The planar NGF scenes of MODEL.md: wall-driven shear and pressure-driven channel.
+"""The planar NGF scenes of docs/model.md: wall-driven shear and pressure-driven channel.
 
 Both are immutable pytrees (`eqx.Module`) whose float fields may be traced, so a
 batch of experiments can be vmapped. SI units. y runs from the bottom wall

@@ -3,7 +3,8 @@
 Tutorial of the docs site (docs/how-to/design.md). Run it as it is,
 `python docs/tutorials/design.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
 out/tutorials/design). Start: one steady shear profile, from which A, mu_s and b cannot
-all be learned (MODEL.md, "Identifiability"); the question is which experiment to add.
+all be learned (docs/model.md, "Four things", identifiability); the question is which
+experiment to add.
 """
 
 # --8<-- [start:setup]

@@ -67,7 +67,7 @@ bad.plot(OUT / "misfit")  # residuals.png: the standardized residuals against he
 
 # --8<-- [start:wrong_known]
 # A wrong "known" mu_s (0.25 instead of 0.205) biases A, and no check notices: the
-# (A, mu_s) ridge of steady shear absorbs it (MODEL.md, "Identifiability").
+# (A, mu_s) ridge of steady shear absorbs it (docs/model.md, "Four things", identifiability).
 wrong = calib.fit(good, infer="A", known={"mu_s": 0.25, "b": 1.35}, method=method,
                   progress=False)
 print(f"A = {wrong.estimate['A']:.4f} (truth 0.83), interval "

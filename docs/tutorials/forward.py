@@ -173,7 +173,7 @@ fig.savefig(OUT / "walls.png", dpi=100)
 # --8<-- [end:walls]
 
 # --8<-- [start:ridge]
-# MODEL.md, "Identifiability": steady shear velocity depends on (A, mu_s, b) only
+# docs/model.md, "Four things", identifiability: steady shear velocity depends on (A, mu_s, b) only
 # through mu_s / A^2 and b / A^2.
 fig, ax = plt.subplots(figsize=(4.5, 3.6), constrained_layout=True)
 for lam in (0.8, 1.0, 1.25):

@@ -3,7 +3,7 @@ shear profile cannot do it.
 
 Tutorial of the docs site (docs/how-to/joint.md). Run it as it is,
 `python docs/tutorials/joint.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/joint). The identifiability argument is MODEL.md's ("Identifiability"):
+out/tutorials/joint). The identifiability argument is docs/model.md's ("Identifiability"):
 steady shear velocity depends on (A, mu_s, b) only through mu_s / A^2 and b / A^2;
 the channel, driven by a known stress, breaks that ridge (Henann & Kamrin, PNAS 110,
 6730, 2013, calibrate their glass beads on several geometries for the same reason).

@@ -2,7 +2,7 @@
 
 Tutorial of the docs site (docs/how-to/transient.md). Run it as it is,
 `python docs/tutorials/transient.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/transient). The start-up is MODEL.md's: g(y, 0) = g_init, the wall moving
+out/tutorials/transient). The start-up is docs/model.md's: g(y, 0) = g_init, the wall moving
 from t = 0; the quasi-static model suffices in shear (momentum relaxes in about 2 % of
 the fluidity time, `calib.choose_model`).
 """
