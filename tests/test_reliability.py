@@ -37,7 +37,11 @@ def test_map_at_the_edge_of_no_flow_is_not_ok(channel):
     diag = fit.diagnostics
     assert not diag["ok"]
     assert "flow/no-flow threshold" in diag["verdict"]
-    assert "use method='nuts'" in diag["verdict"]
+    # The importance weights catch it and the fit falls back to NUTS, whose interval
+    # reaches far into the flat region; the verdict says what the readings measure.
+    assert fit.method == "nuts" and "MAP fell back to NUTS" in diag["verdict"]
+    assert fit.interval("A")[1] > 1.5
+    assert diag["verdict"].startswith("every posterior draw predicts no flow")
 
 
 @pytest.mark.heavy
