@@ -566,8 +566,8 @@ def one_sided(draws: dict, loglik: dict, infer, ok=None) -> list[dict]:
     `draws`: parameter -> (S,) values; `loglik`: name -> (S, n) pointwise
     log-likelihoods of the same draws; `ok`: (S,) draws whose solves succeeded (the
     others are left out)."""
-    total = sum(np.asarray(v, dtype=float).reshape(np.shape(v)[0], -1).sum(axis=1)
-                for v in loglik.values())
+    total = np.sum([np.asarray(v, dtype=float).reshape(np.shape(v)[0], -1).sum(axis=1)
+                    for v in loglik.values()], axis=0)
     keep = np.isfinite(total) if ok is None else np.isfinite(total) & np.asarray(ok)
     out = []
     for name in infer:

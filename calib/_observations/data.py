@@ -162,10 +162,11 @@ class Data:
         the `known` parameters: one reading with a noise parameter to infer (the posterior
         would be the prior's and the chains would disagree, for which the sampler's advice,
         more warm-up, is wrong)."""
-        if len(self) == 1 and (self.sigma is None or self.noise.latent(self)):
+        noise = check_noise(self.noise)
+        if len(self) == 1 and (self.sigma is None or noise.latent(self)):
             what = ("an unknown noise level (`sigma=None`)" if self.sigma is None else
-                    f"the noise parameter of calib.{type(self.noise).__name__}() "
-                    f"({', '.join(self.noise.latent(self))})")
+                    f"the noise parameter of calib.{type(noise).__name__}() "
+                    f"({', '.join(noise.latent(self))})")
             raise ValueError(f"{where}: one reading cannot identify {what}: a noise "
                              "parameter is inferred from the readings' scatter about the "
                              "model, and one reading has none; give more readings, or its "
