@@ -2,7 +2,7 @@
 
 A user has one steady shear profile (the default scene, inertial number ~2e-3 at the
 moving wall; 30 readings, 1 % noise). It fixes mu_s / A^2 and b / A^2 only (docs/model.md,
-"Identifiability"), and at that slow wall speed hardly b / A^2 either. The study runs
+"Four things", identifiability), and at that slow wall speed hardly b / A^2 either. The study runs
 the loop
 
     fit (A, mu_s, b) -> calib.design over a pool of candidates -> run the best one
