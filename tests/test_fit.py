@@ -358,7 +358,7 @@ def test_a_one_sided_posterior_makes_map_fall_back_to_nuts(channel):
     # flagged only by its divergences, with "raise target_accept"), and the divergences
     # are put at the flow threshold; one chain is said to be one chain.
     verdict = fell.diagnostics["verdict"]
-    assert verdict.startswith("every posterior draw predicts no flow")
+    assert verdict.startswith("Not ok: no flow in any draw, sampler")
     assert "the far end of each interval is the prior's" in verdict
     assert fell.diagnostics["divergences"] > 0
     assert "at the flow/no-flow threshold" in verdict and "raise target_accept" not in verdict

@@ -41,7 +41,7 @@ def test_map_at_the_edge_of_no_flow_is_not_ok(channel):
     # reaches far into the flat region; the verdict says what the readings measure.
     assert fit.method == "nuts" and "MAP fell back to NUTS" in diag["verdict"]
     assert fit.interval("A")[1] > 1.5
-    assert diag["verdict"].startswith("every posterior draw predicts no flow")
+    assert diag["verdict"].startswith("Not ok: no flow in any draw")
 
 
 @pytest.mark.heavy
@@ -71,7 +71,9 @@ def test_nuts_on_no_flow_readings_says_what_they_measure(channel):
                     known={"mu_s": 0.382, "b": 0.938}, seed=0, progress=False)
     verdict = fit.diagnostics["verdict"]
     assert not fit.diagnostics["ok"]
-    assert verdict.startswith("every posterior draw predicts no flow")
+    assert verdict.startswith("Not ok: no flow in any draw")
+    assert fit.diagnostics["checks"][0]["kind"] == "no flow in any draw"
+    assert verdict.split(". ", 1)[1].startswith("every posterior draw predicts no flow")
     assert "the far end of each interval is the prior's" in verdict
     if fit.diagnostics["divergences"]:
         assert "at the flow/no-flow threshold" in verdict and "raise target_accept" not in verdict
@@ -480,7 +482,11 @@ def test_large_A_says_the_upper_end_is_the_prior(shear):
                     known={"mu_s": 0.205, "b": 1.35}, method="map", progress=False)
     diag = fit.diagnostics
     assert not diag["ok"]
-    assert diag["verdict"].startswith("the readings bound A on one side only: above ")
+    assert diag["verdict"].startswith("Not ok: one-sided likelihood, prior-data conflict. "
+                                      "the readings bound A on one side only: above ")
+    first = diag["checks"][0]
+    assert (first["kind"], first["severity"], first["parameter"]) == (
+        "one-sided likelihood", "problem", "A")
     assert "the upper end of the interval" in diag["verdict"]
     assert "is the prior's, not the data's: report A > " in diag["verdict"]
     assert [(e["parameter"], e["side"]) for e in fit.one_sided] == [("A", "upper")]
@@ -499,7 +505,7 @@ def test_hstop_reports_speak_of_angles_and_conflicts():
                   infer="A", known=known, progress=False)
     misfit = calib.fit(calib.HStopData(theta, [2e-3] * 3, 1e-5, d=8e-4), infer="A",
                        known=known, progress=False).diagnostics["verdict"]
-    assert misfit.startswith("misfit: experiment 0 (Incline)")
+    assert misfit.startswith("Not ok: misfit. misfit: experiment 0 (Incline)")
     assert "stopping-height residuals worst at theta = 30 deg" in misfit
     assert "velocity" not in misfit and " d (" not in misfit
     hs = np.asarray(calib.h_stop(dict(A=50.0, mu_s=0.382), theta, d=8e-4))
@@ -520,4 +526,7 @@ def test_wrong_sign_readings_lead_with_the_misfit(shear):
                     known={"mu_s": 0.205, "b": 1.35}, method="map", progress=False)
     verdict = fit.diagnostics["verdict"]
     assert not fit.diagnostics["ok"]
-    assert verdict.startswith("misfit: experiment 0 (Shear) disagrees with the model")
+    assert verdict.startswith("Not ok: misfit")
+    assert verdict.split(". ", 1)[1].startswith(
+        "misfit: experiment 0 (Shear) disagrees with the model")
+    assert fit.diagnostics["checks"][0]["experiment"] == 0

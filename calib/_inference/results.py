@@ -25,6 +25,36 @@ from .checks import (
 _RHAT_OK = 1.01
 # The share of no-flow predictions above which every draw counts as rigid.
 _ALL_RIGID = 0.99
+
+
+def _verdict(checks, ok) -> str:
+    """One headline (what is wrong, in order of consequence; or that nothing is), then
+    every check's message in the same order."""
+    if not checks:
+        return "all checks passed"
+    kinds = list(dict.fromkeys(c["kind"] for c in checks if c["severity"] == "problem"))
+    if not ok:
+        headline = "Not ok: " + ", ".join(kinds)
+    elif any(c["severity"] == "caution" for c in checks):
+        headline = "Ok, with cautions"
+    else:
+        headline = "Ok"
+    return headline + ". " + "; ".join(c["message"] for c in checks)
+
+
+def _note_kind(note: str) -> str:
+    """The kind of a fit's note (`calib._inference.fit` writes them), for the headline."""
+    for words, kind in (("prior-data conflict", "prior-data conflict"),
+                        ("carry no information", "prior-dominated parameter"),
+                        ("piled against the prior", "prior bound"),
+                        ("flow/no-flow threshold", "flow threshold"),
+                        ("Laplace approximation", "Laplace approximation"),
+                        ("MAP search stopped", "inexact mode"),
+                        ("every reading is 0", "no noise scale"),
+                        ("identif", "identifiability")):
+        if words in note:
+            return kind
+    return "note"
 _ESS_OK = 400
 # One interval convention everywhere (summary, interval, the plots' marginals and
 # predictive bands, the command line): the 94 % highest-density interval, ArviZ's
@@ -213,59 +243,81 @@ class Fit:
     def diagnostics(self) -> dict:
         """R-hat, bulk and tail ESS, divergences and solver failures; the forward solves
         spent (`solves`) and a MAP's importance correction (`importance`); the misfit of
-        every
-        experiment (`misfit`: chi^2, posterior-predictive p-value, residuals, PSIS-LOO
-        and LOO-PIT) and the tension between experiments (`tension`; see
-        `calib._inference.checks`); with a verdict. `ok` is False on a significant misfit (1 %
-        family-wise) or a tension above 3 sd."""
+        every experiment (`misfit`: chi^2, posterior-predictive p-value, residuals,
+        PSIS-LOO and LOO-PIT) and the tension between experiments (`tension`; see
+        `calib._inference.checks`).
+
+        `checks`: every finding, in order of consequence, as {kind, severity ("problem",
+        "caution" or "info"), message, parameter, experiment}: first what is wrong with
+        the answer (misfit, tension, a one-sided likelihood, no flow in any draw), then
+        the method's caveat, the fit's notes (a prior-dominated parameter, a prior-data
+        conflict, ...), failed solves, and the sampler's statistics. `ok` is False when
+        any is a problem. `verdict`: a headline ("Not ok: misfit, sampler", "Ok, with
+        cautions", or "all checks passed") and then every message in that order."""
         (rhat, ess_bulk, ess_tail), caveats, sampling = self.sampler.diagnose(self)
         stats = self.posterior["sample_stats"].to_dataset()
         divergences = int(np.asarray(stats["diverging"]).sum())
         failures = self.solver_failures
         no_flow = any(share > 0 for share in self.rigid_shares)
-        # The consequences lead (the model does not make the data; experiments disagree;
-        # an end of an interval is the prior's), then the notes, then what the sampler's
-        # statistics say.
         misfit = self.misfit_checks()
-        consequences = [misfit_message(e) for e in misfit if e["flagged"]]
+        checks = []  # (kind, severity, message, parameter, experiment), in verdict order
+
+        def add(kind, severity, message, parameter=None, experiment=None):
+            checks.append({"kind": kind, "severity": severity, "message": message,
+                           "parameter": parameter, "experiment": experiment})
+
+        # The consequences lead: the model does not make the data; experiments disagree;
+        # an end of an interval is the prior's; the readings show no flow at all.
+        for e in misfit:
+            if e["flagged"]:
+                add("misfit", "problem", misfit_message(e), experiment=e["experiment"])
         tense = [e for e in self.tension or [] if e.get("flagged")]
         if any(e["kind"] == "parameter" for e in tense):  # the combination says it again
             tense = [e for e in tense if e["kind"] == "parameter"]
-        consequences += [tension_message(e) for e in tense]
-        consequences += [one_sided_message(e, self.interval(e["parameter"]), no_flow)
-                         for e in self.one_sided]
+        for e in tense:
+            add("tension", "problem", tension_message(e), parameter=e.get("parameter"))
+        for e in self.one_sided:
+            add("one-sided likelihood", "problem",
+                one_sided_message(e, self.interval(e["parameter"]), no_flow),
+                parameter=e["parameter"])
         if self.rigid_shares and min(self.rigid_shares) >= _ALL_RIGID:
-            consequences.append(self._all_rigid_message())
-        advice = consequences + list(self.notes)
+            add("no flow in any draw", "problem", self._all_rigid_message())
+        # Then what the method cannot say (a Laplace approximation, a single point), the
+        # fit's notes, failed solves, and last the sampler's statistics.
+        for caveat in caveats:
+            add("method", "caution", caveat)
+        for note in self.notes:
+            add(_note_kind(note), "problem", note)
         if failures:
-            advice.append(f"{failures} posterior-predictive draws hold a failed solve")
+            add("failed solves", "problem",
+                f"{failures} posterior-predictive draws hold a failed solve")
         if no_flow and divergences:
             # The divergences sit at the kink where the flow starts: not a step-size issue.
             sampling = [a if "divergent transitions" not in a else
                         f"{divergences} divergent transitions, at the flow/no-flow threshold "
                         "(the likelihood has a kink where the flow starts): a higher "
                         "target_accept does not remove them" for a in sampling]
-        advice += sampling
+        for a in sampling:
+            add("sampler", "problem", a)
         # A physical no-flow prediction is information, not a failure of the fit.
-        problems = list(advice)
         for k, share in enumerate(self.rigid_shares):
             if share > 0:
-                advice.append(f"experiment {k}: {share:.0%} of the draws predict no flow "
-                              "(the rigid state: A above the critical value of the scene)")
-        ok = not problems
-        # What the method cannot say (a Laplace approximation, a single point) follows the
-        # consequences.
-        advice = advice[:len(consequences)] + list(caveats) + advice[len(consequences):]
-        # Cautions that do not fail the fit: the verdict names them.
-        advice.extend(e["note"] for e in misfit if e["note"] and not e["flagged"])
+                add("no flow", "info", f"experiment {k}: {share:.0%} of the draws predict "
+                    "no flow (the rigid state: A above the critical value of the scene)",
+                    experiment=k)
+        # Cautions that do not fail the fit.
+        for e in misfit:
+            if e["note"] and not e["flagged"]:
+                add("misfit", "caution", e["note"], experiment=e["experiment"])
         if self.importance is not None and not self.sampler.independent_draws:
-            advice.append(f"MAP fell back to NUTS: the Laplace approximation cannot be "
-                          f"trusted here ({self.importance['reason']})")
+            add("fallback", "caution", f"MAP fell back to NUTS: the Laplace approximation "
+                f"cannot be trusted here ({self.importance['reason']})")
+        ok = not any(c["severity"] == "problem" for c in checks)
         return {"rhat": rhat, "ess_bulk": ess_bulk, "ess_tail": ess_tail,
                 "divergences": divergences, "solver_failures": failures,
                 "misfit": misfit, "tension": self.tension, "solves": dict(self.solves),
-                "importance": self.importance, "ok": ok,
-                "verdict": "all checks passed" if not advice else "; ".join(advice)}
+                "importance": self.importance, "ok": ok, "checks": checks,
+                "verdict": _verdict(checks, ok)}
 
     def _all_rigid_message(self) -> str:
         """Every draw predicts the rigid layer: the likelihood is the same for all of them,
