@@ -530,3 +530,20 @@ def test_wrong_sign_readings_lead_with_the_misfit(shear):
     assert verdict.split(". ", 1)[1].startswith(
         "misfit: experiment 0 (Shear) disagrees with the model")
     assert fit.diagnostics["checks"][0]["experiment"] == 0
+
+
+@pytest.mark.slow
+def test_a_prior_dominated_parameter_is_a_caution_while_others_are_answered(shear):
+    """A slow shear profile fixes A (mu_s known) but hardly b, the quasi-static regime: the
+    fit was "flagged" for b alone. b is now a caution on b, the fit ok; a fit whose every
+    parameter is its prior stays not ok (`test_a_reading_at_the_fixed_wall_...`)."""
+    y, u, sigma = _shear_data(shear)
+    fit = calib.fit(calib.Data(shear, y, u, sigma=sigma), infer=("A", "b"),
+                    known={"mu_s": 0.205}, method="map", progress=False)
+    diag = fit.diagnostics
+    blind = [c for c in diag["checks"] if c["kind"] == "prior-dominated parameter"]
+    assert [(c["parameter"], c["severity"]) for c in blind] == [("b", "caution")]
+    assert diag["ok"] and diag["verdict"].startswith("Ok, with cautions. ")
+    assert "no information about b" in diag["verdict"]
+    lo, hi = fit.interval("A")
+    assert lo < SHEAR_CASE["A"] < hi

@@ -286,8 +286,14 @@ class Fit:
         # fit's notes, failed solves, and last the sampler's statistics.
         for caveat in caveats:
             add("method", "caution", caveat)
+        # A parameter the data leave at its prior is a caution on that parameter while
+        # others are identified (the fit answers them), a problem when none is.
+        blind = [n for n in self.infer if f"no information about {n}:" in " ".join(self.notes)]
         for note in self.notes:
-            add(_note_kind(note), "problem", note)
+            kind = _note_kind(note)
+            named = next((n for n in blind if f"no information about {n}:" in note), None)
+            add(kind, "caution" if named and len(blind) < len(self.infer) else "problem", note,
+                parameter=named)
         if failures:
             add("failed solves", "problem",
                 f"{failures} posterior-predictive draws hold a failed solve")
