@@ -45,3 +45,24 @@ def finite_vector(where: str, name: str, value) -> np.ndarray | jax.Array:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{where}: `{name}` contains NaN or infinite values")
     return arr
+
+
+def real_array(where: str, name: str, value, shapes: str = "a scalar or a 1-D array"):
+    """`value` as a float array of at least one dimension, and its entries finite; a
+    ValueError from `where` naming `name` when it holds complex values, non-numbers or
+    NaN or infinite values (the index of the first few rows that do). `shapes` says in
+    the message what `name` may be."""
+    raw = np.asarray(value)
+    if np.iscomplexobj(raw):
+        raise ValueError(f"{where}: `{name}` must be real, got complex values")
+    try:
+        arr = np.atleast_1d(raw.astype(float))
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: `{name}` must be numbers ({shapes}), got "
+                         f"{type(value).__name__} {str(value)[:40]!r}") from None
+    finite = np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)
+    if not finite.all():
+        raise ValueError(f"{where}: `{name}` contains NaN or infinite values at index "
+                         f"{np.flatnonzero(~finite)[:5].tolist()}")
+    return arr
+

@@ -18,13 +18,13 @@ def _data(**kw):
 
 @pytest.mark.parametrize("kw, match", [
     (dict(y=np.array([])), "no points"),
-    (dict(u=np.array([0.0, math.nan, 0, 0, 0])), "`u` has NaN"),
+    (dict(u=np.array([0.0, math.nan, 0, 0, 0])), "`u` contains NaN"),
     (dict(y=np.array([0.0, 1.0, 2.0, 3.0, 4.0])), r"`y` must lie in \[0, H\]"),
     (dict(u=np.zeros(4)), "`u` has 4 values but `y` has 5"),
     (dict(sigma=-1.0), "`sigma` must be positive"),
     (dict(sigma=np.array([1e-6, 1e-6])), "`sigma` has 2 values"),
     (dict(t=np.array([-1.0, 0, 0, 0, 0])), "`t` must be non-negative"),
-    (dict(t=np.array([0.1, math.inf, 0.1, 0.1, 0.1])), "`t` has NaN or infinite"),
+    (dict(t=np.array([0.1, math.inf, 0.1, 0.1, 0.1])), "`t` contains NaN or infinite"),
     (dict(wall_stress=10.0), "together"),
     (dict(wall_stress=10.0, wall_stress_sigma=0.0), "`wall_stress_sigma` must be positive"),
     (dict(scene="shear"), "`scene` must be"),

@@ -42,24 +42,14 @@ from .._files import replace_atomically
 from .._forward.slip import InferSlip, check_slip, slip_from_toml, slip_toml
 from .._scenes.boundary import ZeroFlux, from_toml
 from .._scenes.planar import SCENES, Scene, check_scene
+from .._validate import real_array
 from .noise import AbstractNoise, KnownNoise, check_noise, noise_from_toml
 
 
 def _vector(name, value, n=None):
-    raw = np.asarray(value)
-    if np.iscomplexobj(raw):
-        raise ValueError(f"calib.Data: `{name}` must be real, got complex values")
-    try:
-        arr = np.atleast_1d(raw.astype(float))
-    except (TypeError, ValueError):
-        raise ValueError(f"calib.Data: `{name}` must be numbers (a scalar or a 1-D array), "
-                         f"got {type(value).__name__} {str(value)[:40]!r}") from None
+    arr = real_array("calib.Data", name, value)
     if arr.ndim != 1:
         raise ValueError(f"calib.Data: `{name}` must be 1-D, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        bad = np.flatnonzero(~np.isfinite(arr))
-        raise ValueError(f"calib.Data: `{name}` has NaN or infinite values at index "
-                         f"{bad[:5].tolist()}")
     if n is not None and arr.size != n:
         raise ValueError(f"calib.Data: `{name}` has {arr.size} values but `y` has {n} "
                          "positions")

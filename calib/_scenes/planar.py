@@ -32,7 +32,7 @@ import numpy as np
 from .._forward import physics as phys
 from .._forward.steady import ChannelSteady, ShearSteady
 from .._forward.transient import solve_inertial, solve_quasistatic, solve_quasistatic_channel
-from .._validate import finite_scalar, is_concrete
+from .._validate import finite_scalar, is_concrete, real_array
 from .boundary import FluidityCondition, ZeroFlux, check_condition
 
 SCENES: dict = {}
@@ -165,25 +165,18 @@ class AbstractScene(eqx.Module):
         if not is_concrete(x):
             x = jnp.asarray(x, dtype=float)
             return x[:, None] if x.ndim == 1 and self.dim == 1 else x
-        arr = np.asarray(x)
-        if np.iscomplexobj(arr):
-            raise ValueError(f"{where}: `{name}` must be real, got complex values")
-        try:
-            arr = np.atleast_1d(arr.astype(float))
-        except (TypeError, ValueError):
-            raise ValueError(f"{where}: `{name}` must be numbers, got {type(x).__name__} "
-                             f"{str(x)[:40]!r}") from None
+        shapes = "(n,) or (n, 1)" if self.dim == 1 else f"(n, {self.dim})"
+        if np.size(x) == 0:
+            raise ValueError(f"{where}: `{name}` must be a non-empty array of shape {shapes} "
+                             f"(positions in calib.{type(self).__name__}), got shape "
+                             f"{np.shape(x)}")
+        arr = real_array(where, name, x, f"shape {shapes}")
         if arr.ndim == 1 and self.dim == 1:
             arr = arr[:, None]
-        if arr.ndim != 2 or arr.shape[1] != self.dim or arr.shape[0] == 0:
-            shapes = "(n,) or (n, 1)" if self.dim == 1 else f"(n, {self.dim})"
+        if arr.ndim != 2 or arr.shape[1] != self.dim:
             raise ValueError(f"{where}: `{name}` must be a non-empty array of shape {shapes} "
                              f"(positions in calib.{type(self).__name__}), got shape "
                              f"{arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
-            raise ValueError(f"{where}: `{name}` contains NaN or infinite values at index "
-                             f"{bad[:5].tolist()}")
         lo, hi = self.domain
         if is_concrete(lo) and is_concrete(hi):
             lo, hi = float(lo), float(hi)
