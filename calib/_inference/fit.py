@@ -43,6 +43,7 @@ from .._solve import require_float64
 from .checks import one_sided, tension
 from .importance import corrected, weigh
 from .methods import MAP, PINN, as_method
+from .modes import SECOND_MODE_MASS, search_all, weigh_modes
 from .priors import default_priors
 from .programs import Programs, noise_site, observations, programs_for
 from .results import Fit
@@ -337,6 +338,9 @@ class _Job:
     # corrected or the checked plain draws): per experiment `Programs.predict`'s outputs,
     # one per draw.
     forward: list | None = None
+    # Every mode the search found (`calib._inference.modes`), best first: values, log
+    # posterior, weight; one entry when one parameter is inferred or one mode was found.
+    modes: list = dataclasses.field(default_factory=list)
 
 
 def plan_for(method, *, max_predictive=1000, check_identifiability=True,
@@ -491,8 +495,11 @@ class Stages:
             for job, n in zip(jobs, evaluations, strict=True):
                 job.solves["mode"] = int(n)
         else:
-            x, steps, _, g_max, first.solves["mode"] = programs.find_mode(first.obs,
-                                                                          first.start_values)
+            result = programs.find_mode(first.obs, first.start_values)
+            first.solves["mode"] = result[4]
+            if len(self.infer) > 1:  # one parameter's posterior has one mode in practice
+                result = self._every_mode(first, result)
+            x, steps, _, g_max, _ = result
             found = [(x, steps, g_max, {k: float(v) for k, v in programs.values(x).items()})]
         _share(jobs, "point_estimate", time.perf_counter() - t)
         if self.batched and hessians:
@@ -508,6 +515,30 @@ class Stages:
             self._say("mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
                       + f" ({map_iters} L-BFGS steps, {job.timings['point_estimate']:.1f} s)")
             _check_convergence(programs, job, map_iters, g_max, laplace=hessians)
+
+    def _every_mode(self, job, first):
+        """Screen the prior's central region for other modes (`calib._inference.modes`);
+        keep them all in `job.modes`, best first, and return the best one's search."""
+        programs = self.programs
+        t = time.perf_counter()
+        found, cost = search_all(programs, job.obs, first, job.priors, self.infer,
+                                 job.start_values)
+        job.solves["mode"] += cost
+        weights = [1.0]
+        if len(found) > 1:
+            weights, solves = weigh_modes(programs, job.obs, found)
+            job.solves["modes_hessian"] = solves
+        job.modes = [{"values": {p: float(v) for p, v in programs.values(x).items()
+                                 if p in self.infer},
+                      "log_posterior": -u, "weight": w, "steps": int(steps)}
+                     for (x, u, steps, _), w in zip(found, weights, strict=True)]
+        if len(found) > 1:
+            self._say(f"{len(found)} modes: " + "; ".join(
+                ", ".join(f"{p} = {v:.4g}" for p, v in m["values"].items())
+                + f" (log posterior {m['log_posterior']:.1f}, weight {m['weight']:.2g})"
+                for m in job.modes) + f" ({time.perf_counter() - t:.1f} s)")
+        x, u, steps, g_max = found[0]
+        return x, steps, u, g_max, job.solves["mode"]
 
     def check_points(self):
         """Refuse a non-finite point; check identifiability there (not at the prior
@@ -561,7 +592,7 @@ class Stages:
             runs = [({k: v[n] for k, v in draws.items()}, {k: v[n] for k, v in out.items()},
                      tuple(int(c) for c in steps[n])) for n in range(len(order))]
         else:
-            runs = [programs.nuts(jobs[i].obs, jobs[i].mode, keys[i], report=report)
+            runs = [programs.nuts(jobs[i].obs, _chain_starts(jobs[i]), keys[i], report=report)
                     for i in order]
         for i, (draws, out, (warm, sampled)) in zip(order, runs, strict=True):
             samples[i], stats[i] = draws, out
@@ -646,10 +677,21 @@ class Stages:
                 ppc_draws=np.shape(f[infer[0]])[0] // num_chains, ppc_thin=thin,
                 predictive_failures=failures, point_estimates=job.points,
                 pinn=job.pinn_result, rigid_shares=rigid, one_sided=flat_sides,
+                modes=job.modes,
                 notes=job.notes,
                 tension=tension_entries, solves=job.solves, importance=job.importance,
                 programs=origins))
         return fits
+
+
+def _chain_starts(job: _Job):
+    """Where a fit's chains start: its mode, or every mode that carries more than
+    `SECOND_MODE_MASS` of the approximate mass (the chains take them in turn), so that
+    R-hat sees chains that do not cross between them."""
+    weighty = [m for m in job.modes if not m["weight"] <= SECOND_MODE_MASS]
+    if len(weighty) < 2:
+        return job.mode
+    return [dict(job.mode) | m["values"] for m in weighty]
 
 
 def _batches_nuts(programs, fits: int) -> bool:

@@ -647,8 +647,9 @@ class Programs:
         return self._over_chains(lambda s: jax.lax.scan(step, s, None, length=self.chunk),
                                  state)
 
-    def nuts(self, obs, start: dict, rng_key, report=None):
-        """Run the chains from `start`; return (draws by site, sample stats, each shaped
+    def nuts(self, obs, start: dict | list, rng_key, report=None):
+        """Run the chains from `start` (a point, or a list of points the chains take in
+        turn: the posterior's modes); return (draws by site, sample stats, each shaped
         (chains, draws); leapfrog steps of all chains, warm-up included: (warm-up,
         sampling)). `report(done, total, seconds)` is called after every chunk."""
         k_start, k_chains = jax.random.split(rng_key)
@@ -656,9 +657,11 @@ class Programs:
         # The starts are arguments (not constants), so the program serves every fit. Each
         # chain starts a little apart (5 % in the unconstrained coordinates) so that R-hat
         # can tell chains that never met.
-        z0 = {name: v + 0.05 * jax.random.normal(jax.random.fold_in(k_start, i),
-                                                 (self.num_chains,))
-              for i, (name, v) in enumerate(self.unconstrain(start).items())}
+        points = [self.unconstrain(s) for s in (start if isinstance(start, list) else [start])]
+        z0 = {name: jnp.stack([jnp.asarray(points[c % len(points)][name])
+                               for c in range(self.num_chains)])
+              + 0.05 * jax.random.normal(jax.random.fold_in(k_start, i), (self.num_chains,))
+              for i, name in enumerate(points[0])}
         state = self._run("nuts_init", self._nuts_init, obs, z0, keys, split=True)
         # NumPyro's sample kernel reads settings that only tracing its init kernel sets: a
         # chunk program that must be traced needs that trace even when init was loaded.

@@ -21,6 +21,7 @@ from .checks import (
     one_sided_message,
     tension_message,
 )
+from .modes import SECOND_MODE_MASS
 
 _RHAT_OK = 1.01
 # The share of no-flow predictions above which every draw counts as rigid.
@@ -40,6 +41,21 @@ def _verdict(checks, ok) -> str:
     else:
         headline = "Ok"
     return headline + ". " + "; ".join(c["message"] for c in checks)
+
+
+def _modes_message(modes, sampled: bool) -> str:
+    """The verdict on several modes: their values and weights, which one is reported."""
+    def values(m):
+        return ", ".join(f"{p} = {v:.3g}" for p, v in m["values"].items())
+
+    listed = "; ".join(f"{values(m)} (log posterior {m['log_posterior']:.1f}, "
+                       + (f"{m['weight']:.0%} of the mass)" if m["weight"] == m["weight"]
+                          else "weight unknown: its Hessian is not positive definite)")
+                       for m in modes)
+    how = ("the chains started at the modes, so R-hat says whether they mixed" if sampled
+           else "the estimate and its interval describe the first only; use method='nuts'")
+    return (f"the posterior has {len(modes)} modes: {listed}; the best one (highest log "
+            f"posterior) is reported, {how}")
 
 
 def _note_kind(note: str) -> str:
@@ -150,6 +166,7 @@ class Fit:
     point_estimates: dict = dataclasses.field(default_factory=dict)
     rigid_shares: list = dataclasses.field(default_factory=list)
     one_sided: list = dataclasses.field(default_factory=list)
+    modes: list = dataclasses.field(default_factory=list)
     notes: list = dataclasses.field(default_factory=list)
     pinn: object = dataclasses.field(default=None, repr=False)
     misfit: list = dataclasses.field(default_factory=list, repr=False)
@@ -166,7 +183,7 @@ class Fit:
     def build(cls, *, samples, sample_stats, predictive, loglik, experiments, infer, known,
               method, mode, timings, num_chains, num_samples, ppc_draws, ppc_thin=1,
               predictive_failures=0, point_estimates=None, pinn=None, rigid_shares=None,
-              one_sided=None,
+              one_sided=None, modes=None,
               notes=None, tension=None, solves=None, importance=None, programs=None):
         import arviz as az
 
@@ -225,6 +242,7 @@ class Fit:
                    experiments=list(experiments), solver_failures=int(predictive_failures),
                    point_estimates=dict(point_estimates or {}), pinn=pinn,
                    rigid_shares=list(rigid_shares or []), one_sided=list(one_sided or []),
+                   modes=list(modes or []),
                    notes=list(notes or []),
                    misfit=checks, tension=None if tension is None else list(tension),
                    solves=dict(solves or {}),
@@ -282,6 +300,13 @@ class Fit:
                 parameter=e["parameter"])
         if self.rigid_shares and min(self.rigid_shares) >= _ALL_RIGID:
             add("no flow in any draw", "problem", self._all_rigid_message())
+        others = [m for m in self.modes[1:] if not m["weight"] <= SECOND_MODE_MASS]
+        if others:
+            # A Laplace approximation or draws about one mode miss the others' mass; NUTS
+            # chains started at every mode let R-hat judge whether they mixed.
+            chains = not (self.sampler.independent_draws or self.sampler.single_point)
+            add("several modes", "caution" if chains else "problem",
+                _modes_message(self.modes, chains))
         # Then what the method cannot say (a Laplace approximation, a single point), the
         # fit's notes, failed solves, and last the sampler's statistics.
         for caveat in caveats:
@@ -323,6 +348,7 @@ class Fit:
                 "divergences": divergences, "solver_failures": failures,
                 "misfit": misfit, "tension": self.tension, "solves": dict(self.solves),
                 "importance": self.importance, "ok": ok, "checks": checks,
+                "modes": self.modes,
                 "verdict": _verdict(checks, ok)}
 
     def _all_rigid_message(self) -> str:

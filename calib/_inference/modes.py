@@ -1,0 +1,105 @@
+"""Every mode of a posterior, not only the one a search from the prior medians reaches.
+
+A posterior of several material parameters can have more than one local maximum (on
+particle data, (A, mu_s, b) from a velocity profile and the wall stress: one near b ~ 1
+and one at b ~ 50, which a start reaches depending on where it is). After the search
+from the starting values, the prior's central region is screened: a Latin hypercube of
+`SCREEN` points over the central 90 % of each inferred parameter's prior (the other
+latent sites at their starting values), one batched evaluation of the potential. From
+the best screened point that lies away from every mode found so far, L-BFGS searches
+again; a search that ends at a known mode stops the hunt (`MAX_SEARCHES` in all). The
+modes found are merged (`SAME_MODE` apart in the unconstrained coordinates, log units
+for the default priors) and, when there are several, weighed by their Laplace evidence,
+exp(-U) (2 pi)^(d/2) det(H)^(-1/2) (Kass & Raftery, JASA 90, 773, 1995, section 4.1),
+U the potential and H its Hessian at the mode. The screen is fixed (one seed for every
+fit), so a fit's list of modes does not depend on its `seed`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.flatten_util
+import numpy as np
+
+# Points of the screen, searches in all (the first, from the starting values, included),
+# and the distance (unconstrained coordinates) within which two searches found one mode.
+SCREEN = 64
+MAX_SEARCHES = 3
+SAME_MODE = 0.05
+# A second mode with more of the approximate posterior mass than this is reported.
+SECOND_MODE_MASS = 0.01
+_SCREEN_SEED = 20261224
+_CENTRAL = (0.05, 0.95)
+
+
+def _quantiles(prior, q):
+    """The prior's quantiles `q` (its inverse cdf where it has one, else 4000 draws')."""
+    try:
+        return np.asarray(prior.icdf(np.asarray(q)), dtype=float)
+    except NotImplementedError:
+        draws = np.asarray(prior.sample(jax.random.PRNGKey(_SCREEN_SEED), (4000,)))
+        return np.quantile(draws, q)
+
+
+def screen(programs, priors, infer, start_values, count=SCREEN) -> np.ndarray:
+    """(count, dim) flat unconstrained points: a Latin hypercube over the central 90 % of
+    each inferred parameter's prior, the other sites at `start_values`."""
+    rng = np.random.default_rng(_SCREEN_SEED)
+    strata = np.stack([rng.permutation(count) for _ in infer], axis=1)
+    u = (strata + rng.uniform(size=strata.shape)) / count
+    q = _CENTRAL[0] + (_CENTRAL[1] - _CENTRAL[0]) * u
+    columns = {p: _quantiles(priors[p], q[:, j]) for j, p in enumerate(infer)}
+    points = []
+    for i in range(count):
+        values = dict(start_values) | {p: float(columns[p][i]) for p in infer}
+        points.append(np.asarray(jax.flatten_util.ravel_pytree(
+            programs.unconstrain(values))[0]))
+    return np.stack(points)
+
+
+def search_all(programs, obs, first, priors, infer, start_values):
+    """Every mode the screen leads to: a list of (x, potential, steps, largest gradient,
+    evaluations), best first, merged; and the potential evaluations the hunt cost
+    (screen and extra searches). `first`: `Programs.find_mode`'s result from the
+    starting values."""
+    x0, steps0, u0, g0, _ = first
+    modes = [(np.asarray(x0), float(u0), steps0, g0)]
+    xs = screen(programs, priors, infer, start_values)
+    potential, _ = programs.potentials(obs, xs)
+    cost = len(xs)
+    order = [i for i in np.argsort(potential) if np.isfinite(potential[i])]
+    for _ in range(MAX_SEARCHES - 1):
+        far = [i for i in order
+               if min(np.max(np.abs(xs[i] - m[0])) for m in modes) > 10 * SAME_MODE]
+        if not far:
+            break
+        start = programs.values(xs[far[0]])
+        x, steps, u, g, evaluations = programs.find_mode(obs, {k: float(v) for k, v in
+                                                               start.items()})
+        cost += evaluations
+        x = np.asarray(x)
+        if not np.isfinite(u) or any(np.max(np.abs(x - m[0])) < SAME_MODE for m in modes):
+            break  # back at a known mode (or nowhere): the screen holds no other basin
+        modes.append((x, float(u), steps, g))
+    modes.sort(key=lambda m: m[1])
+    return modes, cost
+
+
+def weigh_modes(programs, obs, modes) -> tuple[list[float], int]:
+    """Each mode's share of the approximate posterior mass (Laplace evidence), and the
+    solves the Hessians took; NaN for a mode whose Hessian is not positive definite."""
+    log_evidence, solves = [], 0
+    for x, u, _, _ in modes:
+        hessian, n = programs.hessian(obs, x)
+        solves += n
+        sign, logdet = np.linalg.slogdet(0.5 * (hessian + hessian.T))
+        eig_ok = np.all(np.linalg.eigvalsh(0.5 * (hessian + hessian.T)) > 0)
+        log_evidence.append(-u + 0.5 * len(x) * np.log(2 * np.pi) - 0.5 * logdet
+                            if sign > 0 and eig_ok else np.nan)
+    log_evidence = np.asarray(log_evidence)
+    finite = np.isfinite(log_evidence)
+    weights = np.full(len(modes), np.nan)
+    if finite.any():
+        w = np.exp(log_evidence[finite] - log_evidence[finite].max())
+        weights[finite] = w / w.sum()
+    return [float(w) for w in weights], solves
