@@ -7,7 +7,9 @@ from the starting values, the prior's central region is screened: a Latin hyperc
 `SCREEN` points over the central 90 % of each inferred parameter's prior (the other
 latent sites at their starting values), one batched evaluation of the potential. From
 the best screened point that lies away from every mode found so far, L-BFGS searches
-again; a search that ends at a known mode stops the hunt (`MAX_SEARCHES` in all). The
+again (its first `FIRST_STEPS` steps, then on to convergence unless it is already
+near a known mode); a search that ends at a known mode stops the hunt (`MAX_SEARCHES` in
+all). The
 modes found are merged (`SAME_MODE` apart in the unconstrained coordinates, log units
 for the default priors) and, when there are several, weighed by their Laplace evidence,
 exp(-U) (2 pi)^(d/2) det(H)^(-1/2) (Kass & Raftery, JASA 90, 773, 1995, section 4.1),
@@ -26,6 +28,8 @@ import numpy as np
 SCREEN = 64
 MAX_SEARCHES = 3
 SAME_MODE = 0.05
+# L-BFGS steps of an extra search before it is checked for heading to a known mode.
+FIRST_STEPS = 12
 # A second mode with more of the approximate posterior mass than this is reported.
 SECOND_MODE_MASS = 0.01
 _SCREEN_SEED = 20261224
@@ -73,16 +77,29 @@ def search_all(programs, obs, first, priors, infer, start_values):
                if min(np.max(np.abs(xs[i] - m[0])) for m in modes) > 10 * SAME_MODE]
         if not far:
             break
-        start = programs.values(xs[far[0]])
-        x, steps, u, g, evaluations = programs.find_mode(obs, {k: float(v) for k, v in
-                                                               start.items()})
+        start = {k: float(v) for k, v in programs.values(xs[far[0]]).items()}
+        # A few steps first: a search headed for a known mode is stopped there (the
+        # unimodal case, where the full search would only find that mode again).
+        x, steps, u, g, evaluations = programs.find_mode(obs, start, FIRST_STEPS)
         cost += evaluations
         x = np.asarray(x)
-        if not np.isfinite(u) or any(np.max(np.abs(x - m[0])) < SAME_MODE for m in modes):
+        if not np.isfinite(u) or _near_known(x, modes, 10 * SAME_MODE):
+            break
+        if steps >= FIRST_STEPS:  # not converged yet: on to the end
+            more = programs.find_mode(obs, {k: float(v) for k, v in
+                                            programs.values(x).items()})
+            cost += more[4]
+            x, u, g = np.asarray(more[0]), more[2], more[3]
+            steps += more[1]
+        if not np.isfinite(u) or _near_known(x, modes, SAME_MODE):
             break  # back at a known mode (or nowhere): the screen holds no other basin
         modes.append((x, float(u), steps, g))
     modes.sort(key=lambda m: m[1])
     return modes, cost
+
+
+def _near_known(x, modes, distance) -> bool:
+    return any(np.max(np.abs(x - m[0])) < distance for m in modes)
 
 
 def weigh_modes(programs, obs, modes) -> tuple[list[float], int]:

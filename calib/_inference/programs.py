@@ -427,13 +427,15 @@ class Programs:
         energy = self._potential_fn(obs)
         return lambda x: energy(self._unravel(x))
 
-    def find_mode(self, obs, start: dict):
+    def find_mode(self, obs, start: dict, max_iter: int | None = None):
         """(flat unconstrained mode, L-BFGS steps, potential there, largest gradient,
         potential evaluations: the start's, the line searches' trial points and each
-        step's; with or without a gradient, each is one solve of every experiment)."""
+        step's; with or without a gradient, each is one solve of every experiment).
+        `max_iter` (default: the budget's) is an argument of the compiled program."""
         x0, _ = jax.flatten_util.ravel_pytree(self.unconstrain(start))
+        steps = self.max_iter if max_iter is None else max_iter
         x, it, value, g, evaluations = self._run("map", self._map, obs, x0,
-                                                 jnp.asarray(self.max_iter))
+                                                 jnp.asarray(steps))
         return x, int(it), float(value), float(jnp.max(jnp.abs(g))), int(evaluations)
 
     def hessian(self, obs, x):
