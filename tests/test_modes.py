@@ -55,3 +55,23 @@ def test_chains_start_at_every_mode_that_carries_mass():
     assert _chain_starts(job) == [mode, {"A": 0.81, "b": 0.5, "sigma": 1e-3}]
     job.modes = job.modes[:1]
     assert _chain_starts(job) is mode
+
+
+def test_the_screen_is_a_latin_hypercube_of_the_central_prior(shear):
+    """Each inferred parameter's column holds one point in each of `SCREEN` equal strata
+    of its prior's central 90 % (in probability); the other sites keep their starts."""
+    from calib._inference import fit as fit_module
+    from calib._inference.modes import SCREEN, screen
+
+    y = np.linspace(0.1, 0.9, 6) * float(shear.H)
+    data = calib.Data(shear, y, np.ones(6) * 1e-5)  # sigma unknown: a noise site too
+    plan = fit_module.plan_for("map", progress=False)
+    job = fit_module.make_job(data, ("A", "b"), {"mu_s": 0.2}, None, plan, 0)
+    xs = screen(job.programs, job.priors, job.infer, job.start_values)
+    values = job.programs.values(xs)
+    assert xs.shape[0] == SCREEN
+    for p in ("A", "b"):
+        cdf = np.asarray(job.priors[p].cdf(jnp.asarray(values[p])))
+        strata = np.floor((cdf - 0.05) / 0.9 * SCREEN).astype(int)
+        assert sorted(strata) == list(range(SCREEN)), p
+    np.testing.assert_allclose(values["sigma"], job.start_values["sigma"], rtol=1e-12)

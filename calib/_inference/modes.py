@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import jax
 import jax.flatten_util
+import jax.numpy as jnp
 import numpy as np
+from numpyro.distributions.transforms import biject_to
 
 # Points of the screen, searches in all (the first, from the starting values, included),
 # and the distance (unconstrained coordinates) within which two searches found one mode.
@@ -52,13 +54,18 @@ def screen(programs, priors, infer, start_values, count=SCREEN) -> np.ndarray:
     strata = np.stack([rng.permutation(count) for _ in infer], axis=1)
     u = (strata + rng.uniform(size=strata.shape)) / count
     q = _CENTRAL[0] + (_CENTRAL[1] - _CENTRAL[0]) * u
-    columns = {p: _quantiles(priors[p], q[:, j]) for j, p in enumerate(infer)}
-    points = []
-    for i in range(count):
-        values = dict(start_values) | {p: float(columns[p][i]) for p in infer}
-        points.append(np.asarray(jax.flatten_util.ravel_pytree(
-            programs.unconstrain(values))[0]))
-    return np.stack(points)
+    # The flat layout is the sorted sites' (`jax.flatten_util.ravel_pytree` of a dict of
+    # scalars): the other sites keep their starting values, the inferred ones get the
+    # design's prior quantiles, mapped to the unconstrained coordinates column by column.
+    start = programs.unconstrain(dict(start_values))
+    x0 = np.asarray(jax.flatten_util.ravel_pytree(start)[0])
+    order = sorted(start)
+    points = np.tile(x0, (count, 1))
+    for j, p in enumerate(infer):
+        column = np.asarray(biject_to(programs.supports[p]).inv(
+            jnp.asarray(_quantiles(priors[p], q[:, j]))))
+        points[:, order.index(p)] = column
+    return points
 
 
 def search_all(programs, obs, first, priors, infer, start_values):
