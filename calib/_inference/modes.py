@@ -8,8 +8,8 @@ from the starting values, the prior's central region is screened: a Latin hyperc
 latent sites at their starting values), one batched evaluation of the potential. From
 the best screened point that lies away from every mode found so far, L-BFGS searches
 again (its first `FIRST_STEPS` steps, then on to convergence unless it is already
-near a known mode), then from the best point away from those modes and from the starts
-tried, `MAX_SEARCHES` searches in all. The
+near a known mode); a search that ends at a known mode stops the hunt (`MAX_SEARCHES` in
+all). The
 modes found are merged (`SAME_MODE` apart in the unconstrained coordinates, log units
 for the default priors) and, when there are several, weighed by their Laplace evidence,
 exp(-U) (2 pi)^(d/2) det(H)^(-1/2) (Kass & Raftery, JASA 90, 773, 1995, section 4.1),
@@ -79,14 +79,11 @@ def search_all(programs, obs, first, priors, infer, start_values):
     potential, _ = programs.potentials(obs, xs)
     cost = len(xs)
     order = [i for i in np.argsort(potential) if np.isfinite(potential[i])]
-    tried = []
     for _ in range(MAX_SEARCHES - 1):
-        # The best screened point away from every mode found and every start tried.
-        far = [i for i in order if not _near_known(xs[i], modes, 10 * SAME_MODE)
-               and not any(np.max(np.abs(xs[i] - t)) < 10 * SAME_MODE for t in tried)]
+        far = [i for i in order
+               if min(np.max(np.abs(xs[i] - m[0])) for m in modes) > 10 * SAME_MODE]
         if not far:
             break
-        tried.append(xs[far[0]])
         start = {k: float(v) for k, v in programs.values(xs[far[0]]).items()}
         # A few steps first: a search headed for a known mode is stopped there (the
         # unimodal case, where the full search would only find that mode again).
@@ -94,15 +91,16 @@ def search_all(programs, obs, first, priors, infer, start_values):
         cost += evaluations
         x = np.asarray(x)
         if not np.isfinite(u) or _near_known(x, modes, 10 * SAME_MODE):
-            continue
+            break
         if steps >= FIRST_STEPS:  # not converged yet: on to the end
             more = programs.find_mode(obs, {k: float(v) for k, v in
                                             programs.values(x).items()})
             cost += more[4]
             x, u, g = np.asarray(more[0]), more[2], more[3]
             steps += more[1]
-        if np.isfinite(u) and not _near_known(x, modes, SAME_MODE):
-            modes.append((x, float(u), steps, g))
+        if not np.isfinite(u) or _near_known(x, modes, SAME_MODE):
+            break  # back at a known mode (or nowhere): the screen holds no other basin
+        modes.append((x, float(u), steps, g))
     modes.sort(key=lambda m: m[1])
     return modes, cost
 
