@@ -237,7 +237,7 @@ def test_a_sharp_mode_is_not_flagged_for_an_immaterial_gradient(shear):
     data = calib.Data(shear, y, u, sigma=1e-4 * float(np.max(u)))
     fit = calib.fit(data, known=known_of(case), method="map", progress=False)
     assert fit.mode["A"] == pytest.approx(case["A"], rel=1e-5)
-    assert not [n for n in fit.notes if "MAP search" in n], fit.notes
+    assert not [n for n in fit.notes if "MAP search" in n["message"]], fit.notes
 
 
 def test_importance_weights_say_when_nothing_can_be_weighed_or_trusted():

@@ -526,8 +526,9 @@ class Stages:
         job.solves["mode"] += cost
         weights = [1.0]
         if len(found) > 1:
-            weights, solves = weigh_modes(programs, job.obs, found)
+            weights, hessians, solves = weigh_modes(programs, job.obs, found)
             job.solves["modes_hessian"] = solves
+            job.hess = hessians[0]  # the best mode's: the later stages need no other
         job.modes = [{"values": {p: float(v) for p, v in programs.values(x).items()
                                  if p in self.infer},
                       "log_posterior": -u, "weight": w, "steps": int(steps)}
@@ -553,7 +554,7 @@ class Stages:
                     job.solves["identifiability"] = 1
                 note = _check_identifiability(self.programs, job.obs, job.mode)
                 if note:
-                    job.notes.append(note)
+                    job.notes.append(_note("identifiability", note))
 
     # -- draws ---------------------------------------------------------------------------
 
@@ -720,12 +721,12 @@ def _check_convergence(programs, job: _Job, map_iters, g_max, *, laplace: bool):
     lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) else -1.0
     step = math.sqrt(job.x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
     if not step <= 1e-2:
-        job.notes.append(
-            f"the MAP search stopped after {map_iters} L-BFGS steps with gradient "
+        job.notes.append(_note(
+            "inexact mode", f"the MAP search stopped after {map_iters} L-BFGS steps with gradient "
             f"{g_max:.1e}" + (f" (up to {step:.1e} posterior sd from the mode)"
                               if math.isfinite(step) else "")
             + ": the mode may be inexact"
-            + (" (the Laplace approximation with it)" if laplace else ""))
+            + (" (the Laplace approximation with it)" if laplace else "")))
 
 
 def _laplace(programs, jobs, obs_batch, options, num_draws, progress):
@@ -792,13 +793,19 @@ def _laplace(programs, jobs, obs_batch, options, num_draws, progress):
         if options.importance:
             job.importance["fallback"] = "warn"
             job.forward = None  # its solves are the corrected draws', not the plain ones'
-        job.notes.append(_laplace_note(record))
+        job.notes.append(_note("Laplace approximation", _laplace_note(record)))
         draws[i] = None  # the plain draws, with the note
     stacked = [plain[i] if d is None else d for i, d in enumerate(draws)]
     values = programs.values(np.concatenate(stacked))
     return [None if job.method is fallback else
             {k: v[i * num_draws:(i + 1) * num_draws].reshape(1, num_draws)
              for k, v in values.items()} for i, job in enumerate(jobs)]
+
+
+def _note(kind: str, message: str, parameter: str | None = None) -> dict:
+    """A note of a fit (`Fit.notes`): its kind (the verdict's headline names it), its
+    words, and the parameter it concerns."""
+    return {"kind": kind, "message": message, "parameter": parameter}
 
 
 def _posterior_notes(job: _Job, samples, rigid):
@@ -810,19 +817,21 @@ def _posterior_notes(job: _Job, samples, rigid):
     if isinstance(job.method, MAP):
         edge = [k for k, share in enumerate(rigid) if _RIGID_EDGE < share < 1 - _RIGID_EDGE]
         if edge:
-            job.notes.append(
+            job.notes.append(_note(
+                "flow threshold",
                 f"the Laplace approximation straddles the flow/no-flow threshold: in "
                 f"experiment(s) {edge} {', '.join(f'{rigid[k]:.0%}' for k in edge)} of its "
                 "draws are rigid (no flow) and the rest flow, so the mode sits on the edge of a "
                 "region where the likelihood is flat and neither a Gaussian there nor draws "
-                "weighed about it describe the posterior; use method='nuts'")
+                "weighed about it describe the posterior; use method='nuts'"))
     job.notes.extend(_prior_notes(samples, job.priors, job.infer))
     for k, d in enumerate(job.datasets):
         if d.sigma is None and not np.any(d.u):
-            job.notes.append(
+            job.notes.append(_note(
+                "no noise scale",
                 f"experiment {k}: every reading is 0 and no `sigma` is given, so the data "
                 "carry no noise scale: the unknown noise level's prior is set by the scene's "
-                f"speed scale ({float(d.scene.speed_scale()):.3g} m/s); give `sigma` if known")
+                f"speed scale ({float(d.scene.speed_scale()):.3g} m/s); give `sigma` if known"))
 
 
 # A posterior centre this many prior sd (in log) from the prior's is a prior-data conflict:
@@ -857,19 +866,21 @@ def _prior_notes(samples, priors, infer):
         sd_post, sd_prior = np.std(np.log(draws)), np.std(np.log(prior))
         shift = abs(np.mean(np.log(draws)) - np.mean(np.log(prior)))
         if sd_post > _NO_INFORMATION * sd_prior and shift < 0.1 * sd_prior:
-            notes.append(
+            notes.append(_note(
+                "prior-dominated parameter", parameter=name, message=
                 f"the data carry no information about {name}: its posterior is its prior "
                 f"(sd {sd_post / sd_prior:.2f} of the prior's, same centre; the Fisher "
                 "information is ~0, e.g. readings only where a boundary condition fixes "
-                "the velocity)")
+                "the velocity)"))
             continue
         if shift > _CONFLICT_SD * sd_prior:
-            notes.append(
+            notes.append(_note(
+                "prior-data conflict", parameter=name, message=
                 f"the posterior of {name} sits {shift / sd_prior:.0f} prior sd from the prior's "
                 f"centre (median {np.median(draws):.3g} against {np.median(prior):.3g}): the "
                 "data and the prior disagree (a prior-data conflict; M. Evans & H. Moshonov, "
                 "Bayesian Analysis 1, 893, 2006); check the units of the readings and of the "
-                "scene, or widen the prior if such values are physical")
+                "scene, or widen the prior if such values are physical"))
         support = priors[name].support
         sd = np.std(draws)
         for side in ("lower_bound", "upper_bound"):
@@ -879,11 +890,12 @@ def _prior_notes(samples, priors, infer):
             bound = float(np.asarray(bound))
             share = float(np.mean(np.abs(draws - bound) < 0.25 * sd))
             if share > _AT_BOUND:
-                notes.append(
+                notes.append(_note(
+                    "prior bound", parameter=name, message=
                     f"the posterior of {name} is piled against the prior's "
                     f"{side.split('_')[0]} bound {bound:g} ({share:.0%} of the draws within "
                     "a quarter sd of it): the prior, not the data, ends it there; widen the "
-                    "prior if values beyond the bound are physical")
+                    "prior if values beyond the bound are physical"))
     return notes
 
 

@@ -54,18 +54,14 @@ def screen(programs, priors, infer, start_values, count=SCREEN) -> np.ndarray:
     strata = np.stack([rng.permutation(count) for _ in infer], axis=1)
     u = (strata + rng.uniform(size=strata.shape)) / count
     q = _CENTRAL[0] + (_CENTRAL[1] - _CENTRAL[0]) * u
-    # The flat layout is the sorted sites' (`jax.flatten_util.ravel_pytree` of a dict of
-    # scalars): the other sites keep their starting values, the inferred ones get the
-    # design's prior quantiles, mapped to the unconstrained coordinates column by column.
+    # The other sites keep their starting values; the inferred ones get the design's
+    # prior quantiles, in the unconstrained coordinates, flattened as the programs do.
     start = programs.unconstrain(dict(start_values))
-    x0 = np.asarray(jax.flatten_util.ravel_pytree(start)[0])
-    order = sorted(start)
-    points = np.tile(x0, (count, 1))
+    columns = {name: jnp.full(count, value) for name, value in start.items()}
     for j, p in enumerate(infer):
-        column = np.asarray(biject_to(programs.supports[p]).inv(
-            jnp.asarray(_quantiles(priors[p], q[:, j]))))
-        points[:, order.index(p)] = column
-    return points
+        columns[p] = biject_to(programs.supports[p]).inv(
+            jnp.asarray(_quantiles(priors[p], q[:, j])))
+    return np.asarray(jax.vmap(lambda z: jax.flatten_util.ravel_pytree(z)[0])(columns))
 
 
 def search_all(programs, obs, first, priors, infer, start_values):
@@ -109,21 +105,24 @@ def _near_known(x, modes, distance) -> bool:
     return any(np.max(np.abs(x - m[0])) < distance for m in modes)
 
 
-def weigh_modes(programs, obs, modes) -> tuple[list[float], int]:
-    """Each mode's share of the approximate posterior mass (Laplace evidence), and the
-    solves the Hessians took; NaN for a mode whose Hessian is not positive definite."""
-    log_evidence, solves = [], 0
+def weigh_modes(programs, obs, modes) -> tuple[list[float], list, int]:
+    """Each mode's share of the approximate posterior mass (Laplace evidence; NaN for a
+    mode whose Hessian is not positive definite), the Hessians (symmetrised), and the
+    solves they took."""
+    log_evidence, hessians, solves = [], [], 0
     for x, u, _, _ in modes:
         hessian, n = programs.hessian(obs, x)
+        hessian = 0.5 * (hessian + hessian.T)
+        hessians.append(hessian)
         solves += n
-        sign, logdet = np.linalg.slogdet(0.5 * (hessian + hessian.T))
-        eig_ok = np.all(np.linalg.eigvalsh(0.5 * (hessian + hessian.T)) > 0)
-        log_evidence.append(-u + 0.5 * len(x) * np.log(2 * np.pi) - 0.5 * logdet
-                            if sign > 0 and eig_ok else np.nan)
+        eigenvalues = np.linalg.eigvalsh(hessian)
+        log_evidence.append(-u + 0.5 * len(x) * np.log(2 * np.pi)
+                            - 0.5 * np.sum(np.log(eigenvalues))
+                            if np.all(eigenvalues > 0) else np.nan)
     log_evidence = np.asarray(log_evidence)
     finite = np.isfinite(log_evidence)
     weights = np.full(len(modes), np.nan)
     if finite.any():
         w = np.exp(log_evidence[finite] - log_evidence[finite].max())
         weights[finite] = w / w.sum()
-    return [float(w) for w in weights], solves
+    return [float(w) for w in weights], hessians, solves

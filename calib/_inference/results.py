@@ -23,55 +23,8 @@ from .checks import (
 )
 from .modes import SECOND_MODE_MASS
 
-_RHAT_OK = 1.01
 # The share of no-flow predictions above which every draw counts as rigid.
 _ALL_RIGID = 0.99
-
-
-def _verdict(checks, ok) -> str:
-    """One headline (what is wrong, in order of consequence; or that nothing is), then
-    every check's message in the same order."""
-    if not checks:
-        return "all checks passed"
-    kinds = list(dict.fromkeys(c["kind"] for c in checks if c["severity"] == "problem"))
-    if not ok:
-        headline = "Not ok: " + ", ".join(kinds)
-    elif any(c["severity"] == "caution" for c in checks):
-        headline = "Ok, with cautions"
-    else:
-        headline = "Ok"
-    return headline + ". " + "; ".join(c["message"] for c in checks)
-
-
-def _modes_message(modes, sampled: bool) -> str:
-    """The verdict on several modes: their values and weights, which one is reported."""
-    def values(m):
-        return ", ".join(f"{p} = {v:.3g}" for p, v in m["values"].items())
-
-    listed = "; ".join(f"{values(m)} (log posterior {m['log_posterior']:.1f}, "
-                       + (f"{m['weight']:.0%} of the mass)" if m["weight"] == m["weight"]
-                          else "weight unknown: its Hessian is not positive definite)")
-                       for m in modes)
-    how = ("the chains started at the modes, so R-hat says whether they mixed" if sampled
-           else "the estimate and its interval describe the first only; use method='nuts'")
-    return (f"the posterior has {len(modes)} modes: {listed}; the best one (highest log "
-            f"posterior) is reported, {how}")
-
-
-def _note_kind(note: str) -> str:
-    """The kind of a fit's note (`calib._inference.fit` writes them), for the headline."""
-    for words, kind in (("prior-data conflict", "prior-data conflict"),
-                        ("carry no information", "prior-dominated parameter"),
-                        ("piled against the prior", "prior bound"),
-                        ("flow/no-flow threshold", "flow threshold"),
-                        ("Laplace approximation", "Laplace approximation"),
-                        ("MAP search stopped", "inexact mode"),
-                        ("every reading is 0", "no noise scale"),
-                        ("identif", "identifiability")):
-        if words in note:
-            return kind
-    return "note"
-_ESS_OK = 400
 # One interval convention everywhere (summary, interval, the plots' marginals and
 # predictive bands, the command line): the 94 % highest-density interval, ArviZ's
 # long-standing default (ArviZ 1.x's own default is an 89 % equal-tailed interval, so
@@ -117,8 +70,8 @@ class Fit:
         solver_failures: posterior-predictive draws whose forward solve failed.
         rigid_shares: per experiment, the share of posterior-predictive draws that
             predict no flow (status NO_FLOW).
-        notes: cautions from the fit (an inexact mode, an unchecked identifiability),
-            repeated in the diagnostics' verdict.
+        notes: cautions from the fit (an inexact mode, a prior-dominated parameter, ...),
+            each {kind, message, parameter}, repeated in the diagnostics' checks and verdict.
         misfit: per experiment, the posterior-predictive check of the readings against
             the model (`calib._inference.checks.misfit`: chi^2, p-value, standardized residuals,
             the worst readings); `diagnostics["misfit"]` adds PSIS-LOO and LOO-PIT.
@@ -313,12 +266,11 @@ class Fit:
             add("method", "caution", caveat)
         # A parameter the data leave at its prior is a caution on that parameter while
         # others are identified (the fit answers them), a problem when none is.
-        blind = [n for n in self.infer if f"no information about {n}:" in " ".join(self.notes)]
+        blind = {n["parameter"] for n in self.notes if n["kind"] == "prior-dominated parameter"}
         for note in self.notes:
-            kind = _note_kind(note)
-            named = next((n for n in blind if f"no information about {n}:" in note), None)
-            add(kind, "caution" if named and len(blind) < len(self.infer) else "problem", note,
-                parameter=named)
+            caution = note["parameter"] in blind and len(blind) < len(self.infer)
+            add(note["kind"], "caution" if caution else "problem", note["message"],
+                parameter=note["parameter"])
         if failures:
             add("failed solves", "problem",
                 f"{failures} posterior-predictive draws hold a failed solve")
@@ -359,8 +311,8 @@ class Fit:
                            for n in self.infer if n in post)
         return ("every posterior draw predicts no flow (the rigid layer), so the readings "
                 "fit every draw alike: they say only that the material does not flow here "
-                f"(the draws span {ranges}; for A, the lowest draw is the critical value of "
-                "the scene), and the far end of each interval is the prior's, not the data's; "
+                f"(the draws span {ranges}; for A, the lowest draws lie near the critical "
+                "value of the scene), and the far end of each interval is the prior's, not the data's; "
                 "readings of a flowing state would measure A")
 
     def misfit_checks(self) -> list[dict]:
@@ -677,3 +629,33 @@ def save_figure(fig, path):
             fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
+
+
+def _verdict(checks, ok) -> str:
+    """One headline (what is wrong, in order of consequence; or that nothing is), then
+    every check's message in the same order."""
+    if not checks:
+        return "all checks passed"
+    kinds = list(dict.fromkeys(c["kind"] for c in checks if c["severity"] == "problem"))
+    if not ok:
+        headline = "Not ok: " + ", ".join(kinds)
+    elif any(c["severity"] == "caution" for c in checks):
+        headline = "Ok, with cautions"
+    else:
+        headline = "Ok"
+    return headline + ". " + "; ".join(c["message"] for c in checks)
+
+
+def _modes_message(modes, sampled: bool) -> str:
+    """The verdict on several modes: their values and weights, which one is reported."""
+    def values(m):
+        return ", ".join(f"{p} = {v:.3g}" for p, v in m["values"].items())
+
+    listed = "; ".join(f"{values(m)} (log posterior {m['log_posterior']:.1f}, "
+                       + (f"{m['weight']:.0%} of the mass)" if m["weight"] == m["weight"]
+                          else "weight unknown: its Hessian is not positive definite)")
+                       for m in modes)
+    how = ("the chains started at the modes, so R-hat says whether they mixed" if sampled
+           else "the estimate and its interval describe the first only; use method='nuts'")
+    return (f"the posterior has {len(modes)} modes: {listed}; the best one (highest log "
+            f"posterior) is reported, {how}")
