@@ -312,8 +312,8 @@ class Fit:
         return ("every posterior draw predicts no flow (the rigid layer), so the readings "
                 "fit every draw alike: they say only that the material does not flow here "
                 f"(the draws span {ranges}; for A, the lowest draws lie near the critical "
-                "value of the scene), and the far end of each interval is the prior's, not the data's; "
-                "readings of a flowing state would measure A")
+                "value of the scene), and the far end of each interval is the prior's, not "
+                "the data's; readings of a flowing state would measure A")
 
     def misfit_checks(self) -> list[dict]:
         """`misfit` with each experiment's PSIS-LOO and LOO-PIT added ("loo": per
