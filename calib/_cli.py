@@ -42,6 +42,8 @@ import time
 # here costs nothing; JAX reads XLA_FLAGS when its backend starts, at the first
 # computation, which `_setup_jax` precedes in every command.
 import calib
+from calib._files import ExistingFilesError
+from calib._forward.params import PARAMETERS
 from calib._inference.results import INTERVAL_PROB
 from calib._scenes.planar import SCENES
 
@@ -234,9 +236,10 @@ def simulate(args) -> int:
     data = _synthetic(calib, scene, params, args.points, args.noise, args.seed, t=args.t)
     try:
         path = data.to_csv(args.out, overwrite=args.force)
-    except FileExistsError as err:
-        raise UsageError(f"--out: {str(err).split(': ', 1)[1].split('; ')[0]}; pass --force "
-                         "to replace (the scene TOML goes beside the CSV)") from None
+    except ExistingFilesError as err:
+        raise UsageError(f"--out: {' and '.join(err.paths)} already exist"
+                         f"{'s' if len(err.paths) == 1 else ''}; pass --force to replace (the "
+                         "scene TOML goes beside the CSV)") from None
     defaults = params == {p: _DEFAULT[p] for p in _MATERIAL}
     _progress(f"wrote {path} and {path.with_suffix('.toml')}: {args.points} readings of the "
               f"{args.scene} scene's defaults at A = {args.A:g}, mu_s = {args.mu_s:g}, "
@@ -247,8 +250,6 @@ def simulate(args) -> int:
 
 
 _MATERIAL = ("A", "mu_s", "b")
-# The names --infer and --known take (calib.fit's; t0 from transient data only).
-_PARAMETER_NAMES = ("A", "mu_s", "b", "t0")
 
 
 def _parse_known(items) -> dict:
@@ -268,11 +269,11 @@ def _parse_known(items) -> dict:
 def _check_names(option, names) -> None:
     """Refuse names that are not material parameters, suggesting the one meant."""
     for name in names:
-        if name not in _PARAMETER_NAMES:
-            close = [p for p in _PARAMETER_NAMES if p.lower() == name.lower()]
+        if name not in PARAMETERS:
+            close = [p for p in PARAMETERS if p.lower() == name.lower()]
             hint = f" (did you mean {close[0]}?)" if close else ""
             raise UsageError(f"{option}: {name!r} is not a parameter{hint}; the parameters "
-                             f"are {', '.join(_PARAMETER_NAMES)}")
+                             f"are {', '.join(PARAMETERS)}")
 
 
 def fit_command(args) -> int:

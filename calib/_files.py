@@ -15,6 +15,14 @@ import pathlib
 import tempfile
 
 
+class ExistingFilesError(FileExistsError):
+    """A write refused because files it would replace exist (`paths`, as given)."""
+
+    def __init__(self, message: str, paths):
+        super().__init__(message)
+        self.paths = [str(p) for p in paths]
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary name beside `path`; on success rename it to `path`, on failure

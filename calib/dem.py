@@ -59,8 +59,8 @@ class DemRun:
         """Write `data` as `calib.Data.to_csv` does (CSV + scene TOML with
         `[wall_stress]`; refusing to replace either unless `overwrite=True`, each written
         atomically), the TOML with a `[dem]` table of the scalar entries of `info`, the
-        wall-pocket bins (`[dem.pocket_bins]`, one array per column) and the edge bins
-        (`[dem.edge_bins]`)."""
+        wall-pocket bins (`[dem.pocket_bins]`, one array per column), the edge bins
+        (`[dem.edge_bins]`) and the in-gap bins no block filled (`[dem.empty_bins]`)."""
         lines = ["", "[dem]"]
         for key, value in self.info.items():
             if isinstance(value, bool | int | float | str):

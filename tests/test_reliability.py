@@ -386,8 +386,10 @@ def test_to_csv_refuses_to_overwrite_and_writes_atomically(tmp_path, shear, monk
     precious = tmp_path / "precious.csv"
     precious.write_text("y,u\n0.001,1e-5\n")
     with pytest.raises(FileExistsError, match=r"calib.Data.to_csv: .*precious.csv already "
-                                              r"exists; pass overwrite=True"):
+                                              r"exists; pass overwrite=True") as refused:
         data.to_csv(precious)
+    assert str(refused.value).startswith("calib.Data.to_csv: ")  # the message, as it reads
+    assert refused.value.paths == [str(precious)]
     assert precious.read_text() == "y,u\n0.001,1e-5\n"
     # Only the TOML beside it exists: refused too, naming it.
     (tmp_path / "other.toml").write_text("[scene]\n")

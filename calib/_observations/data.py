@@ -38,7 +38,7 @@ import tomllib
 
 import numpy as np
 
-from .._files import replace_atomically
+from .._files import ExistingFilesError, replace_atomically
 from .._forward.slip import InferSlip, check_slip, slip_from_toml, slip_toml
 from .._scenes.boundary import ZeroFlux, from_toml
 from .._scenes.planar import SCENES, Scene, check_scene
@@ -315,16 +315,17 @@ def scene_toml(scene, wall_stress=None, wall_stress_sigma=None, *, noise=None,
 def write_data_files(where: str, path, csv_text: str, toml_text: str, *,
                      overwrite: bool = False) -> pathlib.Path:
     """Write a data set's CSV to `path` and its scene TOML beside it (`.toml`), each
-    atomically; refuse (FileExistsError naming both) to replace either unless
-    `overwrite`."""
+    atomically; refuse to replace either unless `overwrite` (`ExistingFilesError`, a
+    FileExistsError naming them in its message and `paths`)."""
     path = pathlib.Path(path)
     toml = path.with_suffix(".toml")
     if not overwrite:
         taken = [str(p) for p in (path, toml) if p.exists()]
         if taken:
-            raise FileExistsError(f"{where}: {' and '.join(taken)} already exist"
-                                  f"{'s' if len(taken) == 1 else ''}; pass overwrite=True to "
-                                  "replace them (the scene TOML goes beside the CSV)")
+            raise ExistingFilesError(f"{where}: {' and '.join(taken)} already exist"
+                                     f"{'s' if len(taken) == 1 else ''}; pass overwrite=True "
+                                     "to replace them (the scene TOML goes beside the CSV)",
+                                     taken)
     replace_atomically(path, csv_text)
     replace_atomically(toml, toml_text)
     return path
