@@ -14,7 +14,8 @@ modes found are merged (`SAME_MODE` apart in the unconstrained coordinates, log 
 for the default priors) and, when there are several, weighed by their Laplace evidence,
 exp(-U) (2 pi)^(d/2) det(H)^(-1/2) (Kass & Raftery, JASA 90, 773, 1995, section 4.1),
 U the potential and H its Hessian at the mode. The screen is fixed (one seed for every
-fit), so a fit's list of modes does not depend on its `seed`.
+fit), so a fit's list of modes does not depend on its `seed`. One fit at a time: the
+batched searches of `calib.fit_many` do not hunt.
 """
 
 from __future__ import annotations

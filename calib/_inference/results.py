@@ -70,6 +70,9 @@ class Fit:
         solver_failures: posterior-predictive draws whose forward solve failed.
         rigid_shares: per experiment, the share of posterior-predictive draws that
             predict no flow (status NO_FLOW).
+        modes: with two or more parameters inferred (one fit, not a batch of
+            `calib.fit_many`), every mode the search found, best first: `values`,
+            `log_posterior`, `weight` (share of the Laplace evidence), `steps`.
         notes: cautions from the fit (an inexact mode, a prior-dominated parameter, ...),
             each {kind, message, parameter}, repeated in the diagnostics' checks and verdict.
         misfit: per experiment, the posterior-predictive check of the readings against
@@ -81,7 +84,10 @@ class Fit:
         solves: the forward solves the fit spent, per stage, in evaluations of the joint
             potential: one evaluation solves every experiment once, with or without the
             gradient (or the forward-mode tangents) riding along. "mode": the L-BFGS search
-            (its start, every line-search trial point, every step); "hessian": 1 (the
+            (its start, every line-search trial point, every step; with two or more
+            parameters also the hunt for other modes: the screen's points and the extra
+            searches, `calib._inference.modes`); "modes_hessian": the Hessians that weigh
+            several modes (the best one's then serves the later stages); "hessian": 1 (the
             Hessian at the mode, one forward-over-forward pass: the solve carries dim^2
             tangents), or for transient data 4 dim (central differences of exact gradients;
             8 dim in a batch of `calib.fit_many`); "identifiability": 1 (the forward-mode
