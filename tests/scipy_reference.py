@@ -2,19 +2,22 @@
 
 Nothing here uses calib's numerics: steady states come from `scipy.integrate.solve_bvp`
 (4th-order collocation with adaptive mesh) and quasi-static transients from second-order
-finite differences on a uniform grid with `solve_ivp` (BDF), Richardson-extrapolated
-between two grids to fourth order. Only the scene and parameter values are shared, and
-the kind of fluidity condition at each wall (read from the type name of the scene's
-`g_bottom` / `g_top`: zero flux g' = 0, zero fluidity g = 0, or the local rheology
-g = g_loc(|tau| / P) at the wall, written out again here).
+finite differences on a uniform grid with `solve_ivp` (BDF, or Radau where BDF breaks
+down), Richardson-extrapolated between two grids to fourth order. Only the scene and
+parameter values are shared, and the kind of fluidity condition at each wall (read from
+the type name of the scene's `g_bottom` / `g_top`: zero flux g' = 0, zero fluidity g = 0,
+or the local rheology g = g_loc(|tau| / P) at the wall, written out again here).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 from scipy.integrate import solve_bvp, solve_ivp
 from scipy.sparse import diags
 
+STIFF_METHODS = ("BDF", "Radau")  # tried in turn (see _stiff_solve)
 _KINDS = {"ZeroFlux": "flux", "ZeroFluidity": "zero", "LocalFluidity": "local"}
 
 
@@ -116,6 +119,28 @@ def _fd_steady_guess(scene, params, m=200, t_end=0.5):
     return y, g[-1], tau0[-1]
 
 
+def _stiff_solve(rhs, t_out, y0, rtol, atol):
+    """solve_ivp by BDF, or by Radau (an independent implicit Runge-Kutta method) where BDF
+    breaks down. On some CPUs BDF's difference table overflows on this problem (scipy's
+    bdf.py warns "invalid value encountered in subtract" and would go on with NaN); the
+    warning is taken as the failure it is, and the reference is recomputed, never returned
+    with NaN."""
+    failures = []
+    for method in STIFF_METHODS:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            try:
+                sol = solve_ivp(rhs, (0.0, t_out[-1]), y0, method=method, t_eval=t_out,
+                                rtol=rtol, atol=atol)
+            except RuntimeWarning as warning:
+                failures.append(f"{method}: {warning}")
+                continue
+        if sol.success and np.all(np.isfinite(sol.y)):
+            return sol
+        failures.append(f"{method}: {sol.message if not sol.success else 'non-finite values'}")
+    raise RuntimeError("solve_ivp failed: " + "; ".join(failures))
+
+
 def _fd_transient(scene, params, t_out, y_out, m, g_init, rtol, nodal=False):
     c = _numbers(scene, params)
     H = c["H"]
@@ -187,10 +212,7 @@ def _fd_transient(scene, params, t_out, y_out, m, g_init, rtol, nodal=False):
         return ((diff * (lap @ g) - _source(c, g, mu, P)) / c["t0"])[free]
 
     # The stress integrals couple every node: the Jacobian is dense.
-    sol = solve_ivp(rhs, (0.0, t_out[-1]), np.full(free.size, g_init), method="BDF",
-                    t_eval=t_out, rtol=rtol, atol=rtol * g_init * 1e-6)
-    if not sol.success:
-        raise RuntimeError(f"solve_ivp failed: {sol.message}")
+    sol = _stiff_solve(rhs, t_out, np.full(free.size, g_init), rtol, rtol * g_init * 1e-6)
     states = [stress(g_free) for g_free in sol.y.T]
     if nodal:
         return y, np.array([g for g, _ in states]), np.array([tau[0] for _, tau in states])

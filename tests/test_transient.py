@@ -9,6 +9,7 @@ import pytest
 
 import calib
 
+import scipy_reference
 from conftest import CHANNEL_CASE, SHEAR_CASE
 from scipy_reference import quasistatic_fd
 
@@ -29,6 +30,28 @@ def test_quasistatic_agrees_with_finite_differences(scene_name, params):
     sol = calib.solve(scene, params, jnp.asarray(y), jnp.asarray(START_UP), model="quasistatic")
     assert sol.model == "quasistatic" and sol.u.shape == (len(START_UP), len(y))
     assert np.abs(np.asarray(sol.u) - ref).max() < 1e-6 * np.abs(ref).max()
+
+
+def test_the_reference_recomputes_by_radau_where_bdf_breaks_down(monkeypatch):
+    """On some CPUs scipy's BDF warns of an overflow in its difference table on the
+    channel's start-up (seen in CI). The reference takes that warning as a failure and
+    recomputes by Radau, which agrees with BDF where BDF is sound; it never returns NaN."""
+    scene = calib.Shear()
+    y = np.linspace(0, scene.H, HEIGHTS)
+    bdf = quasistatic_fd(scene, SHEAR_CASE, START_UP, y, m=50, richardson=False)
+    solve_ivp = scipy_reference.solve_ivp
+
+    def breaking_bdf(*args, method, **kwargs):
+        if method == "BDF":
+            raise RuntimeWarning("invalid value encountered in subtract")
+        return solve_ivp(*args, method=method, **kwargs)
+
+    monkeypatch.setattr(scipy_reference, "solve_ivp", breaking_bdf)
+    radau = quasistatic_fd(scene, SHEAR_CASE, START_UP, y, m=50, richardson=False)
+    assert np.abs(radau - bdf).max() < 1e-8 * np.abs(bdf).max()
+    monkeypatch.setattr(scipy_reference, "STIFF_METHODS", ("BDF",))
+    with pytest.raises(RuntimeError, match="BDF: invalid value"):
+        quasistatic_fd(scene, SHEAR_CASE, START_UP, y, m=50, richardson=False)
 
 
 @pytest.mark.parametrize("scene_name, params, t_end", [
