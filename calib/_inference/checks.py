@@ -357,7 +357,7 @@ def _combination(c, infer, logs):
 
 
 def tension(experiments, infer, known, priors, start, settings, *, threshold=TENSION_SD,
-            identified=IDENTIFIED) -> list[dict]:
+            identified=IDENTIFIED, compared=None) -> list[dict]:
     """What each experiment alone says about the shared parameters, compared pairwise
     (see the module docstring). One entry per compared parameter (the pair that
     disagrees most), one for the jointly identified combinations ("quantity":
@@ -369,6 +369,10 @@ def tension(experiments, infer, known, priors, start, settings, *, threshold=TEN
         start: the joint fit's point estimate (each experiment's MAP search starts there).
         settings: the joint fit's program settings (its programs serve each
             experiment alone, `_alone`).
+        compared: the parameters compared (default: all of `infer`); a per-experiment or
+            trend parameter (`calib._inference.structure`) is not: each alone is fitted
+            with all of `infer`, and its marginal on the compared ones (the blocks of the
+            Laplace approximation) is what is compared.
     """
     from numpyro.distributions.transforms import biject_to
 
@@ -387,6 +391,13 @@ def tension(experiments, infer, known, priors, start, settings, *, threshold=TEN
                             "skipped": f"experiment {k} alone: {result}"})
         else:
             alone[k] = result
+    if compared is not None:
+        keep_idx = [infer.index(p) for p in compared]
+        alone = {k: (m[keep_idx], S[np.ix_(keep_idx, keep_idx)]) for k, (m, S) in alone.items()}
+        infer, logs = tuple(compared), _log_coordinates(priors, compared)
+        precision, L = precision[keep_idx], L[keep_idx]
+        if not infer:
+            return skipped
 
     def value(p, z):
         return float(biject_to(priors[p].support)(z))

@@ -47,6 +47,7 @@ from .modes import SECOND_MODE_MASS, search_all, weigh_modes
 from .priors import default_priors
 from .programs import Programs, noise_site, observations, programs_for
 from .results import Fit
+from .structure import Structure, as_structure
 
 
 class NotIdentifiableError(ValueError):
@@ -140,6 +141,32 @@ def _symmetric(matrix):
     return 0.5 * (matrix + matrix.T)
 
 
+def _whitening(obs, at: dict | None = None) -> list[dict]:
+    """Per experiment, the scales that whiten its predictions: the readings' sigma (an
+    unknown noise level: its value in `at`, or 1 % of the largest speed, where only
+    ratios count) and the wall stress's sd."""
+    scales = []
+    for k, o in enumerate(obs["data"]):
+        site = noise_site(k, len(obs["data"]))
+        unknown = at[site] if at is not None and site in at else 0.01 * o["u_max"] \
+            if "sigma" not in o else None
+        scale = {"u": o["sigma"] if unknown is None else jnp.asarray(unknown)}
+        if "wall_stress" in o:
+            scale["wall_stress"] = o["wall_stress_sigma"]
+        scales.append(scale)
+    return scales
+
+
+def _resolved_by_each(programs, obs, at: dict, p: str) -> np.ndarray:
+    """The sd of log p that each experiment alone resolves at `at` (the inverse square
+    root of its Fisher information in log p; the structure's sites held)."""
+    J = programs.fisher_jacobian(obs, _whitening(obs, at), jnp.log(jnp.array(
+        [float(at[q]) for q in programs.infer])), at)[:, list(programs.infer).index(p)]
+    rows = [len(o["mask"]) + ("wall_stress" in o) for o in obs["data"]]
+    info = [float(np.sum(part ** 2)) for part in np.split(J, np.cumsum(rows)[:-1])]
+    return 1.0 / np.sqrt(np.maximum(info, 1e-300))
+
+
 def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     """Raise `NotIdentifiableError` when the data's Fisher information in log-parameters
     has a direction that is (numerically) invisible.
@@ -151,13 +178,7 @@ def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
     names = list(programs.infer)
     if len(names) < 2:
         return None
-    scales = []
-    for o in obs["data"]:
-        # An unknown noise level: whiten by 1 % of the largest speed (the ratio is what counts).
-        scale = {"u": o["sigma"] if "sigma" in o else 0.01 * o["u_max"]}
-        if "wall_stress" in o:
-            scale["wall_stress"] = o["wall_stress_sigma"]
-        scales.append(scale)
+    scales = _whitening(obs)
     J = programs.fisher_jacobian(obs, scales, jnp.log(jnp.array([float(at[p]) for p in names])),
                                  at)
     if not np.all(np.isfinite(J)):
@@ -249,8 +270,8 @@ def _refuse_moved_options(moved: dict) -> None:
 
 
 def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
-        check_identifiability=True, max_predictive=1000, check_tension=True, progress=True,
-        **moved) -> Fit:
+        per_experiment=(), trend=None, check_identifiability=True, max_predictive=1000,
+        check_tension=True, progress=True, **moved) -> Fit:
     """Calibrate NGF material parameters to velocity data.
 
     Args:
@@ -271,6 +292,15 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
             strings "nuts", "map" and "pinn" name their defaults. A PINN as the `start` of
             NUTS or MAP makes it the first stage.
         seed: the random seed.
+        per_experiment: inferred parameters that take one value per experiment, drawn
+            from a log-normal population (median: the parameter's site, e.g. "A"; spread
+            "A_spread"; values "A[0]", "A[1]", ...; `calib._inference.structure`). The
+            others stay shared, and the tension check compares only those.
+        trend: {parameter: condition}: an inferred parameter that follows a power law in
+            a condition of each experiment's scene, p_k = p (c_k / c_ref)^alpha ("Pw",
+            "U", "G", any scene value, or "I", the nominal inertial number; c_ref the
+            geometric mean), the exponent inferred as "A_exponent". Both need two or more
+            experiments; `calib.compare` ranks the structures by PSIS-LOO.
         check_identifiability: refuse (NotIdentifiableError), before sampling, parameter
             sets the data cannot separate.
         max_predictive: at most this many draws (evenly thinned) get a posterior-predictive
@@ -290,7 +320,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
     plan = plan_for(method, max_predictive=max_predictive,
                     check_identifiability=check_identifiability, check_tension=check_tension,
                     progress=progress)
-    job = make_job(data, infer, known, priors, plan, seed)
+    job = make_job(data, infer, known, priors, plan, seed, per_experiment=per_experiment,
+                   trend=trend)
     return run_jobs([job], plan)[0]
 
 
@@ -301,6 +332,7 @@ class _Plan:
 
     options: Any  # the method object (`calib._inference.methods`), which runs its stages
     num_samples: int  # MAP: its draws (the chains' shape comes from what ran)
+    search_steps: int  # the L-BFGS budget of each mode search (`MAP(max_steps=...)`)
     budget: dict
     max_predictive: int
     check_identifiability: bool
@@ -341,6 +373,10 @@ class _Job:
     # Every mode the search found (`calib._inference.modes`), best first: values, log
     # posterior, weight; one entry when one parameter is inferred or one mode was found.
     modes: list = dataclasses.field(default_factory=list)
+    # Per-experiment and trend parameters (`calib._inference.structure`); empty: one material.
+    structure: Structure = dataclasses.field(default_factory=Structure)
+    # NUTS's weight of the per-experiment sites (the pooling factors at the mode).
+    pooling: dict | None = None
 
 
 def plan_for(method, *, max_predictive=1000, check_identifiability=True,
@@ -356,13 +392,16 @@ def plan_for(method, *, max_predictive=1000, check_identifiability=True,
     if int(max_predictive) != max_predictive or max_predictive < 1:
         raise ValueError(f"calib.fit: `max_predictive` must be a positive integer, got "
                          f"{max_predictive}")
+    steps = options.search_steps() if hasattr(options, "search_steps") else MAP().max_steps
     return _Plan(options=options, num_samples=options.posterior_draws(), budget=budget,
+                 search_steps=steps,
                  max_predictive=int(max_predictive),
                  check_identifiability=check_identifiability, check_tension=check_tension,
                  progress=progress)
 
 
-def make_job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
+def make_job(data, infer, known, priors, plan: _Plan, seed: int, *, per_experiment=(),
+             trend=None) -> _Job:
     """Check a fit's request and prepare its experiments, programs and observations."""
     start = time.perf_counter()
     datasets = experiments_of(data)
@@ -374,6 +413,10 @@ def make_job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
         for k, d in enumerate(datasets):
             d.scene.check_pinn(f"calib.fit (`method`, experiment {k})")
     infer, known, priors = check_request(infer, known, priors, datasets)
+    structure = as_structure(per_experiment, trend, infer, len(datasets))
+    if structure and plan.options.first_stage() is not None:
+        raise ValueError("calib.fit: a PINN stage fits one material; `per_experiment` and "
+                         "`trend` take method='map' or 'nuts' (with start=calib.MAP())")
     for k, d in enumerate(datasets):
         d.check_known(known, f"calib.fit (experiment {k})")
     # Prior medians: the point the forward model is chosen at, the identifiability
@@ -382,13 +425,17 @@ def make_job(data, infer, known, priors, plan: _Plan, seed: int) -> _Job:
                for p in infer}
     experiments = [d.build_experiment(_material(medians, known)) if isinstance(d, HStopData)
                    else Experiment.build(d, _material(medians, known)) for d in datasets]
-    programs = programs_for(experiments, infer, known, priors, **plan.budget)
-    obs = observations(experiments, known)
+    programs = programs_for(experiments, infer, known, priors, structure=structure,
+                            **plan.budget)
+    # A trend's condition ratios are observations: checked here (a condition every
+    # experiment has, and that differs between them).
+    obs = observations(experiments, known, structure)
     # Noise levels, noise models' own parameters and slips: see Programs.start_values.
-    start_values = dict(medians) | programs.start_values(obs)
+    start_values = (dict(medians) | structure.start(medians, len(datasets))
+                    | programs.start_values(obs))
     return _Job(datasets=datasets, infer=infer, known=known, priors=priors, seed=int(seed),
                 experiments=experiments, programs=programs, obs=obs,
-                start_values=start_values,
+                start_values=start_values, structure=structure,
                 timings={"setup": time.perf_counter() - start})
 
 
@@ -488,14 +535,15 @@ class Stages:
         t = time.perf_counter()
         if self.batched:
             xs, steps, _, g_maxes, evaluations = programs.find_modes(
-                self.obs_batch, [j.start_values for j in jobs])
+                self.obs_batch, [j.start_values for j in jobs], self.plan.search_steps)
             values = programs.values(xs)
             found = [(xs[i], int(steps[i]), float(g_maxes[i]),
                       {k: float(v[i]) for k, v in values.items()}) for i in range(len(jobs))]
             for job, n in zip(jobs, evaluations, strict=True):
                 job.solves["mode"] = int(n)
         else:
-            result = programs.find_mode(first.obs, first.start_values)
+            result = programs.find_mode(first.obs, first.start_values,
+                                        self.plan.search_steps)
             first.solves["mode"] = result[4]
             if len(self.infer) > 1:  # one parameter's posterior has one mode in practice
                 result = self._every_mode(first, result)
@@ -514,7 +562,8 @@ class Stages:
             job.points["map"] = dict(mode)
             self._say("mode " + ", ".join(f"{p} = {v:.6g}" for p, v in mode.items())
                       + f" ({map_iters} L-BFGS steps, {job.timings['point_estimate']:.1f} s)")
-            _check_convergence(programs, job, map_iters, g_max, laplace=hessians)
+            _check_convergence(programs, job, map_iters, g_max, laplace=hessians,
+                               budget=self.plan.search_steps)
 
     def _every_mode(self, job, first):
         """Screen the prior's central region for other modes (`calib._inference.modes`);
@@ -522,7 +571,7 @@ class Stages:
         programs = self.programs
         t = time.perf_counter()
         found, cost = search_all(programs, job.obs, first, job.priors, self.infer,
-                                 job.start_values)
+                                 job.start_values, self.plan.search_steps)
         job.solves["mode"] += cost
         weights = [1.0]
         if len(found) > 1:
@@ -586,7 +635,10 @@ class Stages:
             phase = "warm-up" if done <= programs.num_warmup else "sampling"
             self._say(f"  NUTS {done}/{total} transitions ({phase}), {seconds:.1f} s")
 
-        if _batches_nuts(programs, len(order)):
+        if len(order) == 1 and jobs[order[0]].structure.per_experiment:
+            job = jobs[order[0]]
+            runs = [self._hierarchical_nuts(job, keys[order[0]], report)]
+        elif _batches_nuts(programs, len(order)):
             draws, out, steps = programs.nuts_batch(_stack([jobs[i].obs for i in order]),
                                                     [jobs[i].mode for i in order],
                                                     [keys[i] for i in order])
@@ -599,6 +651,36 @@ class Stages:
             samples[i], stats[i] = draws, out
             jobs[i].solves["nuts_warmup"], jobs[i].solves["nuts"] = warm, sampled
         return samples, stats
+
+    def _hierarchical_nuts(self, job, key, report):
+        """NUTS of a fit with per-experiment parameters, partially non-centred with the
+        weight its mode calls for (`calib._inference.structure`), its draws reported at
+        weight 0."""
+        structure, n = job.structure, len(job.experiments)
+        # The pooling factor s^2 / (s^2 + sigma^2) by moments: the experiments' values at
+        # the mode vary by var = s^2 + sigma^2, sigma what each resolves alone (rms).
+        pooling = {}
+        values = structure.derived(job.mode, _ratios(job))
+        for p in structure.per_experiment:
+            logs = np.log([float(values[f"{p}[{k}]"]) for k in range(n)])
+            sigma2 = float(np.mean(_resolved_by_each(self.programs, job.obs, job.mode, p) ** 2))
+            var = float(np.var(logs, ddof=1))
+            pooling[p] = max(0.0, 1.0 - sigma2 / var) if var > 0 else 0.0
+        job.solves["pooling"] = 1
+        job.pooling = pooling
+        self._say("per-experiment " + ", ".join(structure.per_experiment) + ": NUTS with "
+                  "weight " + ", ".join(f"{v:.2f}" for v in pooling.values())
+                  + " (0: non-centred, 1: centred)")
+        zero = dict.fromkeys(pooling, 0.0)
+        obs = {**job.obs, "data": [{**o, "pooling": {p: jnp.asarray(w) for p, w in
+                                                     pooling.items()}}
+                                   for o in job.obs["data"]]}
+        starts = _chain_starts(job)
+        starts = [structure.reweight(s, n, zero, pooling) for s in
+                  (starts if isinstance(starts, list) else [starts])]
+        draws, out, steps = self.programs.nuts(obs, starts if len(starts) > 1 else starts[0],
+                                               key, report=report)
+        return structure.reweight(draws, n, pooling, zero), out, steps
 
     # -- the predictive and the fits -------------------------------------------------------
 
@@ -665,10 +747,18 @@ class Stages:
             if plan.check_tension and len(job.experiments) > 1:
                 self._say("tension: each experiment alone (MAP + Laplace)")
                 t = time.perf_counter()
+                # What varies by experiment is not compared: only what stays shared.
                 tension_entries = tension(job.experiments, infer, job.known, job.priors,
-                                          job.mode, plan.budget)
+                                          job.mode, plan.budget,
+                                          compared=[p for p in infer
+                                                    if p not in job.structure.varying])
                 job.timings["tension"] = time.perf_counter() - t
                 job.timings["total"] += job.timings["tension"]
+            if job.structure:  # each experiment's own values, "A[0]", ..., per draw
+                ratios = _ratios(job)
+                s = s | job.structure.derived(s, ratios)
+                job.mode = job.mode | {name: float(v) for name, v in
+                                       job.structure.derived(job.mode, ratios).items()}
             num_chains, num_samples = np.shape(s[infer[0]])
             fits.append(Fit.build(
                 samples=s, sample_stats=st, predictive=predictive, loglik=loglik,
@@ -683,6 +773,12 @@ class Stages:
                 tension=tension_entries, solves=job.solves, importance=job.importance,
                 programs=origins))
         return fits
+
+
+def _ratios(job: _Job) -> list[dict]:
+    """Per experiment, its trends' condition ratios c_k / c_ref (`observations`)."""
+    return [{p: float(r) for p, r in o.get("condition_ratio", {}).items()}
+            for o in job.obs["data"]]
 
 
 def _chain_starts(job: _Job):
@@ -705,7 +801,7 @@ def _batches_nuts(programs, fits: int) -> bool:
             and jax.default_backend() != "cpu")
 
 
-def _check_convergence(programs, job: _Job, map_iters, g_max, *, laplace: bool):
+def _check_convergence(programs, job: _Job, map_iters, g_max, *, laplace: bool, budget: int):
     """A note when the mode search stopped short of the mode by a material distance."""
     # A gradient g (per unit of log-parameter) shifts the potential by g w across a
     # posterior of width w <= ~0.5 (the priors' log-sd): below 0.01 it is immaterial.
@@ -721,8 +817,10 @@ def _check_convergence(programs, job: _Job, map_iters, g_max, *, laplace: bool):
     lowest = float(np.linalg.eigvalsh(hess)[0]) if np.all(np.isfinite(hess)) else -1.0
     step = math.sqrt(job.x.size) * g_max / math.sqrt(lowest) if lowest > 0 else math.inf
     if not step <= 1e-2:
+        spent = (f"ran out of its budget of {budget} L-BFGS steps (calib.MAP(max_steps=...))"
+                 if map_iters >= budget else f"stopped after {map_iters} L-BFGS steps")
         job.notes.append(_note(
-            "inexact mode", f"the MAP search stopped after {map_iters} L-BFGS steps with gradient "
+            "inexact mode", f"the MAP search {spent} with gradient "
             f"{g_max:.1e}" + (f" (up to {step:.1e} posterior sd from the mode)"
                               if math.isfinite(step) else "")
             + ": the mode may be inexact"

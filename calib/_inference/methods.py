@@ -158,15 +158,20 @@ class MAP(eqx.Module):
             with a note.
         start: where the mode search starts: None (the prior medians) or a `PINN(...)`
             (its estimate).
+        max_steps: the L-BFGS budget of each mode search. A search stops where a step
+            gains less than 1e-8 nats (converged); one that runs out of steps first is
+            reported in the verdict ("inexact mode") with its gradient.
     """
 
     num_draws: int = 700
     importance: bool = True
     fallback: str | NUTS = "nuts"
     start: PINN | None = None
+    max_steps: int = 1000
 
     def __check_init__(self):
         _integer("MAP", "num_draws", self.num_draws, 1)
+        _integer("MAP", "max_steps", self.max_steps, 1)
         if not isinstance(self.importance, bool):
             raise ValueError(f"calib.MAP: `importance` must be True or False, got "
                              f"{self.importance!r}")
@@ -192,6 +197,10 @@ class MAP(eqx.Module):
 
     def first_stage(self) -> PINN | None:
         return self.start
+
+    def search_steps(self) -> int:
+        """The L-BFGS budget of each mode search (an argument of the compiled search)."""
+        return self.max_steps
 
     def sampler(self) -> NUTS:
         """The NUTS whose budgets key this fit's programs: the fallback's."""
@@ -273,6 +282,10 @@ class NUTS(eqx.Module):
 
     def first_stage(self) -> PINN | None:
         return self.start if isinstance(self.start, PINN) else self.start.start
+
+    def search_steps(self) -> int:
+        """The L-BFGS budget of a mode search: its start's (a PINN start searches not)."""
+        return (self.start if isinstance(self.start, MAP) else MAP()).search_steps()
 
     def sampler(self) -> NUTS:
         return self

@@ -65,11 +65,11 @@ def screen(programs, priors, infer, start_values, count=SCREEN) -> np.ndarray:
     return np.asarray(jax.vmap(lambda z: jax.flatten_util.ravel_pytree(z)[0])(columns))
 
 
-def search_all(programs, obs, first, priors, infer, start_values):
+def search_all(programs, obs, first, priors, infer, start_values, max_steps=None):
     """Every mode the screen leads to: a list of (x, potential, steps, largest gradient,
     evaluations), best first, merged; and the potential evaluations the hunt cost
     (screen and extra searches). `first`: `Programs.find_mode`'s result from the
-    starting values."""
+    starting values; `max_steps`: each search's L-BFGS budget (default: the programs')."""
     x0, steps0, u0, g0, _ = first
     modes = [(np.asarray(x0), float(u0), steps0, g0)]
     xs = screen(programs, priors, infer, start_values)
@@ -91,7 +91,8 @@ def search_all(programs, obs, first, priors, infer, start_values):
             break
         if steps >= FIRST_STEPS:  # not converged yet: on to the end
             more = programs.find_mode(obs, {k: float(v) for k, v in
-                                            programs.values(x).items()})
+                                            programs.values(x).items()},
+                                      None if max_steps is None else max_steps - steps)
             cost += more[4]
             x, u, g = np.asarray(more[0]), more[2], more[3]
             steps += more[1]

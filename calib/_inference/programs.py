@@ -60,6 +60,7 @@ from .._forward.slip import InferSlip, slip_observe, slip_prior, slip_start, sli
 from .._observations.noise import KnownNoise, site_name
 from .._observations.padding import pad
 from .priors import noise_prior
+from .structure import Structure
 
 # The outputs of `Experiment.predict`, recorded in the model's trace per experiment.
 _FORWARD_PARTS = ("u", "tau_top", "ok", "status")
@@ -79,11 +80,14 @@ def infers_slip(exp) -> bool:
     return isinstance(exp.data.slip, InferSlip)
 
 
-def observations(experiments, known: dict) -> dict:
+def observations(experiments, known: dict, structure: Structure | None = None) -> dict:
     """The traced part of a fit: the data of every experiment and the known parameter
-    values, as a pytree whose structure depends on the design only."""
+    values (and a trend's condition ratios, `calib._inference.structure`), as a pytree
+    whose structure depends on the design only."""
     obs = []
-    for exp in experiments:
+    ratios = (structure.ratios([e.data.scene for e in experiments])
+              if structure is not None and structure.trend else None)
+    for k, exp in enumerate(experiments):
         data = exp.data
         n, size = len(data), exp.sizes()[0]
         # The experiment's values (scene, positions, times) are arguments too, padded to
@@ -93,6 +97,12 @@ def observations(experiments, known: dict) -> dict:
         entry = {"design": exp.arrays(), "mask": jnp.asarray(np.arange(size) < n),
                  "u": jnp.asarray(pad(np.asarray(data.u, dtype=float), size, 0.0)),
                  "weight": jnp.asarray(1.0)}
+        if ratios is not None:
+            entry["condition_ratio"] = {p: jnp.asarray(r) for p, r in ratios[k].items()}
+        if structure is not None and structure.per_experiment:
+            # The per-experiment sites' weight w (0: non-centred, where the mode is
+            # searched; NUTS sets its own, `calib._inference.structure`).
+            entry["pooling"] = {p: jnp.asarray(0.0) for p in structure.per_experiment}
         if data.sigma is None:
             # The unknown noise level's prior scale: the data's largest speed, but never
             # below the scene's speed scale (all-zero readings would make it vanish).
@@ -141,7 +151,7 @@ def _prior_key(prior):
     return _describe(prior)
 
 
-def design_key(experiments, infer, known, priors, settings) -> tuple:
+def design_key(experiments, infer, known, priors, settings, structure=None) -> tuple:
     """Everything a compiled program bakes in: equal keys share programs.
 
     Only structure: per experiment its `Experiment.key` (scene type, wall conditions,
@@ -156,8 +166,10 @@ def design_key(experiments, infer, known, priors, settings) -> tuple:
         parts.append(exp.key() + (exp.data.sigma is None, exp.data.wall_stress is None)
                      + _options_key(exp.data))
     # Known values are arguments of the programs: only their names belong to the design.
-    return (tuple(parts), tuple(infer), tuple(sorted(known)),
-            tuple((p, _prior_key(priors[p])) for p in infer), tuple(sorted(settings.items())))
+    key = (tuple(parts), tuple(infer), tuple(sorted(known)),
+           tuple((p, _prior_key(priors[p])) for p in infer), tuple(sorted(settings.items())))
+    # One material (the empty structure) keys as before, so its stored programs stay valid.
+    return key + (("structure", structure.key()),) if structure else key
 
 
 def _options_key(data) -> tuple:
@@ -190,10 +202,14 @@ class Programs:
     """The compiled programs of one design (see the module docstring)."""
 
     def __init__(self, experiments, infer, priors, *, num_warmup, num_samples,
-                 num_chains, target_accept, max_iter=100, key=()):
+                 num_chains, target_accept, max_iter=1000, key=(), structure=None):
         self.experiments = list(experiments)
         # Known values are arguments of every program (`observations`), not state.
         self.infer, self.priors = tuple(infer), dict(priors)
+        # Per-experiment and trend parameters (`calib._inference.structure`): their sites'
+        # supports, after the inferred parameters'.
+        self.structure = structure or Structure()
+        self.structure_sites = self.structure.supports(len(experiments))
         self.forward_mode = any(e.transient for e in experiments)
         self.num_warmup, self.num_samples = num_warmup, num_samples
         self.num_chains, self.target_accept, self.max_iter = num_chains, target_accept, max_iter
@@ -201,6 +217,7 @@ class Programs:
         n = len(experiments)
         # The latent sites, in order, with the support of each prior.
         self.supports = {p: priors[p].support for p in infer}
+        self.supports |= self.structure_sites
         for k, exp in enumerate(experiments):
             if exp.data.sigma is None:
                 self.supports[noise_site(k, n)] = dist.constraints.positive
@@ -236,7 +253,8 @@ class Programs:
         """Priors, forward solves, the likelihoods of each experiment's noise model
         (`calib._observations.noise`; Gaussian by default) and of its wall stress (NumPyro)."""
         values = {p: numpyro.sample(p, self.priors[p]) for p in self.infer}
-        mat = material(values, obs["known"])
+        values |= self.structure.sample(values, obs["data"])
+        mats = self._materials(values, obs["known"], obs["data"])
         n = len(self.experiments)
         latent = {slip_site(k, n): numpyro.sample(slip_site(k, n),
                                                   slip_prior(exp.data.scene, o))
@@ -244,7 +262,7 @@ class Programs:
                                                    strict=True)) if infers_slip(exp)}
         slips = self._slips(obs, latent)
         for k, (exp, o) in enumerate(zip(self.experiments, obs["data"], strict=True)):
-            u, tau_top, ok, status = exp.predict(mat, slips[k], o["design"])
+            u, tau_top, ok, status = exp.predict(mats[k], slips[k], o["design"])
             # Recorded for `potentials`, whose draws' predictive reuses these solves (unused
             # outputs of the other programs, which XLA drops).
             for part, value in zip(_FORWARD_PARTS, (u, tau_top, ok, status), strict=True):
@@ -277,6 +295,15 @@ class Programs:
                                    dist.Normal(jnp.where(ok, tau_top, 0.0),
                                                o["wall_stress_sigma"]),
                                    obs=o["wall_stress"])
+
+    def _materials(self, values, known, data) -> list:
+        """Per experiment, its `Material`: the shared values, or its own where the
+        structure gives a parameter one value per experiment."""
+        if not self.structure:
+            return [material(values, known)] * len(data)
+        return [material({p: v for p, v in self.structure.values_for(values, o, k).items()
+                          if p in self.infer}, known)
+                for k, o in enumerate(data)]
 
     def _slips(self, obs, latent):
         """Per experiment: its given slip (an observation), its inferred one (from
@@ -508,12 +535,12 @@ class Programs:
     # member stops; the others' states are frozen by the loop's predicate, so each fit's
     # result equals its own run's.
 
-    def find_modes(self, obs_batch, starts: list[dict]):
+    def find_modes(self, obs_batch, starts: list[dict], max_iter: int | None = None):
         """`find_mode` of a batch: (modes (B, dim), steps, potentials, largest gradients,
         potential evaluations), each an array over the batch."""
         x0 = jnp.stack([jax.flatten_util.ravel_pytree(self.unconstrain(s))[0]
                         for s in starts])
-        iters = jnp.full(len(starts), self.max_iter)
+        iters = jnp.full(len(starts), self.max_iter if max_iter is None else max_iter)
         x, it, value, g, evaluations = self._run("map_batch", jax.vmap(self._map), obs_batch,
                                                  x0, iters)
         return (np.asarray(x), np.asarray(it), np.asarray(value),
@@ -555,7 +582,7 @@ class Programs:
     def predict_batch(self, obs_batch, draws: dict):
         """`predict` of a batch: `draws` by site, each (B, draws); every output gains the
         leading batch axis."""
-        values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
+        values = {p: jnp.asarray(draws[p]) for p in (*self.infer, *self.structure_sites)}
         per_fit = jax.vmap(self._predict, in_axes=(None, None, 0, 0))
         return self._run("predict_batch", jax.vmap(per_fit), obs_batch["known"],
                          _solve_inputs(obs_batch["data"]), values, self._slip_draws(draws))
@@ -690,15 +717,16 @@ class Programs:
     # -- predictions -------------------------------------------------------------------
 
     def _predict(self, known, data, values, latent):
-        mat = material(dict(zip(self.infer, values, strict=True)), known)
+        mats = self._materials(values, known, data)
         slips = self._slips({"data": data}, latent)
         return [exp.predict(mat, slip, o["design"])
-                for exp, slip, o in zip(self.experiments, slips, data, strict=True)]
+                for exp, mat, slip, o in zip(self.experiments, mats, slips, data, strict=True)]
 
     def predict(self, obs, draws: dict):
         """Velocities, top-wall stresses, ok flags and status codes of every experiment,
-        per draw (`draws` holds the inferred slips too, where there are)."""
-        values = jnp.stack([jnp.asarray(draws[p]) for p in self.infer], axis=-1)
+        per draw (`draws` holds the inferred slips and the structure's sites too, where
+        there are)."""
+        values = {p: jnp.asarray(draws[p]) for p in (*self.infer, *self.structure_sites)}
         return self._run("predict", jax.vmap(self._predict, in_axes=(None, None, 0, 0)),
                          obs["known"], _solve_inputs(obs["data"]), values,
                          self._slip_draws(draws))
@@ -711,13 +739,18 @@ class Programs:
         n = len(self.experiments)
         latent = {slip_site(k, n): jnp.asarray(float(at[slip_site(k, n)]))
                   for k, exp in enumerate(self.experiments) if infers_slip(exp)}
+        # The structure's sites held at `at` too (at w = 0 a per-experiment value moves
+        # with the median: p_k = p exp(s z_k)).
+        latent |= {name: jnp.asarray(float(at[name])) for name in self.structure_sites}
 
         def whitened(known, scales, logs, given, latent):
-            mat = material(dict(zip(self.infer, jnp.exp(logs), strict=True)), known)
+            values = dict(zip(self.infer, jnp.exp(logs), strict=True))
+            values |= {name: v for name, v in latent.items() if name in self.structure_sites}
+            mats = self._materials(values, known, given)
             rows = []
             slips = self._slips({"data": given}, latent)
-            for exp, scale, slip, o in zip(self.experiments, scales, slips, given,
-                                           strict=True):
+            for exp, scale, mat, slip, o in zip(self.experiments, scales, mats, slips, given,
+                                                strict=True):
                 u, tau_top, _, _ = exp.predict(mat, slip, o["design"])
                 # The padding's rows are zero: it adds no information.
                 rows.append(jnp.where(o["mask"], u / scale["u"], 0.0))
@@ -734,8 +767,9 @@ class Programs:
 
 def _solve_inputs(data: list, mask=False) -> list:
     """What the forward solves of each experiment read of its observations: its design
-    values and a given slip (and, with `mask`, the padding's mask)."""
-    names = ("design", "slip") + (("mask",) if mask else ())
+    values, a given slip, a trend's condition ratios and a per-experiment parameter's
+    weight (and, with `mask`, the padding's mask)."""
+    names = ("design", "slip", "condition_ratio", "pooling") + (("mask",) if mask else ())
     return [{k: o[k] for k in names if k in o} for o in data]
 
 
@@ -780,12 +814,13 @@ def _hessian_by_differences(gradients, x):
 _DIFFERENCE_SD = 0.25
 
 
-def programs_for(experiments, infer, known, priors, **settings) -> Programs:
+def programs_for(experiments, infer, known, priors, structure=None, **settings) -> Programs:
     """The programs of this design, from this process's cache when it has them."""
-    key = design_key(experiments, infer, known, priors, settings)
+    key = design_key(experiments, infer, known, priors, settings, structure)
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = Programs(experiments, infer, priors, key=key, **settings)
+        _CACHE[key] = Programs(experiments, infer, priors, key=key, structure=structure,
+                               **settings)
     # Same design, new data: the programs read the experiments only through their design.
     return _CACHE[key]
