@@ -39,7 +39,7 @@ def test_the_request_is_checked():
     with pytest.raises(ValueError, match="need two or more experiments"):
         calib.fit(sets[0], known=KNOWN, per_experiment="A", progress=False)
     with pytest.raises(ValueError, match="does not have as a number"):
-        calib.fit(sets, known=KNOWN, trend={"A": "G"}, progress=False)
+        calib.fit(sets, known=KNOWN, trend={"A": "R_in"}, progress=False)
     same = [calib.Data(calib.Shear(), d.y, d.u, sigma=d.sigma) for d in sets]
     with pytest.raises(ValueError, match="a trend needs experiments at different conditions"):
         calib.fit(same, known=KNOWN, trend={"A": "Pw"}, progress=False)
