@@ -167,7 +167,9 @@ def test_pinn_as_method_returns_the_pinn_point(shear):
     assert only.method == "pinn" and only.pinn is not None
     assert only.estimate["A"] == pytest.approx(only.pinn.estimate["A"])
     assert only.posterior["posterior"].sizes["draw"] == 1
-    assert "no uncertainty" in only.diagnostics["verdict"]
+    # The method's caveat is stated once, by the summary, not in the verdict.
+    assert "no uncertainty" in only.summary().attrs["method"]
+    assert "no uncertainty" not in only.diagnostics["verdict"]
     with pytest.raises(TypeError, match=r"calib.NUTS\(start=calib.PINN"):
         calib.fit(data, known=known_of(SHEAR_CASE), point="pinn")
     with pytest.raises(ValueError, match="`method`"):
@@ -549,3 +551,21 @@ def test_the_interval_of_a_known_parameter_says_so(noisy_fits):
     with pytest.raises(ValueError, match=r"'mu_s' was not inferred \(mu_s was given in "
                                          r"`known`: 0.205\); the posterior holds \['A'\]"):
         fit.interval("mu_s")
+
+
+def test_a_collapsed_pinn_estimate_is_named_with_its_corner():
+    """The inverse PINN on DEM profiles with (A, mu_s, b) inferred ran to A 0.0014, b 75.5
+    (p10_slow; the MAP: A 0.487, mu_s 0.282, b 2.5): that is no estimate, and the reason
+    names the values and the local-rheology corner; the MAP's values are an estimate."""
+    from calib._inference.fit import collapsed
+    from calib._inference.priors import default_priors
+
+    priors = {p: default_priors()[p] for p in ("A", "mu_s", "b")}
+    why = collapsed({"A": 0.0014, "mu_s": 0.149, "b": 75.5}, priors)
+    assert why.startswith("the inverse PINN collapsed to A = 0.0014 (below")
+    assert "b = 75.5 (above" in why and "local-rheology corner" in why
+    assert "mu_s" not in why  # 0.149 is inside its prior's 99.8 % range
+    assert collapsed({"A": 0.487, "mu_s": 0.282, "b": 2.5}, priors) is None
+    # Far out on b alone is a collapse too, without the corner's name.
+    alone = collapsed({"A": 0.8, "b": 20.0}, priors)
+    assert "b = 20 (above" in alone and "corner" not in alone

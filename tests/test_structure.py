@@ -113,8 +113,11 @@ def test_a_population_of_one_material_holds_one_value(population_fits):
     lo, hi = per.interval("A_spread")
     assert lo < 0.02  # the spread's interval reaches down to (almost) none
     table = calib.compare({"per experiment": per, "one material": one})
-    # Equal within the difference's standard error: LOO does not prefer the extra structure.
-    assert table.loc["per experiment", "elpd_diff"] > -2 * table.loc["per experiment", "dse"]
+    # LOO cannot tell them apart (the population's spread is near zero: the same
+    # predictions): the elpds agree within two standard errors of their difference, or
+    # within one nat.
+    second = table.index[1]
+    assert abs(table.loc[second, "elpd_diff"]) < max(2 * table.loc[second, "dse"], 1.0)
 
 
 @pytest.mark.heavy

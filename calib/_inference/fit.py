@@ -54,6 +54,40 @@ class NotIdentifiableError(ValueError):
     """The data cannot separate the parameters asked for."""
 
 
+class PINNCollapseError(RuntimeError):
+    """The inverse PINN's estimate ran to a corner of parameter space the prior rules
+    out (`collapsed`): no estimate is returned."""
+
+
+# The inverse PINN's estimate has collapsed when an inferred value lies beyond this prior
+# quantile (either side): on every DEM profile with (A, mu_s, b) inferred it ran to the
+# local-rheology corner, A -> 0.001-0.004 and b -> 74-76 (prior 99.9 % range of A:
+# 0.17-3.8, of b: 0.21-4.7), where the MAP is A 0.49, b 2.5.
+COLLAPSE_QUANTILE = 1e-3
+
+
+def collapsed(estimate: Mapping, priors: Mapping) -> str | None:
+    """Why an inverse PINN's estimate is no estimate (None: it is one): the inferred
+    values beyond the prior's `COLLAPSE_QUANTILE` tails, and the corner they name (A -> 0
+    with b large: the local rheology, where the nonlocal term vanishes)."""
+    out = []
+    for p, v in estimate.items():
+        if p not in priors:
+            continue
+        lo, hi = (float(priors[p].icdf(jnp.asarray(q)))
+                  for q in (COLLAPSE_QUANTILE, 1 - COLLAPSE_QUANTILE))
+        if not (lo <= v <= hi):
+            side, bound = ("below", lo) if v < lo else ("above", hi)
+            out.append(f"{p} = {v:.3g} ({side} the prior's 0.1 % quantile {bound:.3g})")
+    if not out:
+        return None
+    low_A = "A" in priors and estimate.get("A", 1.0) < float(
+        priors["A"].icdf(jnp.asarray(COLLAPSE_QUANTILE)))
+    corner = (": the local-rheology corner (A -> 0, the nonlocal term gone; b takes up the "
+              "rate dependence)" if low_A else "")
+    return "the inverse PINN collapsed to " + ", ".join(out) + corner
+
+
 def _is_data(d) -> bool:
     return isinstance(d, Data | HStopData)
 
@@ -377,6 +411,8 @@ class _Job:
     structure: Structure = dataclasses.field(default_factory=Structure)
     # NUTS's weight of the per-experiment sites (the pooling factors at the mode).
     pooling: dict | None = None
+    # Why a PINN first stage's estimate was not used (`collapsed`), or None.
+    pinn_collapsed: str | None = None
 
 
 def plan_for(method, *, max_predictive=1000, check_identifiability=True,
@@ -510,7 +546,20 @@ class Stages:
             self._say("PINN " + ", ".join(f"{p} = {v:.6g}" for p, v in
                                           job.points["pinn"].items())
                       + f" ({job.pinn_result.iterations} steps, {job.timings['pinn']:.1f} s)")
-            job.start_values.update(job.points["pinn"])
+            why = collapsed(job.points["pinn"], job.priors)
+            if why is None:
+                job.start_values.update(job.points["pinn"])
+                continue
+            if self.plan.options.single_point:  # the PINN is the method: nothing to return
+                raise PINNCollapseError(f"calib.fit: {why}; no estimate. Use method='map' "
+                                        "or 'nuts' (the mode search), or fix mu_s and b in "
+                                        "`known` (the PINN then lands within a few per "
+                                        "cent of the mode)")
+            # A first stage: the later stages search from the prior medians instead.
+            job.pinn_collapsed = why
+            job.notes.append(_note("pinn collapse", f"{why}; the mode search started from "
+                                   "the prior medians instead", severity="caution"))
+            self._say(f"{why}: searching from the prior medians instead")
 
     def noise_at_points(self):
         """The PINN's estimates as the fits' points, the noise levels from one solve."""
@@ -520,7 +569,11 @@ class Stages:
                 job.solves["noise_levels"] = 1
 
     def starts(self):
-        """The starting values (a first stage's estimate) as the fits' points."""
+        """The starting values (a first stage's estimate) as the fits' points; where the
+        first stage collapsed, the mode search's (from the prior medians)."""
+        if any(job.pinn_collapsed for job in self.jobs):
+            self.search(hessians=False)
+            return
         for job in self.jobs:
             job.mode = dict(job.start_values)
 
@@ -900,10 +953,12 @@ def _laplace(programs, jobs, obs_batch, options, num_draws, progress):
              for k, v in values.items()} for i, job in enumerate(jobs)]
 
 
-def _note(kind: str, message: str, parameter: str | None = None) -> dict:
+def _note(kind: str, message: str, parameter: str | None = None,
+          severity: str | None = None) -> dict:
     """A note of a fit (`Fit.notes`): its kind (the verdict's headline names it), its
-    words, and the parameter it concerns."""
-    return {"kind": kind, "message": message, "parameter": parameter}
+    words, the parameter it concerns, and its severity (default: a problem, or a caution
+    for a prior-dominated parameter while others are answered)."""
+    return {"kind": kind, "message": message, "parameter": parameter, "severity": severity}
 
 
 def _posterior_notes(job: _Job, samples, rigid):

@@ -210,11 +210,24 @@ class Fit:
 
     def summary(self, prob=INTERVAL_PROB):
         """ArviZ's summary table (mean, sd, highest-density interval, MCSE, ESS, R-hat) of
-        the parameters; the interval is the 94 % HDI, as in `interval` and the plots."""
+        the parameters; the interval is the 94 % HDI, as in `interval` and the plots.
+
+        A `status` column says what the checks found about each parameter ("ok", or the
+        kinds of the checks that name it: "prior-dominated parameter", "one-sided
+        likelihood", ...; a finding on the whole fit is in `diagnostics`), and the table's
+        `attrs["method"]` states the method's caveat once (no chain diagnostics for a
+        MAP fit, no uncertainty for a PINN estimate), which the verdict does not repeat."""
         import arviz as az
 
-        return az.summary(self.posterior, var_names=list(self.estimate), ci_prob=prob,
-                          ci_kind=INTERVAL_KIND)
+        table = az.summary(self.posterior, var_names=list(self.estimate), ci_prob=prob,
+                           ci_kind=INTERVAL_KIND)
+        checks = self.diagnostics["checks"]
+        table["status"] = [", ".join(dict.fromkeys(
+            c["kind"] for c in checks if c["parameter"] == name
+            and c["severity"] != "info")) or "ok" for name in table.index]
+        table.attrs["method"] = "; ".join(c["message"] for c in checks
+                                          if c["kind"] == "method")
+        return table
 
     @property
     def diagnostics(self) -> dict:
@@ -268,15 +281,16 @@ class Fit:
                 _modes_message(self.modes, chains))
         # Then what the method cannot say (a Laplace approximation, a single point), the
         # fit's notes, failed solves, and last the sampler's statistics.
+        # The method's caveat is information (stated once, in `summary`), not a finding.
         for caveat in caveats:
-            add("method", "caution", caveat)
+            add("method", "info", caveat)
         # A parameter the data leave at its prior is a caution on that parameter while
         # others are identified (the fit answers them), a problem when none is.
         blind = {n["parameter"] for n in self.notes if n["kind"] == "prior-dominated parameter"}
         for note in self.notes:
             caution = note["parameter"] in blind and len(blind) < len(self.infer)
-            add(note["kind"], "caution" if caution else "problem", note["message"],
-                parameter=note["parameter"])
+            add(note["kind"], note.get("severity") or ("caution" if caution else "problem"),
+                note["message"], parameter=note["parameter"])
         if failures:
             add("failed solves", "problem",
                 f"{failures} posterior-predictive draws hold a failed solve")
@@ -640,6 +654,8 @@ def save_figure(fig, path):
 def _verdict(checks, ok) -> str:
     """One headline (what is wrong, in order of consequence; or that nothing is), then
     every check's message in the same order."""
+    # The method's caveat is in `Fit.summary().attrs["method"]`, not repeated here.
+    checks = [c for c in checks if c["kind"] != "method"]
     if not checks:
         return "all checks passed"
     kinds = list(dict.fromkeys(c["kind"] for c in checks if c["severity"] == "problem"))
