@@ -32,7 +32,6 @@ from ._forward.status import SolverError as SolverError
 from ._forward.status import Status as Status
 from ._inference.checks import compare as compare
 from ._inference.fit import NotIdentifiableError as NotIdentifiableError
-from ._inference.fit import PINNCollapseError as PINNCollapseError
 from ._inference.fit import fit as fit
 from ._inference.many import fit_many as fit_many
 from ._inference.methods import MAP as MAP

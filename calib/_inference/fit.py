@@ -38,7 +38,7 @@ from .._observations.data import Data
 from .._observations.experiments import Experiment
 from .._observations.hstop import HStopData
 from .._observations.noise import predictive_noise
-from .._pinn.ngf import pinn_estimate
+from .._pinn.ngf import PinnCollapseError, pinn_estimate
 from .._solve import require_float64
 from .checks import one_sided, tension
 from .importance import corrected, weigh
@@ -52,11 +52,6 @@ from .structure import Structure, as_structure
 
 class NotIdentifiableError(ValueError):
     """The data cannot separate the parameters asked for."""
-
-
-class PINNCollapseError(RuntimeError):
-    """The inverse PINN's estimate ran to a corner of parameter space the prior rules
-    out (`collapsed`): no estimate is returned."""
 
 
 # The inverse PINN's estimate has collapsed when an inferred value lies beyond this prior
@@ -551,7 +546,7 @@ class Stages:
                 job.start_values.update(job.points["pinn"])
                 continue
             if self.plan.options.single_point:  # the PINN is the method: nothing to return
-                raise PINNCollapseError(f"calib.fit: {why}; no estimate. Use method='map' "
+                raise PinnCollapseError(f"calib.fit: {why}; no estimate. Use method='map' "
                                         "or 'nuts' (the mode search), or fix mu_s and b in "
                                         "`known` (the PINN then lands within a few per "
                                         "cent of the mode)")

@@ -39,7 +39,8 @@ _DEFAULT_INIT = dict(A=1.0, mu_s=0.3, b=1.0)
 
 class PinnCollapseError(RuntimeError):
     """The PINN converged onto the trivial solution g = 0 (no flow), or the flow it
-    found is orders of magnitude below the expected scale."""
+    found is orders of magnitude below the expected scale, or (raised by `calib.fit`)
+    its inverse estimate ran to a corner the prior rules out."""
 
 
 class PinnBranchError(PinnCollapseError):
