@@ -15,9 +15,14 @@ flow, so this study asks what real-data calibration must ask (the real-data issu
 2. The runs jointly, under the baseline and under the best choice of each kind: do the
    runs agree (`diagnostics["tension"]`), and does the model fit them (`["misfit"]`)?
 3. At budget "full", NUTS for the baseline and the best joint model.
+4. What is true instead of one material: the runs jointly under the best model, with A
+   per run (a log-normal population, mu_s and b shared), A as a power law in the wall
+   pressure, and in the nominal inertial number, ranked against one material by
+   PSIS-LOO (`calib.fit(per_experiment=..., trend=...)`, `calib.compare`).
 
 Writes dem_fits.md/.csv (every run x choice), dem_compare.md (LOO per run), dem_joint.md
-(joint fits with tension), dem_A.png (A by run and choice) and the best joint fit's plots
+(joint fits with tension), dem_structure.md (one material, per run, trends; ranked),
+dem_A.png (A by run and choice) and the best joint fit's plots
 (posterior_predictive_log.png, residuals.png) to --out.
 
 Reference: D. L. Henann & K. Kamrin, PNAS 110, 6730 (2013) (the NGF model and its
@@ -283,6 +288,7 @@ def main(argv=None):
                       title="DEM runs jointly", notes=f"best of each kind: {pick}")
         if best_fit is not None:
             best_fit.plot(os.path.join(args.out, "best_joint"))
+        structures(args, runs, combined, budget, pick)
 
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     for j, (run, _, _) in enumerate(runs):
@@ -296,6 +302,72 @@ def main(argv=None):
     ax.legend(fontsize=7)
     C.savefig(fig, args.out, "dem_A")
     return rows
+
+
+STRUCTURES = {
+    "one material": {},
+    "A per run": dict(per_experiment=("A",)),
+    "A ~ Pw^alpha": dict(trend={"A": "Pw"}),
+    "A ~ I^alpha": dict(trend={"A": "I"}),
+}
+
+
+def structures(args, runs, choice, budget, pick):
+    """The runs jointly under `choice` with each of `STRUCTURES`, ranked by PSIS-LOO."""
+    import numpy as np
+
+    import calib
+
+    ds = [variant(d, dem, choice) for _, d, dem in runs]
+    method = "nuts" if budget["nuts"] else "map"
+    rows, fits = [], {}
+    for name, structure in STRUCTURES.items():
+        C.free_compiled_if_many()
+        start = time.perf_counter()
+        try:
+            fit = calib.fit(ds, infer=INFER, seed=args.seed, progress=False,
+                            method=C.method_object(method, budget["nuts"] or dict(
+                                num_samples=budget["draws"] // 2, num_chains=2)),
+                            **structure)
+        except C.reported_errors() as err:
+            rows.append(dict(structure=name, status=type(err).__name__,
+                             verdict=C._one_line(err)))
+            continue
+        fits[name] = fit
+        summary = fit.summary()
+        row = dict(structure=name, method=method, seconds=time.perf_counter() - start)
+        for p in ("A", "A_spread", "A_exponent", "mu_s", "b"):
+            if p in summary.index:
+                lo, hi = fit.interval(p)
+                row[p] = f"{summary.loc[p, 'mean']:.3g} [{lo:.3g}, {hi:.3g}]"
+        row["A per run"] = " / ".join(
+            f"{summary.loc[f'A[{k}]', 'mean']:.3g}" for k in range(len(ds))
+            if f"A[{k}]" in summary.index)
+        tension = [e for e in fit.diagnostics["tension"] or [] if e.get("flagged")]
+        row["tension"] = "; ".join(f"{e['quantity']} {e['sd']:.1f} sd" for e in tension)
+        row["status"] = "ok" if fit.diagnostics["ok"] else "flagged"
+        row["verdict"] = C._one_line(fit.diagnostics["verdict"], 300)
+        rows.append(row)
+        C.say(f"structure {name}: {row.get('A')}, {row['status']}")
+    if len(fits) >= 2:
+        table = calib.compare(fits, round_to="none")
+        for row in rows:
+            if row["structure"] in table.index:
+                row["rank"] = int(list(table.index).index(row["structure"]))
+                row["elpd_loo"] = float(table.loc[row["structure"], "elpd"])
+                row["d_elpd"] = float(table.loc[row["structure"], "elpd_diff"])
+                row["d_se"] = float(table.loc[row["structure"], "dse"])
+        rows.sort(key=lambda r: r.get("rank", np.inf))
+    columns = ["structure", "rank", "elpd_loo", "d_elpd", "d_se", "A", "A_spread",
+               "A_exponent", "A per run", "mu_s", "b", "tension", "status", "seconds",
+               "verdict"]
+    names = ", ".join(r for r, _, _ in runs)
+    C.write_table(args.out, "dem_structure", rows, columns,
+                  title="One material or not: the runs jointly, ranked by PSIS-LOO",
+                  notes=f"runs {names} (A per run in this order); model: best of each "
+                        f"kind {pick}; {method}; A is the population median (per run) or "
+                        "the value at the geometric-mean condition (trends); intervals "
+                        "94 % HDI")
 
 
 def _combine(choices, pick):

@@ -37,7 +37,7 @@ from .._forward.status import Status
 from .._observations.data import Data
 from .._observations.experiments import Experiment
 from .._observations.hstop import HStopData
-from .._observations.noise import predictive_noise
+from .._observations.noise import predictive_noise, site_name
 from .._pinn.ngf import PinnCollapseError, pinn_estimate
 from .._solve import require_float64
 from .checks import one_sided, tension
@@ -61,19 +61,60 @@ class NotIdentifiableError(ValueError):
 COLLAPSE_QUANTILE = 1e-3
 
 
+# A noise model's own parameter (GP amplitude and length, noise scale or floor, an unknown
+# noise level) has collapsed when its mode lies beyond this quantile of its prior: for a
+# half-normal amplitude, 1 % of its scale (0.001 for the GP's default 0.1), where the
+# search starts at 10 %.
+HYPER_QUANTILE = 1e-2
+
+
+def _beyond(prior, value: float, q: float):
+    """(side, bound) where `value` lies beyond the prior's q or 1 - q quantile, or None."""
+    lo, hi = (float(prior.icdf(jnp.asarray(x))) for x in (q, 1 - q))
+    if value < lo:
+        return "below", lo
+    if value > hi:
+        return "above", hi
+    return None
+
+
+def _hyperparameter_notes(programs, job: _Job) -> None:
+    """A note for every noise-model parameter whose mode collapsed to an end of its prior
+    (`HYPER_QUANTILE`): a GP amplitude or a noise floor at ~0 turns that part of the
+    noise model off, a noise scale at ~0 claims readings far better than their error
+    bars; the search may also have stayed near its start there. Named with its value;
+    a caution where that experiment's readings do not fit either (`Fit.diagnostics`),
+    information otherwise. (An unknown noise level near 0 is precise data, not this.)"""
+    n = len(job.experiments)
+    for k, (exp, o) in enumerate(zip(job.experiments, job.obs["data"], strict=True)):
+        sites = {base: exp.data.noise.prior(base, o) for base in exp.data.noise.latent(
+            exp.data)}
+        for base, prior in sites.items():
+            name = site_name(base, k, n)
+            value = float(job.mode.get(name, np.nan))
+            where = _beyond(prior, value, HYPER_QUANTILE) if np.isfinite(value) else None
+            if where is None:
+                continue
+            side, bound = where
+            job.notes.append(_note(
+                "hyperparameter collapse", parameter=name, experiment=k, message=
+                f"the noise model's {name} went to {value:.3g} at the mode, {side} its "
+                f"prior's {HYPER_QUANTILE:.0%} quantile {bound:.3g}"
+                + (" (the noise model is switched off there: check the misfit, and the "
+                   "fit with method='nuts')" if side == "below" else
+                   " (check its prior and the fit with method='nuts')")))
+
+
 def collapsed(estimate: Mapping, priors: Mapping) -> str | None:
     """Why an inverse PINN's estimate is no estimate (None: it is one): the inferred
     values beyond the prior's `COLLAPSE_QUANTILE` tails, and the corner they name (A -> 0
     with b large: the local rheology, where the nonlocal term vanishes)."""
     out = []
     for p, v in estimate.items():
-        if p not in priors:
-            continue
-        lo, hi = (float(priors[p].icdf(jnp.asarray(q)))
-                  for q in (COLLAPSE_QUANTILE, 1 - COLLAPSE_QUANTILE))
-        if not (lo <= v <= hi):
-            side, bound = ("below", lo) if v < lo else ("above", hi)
-            out.append(f"{p} = {v:.3g} ({side} the prior's 0.1 % quantile {bound:.3g})")
+        where = _beyond(priors[p], v, COLLAPSE_QUANTILE) if p in priors else None
+        if where is not None:
+            out.append(f"{p} = {v:.3g} ({where[0]} the prior's 0.1 % quantile "
+                       f"{where[1]:.3g})")
     if not out:
         return None
     low_A = "A" in priors and estimate.get("A", 1.0) < float(
@@ -423,9 +464,8 @@ def plan_for(method, *, max_predictive=1000, check_identifiability=True,
     if int(max_predictive) != max_predictive or max_predictive < 1:
         raise ValueError(f"calib.fit: `max_predictive` must be a positive integer, got "
                          f"{max_predictive}")
-    steps = options.search_steps() if hasattr(options, "search_steps") else MAP().max_steps
     return _Plan(options=options, num_samples=options.posterior_draws(), budget=budget,
-                 search_steps=steps,
+                 search_steps=options.search_steps(),
                  max_predictive=int(max_predictive),
                  check_identifiability=check_identifiability, check_tension=check_tension,
                  progress=progress)
@@ -612,6 +652,7 @@ class Stages:
                       + f" ({map_iters} L-BFGS steps, {job.timings['point_estimate']:.1f} s)")
             _check_convergence(programs, job, map_iters, g_max, laplace=hessians,
                                budget=self.plan.search_steps)
+            _hyperparameter_notes(programs, job)
 
     def _every_mode(self, job, first):
         """Screen the prior's central region for other modes (`calib._inference.modes`);
@@ -949,11 +990,12 @@ def _laplace(programs, jobs, obs_batch, options, num_draws, progress):
 
 
 def _note(kind: str, message: str, parameter: str | None = None,
-          severity: str | None = None) -> dict:
+          severity: str | None = None, experiment: int | None = None) -> dict:
     """A note of a fit (`Fit.notes`): its kind (the verdict's headline names it), its
-    words, the parameter it concerns, and its severity (default: a problem, or a caution
-    for a prior-dominated parameter while others are answered)."""
-    return {"kind": kind, "message": message, "parameter": parameter, "severity": severity}
+    words, the parameter and experiment it concerns, and its severity (default: a
+    problem, or a caution for a prior-dominated parameter while others are answered)."""
+    return {"kind": kind, "message": message, "parameter": parameter, "severity": severity,
+            "experiment": experiment}
 
 
 def _posterior_notes(job: _Job, samples, rigid):

@@ -94,6 +94,10 @@ class PINN(eqx.Module):
     def posterior_draws(self) -> int:
         return 1
 
+    def search_steps(self) -> int:
+        """A PINN estimate searches no mode (the budget of a mode search it never runs)."""
+        return MAP().max_steps
+
     def point_estimate(self, stages):
         stages.noise_at_points()
 

@@ -287,10 +287,14 @@ class Fit:
         # A parameter the data leave at its prior is a caution on that parameter while
         # others are identified (the fit answers them), a problem when none is.
         blind = {n["parameter"] for n in self.notes if n["kind"] == "prior-dominated parameter"}
+        unfit = {e["experiment"] for e in misfit if e["flagged"]}
         for note in self.notes:
             caution = note["parameter"] in blind and len(blind) < len(self.infer)
-            add(note["kind"], note.get("severity") or ("caution" if caution else "problem"),
-                note["message"], parameter=note["parameter"])
+            severity = note.get("severity") or ("caution" if caution else "problem")
+            if note["kind"] == "hyperparameter collapse":  # matters where readings misfit
+                severity = "caution" if note.get("experiment") in unfit else "info"
+            add(note["kind"], severity, note["message"], parameter=note["parameter"],
+                experiment=note.get("experiment"))
         if failures:
             add("failed solves", "problem",
                 f"{failures} posterior-predictive draws hold a failed solve")
@@ -654,8 +658,10 @@ def save_figure(fig, path):
 def _verdict(checks, ok) -> str:
     """One headline (what is wrong, in order of consequence; or that nothing is), then
     every check's message in the same order."""
-    # The method's caveat is in `Fit.summary().attrs["method"]`, not repeated here.
-    checks = [c for c in checks if c["kind"] != "method"]
+    # The method's caveat is in `Fit.summary().attrs["method"]`, not repeated here; a
+    # noise-model parameter at an end of its prior where the readings fit is in `checks`.
+    checks = [c for c in checks if c["kind"] != "method" and not (
+        c["kind"] == "hyperparameter collapse" and c["severity"] == "info")]
     if not checks:
         return "all checks passed"
     kinds = list(dict.fromkeys(c["kind"] for c in checks if c["severity"] == "problem"))
