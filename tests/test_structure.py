@@ -121,8 +121,10 @@ def test_a_population_of_one_material_holds_one_value(population_fits):
 
 
 @pytest.mark.heavy
-def test_a_population_of_three_values_recovers_each_and_a_spread(population_fits):
+def test_a_population_of_three_values_recovers_each_and_a_spread(population_fits, tmp_path):
     values, per, one = population_fits["40 % apart"]
+    # Its plots show the median and spread, not every offset (ArviZ's subplot limit).
+    assert any(p.endswith("posterior.png") for p in per.plot(str(tmp_path)))
     summary = per.summary()
     for k, A in enumerate(values):
         row = summary.loc[f"A[{k}]"]

@@ -457,7 +457,10 @@ class Fit:
 
         import arviz_plots as azp
 
-        names = list(self.estimate)
+        # The pair plot shows the parameters and a population's median, spread or trend
+        # exponent; not each experiment's value ("A[k]", in `summary`) nor the sampler's
+        # offsets (a grid of every pair would outgrow ArviZ's subplot limit).
+        names = [n for n in self.estimate if "_offset_" not in n and "[" not in n]
         chains = int(self.posterior["posterior"].sizes["chain"])
         draws = int(self.posterior["posterior"].sizes["draw"])
         from arviz_base import rc_context
