@@ -134,3 +134,16 @@ def test_a_population_of_three_values_recovers_each_and_a_spread(population_fits
     assert summary.loc["A", "r_hat"] < 1.02  # sampled well in the weight the mode chose
     table = calib.compare({"per experiment": per, "one material": one})
     assert table.index[0] == "per experiment"
+
+
+def test_the_pair_plot_keeps_to_the_material_when_sites_are_many():
+    """Four experiments with scaled noise: (A, b, mu_s) and four noise scales, a 7 x 7
+    grid over ArviZ's 40-subplot limit (the DEM study's joint plot crashed on it)."""
+    from calib._inference.results import paired_names
+
+    names = ["A", "b", "mu_s"] + [f"noise_scale_{k}" for k in range(4)]
+    assert paired_names(names, ("A", "mu_s", "b")) == ["A", "b", "mu_s"]
+    few = ["A", "A_spread", "mu_s", "sigma"]
+    assert paired_names(few, ("A", "mu_s")) == few
+    many = ["A", "A_spread"] + [f"A_offset_{k}" for k in range(6)]
+    assert paired_names(many, ("A",)) == many[:6]

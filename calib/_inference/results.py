@@ -514,8 +514,12 @@ class Fit:
         """ArviZ's posterior plots (see `plot`); their paths."""
         paths = []
         if draws > 1:
-            if len(names) > 1:
-                pc = azp.plot_pair(self.posterior, var_names=names, marginal=True,
+            # A grid of every pair grows as the square: with many sites (noise levels of
+            # several experiments) the pairs of the material parameters (and a
+            # population's sites) only, the rest in the trace plot.
+            paired = paired_names(names, self.infer)
+            if len(paired) > 1:
+                pc = azp.plot_pair(self.posterior, var_names=paired, marginal=True,
                                    backend="matplotlib")
             else:
                 pc = azp.plot_dist(self.posterior, var_names=names, backend="matplotlib")
@@ -641,6 +645,19 @@ class Fit:
         with atomic_path(js) as tmp, open(tmp, "w") as f:
             json.dump(doc, f, indent=2, default=float)
         return nc, js
+
+
+# At most this many parameters in the pair plot (ArviZ draws at most 40 subplots).
+_MAX_PAIRED = 6
+
+
+def paired_names(names, infer) -> list:
+    """The sites of a fit's pair plot: all of `names` up to `_MAX_PAIRED`; beyond, the
+    material parameters and their population's sites ("A_spread", "A_exponent") only."""
+    if len(names) <= _MAX_PAIRED:
+        return list(names)
+    return [n for n in names if any(n == p or n.startswith(f"{p}_") for p in infer)][
+        :_MAX_PAIRED]
 
 
 def _arviz_figure(plot_collection):
