@@ -557,7 +557,7 @@ def test_a_collapsed_pinn_estimate_is_named_with_its_corner():
     """The inverse PINN on DEM profiles with (A, mu_s, b) inferred ran to A 0.0014, b 75.5
     (p10_slow; the MAP: A 0.487, mu_s 0.282, b 2.5): that is no estimate, and the reason
     names the values and the local-rheology corner; the MAP's values are an estimate."""
-    from calib._inference.fit import collapsed
+    from calib._inference.bounds import collapsed
     from calib._inference.priors import default_priors
 
     priors = {p: default_priors()[p] for p in ("A", "mu_s", "b")}

@@ -555,17 +555,18 @@ def test_a_noise_model_parameter_at_an_end_of_its_prior_is_named(shear):
     """The GP-discrepancy MAP on a DEM profile went to an amplitude of 0.001 (its prior:
     half-normal, scale 0.1) with the misfit still flagged. Such a mode is named with its
     value and the prior's quantile it passed; an amplitude inside the prior is not."""
-    from calib._inference.fit import _hyperparameter_notes, make_job, plan_for
+    from calib._inference.bounds import hyperparameter_notes
+    from calib._inference.fit import make_job, plan_for
 
     y, u, sigma = _shear_data(shear)
     data = calib.Data(shear, y, u, sigma=sigma, noise=calib.GPDiscrepancy())
     job = make_job(data, ("A",), {"mu_s": 0.205, "b": 1.35}, None, plan_for("map"), 0)
     job.mode = dict(job.start_values, gp_amplitude=0.001)
-    _hyperparameter_notes(job.programs, job)
+    hyperparameter_notes(job)
     (note,) = job.notes
     assert note["kind"] == "hyperparameter collapse" and note["parameter"] == "gp_amplitude"
     assert "went to 0.001 at the mode, below its prior's 1% quantile 0.00125" in \
         note["message"]
     job.notes, job.mode["gp_amplitude"] = [], 0.05
-    _hyperparameter_notes(job.programs, job)
+    hyperparameter_notes(job)
     assert job.notes == []
