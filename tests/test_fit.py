@@ -562,8 +562,9 @@ def test_a_collapsed_pinn_estimate_is_named_with_its_corner():
 
     priors = {p: default_priors()[p] for p in ("A", "mu_s", "b")}
     why = collapsed({"A": 0.0014, "mu_s": 0.149, "b": 75.5}, priors)
-    assert why.startswith("the inverse PINN collapsed to A = 0.0014 (below")
-    assert "b = 75.5 (above" in why and "local-rheology corner" in why
+    assert why.startswith("the inverse PINN collapsed to A = 0.0014 (below the prior's 0.1% ")
+    assert "b = 75.5 (above the prior's 99.9% quantile 4.69)" in why
+    assert "local-rheology corner" in why
     assert "mu_s" not in why  # 0.149 is inside its prior's 99.8 % range
     assert collapsed({"A": 0.487, "mu_s": 0.282, "b": 2.5}, priors) is None
     # Far out on b alone is a collapse too, without the corner's name.

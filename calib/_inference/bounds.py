@@ -72,7 +72,8 @@ def hyperparameter_notes(job) -> None:  # job: a `calib._inference.fit._Job`
             job.notes.append(note(
                 "hyperparameter collapse", parameter=name, experiment=k, message=
                 f"the noise model's {name} went to {value:.3g} at the mode, {side} its "
-                f"prior's {HYPER_QUANTILE:.0%} quantile {bound:.3g}"
+                f"prior's {HYPER_QUANTILE if side == 'below' else 1 - HYPER_QUANTILE:.0%} "
+                f"quantile {bound:.3g}"
                 + (" (the noise model is switched off there: check the misfit, and the "
                    "fit with method='nuts')" if side == "below" else
                    " (check its prior and the fit with method='nuts')")))
@@ -86,8 +87,9 @@ def collapsed(estimate: Mapping, priors: Mapping) -> str | None:
     for p, v in estimate.items():
         where = beyond(priors[p], v, COLLAPSE_QUANTILE) if p in priors else None
         if where is not None:
-            out.append(f"{p} = {v:.3g} ({where[0]} the prior's 0.1 % quantile "
-                       f"{where[1]:.3g})")
+            side, bound = where
+            level = COLLAPSE_QUANTILE if side == "below" else 1 - COLLAPSE_QUANTILE
+            out.append(f"{p} = {v:.3g} ({side} the prior's {level:.1%} quantile {bound:.3g})")
     if not out:
         return None
     low_A = "A" in priors and estimate.get("A", 1.0) < float(
