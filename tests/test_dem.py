@@ -241,3 +241,24 @@ def test_shipped_profiles_read(path):
 def test_profiles_shipped():
     names = {p.stem for p in PROFILES}
     assert {"p30_slow", "p30_fast", "p10_slow", "p10_fast"} <= names
+
+
+@pytest.mark.heavy
+def test_a_pinn_stage_that_collapses_on_particle_data_is_replaced_by_the_mode_search():
+    """p10_slow with (A, mu_s, b) inferred: the inverse PINN runs to the local-rheology
+    corner (A 0.0014, b 75.5; measured). As a method it raises PinnCollapseError naming
+    it; as NUTS's first stage the chains start from the mode search instead (A 0.49,
+    mu_s 0.28), and the fit says why."""
+    data = calib.Data.read(ROOT / "examples" / "dem" / "profiles" / "p10_slow.csv")
+    infer = ("A", "mu_s", "b")
+    with pytest.raises(calib.PinnCollapseError, match="local-rheology corner"):
+        calib.fit(data, infer=infer, method="pinn", progress=False)
+    fit = calib.fit(data, infer=infer, progress=False,
+                    method=calib.NUTS(num_warmup=100, num_samples=100, num_chains=2,
+                                      start=calib.PINN()))
+    assert [n["kind"] for n in fit.notes].count("pinn collapse") == 1
+    assert fit.point_estimates["pinn"]["A"] < 0.01
+    assert 0.3 < fit.point_estimates["map"]["A"] < 0.7  # the mode search's
+    assert 0.25 < fit.point_estimates["map"]["mu_s"] < 0.31
+    check = next(c for c in fit.diagnostics["checks"] if c["kind"] == "pinn collapse")
+    assert check["severity"] == "caution"
