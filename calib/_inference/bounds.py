@@ -51,6 +51,15 @@ def beyond(prior, value: float, q: float):
     return None
 
 
+def noise_model_priors(experiments, obs) -> dict:
+    """The priors of the noise models' own latent sites (GP amplitude and length, noise
+    scale or floor), by site name, as the programs' model draws them."""
+    n = len(experiments)
+    return {site_name(base, k, n): exp.data.noise.prior(base, o)
+            for k, (exp, o) in enumerate(zip(experiments, obs["data"], strict=True))
+            for base in exp.data.noise.latent(exp.data)}
+
+
 def hyperparameter_notes(job) -> None:  # job: a `calib._inference.fit._Job`
     """A note for every noise-model parameter whose mode collapsed to an end of its prior
     (`HYPER_QUANTILE`): a GP amplitude or a noise floor at ~0 turns that part of the

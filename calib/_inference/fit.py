@@ -40,7 +40,7 @@ from .._observations.hstop import HStopData
 from .._observations.noise import predictive_noise
 from .._pinn.ngf import PinnCollapseError, pinn_estimate
 from .._solve import require_float64
-from .bounds import collapsed, hyperparameter_notes
+from .bounds import collapsed, hyperparameter_notes, noise_model_priors
 from .bounds import note as _note
 from .checks import one_sided, tension
 from .importance import corrected, weigh
@@ -591,7 +591,10 @@ class Stages:
         keep them all in `job.modes`, best first, and return the best one's search."""
         programs = self.programs
         t = time.perf_counter()
-        found, cost = search_all(programs, job.obs, first, job.priors, self.infer,
+        # The noise models' own parameters are screened too: a GP amplitude or a noise
+        # scale has its own basins (a discrepancy that absorbs the misfit, or none).
+        screened = dict(job.priors) | noise_model_priors(job.experiments, job.obs)
+        found, cost = search_all(programs, job.obs, first, screened, tuple(screened),
                                  job.start_values, self.plan.search_steps)
         job.solves["mode"] += cost
         weights = [1.0]

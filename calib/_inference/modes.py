@@ -4,8 +4,9 @@ A posterior of several material parameters can have more than one local maximum 
 particle data, (A, mu_s, b) from a velocity profile and the wall stress: one near b ~ 1
 and one at b ~ 50, which a start reaches depending on where it is). After the search
 from the starting values, the prior's central region is screened: a Latin hypercube of
-`SCREEN` points over the central 90 % of each inferred parameter's prior (the other
-latent sites at their starting values), one batched evaluation of the potential. From
+`SCREEN` points over the central 90 % of each inferred parameter's prior and of each
+noise model's own parameter's (the other latent sites at their starting values), one
+batched evaluation of the potential. From
 the best screened point that lies away from every mode found so far, L-BFGS searches
 again (its first `FIRST_STEPS` steps, then on to convergence unless it is already
 near a known mode); a search that ends at a known mode stops the hunt (`MAX_SEARCHES` in
@@ -50,7 +51,8 @@ def _quantiles(prior, q):
 
 def screen(programs, priors, infer, start_values, count=SCREEN) -> np.ndarray:
     """(count, dim) flat unconstrained points: a Latin hypercube over the central 90 % of
-    each inferred parameter's prior, the other sites at `start_values`."""
+    the prior of each site in `infer` (`priors` by site name), the other sites at
+    `start_values`."""
     rng = np.random.default_rng(_SCREEN_SEED)
     strata = np.stack([rng.permutation(count) for _ in infer], axis=1)
     u = (strata + rng.uniform(size=strata.shape)) / count
