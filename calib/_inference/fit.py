@@ -150,23 +150,30 @@ def _whitening(obs, at: dict | None = None) -> list[dict]:
     scales = []
     for k, o in enumerate(obs["data"]):
         site = noise_site(k, len(obs["data"]))
-        unknown = at[site] if at is not None and site in at else 0.01 * o["u_max"] \
-            if "sigma" not in o else None
-        scale = {"u": o["sigma"] if unknown is None else jnp.asarray(unknown)}
+        if "sigma" in o:
+            scale = {"u": o["sigma"]}
+        elif at is not None and site in at:
+            scale = {"u": jnp.asarray(at[site])}
+        else:
+            scale = {"u": 0.01 * o["u_max"]}
         if "wall_stress" in o:
             scale["wall_stress"] = o["wall_stress_sigma"]
         scales.append(scale)
     return scales
 
 
-def _resolved_by_each(programs, obs, at: dict, p: str) -> np.ndarray:
-    """The sd of log p that each experiment alone resolves at `at` (the inverse square
-    root of its Fisher information in log p; the structure's sites held)."""
+def _resolved_by_each(programs, obs, at: dict) -> dict:
+    """Per inferred parameter p, the sd of log p that each experiment alone resolves at
+    `at` (the inverse square root of its Fisher information in log p, the structure's
+    sites held): one Jacobian of every experiment's whitened predictions, whose rows are
+    the experiments' padded readings and wall stress in turn (`fisher_jacobian`)."""
     J = programs.fisher_jacobian(obs, _whitening(obs, at), jnp.log(jnp.array(
-        [float(at[q]) for q in programs.infer])), at)[:, list(programs.infer).index(p)]
+        [float(at[q]) for q in programs.infer])), at)
     rows = [len(o["mask"]) + ("wall_stress" in o) for o in obs["data"]]
-    info = [float(np.sum(part ** 2)) for part in np.split(J, np.cumsum(rows)[:-1])]
-    return 1.0 / np.sqrt(np.maximum(info, 1e-300))
+    info = np.stack([np.sum(part ** 2, axis=0)
+                     for part in np.split(J, np.cumsum(rows)[:-1])])  # (experiments, params)
+    sd = 1.0 / np.sqrt(np.maximum(info, 1e-300))
+    return {p: sd[:, i] for i, p in enumerate(programs.infer)}
 
 
 def _check_identifiability(programs, obs, at: dict, *, tol=1e-7):
@@ -377,8 +384,6 @@ class _Job:
     modes: list = dataclasses.field(default_factory=list)
     # Per-experiment and trend parameters (`calib._inference.structure`); empty: one material.
     structure: Structure = dataclasses.field(default_factory=Structure)
-    # NUTS's weight of the per-experiment sites (the pooling factors at the mode).
-    pooling: dict | None = None
     # Why a PINN first stage's estimate was not used (`collapsed`), or None.
     pinn_collapsed: str | None = None
 
@@ -434,7 +439,7 @@ def make_job(data, infer, known, priors, plan: _Plan, seed: int, *, per_experime
     # experiment has, and that differs between them).
     obs = observations(experiments, known, structure)
     # Noise levels, noise models' own parameters and slips: see Programs.start_values.
-    start_values = (dict(medians) | structure.start(medians, len(datasets))
+    start_values = (dict(medians) | structure.start(len(datasets))
                     | programs.start_values(obs))
     return _Job(datasets=datasets, infer=infer, known=known, priors=priors, seed=int(seed),
                 experiments=experiments, programs=programs, obs=obs,
@@ -685,13 +690,13 @@ class Stages:
         # the mode vary by var = s^2 + sigma^2, sigma what each resolves alone (rms).
         pooling = {}
         values = structure.derived(job.mode, _ratios(job))
+        resolved = _resolved_by_each(self.programs, job.obs, job.mode)
         for p in structure.per_experiment:
             logs = np.log([float(values[f"{p}[{k}]"]) for k in range(n)])
-            sigma2 = float(np.mean(_resolved_by_each(self.programs, job.obs, job.mode, p) ** 2))
+            sigma2 = float(np.mean(resolved[p] ** 2))
             var = float(np.var(logs, ddof=1))
             pooling[p] = max(0.0, 1.0 - sigma2 / var) if var > 0 else 0.0
         job.solves["pooling"] = 1
-        job.pooling = pooling
         self._say("per-experiment " + ", ".join(structure.per_experiment) + ": NUTS with "
                   "weight " + ", ".join(f"{v:.2f}" for v in pooling.values())
                   + " (0: non-centred, 1: centred)")

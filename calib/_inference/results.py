@@ -74,7 +74,9 @@ class Fit:
             `calib.fit_many`), every mode the search found, best first: `values`,
             `log_posterior`, `weight` (share of the Laplace evidence), `steps`.
         notes: cautions from the fit (an inexact mode, a prior-dominated parameter, ...),
-            each {kind, message, parameter}, repeated in the diagnostics' checks and verdict.
+            each {kind, message, parameter, severity, experiment}
+            (`calib._inference.bounds.note`), repeated in the diagnostics' checks and
+            verdict.
         misfit: per experiment, the posterior-predictive check of the readings against
             the model (`calib._inference.checks.misfit`: chi^2, p-value, standardized residuals,
             the worst readings); `diagnostics["misfit"]` adds PSIS-LOO and LOO-PIT.
@@ -240,8 +242,9 @@ class Fit:
         `checks`: every finding, in order of consequence, as {kind, severity ("problem",
         "caution" or "info"), message, parameter, experiment}: first what is wrong with
         the answer (misfit, tension, a one-sided likelihood, no flow in any draw), then
-        the method's caveat, the fit's notes (a prior-dominated parameter, a prior-data
-        conflict, ...), failed solves, and the sampler's statistics. `ok` is False when
+        the method's caveat (information, left out of the verdict: `summary().attrs`),
+        the fit's notes (a prior-dominated parameter, a prior-data conflict, a collapsed
+        PINN stage, ...), failed solves, and the sampler's statistics. `ok` is False when
         any is a problem. `verdict`: a headline ("Not ok: misfit, sampler", "Ok, with
         cautions", or "all checks passed") and then every message in that order."""
         (rhat, ess_bulk, ess_tail), caveats, sampling = self.sampler.diagnose(self)

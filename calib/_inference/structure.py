@@ -15,9 +15,7 @@ Two structures answer it, each a NumPyro hierarchical model around the same solv
   the centred form (log p_k sampled) has a funnel at s -> 0 and its mode is there;
   where each experiment fixes its own value far tighter than they differ, the
   non-centred one (p_k = p exp(s z_k), z_k ~ N(0, 1)) puts a curved ridge between p, s
-  and the z_k (measured, three shear profiles with A 0.6 / 0.72 / 0.84, 2 x 300 draws:
-  non-centred R-hat 1.18 and 9 effective draws of p; on three of one A, centred chains
-  from the centred mode stuck at s = 1e-16). The model is partially non-centred with a
+  and the z_k, along which NUTS mixes slowly. The model is partially non-centred with a
   weight w (ibid., section 4; Gorinova, Moore & Hoffman, "Automatic reparameterisation
   of probabilistic programs", ICML 2020): the offset o_k ~ Normal(w log p, s^w) and
   log p_k = log p + s^(1 - w) (o_k - w log p), centred at w = 1, non-centred at w = 0.
@@ -129,7 +127,7 @@ class Structure:
                                                   dist.Normal(0.0, EXPONENT_SCALE))
         return out
 
-    def start(self, values: Mapping, num_experiments: int) -> dict:
+    def start(self, num_experiments: int) -> dict:
         """Starting values of those sites (at w = 0): each experiment at the shared
         start, a small spread, no trend."""
         out = {}
