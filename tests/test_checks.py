@@ -344,3 +344,20 @@ def test_a_transients_worst_readings_name_their_times():
     from calib._inference.checks import misfit_message
 
     assert f"t = {t[4]:.3g} s" in misfit_message(entry)
+
+
+def test_the_verdict_leaves_out_information_but_not_cautions():
+    """The method's caveat and a noise parameter at its prior's end where the readings
+    fit are information (in `checks`, not the verdict); the same collapse beside a
+    misfit is a caution the verdict states."""
+    from calib._inference.results import _verdict
+
+    def check(kind, severity):
+        return {"kind": kind, "severity": severity, "message": f"{kind} said",
+                "parameter": None, "experiment": 0}
+
+    quiet = [check("method", "info"), check("hyperparameter collapse", "info")]
+    assert _verdict(quiet, True) == "all checks passed"
+    loud = [check("method", "info"), check("hyperparameter collapse", "caution")]
+    assert _verdict(loud, True) == "Ok, with cautions. hyperparameter collapse said"
+    assert _verdict([check("no flow", "info")], True) == "Ok. no flow said"

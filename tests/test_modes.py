@@ -128,3 +128,26 @@ def test_the_one_sided_words_name_the_no_flow_reading():
     assert "the upper end of the interval, 1.9, is the prior's" in words
     assert "report A > 0.83" in words
     assert "critical value" not in one_sided_message(entry, (0.83, 1.9), no_flow=False)
+
+
+def test_the_screen_covers_a_noise_model_s_own_parameters(shear):
+    """With a GP discrepancy the screen spans the GP amplitude's and length's priors too
+    (their central 90 %), beside the inferred parameters; nothing is compiled for it."""
+    from calib._inference.bounds import noise_model_priors
+    from calib._inference.fit import make_job, plan_for
+    from calib._inference.modes import screen
+
+    y = np.linspace(0.05, 0.95, 20) * float(shear.H)
+    u = np.asarray(calib.simulate(shear, SHEAR_CASE, y))
+    data = calib.Data(shear, y, u, sigma=np.full(20, 0.01 * u.max()),
+                      noise=calib.GPDiscrepancy())
+    job = make_job(data, ("A", "b"), {"mu_s": SHEAR_CASE["mu_s"]}, None, plan_for("map"), 0)
+    priors = dict(job.priors) | noise_model_priors(job.experiments, job.obs)
+    assert set(priors) == {"A", "b", "gp_amplitude", "gp_length"}
+    xs = screen(job.programs, priors, tuple(priors), job.start_values)
+    points = [job.programs.constrain(job.programs._unravel(x)) for x in xs]
+    for name, prior in priors.items():
+        values = np.array([float(p[name]) for p in points])
+        lo, hi = (float(prior.icdf(q)) for q in (0.05, 0.95))
+        assert lo <= values.min() < values.max() <= hi
+        assert values.max() - values.min() > 0.5 * (hi - lo)  # spread over the range

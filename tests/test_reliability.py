@@ -570,3 +570,19 @@ def test_a_noise_model_parameter_at_an_end_of_its_prior_is_named(shear):
     job.notes, job.mode["gp_amplitude"] = [], 0.05
     hyperparameter_notes(job)
     assert job.notes == []
+
+
+@pytest.mark.slow
+def test_a_mode_search_that_runs_out_of_steps_says_so(shear):
+    """`calib.MAP(max_steps=...)` is the search's budget, an argument of the compiled
+    search (the design of the prior-dominated test above: nothing new compiles); a
+    search stopped by it is named with its budget, one that converges is not."""
+    y, u, sigma = _shear_data(shear)
+    data = calib.Data(shear, y, u, sigma=sigma)
+    request = dict(infer=("A", "b"), known={"mu_s": 0.205}, progress=False)
+    short = calib.fit(data, method=calib.MAP(max_steps=2), **request)
+    inexact = [c for c in short.diagnostics["checks"] if c["kind"] == "inexact mode"]
+    assert inexact and "ran out of its budget of 2 L-BFGS steps" in inexact[0]["message"]
+    full = calib.fit(data, method="map", **request)
+    assert short.solves["mode"] < full.solves["mode"]
+    assert not any(c["kind"] == "inexact mode" for c in full.diagnostics["checks"])

@@ -86,12 +86,13 @@ def search_all(programs, obs, first, priors, infer, start_values, max_steps=None
         start = {k: float(v) for k, v in programs.values(xs[far[0]]).items()}
         # A few steps first: a search headed for a known mode is stopped there (the
         # unimodal case, where the full search would only find that mode again).
-        x, steps, u, g, evaluations = programs.find_mode(obs, start, FIRST_STEPS)
+        first_steps = FIRST_STEPS if max_steps is None else min(FIRST_STEPS, max_steps)
+        x, steps, u, g, evaluations = programs.find_mode(obs, start, first_steps)
         cost += evaluations
         x = np.asarray(x)
         if not np.isfinite(u) or _near_known(x, modes, 10 * SAME_MODE):
             break
-        if steps >= FIRST_STEPS:  # not converged yet: on to the end
+        if steps >= first_steps:  # not converged yet: on to the end
             more = programs.find_mode(obs, {k: float(v) for k, v in
                                             programs.values(x).items()},
                                       None if max_steps is None else max_steps - steps)
