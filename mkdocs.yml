@@ -84,6 +84,10 @@ markdown_extensions:
   - pymdownx.highlight:
       anchor_linenums: false
   - pymdownx.inlinehilite
+  # Math: $...$ inline and $$...$$ display, typeset in the browser by KaTeX, which the
+  # site carries itself (docs/assets/katex/: nothing is fetched from other sites).
+  - pymdownx.arithmatex:
+      generic: true
   - pymdownx.snippets:
       # Paths from the repository root: tutorial sections, their recorded outputs and
       # committed result tables. A missing file is an error, not an empty block.
@@ -128,3 +132,13 @@ nav:
   - Studies:
       - studies/index.md
       - Result tables: studies/tables.md
+
+# KaTeX 0.19.1 (MIT, docs/assets/katex/LICENSE) and the site's own styles.
+extra_css:
+  - assets/katex/katex.min.css
+  - stylesheets/extra.css
+
+extra_javascript:
+  - assets/katex/katex.min.js
+  - assets/katex/contrib/auto-render.min.js
+  - assets/katex-init.js
