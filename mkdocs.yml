@@ -97,6 +97,7 @@ markdown_extensions:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Gallery: gallery.md
   - The model: model.md
   # New scenes and guides join these sections (see docs/how-to/index.md).
   - How-to guides:
@@ -116,6 +117,7 @@ nav:
       - "Many fits: batches, Dask, SBC": how-to/many-fits.md
       - The command line: how-to/command-line.md
       - Speed and compilation: how-to/speed.md
+  - FAQ: faq.md
   - Reference:
       - reference/index.md
       - "API: scenes and materials": reference/api/scenes.md
@@ -132,6 +134,7 @@ nav:
   - Studies:
       - studies/index.md
       - Result tables: studies/tables.md
+  - Changelog: changelog.md
 
 # KaTeX 0.19.1 (MIT, docs/assets/katex/LICENSE) and the site's own styles.
 extra_css:

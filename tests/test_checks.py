@@ -146,6 +146,37 @@ def test_compare_ranks_fits_of_the_same_readings_by_elpd(wall_fits):
         calib.compare([right])
 
 
+def _table(rows):
+    """A comparison table as `calib.compare` builds it: (name, elpd, dse, free) rows."""
+    import pandas as pd
+
+    rows = sorted(rows, key=lambda r: -r[1])
+    best = rows[0][1]
+    return pd.DataFrame({"elpd": [r[1] for r in rows], "elpd_diff": [r[1] - best for r in rows],
+                         "dse": [r[2] for r in rows], "free": [r[3] for r in rows]},
+                        index=[r[0] for r in rows])
+
+
+def test_the_preferred_fit_is_the_simplest_within_loo_noise_and_a_clear_winner_otherwise():
+    from calib._inference.checks import _preferred
+
+    # A tie (1 nat, well within max(4, 2 se)): the fewer free parameters win.
+    choice, reason = _preferred(_table([("per experiment", 779.0, 1.0, 5),
+                                        ("one material", 778.0, 0.0, 1)]))
+    assert choice == "one material" and "fewer free parameters" in reason
+    # A clear winner by elpd (43 nats, 2 se = 32) is preferred whatever its size.
+    choice, reason = _preferred(_table([("per experiment", 800.0, 0.0, 5),
+                                        ("one material", 757.0, 16.0, 1)]))
+    assert choice == "per experiment" and "beyond LOO's noise" in reason
+    # 6 nats apart with a large standard error (2 se = 14): still a tie.
+    choice, _ = _preferred(_table([("trend", 790.0, 0.0, 2), ("one material", 784.0, 7.0, 1),
+                                   ("per experiment", 789.0, 1.0, 5)]))
+    assert choice == "one material"
+    # Of equally simple tied fits, the better elpd.
+    choice, _ = _preferred(_table([("a", 790.0, 0.0, 2), ("b", 789.0, 1.0, 2)]))
+    assert choice == "a"
+
+
 @pytest.fixture(scope="module")
 def pair_fits():
     """Two experiments of one scene, jointly, a profile alone and a profile + wall stress

@@ -86,6 +86,7 @@ def test_a_pressure_trend_is_recovered_and_preferred_to_one_material():
         assert abs(row["mean"] - A) < 3 * row["sd"]
     table = calib.compare({"trend": trend, "one material": one})
     assert table.index[0] == "trend"
+    assert table.attrs["preferred"] == "trend" and table.loc["trend", "preferred"]
     # One material disagrees with itself (tension); the trend has no shared parameter
     # left to compare.
     assert any(e.get("flagged") for e in one.diagnostics["tension"])
@@ -118,6 +119,8 @@ def test_a_population_of_one_material_holds_one_value(population_fits):
     # within one nat.
     second = table.index[1]
     assert abs(table.loc[second, "elpd_diff"]) < max(2 * table.loc[second, "dse"], 1.0)
+    # So the simpler structure is the one to report.
+    assert table.attrs["preferred"] == "one material", table.attrs["reason"]
 
 
 @pytest.mark.heavy
@@ -134,6 +137,7 @@ def test_a_population_of_three_values_recovers_each_and_a_spread(population_fits
     assert summary.loc["A", "r_hat"] < 1.02  # sampled well in the weight the mode chose
     table = calib.compare({"per experiment": per, "one material": one})
     assert table.index[0] == "per experiment"
+    assert table.attrs["preferred"] == "per experiment", table.attrs["reason"]
 
 
 def test_the_pair_plot_keeps_to_the_material_when_sites_are_many():

@@ -70,6 +70,7 @@ checks do:
 from __future__ import annotations
 
 import math
+import re
 import warnings
 
 import jax.numpy as jnp
@@ -525,9 +526,24 @@ def compare(fits, **options):
             boundary conditions and known values may differ.
         options: passed to `arviz.compare` (method, reference, ...).
 
+    Which one to report: LOO ranks by expected predictive accuracy, and a richer
+    structure that contains the simpler one (A per experiment with a spread near zero,
+    a trend with an exponent near zero) predicts as well as it does, so the two tie
+    instead of the simpler one winning. The table therefore also says which fit to
+    prefer: among those whose elpd lies within `TIE_ELPD` (4) of the best, or within two
+    standard errors of that difference (A. Sivula, M. Magnusson & A. Vehtari,
+    "Uncertainty in Bayesian leave-one-out cross-validation based model comparison",
+    arXiv 2008.10296, 2020: smaller differences are within LOO's own noise), the one
+    with the fewest free parameters (ties broken by elpd). A clear winner by elpd is
+    always preferred.
+
     Returns:
         ArviZ's table (a pandas DataFrame), best model first (highest elpd). Its
         `diag_elpd` column counts readings with a Pareto k above the reliable range.
+        Two columns are added: `free` (the fit's free parameters: the posterior's
+        values less those a population or trend derives per experiment, "A[k]") and
+        `preferred` (True on one row); `table.attrs["preferred"]` names that fit and
+        `table.attrs["reason"]` says why, in a sentence.
 
     Raises:
         ValueError: fewer than two fits, or fits of different readings.
@@ -558,7 +574,49 @@ def compare(fits, **options):
     elpd = {name: _elpd(f, name) for name, f in named.items()}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return az.compare(elpd, **options)
+        table = az.compare(elpd, **options)
+    table["free"] = [free_parameters(named[name]) for name in table.index]
+    preferred, reason = _preferred(table)
+    table["preferred"] = [name == preferred for name in table.index]
+    table.attrs["preferred"] = preferred
+    table.attrs["reason"] = reason
+    return table
+
+
+# Differences of elpd below this many nats are within LOO's own noise (Sivula, Magnusson
+# & Vehtari 2020; the Stan team's cross-validation FAQ uses the same 4).
+TIE_ELPD = 4.0
+
+_DERIVED = re.compile(r"\[\d+\]$")  # "A[2]": an experiment's value, derived
+
+
+def free_parameters(fit) -> int:
+    """The number of free parameters of a fit: the scalar values of its posterior, less
+    the per-experiment values "A[k]" that a population or a trend derives from the others
+    (the population's median, spread and offsets, or the trend's exponent, are free)."""
+    posterior = fit.posterior["posterior"]
+    return int(sum(math.prod(posterior[name].shape[2:]) for name in posterior.data_vars
+                   if not _DERIVED.search(str(name))))
+
+
+def _preferred(table) -> tuple[str, str]:
+    """The fit to report from a comparison table (see `compare`) and why."""
+    best = str(table.index[0])
+    tied = [str(name) for name in table.index
+            if abs(table.loc[name, "elpd_diff"]) < max(TIE_ELPD, 2 * table.loc[name, "dse"])]
+    choice = min(tied, key=lambda name: (table.loc[name, "free"], -table.loc[name, "elpd"]))
+    if len(tied) == 1:
+        return best, f"{best!r} predicts the readings best by PSIS-LOO, beyond LOO's noise"
+    others = ", ".join(repr(n) for n in tied if n != choice)
+    if choice == best:
+        return best, (f"{best!r} predicts best by PSIS-LOO and has the fewest free "
+                      f"parameters of those within LOO's noise of it ({others})")
+    gap = abs(table.loc[choice, "elpd_diff"])
+    return choice, (f"{choice!r} predicts as well as {best!r} within LOO's noise (elpd "
+                    f"{gap:.1f} lower, under max({TIE_ELPD:g}, 2 se = "
+                    f"{2 * table.loc[choice, 'dse']:.1f})) with fewer free parameters "
+                    f"({table.loc[choice, 'free']} against {table.loc[best, 'free']}): the "
+                    "simpler structure is the one the readings support")
 
 
 # The fall of the log-likelihood from the middle of the draws to an outer twentieth below
