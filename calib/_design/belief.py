@@ -142,9 +142,12 @@ class Belief:
 
     @classmethod
     def from_prior(cls, infer, known=None, priors=None, *, draws=1000, seed=0) -> Belief:
-        """Draws of the priors of `infer` (the defaults of `calib._inference.priors`, or NumPyro
+        """Draws of the priors of `infer` (the defaults of `calib.fit`, or NumPyro
         distributions in `priors`); the covariance is the exact one of log-normal priors,
-        otherwise the draws'."""
+        otherwise the draws'.
+
+        The defaults are log-normal: A median 0.8, mu_s 0.25, b 1.0, each a factor
+        e^0.5 = 1.65 at one sd; t0 median 1e-3 s, a factor e at one sd."""
         infer = (infer,) if isinstance(infer, str) else tuple(infer)
         bad = [p for p in infer if p not in PARAMETERS]
         if bad or not infer:

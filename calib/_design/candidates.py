@@ -124,8 +124,9 @@ class Candidate:
         return int(np.size(self.y))
 
     def template(self) -> Data:
-        """A `calib.Data` of this design with zero readings: what `calib._observations.experiments`
-        builds its forward model from (the readings themselves do not enter it)."""
+        """A `calib.Data` of this design with zero readings: what the forward model that
+        `calib.design` predicts this experiment with is built from (the readings themselves
+        do not enter it)."""
         return Data(self.scene, np.asarray(self.y), np.zeros(np.size(self.y)),
                     t=None if self.t is None else np.asarray(self.t),
                     sigma=None if self.sigma is None else np.asarray(self.sigma))
@@ -229,7 +230,8 @@ def design_grid(scene_kind: str, *, points: int | Sequence[int] = 30, heights=No
 
     Args:
         scene_kind: the scene, by its name in scene files: "shear", "channel", "couette",
-            or any other registered scene (`calib._scenes.planar.SCENES`).
+            "incline", "chute" (`calib.Shear`, `calib.Channel`, `calib.Couette`,
+            `calib.Incline`, `calib.Chute`), or any scene registered later.
         **ranges: the scene's fields (its `toml_fields`: e.g. U, Pw, H for shear; G for
             the channel; V, R_in, R_out for the annular cell) and its wall conditions
             (`g_bottom`, `g_top`: "zero_flux", "zero", "local" or the objects).

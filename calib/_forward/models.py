@@ -180,7 +180,8 @@ class QuasiStatic(_Transient):
     """Transient fluidity with algebraic stress (momentum equilibrates instantly).
 
     The channel is split at the kink of |tau| as in the steady solver; the split moves
-    with tau0(t) (see `calib._forward.transient.solve_quasistatic_channel`).
+    with tau0(t) (an arbitrary Lagrangian-Eulerian form with the split position as one
+    more ODE unknown; *How it solves* in the reference).
 
     Args:
         n: Chebyshev degree (shear: 24; channel: 24 on each piece).

@@ -42,8 +42,9 @@ import numpyro.distributions as dist
 
 class InferSlip(eqx.Module):
     """`calib.Data(..., slip=calib.InferSlip())`: infer the experiment's wall slip (the
-    shear fraction s or the channel's slip speed u_s, see `calib._forward.slip`), with the default
-    prior of its scene."""
+    shear fraction s or the channel's slip speed u_s, see `calib.Data`'s `slip`), with the
+    default prior of its scene: a shear fraction s ~ Uniform(0, 1); a slip speed
+    u_s ~ HalfNormal(u_max), u_max the largest observed speed."""
 
 
 def check_slip(scene, slip):

@@ -36,7 +36,7 @@ def _integer(where, name, value, minimum):
 
 
 class PINN(eqx.Module):
-    """The inverse PINN (`calib._pinn.ngf.pinn_estimate`): a point estimate, no uncertainty.
+    """The inverse PINN (`calib.pinn_estimate`): a point estimate, no uncertainty.
 
     As `method`, the fit is that estimate alone; as `NUTS(start=...)` or `MAP(start=...)`
     it is the first stage (NUTS starts at it; the mode search starts from it).
@@ -49,7 +49,7 @@ class PINN(eqx.Module):
         learning_rate: Adam's step (3e-3).
         tol: stop early below this loss (0: never).
         warm_start: how each network is seeded before training (see
-            `calib._pinn.ngf.pinn_estimate`: "auto", "spectral", "local", "none").
+            `calib.pinn_estimate`: "auto", "spectral", "local", "none").
         init: starting values of the inferred scalars (None: A = 1, mu_s = 0.3, b = 1).
     """
 
@@ -115,7 +115,7 @@ class PINN(eqx.Module):
                                  "credible intervals"], problems
 
     def options(self) -> dict:
-        """Keyword arguments of `calib._pinn.ngf.pinn_estimate`."""
+        """Keyword arguments of `calib.pinn_estimate`."""
         out = dict(formulation=self.formulation, adam_steps=self.adam_steps,
                    lbfgs_steps=self.lbfgs_steps, learning_rate=self.learning_rate,
                    tol=self.tol, warm_start=self.warm_start)
@@ -144,7 +144,7 @@ class MAP(eqx.Module):
     The estimated Pareto k of the weights' tail says whether that can be trusted: k <=
     0.7 (or an efficiency of 50 % or more) yes; above, the proposals miss mass the
     posterior has (skewed, bounded or flat on one side of the mode), and `fallback`
-    decides (`calib._inference.importance`).
+    (below) decides.
 
     Args:
         num_draws: proposals, and posterior draws (700: with the mode search's ~215 and

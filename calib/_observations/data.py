@@ -74,12 +74,12 @@ class Data:
         wall_stress: measured shear stress at the top wall [Pa] (optional; the wall at
             `scene.stress_wall`: `calib.Couette`'s inner wall).
         wall_stress_sigma: its standard deviation [Pa] (required with `wall_stress`).
-        noise: the noise model of the readings (`calib._observations.noise`):
+        noise: the noise model of the readings (*Noise models* in this reference):
             `calib.KnownNoise()` (the default: Gaussian with sd `sigma`), `calib.ScaledNoise()`,
             `calib.NoiseFloor()`, `calib.StudentT(nu=...)` or `calib.GPDiscrepancy()`.
-        slip: wall slip (`calib._forward.slip`): None (no slip, the default); a number (shear:
-            the fraction in (0, 1] of the wall speed the first layer moves at; channel:
-            the slip speed [m/s] at both walls, >= 0, along the flow); or
+        slip: wall slip (*Wall slip* in this reference): None (no slip, the default); a
+            number (shear: the fraction in (0, 1] of the wall speed the first layer moves
+            at; channel: the slip speed [m/s] at both walls, >= 0, along the flow); or
             `calib.InferSlip()` to infer it.
 
     Raises:

@@ -126,7 +126,7 @@ class AbstractNoise(eqx.Module):
 class KnownNoise(AbstractNoise):
     """Gaussian noise of the given sd `calib.Data(..., sigma=...)`; with `sigma=None`, of one
     unknown level `sigma` (`sigma_k`) with a half-normal prior of scale 10 % of the
-    experiment's largest speed (`calib._inference.priors.noise_prior`). The default."""
+    experiment's largest speed (the default noise prior of `calib.fit`). The default."""
 
     kind = "known"
 
@@ -176,8 +176,9 @@ class NoiseFloor(AbstractNoise):
     Prior: s ~ HalfNormal(`prior_scale` x V), V the experiment's speed scale: the wall
     speed U of a shear scene, the largest observed speed of a channel (whose speed the
     material sets, not the scene). The default `prior_scale` = 0.1 is the prior of an
-    unknown noise level (`calib._inference.priors.noise_prior`): a floor of a few % of the speed is
-    plausible, one of the whole speed is not.
+    unknown noise level (`calib.KnownNoise` with `sigma=None`: half-normal, scale 10 % of
+    the largest speed): a floor of a few % of the speed is plausible, one of the whole speed
+    is not.
 
     Needs `sigma` (with `sigma=None` the floor is the noise level the default
     calib.KnownNoise() infers).
@@ -307,8 +308,8 @@ class GPDiscrepancy(AbstractNoise):
       length ~ A d); above the spacing, well below the gap. Pass `length` (in d) to fix
       it instead.
 
-    The misfit check (`calib._inference.checks.misfit`) whitens the residuals with the full
-    covariance (chi^2 = r^T (K + Sigma)^-1 r, chi^2_n under the model), and the
+    The misfit check (`diagnostics["misfit"]` of a `calib.Fit`) whitens the residuals with
+    the full covariance (chi^2 = r^T (K + Sigma)^-1 r, chi^2_n under the model), and the
     standardized residuals are in units of the marginal sd sqrt(eta^2 + sigma^2). The
     pointwise log-likelihood of reading i (`diagnostics["misfit"]`'s PSIS-LOO,
     `calib.compare`) is its leave-one-out conditional given the other readings, in closed
@@ -410,7 +411,7 @@ class GPDiscrepancy(AbstractNoise):
         """One multivariate normal of the (padded) readings. The padding (`o["mask"]`
         False) is decoupled: its rows and columns of the covariance are those of the
         identity and its mean is the padded reading (0), so each padded entry adds the
-        constant -log(2 pi) / 2, which `calib._inference.programs` takes back."""
+        constant -log(2 pi) / 2, which the log-density of `calib.fit` takes back."""
         n = mean.shape[-1]
         keep = o.get("mask", jnp.ones(n, bool))
         var = jnp.broadcast_to(jnp.asarray(sigma) ** 2, (n,))

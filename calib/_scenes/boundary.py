@@ -22,16 +22,7 @@ question (docs/model.md, "Fluidity at the walls"), so each scene takes one per w
   above it is inhomogeneous — where the wall stress exceeds yield, g = 0 is no longer a
   solution, and a stress-driven flow cannot stop.
 
-What we could and could not confirm. This tool's search corpus holds the title pages
-(abstracts) of Kamrin & Henann 2015 and of Zhang & Kamrin, "Microscopic description of
-the granular fluidity field in nonlocal flow modeling", PRL 118, 058001 (2017), but
-not the passages that state their boundary conditions; the assignments above for
-Henann & Kamrin 2013 (zero flux) and Kamrin & Henann 2015 (g = 0 at the base, zero
-flux at the surface) are those this project's docs/model.md and issue texts give, not
-re-read here. Which condition Zhang & Kamrin 2017 and the heap- and size-effect papers
-of Liu & Henann (e.g. Soft Matter 13, 2017; J. Fluid Mech. 2018) use at each wall, and
-where g = g_loc(wall) appears in print, we could not check: treat `LocalFluidity` as
-the third option the issue names, not as any one paper's choice.
+What we could and could not confirm about which paper uses which: `FluidityCondition`.
 
 The objects carry no parameters; they are static fields of the scenes (so they are part
 of a compiled program's identity, not traced values; `conditions_key` adds them to
@@ -69,6 +60,23 @@ class FluidityCondition(eqx.Module):
     `prescribes_value` says whether the condition fixes g at the wall (Dirichlet-like:
     `ZeroFluidity`, `LocalFluidity`) or its normal derivative (`ZeroFlux`). A
     value-prescribing condition gives that value through `wall_value`.
+
+    The fluidity equation is second order and needs one condition per wall. Three are in
+    use in the NGF literature (`calib.ZeroFlux`, `calib.ZeroFluidity`,
+    `calib.LocalFluidity`, each saying where it is used), and which fits particle data
+    best is an empirical question (the site's *The model* page, "Fluidity at the walls").
+
+    What we could and could not confirm. The sources searched for this project hold the
+    title pages (abstracts) of Kamrin & Henann 2015 and of Zhang & Kamrin, "Microscopic
+    description of the granular fluidity field in nonlocal flow modeling", PRL 118,
+    058001 (2017), but not the passages that state their boundary conditions; the
+    assignments for Henann & Kamrin 2013 (zero flux) and Kamrin & Henann 2015 (g = 0 at
+    the base, zero flux at the surface) are those this project's *The model* page and
+    issue texts give, not re-read here. Which condition Zhang & Kamrin 2017 and the heap-
+    and size-effect papers of Liu & Henann (e.g. Soft Matter 13, 2017; J. Fluid Mech.
+    2018) use at each wall, and where g = g_loc(wall) appears in print, we could not
+    check: treat `LocalFluidity` as the third option the issue names, not as any one
+    paper's choice.
     """
 
     prescribes_value = False
@@ -86,14 +94,26 @@ class FluidityCondition(eqx.Module):
 
 
 class ZeroFlux(FluidityCondition):
-    """dg/dn = 0 at the wall (no flux of fluidity; the default). See `calib._scenes.boundary`."""
+    """dg/dn = 0 at the wall (no flux of fluidity; the default).
+
+    Henann & Kamrin's finite-element implementation of the 3D model (PNAS 110, 6730, 2013)
+    imposes zero fluidity flux on every boundary; the site's *The model* page takes it from
+    there, and the shear and channel benchmarks of this project use it. With it the
+    operator linearised about g = 0 has no threshold from the walls (a uniform layer above
+    mu_s flows at any height). Sources: `calib.FluidityCondition`."""
 
     toml_name = "zero_flux"
 
 
 class ZeroFluidity(FluidityCondition):
-    """g = 0 at the wall (Kamrin & Henann 2015 at an incline's base). See
-    `calib._scenes.boundary`."""
+    """g = 0 at the wall (Kamrin & Henann 2015 at an incline's base).
+
+    For flows down a rough incline, Kamrin & Henann (Soft Matter 11, 179, 2015, "Nonlocal
+    modeling of granular flows down inclines") combine g = 0 at the base with zero flux at
+    the free surface; the linearised problem then has a threshold,
+    H_stop = pi A d / (2 sqrt(tan(theta) - mu_s)) (`calib.h_stop`). g = 0 at a wall is not
+    "rigid": the layer next to it can flow; only the wall point has an infinite viscosity
+    P / g. Sources: `calib.FluidityCondition`."""
 
     prescribes_value = True
     toml_name = "zero"
@@ -104,7 +124,13 @@ class ZeroFluidity(FluidityCondition):
 
 class LocalFluidity(FluidityCondition):
     """g = g_loc(|tau_w| / P_w, P_w) at the wall: the local rheology at the wall's stress.
-    See `calib._scenes.boundary`."""
+
+    g_loc(mu_w, P_w) = sqrt(P_w / (rho_s d^2)) (mu_w - mu_s) / (b mu_w) for mu_w > mu_s,
+    else 0, with the wall's own stress ratio mu_w = |tau_w| / P_w: the wall sets the
+    fluidity the local rheology would give there. Unlike `calib.ZeroFlux` and
+    `calib.ZeroFluidity` it is inhomogeneous — where the wall stress exceeds yield, g = 0
+    is no longer a solution, and a stress-driven flow cannot stop. Not any one paper's
+    choice (`calib.FluidityCondition`)."""
 
     prescribes_value = True
     toml_name = "local"

@@ -97,7 +97,8 @@ from .planar import (
 
 class Couette(AbstractScene):
     """Annular Couette cell: the inner wall (r = R_in) moves at speed V, the outer one is
-    fixed; uniform pressure Pw (module `calib._scenes.couette` for the physics).
+    fixed; uniform pressure Pw (the physics: the site's *The model* page, "Annular Couette
+    cell"; the solvers: *How it solves* in the reference).
 
     Args:
         d: grain diameter [m] (0.8 mm).
@@ -112,7 +113,7 @@ class Couette(AbstractScene):
             (1e-3, as the planar shear's).
         g_bottom, g_top: fluidity boundary condition at the inner (r = R_in) and the outer
             (r = R_out) wall: `calib.ZeroFlux()` (the default), `calib.ZeroFluidity()` or
-            `calib.LocalFluidity()` (`calib._scenes.boundary`).
+            `calib.LocalFluidity()` (see `calib.FluidityCondition`).
 
     Attributes:
         H: the gap R_out - R_in [m] (derived; the layer size that scales and the planar

@@ -85,7 +85,10 @@ _THETA = math.radians(25.0)
 
 class Incline(AbstractScene):
     """A layer of thickness H on a rough base inclined at `theta`, free surface on top
-    (module `calib._scenes.incline` for the physics, H_stop and the discretisation).
+    (the physics: the site's *The model* page, "Inclined plane"; H_stop: `calib.h_stop`).
+    Steady profiles only, by Chebyshev collocation in s = sqrt(1 - z / H), in which the
+    free surface (P -> 0) leaves no singular term; the quasi-static and inertial models and
+    the PINN are refused.
 
     Args:
         d: grain diameter [m] (0.8 mm).
@@ -95,7 +98,8 @@ class Incline(AbstractScene):
         H: layer thickness [m] (20 d).
         theta: inclination [rad], in (0, pi/2) (25 degrees).
         g_bottom: fluidity condition at the base: `calib.ZeroFluidity()` (g = 0, the
-            default), `calib.ZeroFlux()` or `calib.LocalFluidity()` (`calib._scenes.boundary`).
+            default), `calib.ZeroFlux()` or `calib.LocalFluidity()` (see
+            `calib.FluidityCondition`).
         g_top: fluidity condition at the free surface: `calib.ZeroFlux()` (the default)
             or `calib.ZeroFluidity()`; `calib.LocalFluidity()` means g = 0 there as well
             (g_loc vanishes with the pressure).
@@ -216,11 +220,13 @@ def h_stop(params, theta, *, d):
     """The thickness [m] below which a layer on an incline at `theta` [rad] does not flow.
 
     For the default conditions (g = 0 at the base, zero flux at the free surface) the
-    linear stability of g = 0 gives H_stop = pi A d / (2 sqrt(tan(theta) - mu_s)), and
-    no steady flow exists below it (module `calib._scenes.incline`): b does not enter. inf where
-    tan(theta) <= mu_s (the layer never flows). Reference: Kamrin & Henann, Soft Matter
-    11, 179 (2015), who found NGF's H_stop(theta) to follow the size effect of Pouliquen's
-    inclined-plane data (Phys. Fluids 11, 542, 1999).
+    linear stability of g = 0 gives H_stop = pi A d / (2 sqrt(tan(theta) - mu_s)): b does
+    not enter. No steady flow exists below it, not only no stable one: multiplied by
+    g >= 0 and integrated, the fluidity equation gives int b mu sqrt(rho_s d^2 / P) g^3 dz
+    <= [(mu - mu_s) - (pi A d / (2 H))^2] int g^2 dz (Poincare), negative below H_stop
+    unless g = 0. inf where tan(theta) <= mu_s (the layer never flows). Reference: Kamrin
+    & Henann, Soft Matter 11, 179 (2015), who found NGF's H_stop(theta) to follow the size
+    effect of Pouliquen's inclined-plane data (Phys. Fluids 11, 542, 1999).
 
     Args:
         params: a `calib.Material` or a mapping with "A" and "mu_s" (others ignored).

@@ -299,7 +299,7 @@ class Shear(AbstractScene):
         g_bottom, g_top: fluidity boundary condition at the bottom (y = 0) and top
             (y = H) wall: `calib.ZeroFlux()` (dg/dy = 0, the default),
             `calib.ZeroFluidity()` (g = 0) or `calib.LocalFluidity()` (g = g_loc at the
-            wall's stress); see `calib._scenes.boundary` for which papers use which.
+            wall's stress); see `calib.FluidityCondition` for which papers use which.
     """
 
     U: float
