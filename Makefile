@@ -5,7 +5,7 @@ PYTHON ?= $(shell tools/find-python)
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-all bench lint typecheck clean docs
+.PHONY: demo test test-all bench lint typecheck clean docs docs-quick
 
 $(BIN)/activate:
 	@test -n "$(PYTHON)" || { echo "need Python >= 3.12"; exit 1; }
@@ -57,6 +57,14 @@ $(VENV)/.docs-installed: pyproject.toml $(VENV)/.installed
 
 docs: $(VENV)/.docs-installed
 	MPLBACKEND=Agg $(BIN)/python docs/run_tutorials.py --out build/docs-tutorials
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+	$(BIN)/python tools/check_links.py site
+
+# A preview of the same site in a few CPU-minutes: the tutorials at the tiny budget (the
+# same code with capped draws and steps: every figure drawn, the numbers meaningless),
+# then the same strict build and link check.
+docs-quick: $(VENV)/.docs-installed
+	MPLBACKEND=Agg $(BIN)/python docs/run_tutorials.py --budget tiny --out build/docs-tutorials
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 	$(BIN)/python tools/check_links.py site
 

@@ -1,10 +1,14 @@
-"""Griffe extension for the API pages: keep units in brackets from becoming links.
+"""Griffe extensions for the API pages: units in brackets, and no private parameters.
 
 The docstrings write units and ranges in square brackets, and sometimes one after the
 other ("heights in [0, H] [m]"). Markdown reads `[0, H] [m]` as a reference-style link
 to a target "m", which mkdocs-autorefs then reports as a missing cross-reference. Here a
 bracket that follows a closing bracket (outside code spans) is escaped, so it renders as
 written. Loaded by mkdocs.yml (mkdocstrings' `extensions` option); nothing else uses it.
+
+`PublicSignatures` drops from the shown signatures the parameters a caller never
+passes: names starting with an underscore (internal hooks) and the catch-all `**moved`
+of `calib.fit`, which exists only to name the new place of an argument that moved.
 """
 
 from __future__ import annotations
@@ -27,3 +31,16 @@ class UnitBrackets(griffe.Extension):
     def on_object(self, *, obj, **kwargs) -> None:
         if obj.docstring is not None:
             obj.docstring.value = escape_bracket_pairs(obj.docstring.value)
+
+
+def _private(parameter) -> bool:
+    return parameter.name.startswith("_") or (parameter.kind is not None and
+                                              parameter.kind.value == "variadic keyword"
+                                              and parameter.name == "moved")
+
+
+class PublicSignatures(griffe.Extension):
+    def on_object(self, *, obj, **kwargs) -> None:
+        if obj.is_function:
+            for parameter in [p for p in obj.parameters if _private(p)]:
+                del obj.parameters[parameter.name]

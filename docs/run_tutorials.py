@@ -7,28 +7,42 @@ section's code by name (`--8<-- "docs/tutorials/own_data.py:fit"`), and this run
 executes the script piece by piece, in one namespace, and writes what each piece
 printed to OUT/<tutorial>/<NAME>.txt, where the page includes it as the output below
 the code. Code between an end marker and the next start marker belongs to the section
-before it. The figures a tutorial saves go to the folder named by
-NGF_CALIB_TUTORIAL_OUT (OUT/<tutorial>/), and the budget is NGF_CALIB_TUTORIAL_BUDGET:
-"docs" (the default: the numbers the pages show) or "tiny" (tests/test_docs.py: the
-same code in seconds, numbers meaningless).
+before it. A tutorial is written as a reader would paste it into a fresh Python in the
+repository's root folder: it reads the repository's files (examples/, tests/data/) by
+their relative paths and writes its own files and figures beside it. The runner runs it
+in OUT/<tutorial>/ instead, with links to those folders, so its files land there.
+
+The budget is outside the shown code: "docs" (the default) runs the code as shown,
+and "tiny" (the CI tests, `make docs-quick`) runs the same code with `tiny_budget()`'s
+caps on the public calls' costs (NUTS with 2 chains of 30 draws, MAP + Laplace with 200
+draws, few PINN steps, few SBC data sets and design draws, no tension check): seconds
+instead of minutes, numbers meaningless, every figure still drawn.
 
 `make docs` runs every tutorial in one process (a design compiled by one tutorial is
 reused by the next), then builds the site. A tutorial that raises stops the run with
 its traceback: a broken example never reaches the site.
 
     python docs/run_tutorials.py --out build/docs-tutorials [--budget tiny] [NAME ...]
+    python docs/run_tutorials.py --page docs/how-to/own-data.md --budget tiny --out DIR
+
+The second form runs what a reader of that page sees (`shown_code`: its Python blocks,
+the tutorial sections they include, in order) in one fresh namespace: the CI test
+that every block a reader sees runs when pasted (tests/test_docs.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
+import functools
 import io
 import json
 import os
 import pathlib
 import re
 import sys
+import textwrap
 import time
 import traceback
 
@@ -39,6 +53,96 @@ ORDER = ("forward", "own_data", "diagnostics", "joint", "transient", "noise_slip
          "pinn_route", "particle_data", "couette", "incline", "design")
 
 _MARKER = re.compile(r"^\s*#\s*--8<--\s*\[(start|end):([\w-]+)\]\s*$")
+
+
+# What the pasted code reads from the repository: linked into the folder it runs in.
+REPOSITORY_FOLDERS = ("examples", "tests")
+
+# The tiny budget's caps.
+TINY_DRAWS, TINY_PINN_STEPS, TINY_SBC_DATASETS, TINY_DESIGN_DRAWS = 200, 20, 3, 32
+TINY_NUTS = (30, 30, 2)  # warm-up, draws, chains
+
+
+def _replaced(module, **changes):
+    """A copy of an equinox method object with some fields changed (frozen dataclass)."""
+    new = copy.copy(module)
+    for name, value in changes.items():
+        object.__setattr__(new, name, value)
+    return new
+
+
+def _tiny_method(calib, method):
+    """The tiny budget's stand-in for a `calib.fit` method: NUTS (named or not) with 2
+    short chains, so that everything a NUTS fit draws (rank plots, chain diagnostics)
+    still exists; the MAP's draws and a PINN's steps capped."""
+    if method is None or method == "nuts":
+        method = calib.NUTS()
+    if method == "map":
+        method = calib.MAP()
+    if isinstance(method, calib.NUTS):
+        return _replaced(method, num_warmup=min(method.num_warmup, TINY_NUTS[0]),
+                         num_samples=min(method.num_samples, TINY_NUTS[1]),
+                         num_chains=min(method.num_chains, TINY_NUTS[2]),
+                         start=_tiny_method(calib, method.start))
+    if isinstance(method, calib.MAP):
+        return _replaced(method, num_draws=min(method.num_draws, TINY_DRAWS),
+                         start=method.start and _tiny_method(calib, method.start),
+                         fallback="warn")
+    if isinstance(method, calib.PINN):
+        return _replaced(method, adam_steps=min(method.adam_steps, TINY_PINN_STEPS),
+                         lbfgs_steps=min(method.lbfgs_steps, TINY_PINN_STEPS))
+    return method
+
+
+@contextlib.contextmanager
+def tiny_budget():
+    """Cap the cost of calib's public calls while the tutorials run (see the module
+    docstring); the shown code is unchanged. Restores calib's functions afterwards."""
+    import calib
+
+    saved = {name: getattr(calib, name) for name in (
+        "fit", "fit_many", "sbc", "design", "pinn_estimate", "pinn_forward")}
+
+    @functools.wraps(saved["fit"])
+    def fit(data, *args, method="nuts", check_tension=False, **kwargs):
+        return saved["fit"](data, *args, method=_tiny_method(calib, method),
+                            check_tension=check_tension, **kwargs)
+
+    @functools.wraps(saved["fit_many"])
+    def fit_many(datasets, *args, method="map", **kwargs):
+        return saved["fit_many"](datasets, *args, method=_tiny_method(calib, method),
+                                 **kwargs)
+
+    @functools.wraps(saved["sbc"])
+    def sbc(*args, n_datasets=100, method="map", **kwargs):
+        return saved["sbc"](*args, n_datasets=min(n_datasets, TINY_SBC_DATASETS),
+                            method=_tiny_method(calib, method), **kwargs)
+
+    @functools.wraps(saved["design"])
+    def design(*args, method="fisher", **kwargs):
+        if isinstance(method, str):
+            method = {"fisher": calib.Fisher, "nmc": calib.NestedMC}[method]()
+        if getattr(method, "draws", None) is not None:
+            method = _replaced(method, draws=min(method.draws, TINY_DESIGN_DRAWS))
+        return saved["design"](*args, method=method, **kwargs)
+
+    def steps(name):
+        @functools.wraps(saved[name])
+        def capped(*args, adam_steps=2000, lbfgs_steps=3000, **kwargs):
+            return saved[name](*args, adam_steps=min(adam_steps, TINY_PINN_STEPS),
+                               lbfgs_steps=min(lbfgs_steps, TINY_PINN_STEPS), **kwargs)
+        return capped
+
+    replacements = dict(fit=fit, fit_many=fit_many, sbc=sbc, design=design,
+                        pinn_estimate=steps("pinn_estimate"),
+                        pinn_forward=steps("pinn_forward"))
+    try:
+        for name, function in replacements.items():
+            setattr(calib, name, function)
+        yield
+    finally:
+        for name, function in saved.items():
+            setattr(calib, name, function)
 
 
 def tutorials() -> list[pathlib.Path]:
@@ -68,44 +172,60 @@ def sections(source: str) -> list[tuple[str, str]]:
     return [(n, "".join(code)) for n, code in pieces]
 
 
-def run_tutorial(path, out_dir, *, budget="docs") -> dict:
-    """Run one tutorial section by section; return its CPU and wall seconds.
+@contextlib.contextmanager
+def in_folder(folder):
+    """Run in `folder`, with links to the repository's folders that pasted code reads
+    (REPOSITORY_FOLDERS), as if it were the repository's root; the links go afterwards."""
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    links = []
+    for name in REPOSITORY_FOLDERS:
+        link = folder / name
+        if not link.exists():
+            link.symlink_to(ROOT / name, target_is_directory=True)
+            links.append(link)
+    cwd = os.getcwd()
+    os.chdir(folder)
+    try:
+        yield folder
+    finally:
+        os.chdir(cwd)
+        for link in links:
+            link.unlink()
 
-    Writes OUT/<NAME>.txt per section (what it printed) and OUT/.done when it finished.
+
+def run_tutorial(path, out_dir, *, budget="docs") -> dict:
+    """Run one tutorial section by section in `out_dir`; return its CPU and wall seconds.
+
+    Writes OUT/<NAME>.txt per section (what it printed) and OUT/.done when it finished;
+    the tutorial's own files and figures land in OUT too.
     Raises whatever the tutorial raises.
     """
-    path = pathlib.Path(path)
-    out_dir = pathlib.Path(out_dir)
+    path = pathlib.Path(path).resolve()
+    out_dir = pathlib.Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     for old in out_dir.glob("*.txt"):
         old.unlink()
     (out_dir / ".done").unlink(missing_ok=True)
-    saved = {k: os.environ.get(k) for k in ("NGF_CALIB_TUTORIAL_OUT",
-                                            "NGF_CALIB_TUTORIAL_BUDGET", "MPLBACKEND")}
-    os.environ["NGF_CALIB_TUTORIAL_OUT"] = str(out_dir)
-    os.environ["NGF_CALIB_TUTORIAL_BUDGET"] = budget
+    saved_backend = os.environ.get("MPLBACKEND")
     os.environ.setdefault("MPLBACKEND", "Agg")  # figures are saved, never shown
     namespace = {"__name__": "__main__", "__file__": str(path)}
     cpu, wall = time.process_time(), time.perf_counter()
     per_section = {}
-    cwd = os.getcwd()
+    budget_caps = tiny_budget() if budget == "tiny" else contextlib.nullcontext()
     try:
-        os.chdir(ROOT)  # tutorials read the repository's files (examples/...) from here
-        for name, code in sections(path.read_text()):
-            buffer = io.StringIO()
-            started = time.process_time()
-            with contextlib.redirect_stdout(buffer):
-                exec(compile(code, str(path), "exec"), namespace)
-            per_section[name] = round(time.process_time() - started, 2)
-            if name != "_setup":
-                (out_dir / f"{name}.txt").write_text(buffer.getvalue().rstrip() + "\n")
+        with in_folder(out_dir), budget_caps:
+            for name, code in sections(path.read_text()):
+                buffer = io.StringIO()
+                started = time.process_time()
+                with contextlib.redirect_stdout(buffer):
+                    exec(compile(code, str(path), "exec"), namespace)
+                per_section[name] = round(time.process_time() - started, 2)
+                if name != "_setup":
+                    (out_dir / f"{name}.txt").write_text(buffer.getvalue().rstrip() + "\n")
     finally:
-        os.chdir(cwd)
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
+        if saved_backend is None:
+            os.environ.pop("MPLBACKEND", None)
         import matplotlib.pyplot as plt
 
         plt.close("all")
@@ -115,6 +235,66 @@ def run_tutorial(path, out_dir, *, budget="docs") -> dict:
     return seconds
 
 
+_FENCE = re.compile(r"^(?P<indent> *)```python[^\n]*\n(?P<body>.*?)^(?P=indent)```", re.M | re.S)
+_INCLUDE = re.compile(r'^\s*--8<--\s*"(?P<path>[^":]+)(?::(?P<section>[\w-]+))?"\s*$')
+
+
+def shown_code(page) -> list[str]:
+    """The Python a reader sees on a docs page, block by block, in order: each
+    ```python fence (also inside admonitions), with its `--8<-- "docs/tutorials/X.py:NAME"`
+    includes replaced by that tutorial section's code."""
+    page = pathlib.Path(page)
+    blocks = []
+    for fence in _FENCE.finditer(page.read_text()):
+        lines = []
+        for line in textwrap.dedent(fence.group("body")).splitlines():
+            include = _INCLUDE.match(line)
+            if include is None:
+                lines.append(line)
+                continue
+            source = (ROOT / include.group("path")).read_text()
+            if include.group("section"):
+                found = dict(sections(source))
+                if include.group("section") not in found:
+                    raise ValueError(f"{page}: no section {include.group('section')!r} in "
+                                     f"{include.group('path')}")
+                # What the page shows: the lines up to the section's end marker.
+                shown = []
+                for code_line in found[include.group("section")].splitlines():
+                    marker = _MARKER.match(code_line)
+                    if marker and marker.group(1) == "end":
+                        break
+                    shown.append(code_line)
+                source = "\n".join(shown).lstrip("\n")
+            lines.append(source)
+        blocks.append("\n".join(lines))
+    return blocks
+
+
+def run_page(page, out_dir, *, budget="tiny") -> dict:
+    """Run a page's shown Python (`shown_code`) block by block in one fresh namespace, in
+    `out_dir` (as `in_folder`), at the given budget; return its CPU and wall seconds.
+    Raises whatever a block raises, its traceback naming the page and the block."""
+    page = pathlib.Path(page).resolve()
+    namespace = {"__name__": "__main__"}
+    cpu, wall = time.process_time(), time.perf_counter()
+    saved_backend = os.environ.get("MPLBACKEND")
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    budget_caps = tiny_budget() if budget == "tiny" else contextlib.nullcontext()
+    try:
+        with in_folder(out_dir), budget_caps, contextlib.redirect_stdout(io.StringIO()):
+            for number, code in enumerate(shown_code(page), start=1):
+                name = f"{page.relative_to(ROOT)} (python block {number})"
+                exec(compile(code, name, "exec"), namespace)
+    finally:
+        if saved_backend is None:
+            os.environ.pop("MPLBACKEND", None)
+        import matplotlib.pyplot as plt
+
+        plt.close("all")
+    return {"cpu": time.process_time() - cpu, "wall": time.perf_counter() - wall}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("names", nargs="*", help="tutorials to run (default: all)")
@@ -122,7 +302,14 @@ def main(argv=None) -> int:
     parser.add_argument("--budget", choices=["docs", "tiny"], default="docs")
     parser.add_argument("--keep-going", action="store_true",
                         help="run the other tutorials after one fails (exit 1 at the end)")
+    parser.add_argument("--page", type=pathlib.Path,
+                        help="instead: run this docs page's shown Python (run_page) in --out")
     args = parser.parse_args(argv)
+    if args.page is not None:
+        seconds = run_page(args.page, args.out, budget=args.budget)
+        print(f"[pages] {args.page}: {seconds['wall']:.1f} s wall, {seconds['cpu']:.1f} s "
+              "CPU", file=sys.stderr, flush=True)
+        return 0
     chosen = tutorials()
     if args.names:
         unknown = set(args.names) - {p.stem for p in chosen}

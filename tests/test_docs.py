@@ -1,8 +1,9 @@
 """The docs site's examples and its link checker (numpyro's test_examples.py pattern).
 
-Every tutorial in docs/tutorials/ runs here at the tiny budget (NGF_CALIB_TUTORIAL_BUDGET
-= "tiny": the same calls, few draws or training steps), through the runner the docs
-build uses, so a broken example fails the suite. A fit's cost is its compilation (tens
+Every tutorial in docs/tutorials/ runs here at the tiny budget (docs/run_tutorials.py's
+`tiny_budget`: the same calls, few draws or training steps), through the runner the docs
+build uses, so a broken example fails the suite (tests/test_pages.py runs what each page
+shows, the same code as a reader pastes it). A fit's cost is its compilation (tens
 of CPU-seconds per design on these machines), so CI (`make test`) runs the two
 tutorials that share one design, own_data and diagnostics, in one test; the others,
 each with designs of its own, are `full_studies` smoke runs (`make test-all`, and
@@ -31,10 +32,6 @@ TUTORIALS = {p.stem: p for p in run_tutorials.tutorials()}
 IN_CI = ("own_data", "diagnostics")
 
 
-# Figures only NUTS draws (several chains): the tiny budget fits with MAP + Laplace.
-_NUTS_ONLY = {"rank.png"}
-
-
 def _check_outputs(name, out):
     """Every section recorded, the run finished, and the figures its pages show exist."""
     assert (out / ".done").is_file(), name
@@ -44,8 +41,6 @@ def _check_outputs(name, out):
         assert (out / f"{section}.txt").is_file(), (name, section)
     pages = "\n".join(p.read_text() for p in (ROOT / "docs").rglob("*.md"))
     for png in re.findall(rf"tutorials/{name}/([\w/.-]+\.png)", pages):
-        if pathlib.PurePath(png).name in _NUTS_ONLY:
-            continue
         path = out / png
         assert path.is_file() and path.stat().st_size > 1000, (name, png)
 

@@ -2,15 +2,11 @@
 a measured torque.
 
 Tutorial of the docs site (docs/how-to/couette.md). Run it as it is,
-`python docs/tutorials/couette.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/couette). The cell is Henann & Kamrin's (PNAS 110, 6730, 2013): the inner
+`python docs/tutorials/couette.py`; figures go to the folder it runs in. The cell is Henann & Kamrin's (PNAS 110, 6730, 2013): the inner
 wall r = R_in moves at V, the outer one is fixed, tau = tau_in (R_in / r)^2.
 """
 
 # --8<-- [start:setup]
-import os
-import pathlib
-
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
@@ -20,10 +16,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer Laplace draws.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/couette"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:solve]
@@ -49,7 +41,7 @@ ax[1].plot(rd, sol.mu, "k", label="mu = tau / P")
 ax[1].axhline(glass["mu_s"], color="r", ls=":", label="mu_s")
 ax[1].set(xlabel="(r - R_in) / d", title="stress ratio")
 ax[1].legend(fontsize=7)
-fig.savefig(OUT / "couette.png", dpi=100)
+fig.savefig("couette.png", dpi=100)
 # --8<-- [end:solve]
 
 # --8<-- [start:fit]
@@ -72,10 +64,10 @@ def profile(torque_sd=None):
 
 plain, torqued = profile(), profile(torque_sd=0.002)
 fit = calib.fit([plain, torqued], infer=("A", "mu_s"), known={"b": glass["b"]},
-                method=calib.MAP(num_draws=200 if TINY else 4000), check_tension=False,
+                method=calib.MAP(num_draws=4000), check_tension=False,
                 progress=False)
 print(fit.summary())
 print("verdict:", fit.diagnostics["verdict"])
-plain.to_csv(OUT / "cell.csv", overwrite=True)
-print((OUT / "cell.toml").read_text())
+plain.to_csv("cell.csv", overwrite=True)
+print(("cell.toml").read_text())
 # --8<-- [end:fit]

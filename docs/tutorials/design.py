@@ -1,16 +1,12 @@
 """Experiment design: which experiment to run next, ranked by what it would teach.
 
 Tutorial of the docs site (docs/how-to/design.md). Run it as it is,
-`python docs/tutorials/design.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/design). Start: one steady shear profile, from which A, mu_s and b cannot
+`python docs/tutorials/design.py`; figures go to the folder it runs in. Start: one steady shear profile, from which A, mu_s and b cannot
 all be learned (docs/model.md, "Four things", identifiability); the question is which
 experiment to add.
 """
 
 # --8<-- [start:setup]
-import os
-import pathlib
-
 import jax
 import numpy as np
 
@@ -18,10 +14,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer draws.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/design"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:belief]
@@ -37,7 +29,7 @@ sigma = 0.01 * u.max()
 data = calib.Data(shear, y, u + sigma * np.random.default_rng(0).standard_normal(y.size),
                   sigma=sigma)
 fit = calib.fit(data, infer=("A", "mu_s", "b"), check_identifiability=False,
-                method=calib.MAP(num_draws=300 if TINY else 1000), progress=False)
+                method=calib.MAP(num_draws=1000), progress=False)
 print(fit.summary())
 # --8<-- [end:belief]
 
@@ -52,7 +44,7 @@ for c in candidates:
 # --8<-- [end:candidates]
 
 # --8<-- [start:rank]
-table = calib.design(candidates, fit, method=calib.Fisher(draws=32 if TINY else 256))
+table = calib.design(candidates, fit, method=calib.Fisher(draws=256))
 print(table.to_markdown())
-table.plot(OUT / "design.png")
+table.plot("design.png")
 # --8<-- [end:rank]

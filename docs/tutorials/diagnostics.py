@@ -2,16 +2,12 @@
 mu_s, a comparison of models, simulation-based calibration.
 
 Tutorial of the docs site (docs/how-to/diagnostics.md). Run it as it is,
-`python docs/tutorials/diagnostics.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/diagnostics). References: posterior-predictive checks, Gelman, Meng &
+`python docs/tutorials/diagnostics.py`; figures go to the folder it runs in. References: posterior-predictive checks, Gelman, Meng &
 Stern, Statistica Sinica 6 (1996); PSIS-LOO, Vehtari, Gelman & Gabry, Statistics and
 Computing 27 (2017); simulation-based calibration, Talts et al., arXiv:1804.06788.
 """
 
 # --8<-- [start:setup]
-import os
-import pathlib
-
 import jax
 import numpy as np
 
@@ -19,13 +15,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer draws and data
-# sets, numbers meaningless. Every fit here is MAP + Laplace: they share one design's
-# compiled programs (the heights, the parameters, the priors), so after the first fit
-# none compiles anything.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/diagnostics"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:data]
@@ -38,7 +27,7 @@ u_true = np.asarray(calib.simulate(scene, truth, y))
 rng = np.random.default_rng(3)
 noise = 0.01 * u_true.max()
 known = {"mu_s": 0.205, "b": 1.35}
-method = calib.MAP(num_draws=200 if TINY else 4000)
+method = calib.MAP(num_draws=4000)
 
 good = calib.Data(scene, y, u_true + noise * rng.standard_normal(y.size), sigma=noise)
 fit = calib.fit(good, infer="A", known=known, method=method, progress=False)
@@ -62,7 +51,7 @@ print(f"chi^2 = {m['chi2']:.1f} for {m['n']} readings, p = {m['p_value']:.3f}, "
 print("worst readings:", [(round(w["y_over_d"], 1), round(w["residual"], 1))
                           for w in m["worst"]])
 print("verdict:", bad.diagnostics["verdict"])
-bad.plot(OUT / "misfit")  # residuals.png: the standardized residuals against height
+bad.plot("misfit")  # residuals.png: the standardized residuals against height
 # --8<-- [end:misfit]
 
 # --8<-- [start:wrong_known]
@@ -85,7 +74,7 @@ print(table[["rank", "elpd", "elpd_diff", "dse", "weight"]].round(2))
 
 # --8<-- [start:sbc]
 # Are the intervals honest on this design? Truths from the prior, one fit each.
-calibration = calib.sbc(scene, y, known=known, n_datasets=3 if TINY else 40,
+calibration = calib.sbc(scene, y, known=known, n_datasets=40,
                         method=method, progress=False)
 print("90 % intervals holding the truth:", calibration.coverage)
 print("range expected of a calibrated posterior (99.9 %):", calibration.coverage_range())

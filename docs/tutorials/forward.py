@@ -1,15 +1,11 @@
 """Solve the NGF model forward: the scenes, their fields, the models, failures, JAX.
 
 Tutorial of the docs site (docs/how-to/forward.md; its figures illustrate
-docs/model.md). Run it as it is, `python docs/tutorials/forward.py`; figures go to
-$NGF_CALIB_TUTORIAL_OUT (default out/tutorials/forward). Physics: Henann & Kamrin,
+docs/model.md). Run it as it is, `python docs/tutorials/forward.py`; figures go to the folder it runs in. Physics: Henann & Kamrin,
 PNAS 110, 6730 (2013); the scenes are those of Zolfaghari & Jamali, arXiv 2602.16081.
 """
 
 # --8<-- [start:setup]
-import os
-import pathlib
-
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
@@ -19,11 +15,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer points in the
-# sweeps, the same calls.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/forward"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:steady]
@@ -82,7 +73,7 @@ ax[1].set(xlabel="u / U (log)", title="creep below the band")
 ax[2].semilogx(sol.g, yd, "k", label="g")
 ax[2].set(xlabel="g [1/s]", title="fluidity")
 fig.suptitle("shear: A = 0.83, mu_s = 0.205, b = 1.35", fontsize=10)
-fig.savefig(OUT / "shear.png", dpi=100)
+fig.savefig("shear.png", dpi=100)
 # --8<-- [end:shear_figure]
 
 # --8<-- [start:channel]
@@ -92,7 +83,7 @@ flow = calib.solve(channel, glass, y)
 print(f"channel peak speed {jnp.max(flow.u):.4f} m/s at A = 0.48")
 
 # Towards the critical A the flow slows down; above it only rest is a steady state.
-A_values = np.linspace(0.3, 0.9, 7 if TINY else 25)
+A_values = np.linspace(0.3, 0.9, 25)
 peaks, codes = [], []
 for A in A_values:
     s = calib.solve(channel, glass | {"A": float(A)}, y, throw=False)
@@ -117,7 +108,7 @@ for A in A_values[~flowing]:  # u = 0 exactly: no point on a log axis
 ax[2].axvline(np.nan, color="r", lw=4, alpha=0.3, label="NO_FLOW (u = 0)")
 ax[2].set(xlabel="A", ylabel="peak speed [m/s]", title="towards the critical A")
 ax[2].legend(fontsize=7)
-fig.savefig(OUT / "channel.png", dpi=100)
+fig.savefig("channel.png", dpi=100)
 # --8<-- [end:channel_figure]
 
 # --8<-- [start:failure]
@@ -169,7 +160,7 @@ ax[0].set(xlabel="u / U", ylabel="y / d", title="velocity")
 ax[1].set(xlabel="g [1/s]", title="fluidity (g = 0 at the wall: off the axis)",
           xlim=(1e-4, None))
 ax[0].legend(fontsize=7)
-fig.savefig(OUT / "walls.png", dpi=100)
+fig.savefig("walls.png", dpi=100)
 # --8<-- [end:walls]
 
 # --8<-- [start:ridge]
@@ -185,5 +176,5 @@ for lam in (0.8, 1.0, 1.25):
           f"{jnp.max(jnp.abs(s - sol.u)) / scene.U:.1e}")
 ax.set(xlabel="u / U (log)", ylabel="y / d", title="(lambda A, lambda^2 mu_s, lambda^2 b)")
 ax.legend(fontsize=7)
-fig.savefig(OUT / "ridge.png", dpi=100)
+fig.savefig("ridge.png", dpi=100)
 # --8<-- [end:ridge]

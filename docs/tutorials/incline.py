@@ -2,15 +2,12 @@
 A and mu_s from H_stop measured at several angles.
 
 Tutorial of the docs site (docs/how-to/incline.md). Run it as it is,
-`python docs/tutorials/incline.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/incline). The scene is Kamrin & Henann's (Soft Matter 11, 179, 2015): a
+`python docs/tutorials/incline.py`; figures go to the folder it runs in. The scene is Kamrin & Henann's (Soft Matter 11, 179, 2015): a
 layer on a rough base at angle theta, free surface on top, mu = tan(theta) everywhere.
 """
 
 # --8<-- [start:setup]
 import math
-import os
-import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -21,10 +18,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer Laplace draws.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/incline"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:solve]
@@ -51,7 +44,7 @@ for A in (0.3, 0.48, 0.8):
                label=f"A = {A}")
 ax[1].set(xlabel="theta [deg]", ylabel="H_stop / d", yscale="log", title="size effect")
 ax[1].legend(fontsize=7)
-fig.savefig(OUT / "incline.png", dpi=100)
+fig.savefig("incline.png", dpi=100)
 # --8<-- [end:solve]
 
 # --8<-- [start:fit]
@@ -62,7 +55,7 @@ measured = calib.HStopData(angles, true * (1 + 0.03 * rng.standard_normal(angles
                            sigma=0.03 * true, d=layer.d)
 # H_stop does not depend on b: infer A and mu_s, and give b any value.
 fit = calib.fit(measured, infer=("A", "mu_s"), known={"b": 1.0},
-                method=calib.MAP(num_draws=200 if TINY else 4000), progress=False)
+                method=calib.MAP(num_draws=4000), progress=False)
 print(fit.summary())
 print("verdict:", fit.diagnostics["verdict"])
 # --8<-- [end:fit]

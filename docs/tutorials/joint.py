@@ -2,17 +2,13 @@
 shear profile cannot do it.
 
 Tutorial of the docs site (docs/how-to/joint.md). Run it as it is,
-`python docs/tutorials/joint.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/joint). The identifiability argument is docs/model.md's ("Identifiability"):
+`python docs/tutorials/joint.py`; figures go to the folder it runs in. The identifiability argument is docs/model.md's ("Identifiability"):
 steady shear velocity depends on (A, mu_s, b) only through mu_s / A^2 and b / A^2;
 the channel, driven by a known stress, breaks that ridge (Henann & Kamrin, PNAS 110,
 6730, 2013, calibrate their glass beads on several geometries for the same reason).
 """
 
 # --8<-- [start:setup]
-import os
-import pathlib
-
 import jax
 import numpy as np
 
@@ -20,11 +16,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": MAP + Laplace instead
-# of NUTS and no tension check (numbers meaningless). The docs build samples with NUTS.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/joint"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:data]
@@ -56,9 +47,8 @@ except calib.NotIdentifiableError as err:
 # --8<-- [end:refused]
 
 # --8<-- [start:joint]
-method = calib.MAP(num_draws=200) if TINY else calib.NUTS()
-fit = calib.fit([shear, channel], infer=("A", "mu_s", "b"), method=method,
-                check_tension=not TINY, progress=False)
+fit = calib.fit([shear, channel], infer=("A", "mu_s", "b"), method=calib.NUTS(),
+                progress=False)
 print(fit.summary())
 for line in fit.models:
     print(line)
@@ -74,7 +64,7 @@ for entry in fit.diagnostics["tension"] or []:
 # --8<-- [end:tension]
 
 # --8<-- [start:plots]
-fit.plot(OUT)  # posterior.png: the pairs; posterior_predictive.png: both experiments
+fit.plot(".")  # posterior.png: the pairs; posterior_predictive.png: both experiments
 post = fit.posterior["posterior"]
 print("correlation of log A and log mu_s:",
       round(float(np.corrcoef(np.log(post["A"].values.ravel()),

@@ -9,8 +9,6 @@ Tutorial of the docs site (docs/how-to/noise-slip-walls.md). Run it as it is,
 
 # --8<-- [start:setup]
 import dataclasses
-import os
-import pathlib
 
 import jax
 import numpy as np
@@ -19,16 +17,12 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer Laplace draws.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/noise_slip_walls"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:helpers]
 truth = {"A": 0.83, "mu_s": 0.205, "b": 1.35}
 known = {"mu_s": 0.205, "b": 1.35}
-method = calib.MAP(num_draws=200 if TINY else 4000)
+method = calib.MAP(num_draws=4000)
 rng = np.random.default_rng(11)
 
 
@@ -91,8 +85,8 @@ print(text, f"| slip s = {fit.estimate['slip']:.3f} (planted 0.85)")
 # --8<-- [start:files]
 # The choices travel with the data file: [noise], [slip], and g_top in [scene].
 chosen = dataclasses.replace(pinned, noise=calib.StudentT(nu=4), slip=0.9)
-chosen.to_csv(OUT / "choices.csv", overwrite=True)  # a rerun replaces its own files
-print((OUT / "choices.toml").read_text())
-back = calib.Data.read(OUT / "choices.csv")
+chosen.to_csv("choices.csv", overwrite=True)  # a rerun replaces its own files
+print(("choices.toml").read_text())
+back = calib.Data.read("choices.csv")
 print(type(back.noise).__name__, back.slip, type(back.scene.g_top).__name__)
 # --8<-- [end:files]

@@ -1,14 +1,13 @@
 """Calibrate A from your own velocity profile: a CSV of readings and a TOML of the scene.
 
 Tutorial of the docs site (docs/how-to/own-data.md, docs/getting-started.md). Run it
-as it is, `python docs/tutorials/own_data.py`; its files and figures go to
-$NGF_CALIB_TUTORIAL_OUT (default out/tutorials/own_data). The readings are synthetic
-(the paper's first shear case, Zolfaghari & Jamali, arXiv 2602.16081, Table 1, with
-1 % noise), written the way a lab file would be.
+as it is, `python docs/tutorials/own_data.py`; its files and figures go to the folder
+it runs in. The readings are synthetic (the paper's first shear case, Zolfaghari &
+Jamali, arXiv 2602.16081, Table 1, with 1 % noise), written the way a lab file would
+be; examples/shear/experiment.csv holds the same readings.
 """
 
 # --8<-- [start:setup]
-import os
 import pathlib
 
 import jax
@@ -18,25 +17,20 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": the Laplace
-# approximation with few draws instead of NUTS (it skips compiling the sampler; the
-# numbers are then meaningless). The docs build runs NUTS with its defaults.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/own_data"))
-OUT.mkdir(parents=True, exist_ok=True)
-os.chdir(OUT)  # the files below are written and read in the output folder
-METHOD = calib.MAP(num_draws=200) if TINY else calib.NUTS()  # NUTS(): the default
 # --8<-- [end:setup]
 
-# Synthetic readings, standing in for a measured profile: 20 heights, 1 % noise.
-_scene = calib.Shear(U=8.8589e-05)  # the scene of experiment.toml below
-_y = np.linspace(0.0, _scene.H, 22)[1:-1]
-_u = np.asarray(calib.simulate(_scene, {"A": 0.83, "mu_s": 0.205, "b": 1.35}, _y))
-_sigma = 0.01 * _u.max()
-_u = _u + _sigma * np.random.default_rng(1).standard_normal(_u.size)
+# --8<-- [start:readings]
+# Readings standing in for a measured profile: the paper's first shear case at 20
+# heights with 1 % noise, written the way a lab file would be.
+scene = calib.Shear(U=8.8589e-05)  # the scene of experiment.toml below
+y = np.linspace(0.0, scene.H, 22)[1:-1]
+u = np.asarray(calib.simulate(scene, {"A": 0.83, "mu_s": 0.205, "b": 1.35}, y))
+sigma = 0.01 * u.max()
+u = u + sigma * np.random.default_rng(1).standard_normal(u.size)
 with open("experiment.csv", "w") as f:
     f.write("y,u,sigma\n")
-    f.writelines(f"{a:.9e},{b:.6e},{_sigma:.3e}\n" for a, b in zip(_y, _u, strict=True))
+    f.writelines(f"{a:.9e},{b:.6e},{sigma:.3e}\n" for a, b in zip(y, u, strict=True))
+# --8<-- [end:readings]
 
 # --8<-- [start:files]
 # experiment.csv: one reading per row, SI units. Columns y (height above the fixed
@@ -60,7 +54,7 @@ print(len(data), "readings;", data.scene)
 # --8<-- [end:read]
 
 # --8<-- [start:fit]
-fit = calib.fit(data, infer="A", known={"mu_s": 0.205, "b": 1.35}, method=METHOD)
+fit = calib.fit(data, infer="A", known={"mu_s": 0.205, "b": 1.35})
 print(fit.summary())
 # --8<-- [end:fit]
 

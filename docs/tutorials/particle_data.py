@@ -1,16 +1,13 @@
 """Real particle data: LAMMPS output into calib.Data, and what a fit of it says.
 
 Tutorial of the docs site (docs/how-to/particle-data.md). Run it as it is, from the
-repository root, `python docs/tutorials/particle_data.py`; figures go to
-$NGF_CALIB_TUTORIAL_OUT (default out/tutorials/particle_data). The runs are those of
+repository root, `python docs/tutorials/particle_data.py`; figures go to the folder it runs in. The runs are those of
 examples/dem/ (2D planar shear with gravity, LAMMPS GRANULAR package, grain units);
 error bars are batch means (Flyvbjerg & Petersen, J. Chem. Phys. 91, 461, 1989).
 """
 
 # --8<-- [start:setup]
 import dataclasses
-import os
-import pathlib
 
 import jax
 
@@ -19,10 +16,6 @@ from calib import dem
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer Laplace draws.
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/particle_data"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:read_lammps]
@@ -38,17 +31,17 @@ print(len(run.data), "bins in the gap; wall stress", round(run.data.wall_stress,
 print("slip of the first layer:", round(run.info["slip"], 3), "| I at the wall:",
       f"{run.info['I_wall']:.1e}")
 # calib's CSV + TOML, with a [dem] provenance table (a rerun replaces its own files)
-run.to_csv(OUT / "short_run.csv", overwrite=True)
+run.to_csv("short_run.csv", overwrite=True)
 # --8<-- [end:read_lammps]
 
 # --8<-- [start:fit]
 # A processed full run, shipped in examples/dem/profiles/ (Pw = 10, slow wall).
 data = calib.Data.read("examples/dem/profiles/p10_slow.csv")
-method = calib.MAP(num_draws=200 if TINY else 4000)
+method = calib.MAP(num_draws=4000)
 fit = calib.fit(data, infer=("A", "mu_s", "b"), method=method, progress=False)
 print(fit.summary())
 print("verdict:", fit.diagnostics["verdict"])
-fit.plot(OUT / "as_given")
+fit.plot("as_given")
 # --8<-- [end:fit]
 
 # --8<-- [start:scaled]
@@ -62,5 +55,5 @@ print({k: round(v, 3) for k, v in scaled.estimate.items()})
 print("verdict:", scaled.diagnostics["verdict"])
 print(calib.compare({"as given": fit, "scaled noise": scaled})[
     ["rank", "elpd", "elpd_diff", "dse", "weight"]].round(1))
-scaled.plot(OUT / "scaled")
+scaled.plot("scaled")
 # --8<-- [end:scaled]

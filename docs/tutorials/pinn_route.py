@@ -2,15 +2,11 @@
 paper, beside the spectral solver and the Bayesian fit.
 
 Tutorial of the docs site (docs/how-to/pinn.md). Run it as it is,
-`python docs/tutorials/pinn_route.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/pinn_route). Reference: Zolfaghari & Jamali, "Non-local physics-informed neural
+`python docs/tutorials/pinn_route.py`; figures go to the folder it runs in. Reference: Zolfaghari & Jamali, "Non-local physics-informed neural
 networks for forward and inverse solutions of granular flows", arXiv 2602.16081.
 """
 
 # --8<-- [start:setup]
-import os
-import pathlib
-
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
@@ -19,12 +15,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": a few training steps
-# (the networks learn nothing; the calls are the same).
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/pinn_route"))
-OUT.mkdir(parents=True, exist_ok=True)
-ADAM, LBFGS = (20, 20) if TINY else (2000, 10000)
 # --8<-- [end:setup]
 
 # --8<-- [start:data]
@@ -40,8 +30,8 @@ known = {"mu_s": 0.205, "b": 1.35}
 # --8<-- [end:data]
 
 # --8<-- [start:estimate]
-est = calib.pinn_estimate(data, infer=("A",), known=known, adam_steps=ADAM,
-                          lbfgs_steps=LBFGS)
+est = calib.pinn_estimate(data, infer=("A",), known=known, adam_steps=2000,
+                          lbfgs_steps=10000)
 print("A =", round(est.estimate["A"], 4), "| converged:", est.converged)
 print(f"{est.iterations} steps in {est.wall_time:.1f} s |", est.message)
 # --8<-- [end:estimate]
@@ -49,12 +39,12 @@ print(f"{est.iterations} steps in {est.wall_time:.1f} s |", est.message)
 # --8<-- [start:fit]
 # As a method of calib.fit: the PINN's point alone (a Fit with one draw, no interval) ...
 point = calib.fit(data, infer="A", known=known, progress=False,
-                  method=calib.PINN(adam_steps=ADAM, lbfgs_steps=LBFGS))
+                  method=calib.PINN())
 print("PINN point:", point.estimate, "|", point.diagnostics["verdict"])
 # ... or as the first stage: here the mode search and Laplace draws start at its A
 # (calib.NUTS(start=calib.PINN(...)) starts the chains there instead).
 staged = calib.fit(data, infer="A", known=known, progress=False,
-                   method=calib.MAP(start=calib.PINN(adam_steps=ADAM, lbfgs_steps=LBFGS)))
+                   method=calib.MAP(start=calib.PINN()))
 print("stages:", staged.point_estimates)
 print("posterior mean", round(staged.estimate["A"], 4), "interval",
       tuple(round(v, 4) for v in staged.interval("A")))
@@ -62,7 +52,7 @@ print("posterior mean", round(staged.estimate["A"], 4), "interval",
 
 # --8<-- [start:forward]
 params = {"A": 0.97, "mu_s": 0.145, "b": 1.20}  # the paper's forward shear case
-net = calib.pinn_forward(scene, params, adam_steps=ADAM, lbfgs_steps=LBFGS // 3)
+net = calib.pinn_forward(scene, params, adam_steps=2000, lbfgs_steps=3000)
 yy = np.linspace(0.0, scene.H, 101)
 reference = np.asarray(calib.simulate(scene, params, yy))
 error = np.abs(net.u(yy) - reference).max() / scene.U
@@ -77,5 +67,5 @@ ax[1].plot((net.u(yy) - reference) / scene.U, yy / scene.d, "C1")
 ax[1].set(xlabel="(PINN - spectral) / U", title="error")
 ax[2].semilogy(net.history)
 ax[2].set(xlabel="step (Adam, then L-BFGS)", ylabel="loss", title="training")
-fig.savefig(OUT / "pinn_forward.png", dpi=100)
+fig.savefig("pinn_forward.png", dpi=100)
 # --8<-- [end:forward]

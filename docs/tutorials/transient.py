@@ -1,16 +1,12 @@
 """Calibrate from transient data: readings taken while the shear flow starts up.
 
 Tutorial of the docs site (docs/how-to/transient.md). Run it as it is,
-`python docs/tutorials/transient.py`; figures go to $NGF_CALIB_TUTORIAL_OUT (default
-out/tutorials/transient). The start-up is docs/model.md's: g(y, 0) = g_init, the wall moving
+`python docs/tutorials/transient.py`; figures go to the folder it runs in. The start-up is docs/model.md's: g(y, 0) = g_init, the wall moving
 from t = 0; the quasi-static model suffices in shear (momentum relaxes in about 2 % of
 the fluidity time, `calib.choose_model`).
 """
 
 # --8<-- [start:setup]
-import os
-import pathlib
-
 import jax
 import numpy as np
 
@@ -18,11 +14,6 @@ import calib
 
 jax.config.update("jax_enable_x64", True)  # once, in your entry point: calib never does it
 
-# The CI smoke run (tests/test_docs.py) sets the budget to "tiny": fewer readings and
-# draws (numbers meaningless).
-TINY = os.environ.get("NGF_CALIB_TUTORIAL_BUDGET") == "tiny"
-OUT = pathlib.Path(os.environ.get("NGF_CALIB_TUTORIAL_OUT", "out/tutorials/transient"))
-OUT.mkdir(parents=True, exist_ok=True)
 # --8<-- [end:setup]
 
 # --8<-- [start:data]
@@ -41,15 +32,15 @@ sigma = 0.01 * np.abs(u).max()
 u = u + sigma * np.random.default_rng(5).standard_normal(u.size)
 data = calib.Data(scene, y, u, t=t, sigma=sigma)
 print(len(data), "readings at times", sorted(set(data.t.tolist())))
-data.to_csv(OUT / "startup.csv", overwrite=True)  # columns y, u, t, sigma; startup.toml beside it
-print((OUT / "startup.csv").read_text().splitlines()[0])
+data.to_csv("startup.csv", overwrite=True)  # columns y, u, t, sigma; startup.toml beside it
+print(("startup.csv").read_text().splitlines()[0])
 # --8<-- [end:data]
 
 # --8<-- [start:fit]
 fit = calib.fit(data, infer="A", known={"mu_s": 0.205, "b": 1.35},
-                method=calib.MAP(num_draws=200 if TINY else 4000), progress=False)
+                method=calib.MAP(num_draws=4000), progress=False)
 print(fit.summary())
 print(fit.models[0])
 print("verdict:", fit.diagnostics["verdict"])
-fit.plot(OUT)  # one band per time
+fit.plot(".")  # one band per time
 # --8<-- [end:fit]
