@@ -497,12 +497,20 @@ def test_the_mode_search_program_with_no_steps_is_a_value_and_gradient(shear):
     programs = job.programs
     x0 = jnp.array([np.log(0.9)])
     x, steps, value, g, evaluations = programs._run("map", programs._map, job.obs, x0,
-                                                    jnp.asarray(0))
+                                                    jnp.asarray(0), jnp.asarray(0.0))
     expected_value, expected_g = jax.value_and_grad(programs._flat_potential(job.obs))(x0)
     np.testing.assert_array_equal(np.asarray(x), np.asarray(x0))
     assert int(steps) == 0 and int(evaluations) == 1
     np.testing.assert_allclose(float(value), float(expected_value), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(g), np.asarray(expected_g), rtol=1e-9)
+    # The same program with the log-Jacobian's weight 1: minus the log density in the
+    # natural parameters, U + log A (A's map is exp), gradient U' + 1.
+    _, _, natural, g_natural, _ = programs._run("map", programs._map, job.obs, x0,
+                                                jnp.asarray(0), jnp.asarray(1.0))
+    np.testing.assert_allclose(float(natural), float(expected_value) + np.log(0.9),
+                               rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(g_natural), np.asarray(expected_g) + 1.0,
+                               rtol=1e-9)
 
 
 @pytest.mark.heavy

@@ -151,3 +151,162 @@ def test_the_screen_covers_a_noise_model_s_own_parameters(shear):
         lo, hi = (float(prior.icdf(q)) for q in (0.05, 0.95))
         assert lo <= values.min() < values.max() <= hi
         assert values.max() - values.min() > 0.5 * (hi - lo)  # spread over the range
+
+
+class _AnalyticPrograms:
+    """The part of `Programs` the mode hunt uses, for an analytic posterior in the
+    unconstrained coordinates z = log(A, b) (no forward solve, no compiled program): b's
+    log density in z is a mixture of normals, 0.3 N(0, 1) + 0.7 N(1.5, 0.5), unimodal
+    (a shoulder at small b); in b itself, divided by b, it has two maxima, at b ~ 0.37
+    and ~ 3.2, the prior medians in the first one's basin; A is log-normal about 0.8."""
+
+    supports = {"A": dist.constraints.positive, "b": dist.constraints.positive}
+    max_iter = 1000
+
+    def __init__(self):
+        def potential(x, natural):
+            za, zb = x[0], x[1]
+            mix = jnp.logaddexp(jnp.log(0.3) + jax.scipy.stats.norm.logpdf(zb, 0.0, 1.0),
+                                jnp.log(0.7) + jax.scipy.stats.norm.logpdf(zb, 1.5, 0.5))
+            return 0.5 * ((za - np.log(0.8)) / 0.1) ** 2 - mix + natural * (za + zb)
+
+        self._u = jax.jit(potential)
+        self._g = jax.jit(jax.grad(potential))
+        self._h = jax.jit(jax.hessian(potential))
+        self.natural_searches = 0
+
+    def unconstrain(self, values):
+        return {k: jnp.log(jnp.asarray(values[k], float)) for k in self.supports}
+
+    def values(self, x):
+        x = np.asarray(x)
+        return {"A": np.exp(x[..., 0]), "b": np.exp(x[..., 1])}
+
+    def log_jacobian(self, x):
+        return jnp.sum(jnp.asarray(x))
+
+    def potentials(self, obs, xs):
+        return np.array([float(self._u(jnp.asarray(x), 0.0)) for x in xs]), None
+
+    def find_mode(self, obs, start, max_iter=None, natural=False):
+        from scipy.optimize import minimize
+
+        self.natural_searches += bool(natural)
+        x0 = np.log([start["A"], start["b"]])
+        w = float(natural)
+        r = minimize(lambda x: float(self._u(jnp.asarray(x), w)), x0,
+                     jac=lambda x: np.asarray(self._g(jnp.asarray(x), w)), method="BFGS",
+                     options={"maxiter": max_iter or self.max_iter, "gtol": 1e-9})
+        return r.x, int(r.nit), float(r.fun), float(np.max(np.abs(r.jac))), int(r.nfev)
+
+    def hessian(self, obs, x, natural=False):
+        return np.asarray(self._h(jnp.asarray(x), float(natural))), 1
+
+
+def test_a_maximum_of_the_natural_density_only_is_found_and_weighed():
+    """The potential has one mode (b ~ 4.4); the density in the natural parameters has a
+    second maximum at b ~ 0.37, which the search from the prior medians finds and lists
+    after the potential's mode, marked (at the grid's maximum of the natural density),
+    with its Laplace weight in the natural coordinates (from the natural density's
+    Hessian); the same list from every run."""
+    from scipy.stats import norm
+
+    from calib._inference.modes import search_all, weigh_modes
+
+    programs = _AnalyticPrograms()
+    priors = {"A": dist.LogNormal(np.log(0.8), 0.5), "b": dist.LogNormal(np.log(0.3), 0.5)}
+    start = {"A": 0.8, "b": 0.3}
+    first = programs.find_mode(None, start)
+    runs = [search_all(programs, None, first, priors, ("A", "b"), start) for _ in range(2)]
+    modes, _ = runs[0]
+    assert [m[4] for m in modes] == [False, True]
+    np.testing.assert_array_equal(modes[1][0], runs[1][0][1][0])
+    b = [float(np.exp(m[0][1])) for m in modes]
+    z = np.linspace(-6, 6, 120001)
+    log_natural = np.log(0.3 * norm.pdf(z, 0, 1) + 0.7 * norm.pdf(z, 1.5, 0.5)) - z
+    peaks = z[1:-1][(np.diff(log_natural)[:-1] > 0) & (np.diff(log_natural)[1:] <= 0)]
+    assert b[0] == pytest.approx(np.exp(1.5 - 0.0), rel=0.5)  # the z-density's mode
+    assert np.log(b[1]) == pytest.approx(peaks[0], abs=1e-4)
+    # At the natural maximum the potential is not stationary: its gradient is the
+    # log-Jacobian's, -1 in each coordinate.
+    np.testing.assert_allclose(np.asarray(programs._g(jnp.asarray(modes[1][0]), 0.0)),
+                               [-1.0, -1.0], atol=1e-6)
+    weights, hessians, _ = weigh_modes(programs, None, modes)
+    # Laplace in b about the bump, against the z-mode's Laplace in z: the ratio of the
+    # two Laplace evidences, each from its own density's curvature.
+    h_nat = np.asarray(programs._h(jnp.asarray(modes[1][0]), 1.0))
+    np.testing.assert_allclose(hessians[1], h_nat)
+    log_ev = [-m[1] - 0.5 * np.log(np.linalg.det(h)) for m, h in zip(modes, hessians)]
+    assert weights[1] == pytest.approx(1 / (1 + np.exp(log_ev[0] - log_ev[1])))
+    assert 0.01 < weights[1] < 0.5
+
+
+def test_a_natural_maximum_that_is_a_known_mode_s_counterpart_is_not_listed():
+    """Where the medians lie in the potential mode's basin, the natural search ends at
+    that mode's counterpart (shifted by about a prior sd of a loose parameter): no
+    second entry."""
+    from calib._inference.modes import search_all
+
+    programs = _AnalyticPrograms()
+    priors = {"A": dist.LogNormal(np.log(0.8), 0.5), "b": dist.LogNormal(np.log(4.0), 0.2)}
+    start = {"A": 0.8, "b": 4.0}
+    modes, _ = search_all(programs, None, programs.find_mode(None, start), priors,
+                          ("A", "b"), start)
+    assert [m[4] for m in modes] == [False] and programs.natural_searches >= 1
+
+
+def test_the_verdict_says_which_mode_is_reported_and_why():
+    """Another mode with next to none of the mass: an information entry, first after the
+    headline, names the reported mode, its mass and its distance out in the prior, and
+    the other's values, log posteriors and weight."""
+    from calib._inference.results import _reported_mode_message, _verdict
+
+    modes = [{"values": {"A": 0.2377, "b": 53.29}, "log_posterior": 69.35,
+              "log_density_natural": 68.30, "weight": 1.0, "natural_only": False,
+              "prior_sd": {"A": -2.4, "b": 8.0}},
+             {"values": {"A": 0.7265, "b": 1.277}, "log_posterior": -3.11,
+              "log_density_natural": -1.76, "weight": 1e-31, "natural_only": True,
+              "prior_sd": {"A": -0.2, "b": 0.5}}]
+    words = _reported_mode_message(modes)
+    assert words.startswith("of the 2 modes found, the one reported (A = 0.238, b = 53.3; "
+                            "log posterior 69.3) holds all but 1e-31 of the approximate "
+                            "mass and lies 8.0 prior sd out in b; ")
+    assert ("the other (A = 0.727, b = 1.28; log posterior -3.1, -1.8 in the natural "
+            "parameters, weight 1e-31) is a maximum of the density in the natural "
+            "parameters only") in words
+    checks = [{"kind": "misfit", "severity": "problem", "message": "misfit words"},
+              {"kind": "reported mode", "severity": "info", "message": words}]
+    assert _verdict(checks, False).startswith("Not ok: misfit. of the 2 modes found")
+
+
+@pytest.mark.heavy
+@pytest.mark.slow
+def test_p30_slow_lists_both_modes_from_every_seed():
+    """examples/dem/profiles/p30_slow, (A, mu_s, b) from the velocity and the wall stress,
+    KnownNoise: the potential's mode at b ~ 53 (8 prior sd out) and the natural density's
+    maximum at b ~ 1.3 (~1e-31 of the mass), the same list from seeds 0 and 1; the
+    verdict says which is reported and why, and names the other."""
+    import pathlib
+
+    path = pathlib.Path(__file__).parents[1] / "examples/dem/profiles/p30_slow.csv"
+    data = calib.Data.read(str(path))
+    lists = []
+    for seed in (0, 1):
+        fit = calib.fit(data, infer=("A", "mu_s", "b"), method="map", seed=seed,
+                        progress=False)
+        modes = fit.diagnostics["modes"]
+        lists.append([(m["values"], m["log_posterior"], m["natural_only"]) for m in modes])
+    assert lists[0] == lists[1]
+    assert [m["natural_only"] for m in modes] == [False, True]
+    assert modes[0]["values"]["b"] == pytest.approx(53, rel=0.05)
+    assert modes[1]["values"]["b"] == pytest.approx(1.28, rel=0.05)
+    assert modes[1]["values"]["A"] == pytest.approx(0.726, rel=0.02)
+    assert modes[0]["log_posterior"] > modes[1]["log_posterior"]
+    assert modes[1]["log_density_natural"] == pytest.approx(-1.758, abs=0.01)
+    assert modes[1]["weight"] < 1e-20 and modes[0]["prior_sd"]["b"] > 7
+    checks = {c["kind"]: c for c in fit.diagnostics["checks"]}
+    words = checks["reported mode"]["message"]
+    assert "holds all but 1e-31 of the approximate mass and lies 8.0 prior sd out in b" in words
+    assert "b = 1.28" in words and "natural parameters only" in words
+    verdict = fit.diagnostics["verdict"]
+    assert verdict.split(". ", 1)[1].startswith("of the 2 modes found, the one reported")

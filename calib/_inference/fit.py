@@ -592,8 +592,10 @@ class Stages:
             hyperparameter_notes(job)
 
     def _every_mode(self, job, first):
-        """Screen the prior's central region for other modes (`calib._inference.modes`);
-        keep them all in `job.modes`, best first, and return the best one's search."""
+        """Screen the prior's central region for other modes, and search the density in
+        the natural parameters (`calib._inference.modes`); keep them all in `job.modes`,
+        best first, and return the best one's search (a mode of the potential: a
+        natural-coordinate maximum is listed after them, never reported)."""
         programs = self.programs
         t = time.perf_counter()
         # The noise models' own parameters are screened too: a GP amplitude or a noise
@@ -607,16 +609,21 @@ class Stages:
             weights, hessians, solves = weigh_modes(programs, job.obs, found)
             job.solves["modes_hessian"] = solves
             job.hess = hessians[0]  # the best mode's: the later stages need no other
-        job.modes = [{"values": {p: float(v) for p, v in programs.values(x).items()
-                                 if p in self.infer},
-                      "log_posterior": -u, "weight": w, "steps": int(steps)}
-                     for (x, u, steps, _), w in zip(found, weights, strict=True)]
+        job.modes = []
+        for (x, u, steps, _, natural), w in zip(found, weights, strict=True):
+            values = {p: float(v) for p, v in programs.values(x).items() if p in self.infer}
+            job.modes.append({
+                "values": values, "log_posterior": -u,
+                "log_density_natural": -u - float(programs.log_jacobian(jnp.asarray(x))),
+                "weight": w, "steps": int(steps), "natural_only": natural,
+                "prior_sd": {p: prior_sd_out(job.priors[p], v) for p, v in values.items()}})
         if len(found) > 1:
             self._say(f"{len(found)} modes: " + "; ".join(
                 ", ".join(f"{p} = {v:.4g}" for p, v in m["values"].items())
-                + f" (log posterior {m['log_posterior']:.1f}, weight {m['weight']:.2g})"
+                + f" (log posterior {m['log_posterior']:.1f}, weight {m['weight']:.2g}"
+                + (", natural-coordinate density only)" if m["natural_only"] else ")")
                 for m in job.modes) + f" ({time.perf_counter() - t:.1f} s)")
-        x, u, steps, g_max = found[0]
+        x, u, steps, g_max, _ = found[0]
         return x, steps, u, g_max, job.solves["mode"]
 
     def check_points(self):
@@ -976,16 +983,29 @@ _NO_INFORMATION = 0.95  # posterior sd / prior sd (of log values) above this: no
 _AT_BOUND = 0.02  # share of draws within a quarter sd of a prior bound: piled against it
 
 
+def _log_prior_moments(prior) -> tuple[float, float, float]:
+    """The mean and sd of the log of 4000 draws of `prior` (fixed key), and their median."""
+    draws = np.asarray(prior.sample(jax.random.PRNGKey(12345), (4000,)))
+    return (float(np.mean(np.log(draws))), float(np.std(np.log(draws))),
+            float(np.median(draws)))
+
+
+def prior_sd_out(prior, value) -> float:
+    """How many prior sd (of the log, signed: + above) `value` lies from the prior's
+    centre, as the prior-data conflict check measures it (`_prior_notes`)."""
+    mean, sd, _ = _log_prior_moments(prior)
+    return float((np.log(value) - mean) / sd) if sd > 0 and value > 0 else float("nan")
+
+
 def _prior_notes(samples, priors, infer):
     """Notes on posteriors that the data did not move from the prior, or that the
     prior's support cuts off (both are prior-driven answers that look like results)."""
     notes = []
-    key = jax.random.PRNGKey(12345)
     for name in infer:
         draws = np.asarray(samples[name]).ravel()
-        prior = np.asarray(priors[name].sample(key, (4000,)))
-        sd_post, sd_prior = np.std(np.log(draws)), np.std(np.log(prior))
-        shift = abs(np.mean(np.log(draws)) - np.mean(np.log(prior)))
+        prior_mean, sd_prior, prior_median = _log_prior_moments(priors[name])
+        sd_post = np.std(np.log(draws))
+        shift = abs(np.mean(np.log(draws)) - prior_mean)
         if sd_post > _NO_INFORMATION * sd_prior and shift < 0.1 * sd_prior:
             notes.append(_note(
                 "prior-dominated parameter", parameter=name, message=
@@ -998,7 +1018,7 @@ def _prior_notes(samples, priors, infer):
             notes.append(_note(
                 "prior-data conflict", parameter=name, message=
                 f"the posterior of {name} sits {shift / sd_prior:.0f} prior sd from the prior's "
-                f"centre (median {np.median(draws):.3g} against {np.median(prior):.3g}): the "
+                f"centre (median {np.median(draws):.3g} against {prior_median:.3g}): the "
                 "data and the prior disagree (a prior-data conflict; M. Evans & H. Moshonov, "
                 "Bayesian Analysis 1, 893, 2006); check the units of the readings and of the "
                 "scene, or widen the prior if such values are physical"))

@@ -1,22 +1,40 @@
 """Every mode of a posterior, not only the one a search from the prior medians reaches.
 
-A posterior of several material parameters can have more than one local maximum (on
-particle data, (A, mu_s, b) from a velocity profile and the wall stress: one near b ~ 1
-and one at b ~ 50, which a start reaches depending on where it is). After the search
-from the starting values, the prior's central region is screened: a Latin hypercube of
-`SCREEN` points over the central 90 % of each inferred parameter's prior and of each
-noise model's own parameter's (the other latent sites at their starting values), one
-batched evaluation of the potential. From
-the best screened point that lies away from every mode found so far, L-BFGS searches
-again (its first `FIRST_STEPS` steps, then on to convergence unless it is already
-near a known mode); a search that ends at a known mode stops the hunt (`MAX_SEARCHES` in
-all). The
-modes found are merged (`SAME_MODE` apart in the unconstrained coordinates, log units
-for the default priors) and, when there are several, weighed by their Laplace evidence,
-exp(-U) (2 pi)^(d/2) det(H)^(-1/2) (Kass & Raftery, JASA 90, 773, 1995, section 4.1),
-U the potential and H its Hessian at the mode. The screen is fixed (one seed for every
-fit), so a fit's list of modes does not depend on its `seed`. One fit at a time: the
-batched searches of `calib.fit_many` do not hunt.
+A posterior of several material parameters can have more than one local maximum, and
+which one a search reaches depends on where it starts. After the search from the
+starting values, the prior's central region is screened: a Latin hypercube of `SCREEN`
+points over the central 90 % of each inferred parameter's prior and of each noise
+model's own parameter's (the other latent sites at their starting values), one batched
+evaluation of the potential. From the best screened point that lies away from every
+mode found so far, L-BFGS searches again (its first `FIRST_STEPS` steps, then on to
+convergence unless it is already near a known mode); a search that ends at a known mode
+stops the hunt (`MAX_SEARCHES` in all). The modes found are merged (`SAME_MODE` apart in
+the unconstrained coordinates, log units for the default priors).
+
+The density in the natural parameters (log prior + log likelihood, no Jacobian) is
+searched too: the potential minus the log-Jacobian of the map to the unconstrained
+coordinates is another density, whose maxima need not be the potential's (a
+log-normal prior's density in b peaks at exp(mu - s^2), its density in log b at
+exp(mu)), and a maximum of one is what a search in the other coordinates (a
+Nelder-Mead on the log posterior in A, mu_s, b) reports. The same compiled search runs
+with the Jacobian's weight as an argument (`Programs.find_mode(natural=True)`), from
+the prior medians (first `FIRST_STEPS` steps; on only when it is not headed for a known
+mode). A maximum it finds that is not the natural-coordinate counterpart of a known mode
+(the same search from that mode reaches another point) is listed, marked
+`natural_only`. On particle data (examples/dem/profiles/p30_slow, (A, mu_s, b) from the
+velocity and the wall stress, KnownNoise) the potential has one mode, at b ~ 53 (8 prior
+sd out), and the natural density a second maximum at b ~ 1.3 behind a 0.5-nat barrier,
+with ~1e-31 of the mass.
+
+When there are several modes they are weighed by their Laplace evidence, exp(-U)
+(2 pi)^(d/2) det(H)^(-1/2) (Kass & Raftery, JASA 90, 773, 1995, section 4.1), U the
+potential and H its Hessian at the mode. For a natural-coordinate maximum H is the
+Hessian of minus the natural log density (in the unconstrained coordinates) and U still
+the potential: that is the Laplace evidence in the natural parameters (the log-Jacobian
+in U cancels the one det(H) gains in the change of coordinates), for any transform.
+The screen and the natural search's start are fixed (one seed, the prior medians), so
+a fit's list of modes does not depend on its `seed`. One fit at a time: the batched
+searches of `calib.fit_many` do not hunt.
 """
 
 from __future__ import annotations
@@ -68,12 +86,14 @@ def screen(programs, priors, infer, start_values, count=SCREEN) -> np.ndarray:
 
 
 def search_all(programs, obs, first, priors, infer, start_values, max_steps=None):
-    """Every mode the screen leads to: a list of (x, potential, steps, largest gradient,
-    evaluations), best first, merged; and the potential evaluations the hunt cost
-    (screen and extra searches). `first`: `Programs.find_mode`'s result from the
-    starting values; `max_steps`: each search's L-BFGS budget (default: the programs')."""
+    """Every mode the screen and the natural-coordinate search lead to: a list of (x,
+    potential, steps, largest gradient, natural_only), the potential's modes first (best
+    first, merged), then the natural density's own maxima (by potential); and the
+    potential evaluations the hunt cost (screen and extra searches). `first`:
+    `Programs.find_mode`'s result from the starting values; `max_steps`: each search's
+    L-BFGS budget (default: the programs')."""
     x0, steps0, u0, g0, _ = first
-    modes = [(np.asarray(x0), float(u0), steps0, g0)]
+    modes = [(np.asarray(x0), float(u0), steps0, g0, False)]
     xs = screen(programs, priors, infer, start_values)
     potential, _ = programs.potentials(obs, xs)
     cost = len(xs)
@@ -84,26 +104,66 @@ def search_all(programs, obs, first, priors, infer, start_values, max_steps=None
         if not far:
             break
         start = {k: float(v) for k, v in programs.values(xs[far[0]]).items()}
-        # A few steps first: a search headed for a known mode is stopped there (the
-        # unimodal case, where the full search would only find that mode again).
-        first_steps = FIRST_STEPS if max_steps is None else min(FIRST_STEPS, max_steps)
-        x, steps, u, g, evaluations = programs.find_mode(obs, start, first_steps)
+        x, u, steps, g, evaluations = _search(programs, obs, start, modes, max_steps)
         cost += evaluations
-        x = np.asarray(x)
-        if not np.isfinite(u) or _near_known(x, modes, 10 * SAME_MODE):
-            break
-        if steps >= first_steps:  # not converged yet: on to the end
-            more = programs.find_mode(obs, {k: float(v) for k, v in
-                                            programs.values(x).items()},
-                                      None if max_steps is None else max_steps - steps)
-            cost += more[4]
-            x, u, g = np.asarray(more[0]), more[2], more[3]
-            steps += more[1]
-        if not np.isfinite(u) or _near_known(x, modes, SAME_MODE):
+        if x is None:
             break  # back at a known mode (or nowhere): the screen holds no other basin
-        modes.append((x, float(u), steps, g))
+        modes.append((x, u, steps, g, False))
     modes.sort(key=lambda m: m[1])
-    return modes, cost
+    medians = dict(start_values) | {p: float(_quantiles(priors[p], np.array([0.5]))[0])
+                                    for p in infer}
+    natural, evaluations = _natural_maxima(programs, obs, modes, medians, max_steps)
+    return modes + natural, cost + evaluations
+
+
+def _search(programs, obs, start, modes, max_steps, natural=False):
+    """L-BFGS from `start`: a few steps first, stopped there when headed for a known mode
+    (within `10 SAME_MODE` of one of `modes`: the unimodal case, where the full search
+    would only find that mode again), else on to convergence. (x, potential, steps,
+    largest gradient, evaluations); x None when it ends at a known mode (`SAME_MODE`),
+    nowhere (not finite), or (natural) short of convergence."""
+    first_steps = FIRST_STEPS if max_steps is None else min(FIRST_STEPS, max_steps)
+    x, steps, u, g, cost = programs.find_mode(obs, start, first_steps, natural=natural)
+    x = np.asarray(x)
+    if not np.isfinite(u) or _near_known(x, modes, 10 * SAME_MODE):
+        return None, u, steps, g, cost
+    if steps >= first_steps:  # not converged yet: on to the end
+        left = None if max_steps is None else max_steps - steps
+        more = programs.find_mode(obs, {k: float(v) for k, v in programs.values(x).items()},
+                                  left, natural=natural)
+        cost += more[4]
+        x, u, g = np.asarray(more[0]), more[2], more[3]
+        steps += more[1]
+        if natural and more[1] >= (programs.max_iter if left is None else left):
+            return None, u, steps, g, cost  # its budget ran out: not a maximum yet
+    if not np.isfinite(u) or _near_known(x, modes, SAME_MODE):
+        return None, u, steps, g, cost
+    return x, float(u), steps, g, cost
+
+
+def _natural_maxima(programs, obs, modes, start, max_steps):
+    """The maxima of the density in the natural parameters that are not a known mode's
+    counterpart there, as `search_all`'s entries (the potential U at each, as for the
+    others; natural_only True), and the evaluations spent. One search from `start` (the
+    prior medians). Its maximum x is a known mode's counterpart when it lies within
+    `10 SAME_MODE` of the mode, or else when the natural search from that mode ends
+    within `10 SAME_MODE` of x (the two densities' maxima of one basin differ by H^-1
+    times the log-Jacobian's gradient: up to a prior sd, for a parameter the data do
+    not fix)."""
+    x, u_natural, steps, g, cost = _search(programs, obs, start, modes, max_steps,
+                                           natural=True)
+    if x is None or _near_known(x, modes, 10 * SAME_MODE):
+        return [], cost
+    # The nearest mode first: the likeliest counterpart.
+    for mode in sorted(modes, key=lambda m: np.max(np.abs(x - m[0]))):
+        counterpart = programs.find_mode(
+            obs, {k: float(v) for k, v in programs.values(mode[0]).items()}, max_steps,
+            natural=True)
+        cost += counterpart[4]
+        if _near_known(x, [(np.asarray(counterpart[0]),)], 10 * SAME_MODE):
+            return [], cost
+    u = u_natural - float(programs.log_jacobian(jnp.asarray(x)))
+    return [(x, u, steps, g, True)], cost
 
 
 def _near_known(x, modes, distance) -> bool:
@@ -112,11 +172,16 @@ def _near_known(x, modes, distance) -> bool:
 
 def weigh_modes(programs, obs, modes) -> tuple[list[float], list, int]:
     """Each mode's share of the approximate posterior mass (Laplace evidence; NaN for a
-    mode whose Hessian is not positive definite), the Hessians (symmetrised), and the
-    solves they took."""
+    mode whose Hessian is not positive definite), the Hessians (symmetrised; a
+    natural-coordinate maximum's of minus the natural log density, see the module
+    docstring), and the solves they took. `modes`: `search_all`'s entries (x, potential,
+    steps, gradient[, natural_only])."""
     log_evidence, hessians, solves = [], [], 0
-    for x, u, _, _ in modes:
-        hessian, n = programs.hessian(obs, x)
+    for mode in modes:
+        x, u = mode[0], mode[1]
+        natural = len(mode) > 4 and bool(mode[4])
+        hessian, n = (programs.hessian(obs, x, natural=True) if natural
+                      else programs.hessian(obs, x))
         hessian = 0.5 * (hessian + hessian.T)
         hessians.append(hessian)
         solves += n

@@ -18,7 +18,8 @@ store of traced programs (`calib._forward.aot`). Simulation-based calibration,
 The programs (each compiled ahead of time, so that compile time is measured apart from
 run time):
 
-* `map`: L-BFGS (optax) on NumPyro's potential in the unconstrained space.
+* `map`: L-BFGS (optax) on NumPyro's potential in the unconstrained space (or, the
+  log-Jacobian's weight an argument, on minus the log density in the natural parameters).
 * `hessian`: the Hessian there, for the Laplace approximation (forward over forward mode;
   a transient design's by central differences of the `map` program's gradients).
 * `nuts_init` / `nuts_chunk`: NumPyro's functional NUTS (`numpyro.infer.hmc.hmc`),
@@ -372,11 +373,14 @@ class Programs:
 
     # -- point estimate ----------------------------------------------------------------
 
-    def _map(self, obs, x0, max_iter):
+    def _map(self, obs, x0, max_iter, natural):
         """L-BFGS from x0 for at most `max_iter` steps: (x, steps, potential, gradient,
         potential evaluations). `max_iter` is an argument, so that 0 makes the same
-        compiled program a value-and-gradient evaluation (`hessian`, transient designs)."""
-        raw = self._flat_potential(obs)
+        compiled program a value-and-gradient evaluation (`hessian`, transient designs).
+        `natural` (an argument too, so the same program serves both): the weight of the
+        log-Jacobian taken back out of the potential (`_flat_potential`), 0 for NumPyro's
+        potential, 1 for minus the log density in the natural parameters."""
+        raw = self._flat_potential(obs, natural)
         if self.forward_mode:
             def raw_value_and_grad(x):
                 # One forward-mode pass gives both: the value is the pass's primal (as
@@ -450,41 +454,72 @@ class Programs:
         x, _, it, value, g, evaluations, _, _ = carry
         return x, it - 1, value, g, evaluations
 
-    def _flat_potential(self, obs):
+    def _flat_potential(self, obs, natural=0.0):
+        """Flat unconstrained point -> NumPyro's potential U (minus the log posterior
+        density in the unconstrained coordinates, the log-Jacobian of the map to the
+        parameters included), plus `natural` times that log-Jacobian: at 1, minus the log
+        density in the natural parameters (log prior + log likelihood), whose maxima
+        need not be U's (a log-normal prior's density in b peaks at exp(mu - s^2), its
+        density in log b at exp(mu); `calib._inference.modes`)."""
         energy = self._potential_fn(obs)
-        return lambda x: energy(self._unravel(x))
 
-    def find_mode(self, obs, start: dict, max_iter: int | None = None):
+        def potential(x):
+            # Selected, not multiplied: 0 times an infinite log-Jacobian (a point where the
+            # map to a bounded support saturates) would turn U's inf into NaN.
+            return energy(self._unravel(x)) + jnp.where(
+                natural != 0, natural * self.log_jacobian(x), 0.0)
+
+        return potential
+
+    def log_jacobian(self, x):
+        """sum log|d theta / d z| of the maps from the unconstrained coordinates z (flat x)
+        to the parameters theta (traceable)."""
+        z = self._unravel(x)
+        total = jnp.zeros(())
+        for name, support in self.supports.items():
+            transform = biject_to(support)
+            total = total + jnp.sum(transform.log_abs_det_jacobian(z[name],
+                                                                   transform(z[name])))
+        return total
+
+    def find_mode(self, obs, start: dict, max_iter: int | None = None, natural=False):
         """(flat unconstrained mode, L-BFGS steps, potential there, largest gradient,
         potential evaluations: the start's, the line searches' trial points and each
         step's; with or without a gradient, each is one solve of every experiment).
-        `max_iter` (default: the budget's) is an argument of the compiled program."""
+        `max_iter` (default: the budget's) is an argument of the compiled program, and so
+        is `natural`: True searches the density in the natural parameters instead (a
+        maximum of it, `_flat_potential`; the potential returned is then minus that
+        log density)."""
         x0, _ = jax.flatten_util.ravel_pytree(self.unconstrain(start))
         steps = self.max_iter if max_iter is None else max_iter
         x, it, value, g, evaluations = self._run("map", self._map, obs, x0,
-                                                 jnp.asarray(steps))
+                                                 jnp.asarray(steps),
+                                                 jnp.asarray(float(natural)))
         return x, int(it), float(value), float(jnp.max(jnp.abs(g))), int(evaluations)
 
-    def hessian(self, obs, x):
+    def hessian(self, obs, x, natural=False):
         """The potential's Hessian at x, and the solves it took: exact (forward over
         forward mode, one solve) for steady designs; for transient ones by central
         differences of the mode search's exact gradients (`_hessian_by_differences`),
         whose program is compiled already, where a forward-over-forward program through the
         time stepper costs a large share of a cold transient fit's compilation
-        (docs/benchmarks.md, "Transient posteriors")."""
+        (docs/benchmarks.md, "Transient posteriors"). `natural`: the Hessian of minus the
+        log density in the natural parameters (as a function of x; an argument of the
+        same program)."""
+        weight = jnp.asarray(float(natural))
         if self.forward_mode:
             def gradients(points):
                 return np.stack([np.asarray(self._run(
-                    "map", self._map, obs, jnp.asarray(p), jnp.asarray(0))[3])
+                    "map", self._map, obs, jnp.asarray(p), jnp.asarray(0), weight)[3])
                     for p in points])
 
             return _hessian_by_differences(gradients, np.asarray(x))
 
-        def hess(obs, x):
-            potential = self._flat_potential(obs)
+        def hess(obs, x, natural):
+            potential = self._flat_potential(obs, natural)
             return jax.jacfwd(jax.jacfwd(potential))(x)
 
-        return np.asarray(self._run("hessian", hess, obs, x)), 1
+        return np.asarray(self._run("hessian", hess, obs, x, weight)), 1
 
     def _potential_and_forward(self, obs):
         """Flat unconstrained point -> (potential, the forward solves behind it: per
@@ -535,14 +570,17 @@ class Programs:
     # member stops; the others' states are frozen by the loop's predicate, so each fit's
     # result equals its own run's.
 
-    def find_modes(self, obs_batch, starts: list[dict], max_iter: int | None = None):
+    def find_modes(self, obs_batch, starts: list[dict], max_iter: int | None = None,
+                   natural=False):
         """`find_mode` of a batch: (modes (B, dim), steps, potentials, largest gradients,
-        potential evaluations), each an array over the batch."""
+        potential evaluations), each an array over the batch. `natural`: one flag for
+        the batch, or one per member (`find_mode`)."""
         x0 = jnp.stack([jax.flatten_util.ravel_pytree(self.unconstrain(s))[0]
                         for s in starts])
         iters = jnp.full(len(starts), self.max_iter if max_iter is None else max_iter)
+        weights = jnp.broadcast_to(jnp.asarray(natural, dtype=float), (len(starts),))
         x, it, value, g, evaluations = self._run("map_batch", jax.vmap(self._map), obs_batch,
-                                                 x0, iters)
+                                                 x0, iters, weights)
         return (np.asarray(x), np.asarray(it), np.asarray(value),
                 np.max(np.abs(np.asarray(g)), axis=-1), np.asarray(evaluations))
 
@@ -556,7 +594,7 @@ class Programs:
             def gradients(points):  # (m, B, dim) -> (m, B, dim): one batched call each
                 return np.stack([np.asarray(self._run(
                     "map_batch", jax.vmap(self._map), obs_batch, jnp.asarray(p),
-                    jnp.zeros(batch, int))[3]) for p in points])
+                    jnp.zeros(batch, int), jnp.zeros(batch))[3]) for p in points])
 
             hessian, solves = _hessian_by_differences(gradients, x)
             # Batched, each gradient also runs the step's line search, zero-length: one

@@ -71,8 +71,17 @@ class Fit:
         rigid_shares: per experiment, the share of posterior-predictive draws that
             predict no flow (status NO_FLOW).
         modes: with two or more parameters inferred (one fit, not a batch of
-            `calib.fit_many`), every mode the search found, best first: `values`,
-            `log_posterior`, `weight` (share of the Laplace evidence), `steps`.
+            `calib.fit_many`), every mode the search found, best first (the first is
+            the one reported; a maximum of the natural-coordinate density only comes
+            after the potential's modes): `values`, `log_posterior` (the log posterior
+            density in the unconstrained coordinates, the log-Jacobian included, up to
+            a constant: minus NumPyro's potential), `log_density_natural` (log prior +
+            log likelihood in the natural parameters, no Jacobian: what a search in A,
+            mu_s, b maximises), `weight` (share of the Laplace evidence), `steps`,
+            `natural_only` (True: a maximum of the natural-coordinate density that is
+            no mode of the potential, `calib._inference.modes`) and `prior_sd` (per
+            parameter, how many prior sd of the log it lies from the prior's centre,
+            signed, as the prior-data conflict check measures it).
         notes: cautions from the fit (an inexact mode, a prior-dominated parameter, ...),
             each {kind, message, parameter, severity, experiment}
             (`calib._inference.bounds.note`), repeated in the diagnostics' checks and
@@ -245,8 +254,13 @@ class Fit:
         the method's caveat (information, left out of the verdict: `summary().attrs`),
         the fit's notes (a prior-dominated parameter, a prior-data conflict, a collapsed
         PINN stage, ...), failed solves, and the sampler's statistics. `ok` is False when
-        any is a problem. `verdict`: a headline ("Not ok: misfit, sampler", "Ok, with
-        cautions", or "all checks passed") and then every message in that order."""
+        any is a problem. Where the search found several modes, a "several modes" check
+        (some other mode carries more than 1 % of the approximate mass) or a "reported
+        mode" one (information: which mode is reported, that it holds all but a
+        negligible share of the mass, how far out in the prior it lies, and the others'
+        values, log posteriors and weights). `verdict`: a headline ("Not ok: misfit,
+        sampler", "Ok, with cautions", or "all checks passed"), then the modes' message,
+        then every other message in that order."""
         (rhat, ess_bulk, ess_tail), caveats, sampling = self.sampler.diagnose(self)
         stats = self.posterior["sample_stats"].to_dataset()
         divergences = int(np.asarray(stats["diverging"]).sum())
@@ -282,6 +296,9 @@ class Fit:
             chains = not (self.sampler.independent_draws or self.sampler.single_point)
             add("several modes", "caution" if chains else "problem",
                 _modes_message(self.modes, chains))
+        elif len(self.modes) > 1:
+            # The others hold next to none of the mass: which mode is reported, and why.
+            add("reported mode", "info", _reported_mode_message(self.modes))
         # Then what the method cannot say (a Laplace approximation, a single point), the
         # fit's notes, failed solves, and last the sampler's statistics.
         # The method's caveat is information (stated once, in `summary`), not a finding.
@@ -680,7 +697,7 @@ def save_figure(fig, path):
 
 def _verdict(checks, ok) -> str:
     """One headline (what is wrong, in order of consequence; or that nothing is), then
-    every check's message in the same order."""
+    every check's message in the same order, which mode is reported first."""
     # The method's caveat is in `Fit.summary().attrs["method"]`, not repeated here; a
     # noise-model parameter at an end of its prior where the readings fit is in `checks`.
     checks = [c for c in checks if c["kind"] != "method" and not (
@@ -694,19 +711,62 @@ def _verdict(checks, ok) -> str:
         headline = "Ok, with cautions"
     else:
         headline = "Ok"
+    modes = [c for c in checks if c["kind"] in _MODE_KINDS]
+    checks = modes + [c for c in checks if c["kind"] not in _MODE_KINDS]
     return headline + ". " + "; ".join(c["message"] for c in checks)
+
+
+# The checks that say which mode is reported: first after the verdict's headline.
+_MODE_KINDS = ("several modes", "reported mode")
+
+
+def _mode_values(m) -> str:
+    return ", ".join(f"{p} = {v:.3g}" for p, v in m["values"].items())
+
+
+def _furthest_out(m) -> str:
+    """" and lies N prior sd out in p" for the mode's parameter furthest from its prior's
+    centre (as the prior-data conflict check measures it), or ""."""
+    sds = {p: abs(v) for p, v in m.get("prior_sd", {}).items() if v == v}
+    if not sds:
+        return ""
+    p = max(sds, key=sds.__getitem__)
+    return f" and lies {sds[p]:.1f} prior sd out in {p}"
 
 
 def _modes_message(modes, sampled: bool) -> str:
     """The verdict on several modes: their values and weights, which one is reported."""
-    def values(m):
-        return ", ".join(f"{p} = {v:.3g}" for p, v in m["values"].items())
-
-    listed = "; ".join(f"{values(m)} (log posterior {m['log_posterior']:.1f}, "
-                       + (f"{m['weight']:.0%} of the mass)" if m["weight"] == m["weight"]
-                          else "weight unknown: its Hessian is not positive definite)")
+    listed = "; ".join(f"{_mode_values(m)} (log posterior {m['log_posterior']:.1f}, "
+                       + (f"{m['weight']:.0%} of the mass" if m["weight"] == m["weight"]
+                          else "weight unknown: its Hessian is not positive definite")
+                       + (", a maximum of the density in the natural parameters only)"
+                          if m.get("natural_only") else ")")
                        for m in modes)
     how = ("the chains started at the modes, so R-hat says whether they mixed" if sampled
            else "the estimate and its interval describe the first only; use method='nuts'")
     return (f"the posterior has {len(modes)} modes: {listed}; the best one (highest log "
-            f"posterior) is reported, {how}")
+            f"posterior{_furthest_out(modes[0]).replace(' and', ',')}) is reported, {how}")
+
+
+def _reported_mode_message(modes) -> str:
+    """Which of several modes is reported, and why (the others hold next to none of the
+    approximate mass): its values, log posterior and distance from the prior's centre,
+    then each other's values, log posteriors and weight."""
+    best, others = modes[0], modes[1:]
+    rest = sum(m["weight"] for m in others if m["weight"] == m["weight"])
+    share = f"all but {rest:.1g}" if rest < 0.01 else f"{best['weight']:.0%}"
+    words = [f"of the {len(modes)} modes found, the one reported ({_mode_values(best)}; log "
+             f"posterior {best['log_posterior']:.1f}) holds {share} of the approximate "
+             f"mass{_furthest_out(best)}"]
+    for m in others:
+        weight = (f"weight {m['weight']:.1g}" if m["weight"] == m["weight"]
+                  else "weight unknown: its Hessian is not positive definite")
+        if m.get("natural_only"):
+            words.append(f"the other ({_mode_values(m)}; log posterior "
+                         f"{m['log_posterior']:.1f}, {m['log_density_natural']:.1f} in the "
+                         f"natural parameters, {weight}) is a maximum of the density in "
+                         "the natural parameters only, not in the sampler's coordinates")
+        else:
+            words.append(f"the other ({_mode_values(m)}; log posterior "
+                         f"{m['log_posterior']:.1f}, {weight}) is a local maximum")
+    return "; ".join(words)
