@@ -38,7 +38,7 @@ bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/pinn.py --out benchmarks/results
 
 lint: $(VENV)/.installed
-	$(BIN)/ruff check calib pinn tests benchmarks studies
+	$(BIN)/ruff check calib pinn tests benchmarks studies docs tools
 	$(BIN)/lint-imports
 
 # Pyright's standard rules (basedpyright: pyright with its Node runtime from PyPI) on calib

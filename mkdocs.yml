@@ -50,6 +50,7 @@ plugins:
           options:
             extensions:
               - docs/griffe_units.py:UnitBrackets
+              - docs/griffe_units.py:PublicSignatures
             docstring_style: google
             docstring_options:
               # Docstrings document related arguments together ("adam_steps,

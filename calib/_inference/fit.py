@@ -290,8 +290,10 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
             data only).
         known: values of the parameters not inferred (A, mu_s, b as needed; t0 defaults
             to 1e-3 s).
-        priors: NumPyro distributions replacing the defaults of `calib._inference.priors`.
-        method: the inference method and its options (`calib._inference.methods`):
+        priors: NumPyro distributions replacing the defaults, by name. The defaults are
+            log-normal: A median 0.8, mu_s 0.25, b 1.0 (log-sd 0.5 each), t0 1e-3 s
+            (log-sd 1); the noise models' own parameters have theirs (see each).
+        method: the inference method and its options:
             `calib.NUTS(num_warmup=500, num_samples=1000, num_chains=4, target_accept=0.8,
             start=calib.MAP())` (a point estimate, then NUTS from it),
             `calib.MAP(num_draws=700, importance=True, fallback="nuts", start=None)` (the
@@ -303,7 +305,7 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         seed: the random seed.
         per_experiment: inferred parameters that take one value per experiment, drawn
             from a log-normal population (median: the parameter's site, e.g. "A"; spread
-            "A_spread"; values "A[0]", "A[1]", ...; `calib._inference.structure`). The
+            "A_spread"; values "A[0]", "A[1]", ...). The
             others stay shared, and the tension check compares only those.
         trend: {parameter: condition}: an inferred parameter that follows a power law in
             a condition of each experiment's scene, p_k = p (c_k / c_ref)^alpha ("Pw",
@@ -315,8 +317,8 @@ def fit(data, *, infer=("A",), known=None, priors=None, method="nuts", seed=0,
         max_predictive: at most this many draws (evenly thinned) get a posterior-predictive
             solve and a pointwise log-likelihood.
         check_tension: with several experiments, fit each alone too (a MAP and Laplace
-            approximation each, `calib._inference.checks.tension`) and flag shared parameters on
-            which two of them disagree by more than 3 sd (`diagnostics["tension"]`).
+            approximation each) and flag shared parameters on which two of them disagree
+            by more than 3 sd (`diagnostics["tension"]`).
             Nothing is done, or compiled, for one experiment.
         progress: print the stages and NUTS's progress.
 

@@ -57,9 +57,10 @@ class Fit:
             `.mode`).
         mode: the point estimate the sampler started from.
         point_estimates: every point estimate made, by method ("map", "pinn").
-        pinn: the `calib._pinn.ngf.PinnEstimate` record (wall time, iterations, loss
-            history) when the PINN ran.
-        infer, known: what was inferred and what was held fixed.
+        pinn: the `calib.PinnEstimate` record (wall time, iterations, loss history)
+            when the PINN ran.
+        infer: the names of the inferred parameters.
+        known: the values held fixed, by name.
         method: "nuts", "map" or "pinn" (a MAP whose importance correction could not be
             trusted and fell back to NUTS is "nuts"; `importance` says so).
         timings: seconds per stage (setup, point_estimate, sampling,
@@ -79,25 +80,24 @@ class Fit:
             log likelihood in the natural parameters, no Jacobian: what a search in A,
             mu_s, b maximises), `weight` (share of the Laplace evidence), `steps`,
             `natural_only` (True: a maximum of the natural-coordinate density that is
-            no mode of the potential, `calib._inference.modes`) and `prior_sd` (per
+            no mode of the potential) and `prior_sd` (per
             parameter, how many prior sd of the log it lies from the prior's centre,
             signed, as the prior-data conflict check measures it).
         notes: cautions from the fit (an inexact mode, a prior-dominated parameter, ...),
-            each {kind, message, parameter, severity, experiment}
-            (`calib._inference.bounds.note`), repeated in the diagnostics' checks and
-            verdict.
+            each {kind, message, parameter, severity, experiment}, repeated in the
+            diagnostics' checks and verdict.
         misfit: per experiment, the posterior-predictive check of the readings against
-            the model (`calib._inference.checks.misfit`: chi^2, p-value, standardized residuals,
-            the worst readings); `diagnostics["misfit"]` adds PSIS-LOO and LOO-PIT.
+            the model (chi^2, p-value, standardized residuals, the worst readings);
+            `diagnostics["misfit"]` adds PSIS-LOO and LOO-PIT.
         tension: with several experiments, what each alone says about the shared
-            parameters, compared pairwise (`calib._inference.checks.tension`); None when not
-            checked (one experiment, or `check_tension=False`).
+            parameters, compared pairwise; None when not checked (one experiment, or
+            `check_tension=False`).
         solves: the forward solves the fit spent, per stage, in evaluations of the joint
             potential: one evaluation solves every experiment once, with or without the
             gradient (or the forward-mode tangents) riding along. "mode": the L-BFGS search
             (its start, every line-search trial point, every step; with two or more
             parameters also the hunt for other modes: the screen's points and the extra
-            searches, `calib._inference.modes`); "modes_hessian": the Hessians that weigh
+            searches); "modes_hessian": the Hessians that weigh
             several modes (the best one's then serves the later stages); "hessian": 1 (the
             Hessian at the mode, one forward-over-forward pass: the solve carries dim^2
             tangents), or for transient data 4 dim (central differences of exact gradients;
@@ -111,9 +111,9 @@ class Fit:
             their solves). The tension check's single-experiment fits are not counted.
             `diagnostics["solves"]` repeats it.
         programs: the compiled programs this fit (or its batch) had to compile, by name,
-            and where each came from: "loaded" (a stored program, `calib._forward.aot`), "traced
-            and stored" or "traced"; empty when every program was compiled before in
-            this process.
+            and where each came from: "loaded" (a stored program: Speed and compilation,
+            in the how-to guides), "traced and stored" or "traced"; empty when every
+            program was compiled before in this process.
         importance: a MAP fit's importance correction (None for plain Laplace, NUTS and
             the PINN): "proposals" (Laplace draws weighed), "pareto_k" (the shape of the
             weights' tail, PSIS: <= 0.7 reliable), "efficiency" (the weights' effective
@@ -245,8 +245,8 @@ class Fit:
         """R-hat, bulk and tail ESS, divergences and solver failures; the forward solves
         spent (`solves`) and a MAP's importance correction (`importance`); the misfit of
         every experiment (`misfit`: chi^2, posterior-predictive p-value, residuals,
-        PSIS-LOO and LOO-PIT) and the tension between experiments (`tension`; see
-        `calib._inference.checks`).
+        PSIS-LOO and LOO-PIT) and the tension between experiments (`tension`; the
+        guide *Read the diagnostics* explains each).
 
         `checks`: every finding, in order of consequence, as {kind, severity ("problem",
         "caution" or "info"), message, parameter, experiment}: first what is wrong with

@@ -1,12 +1,15 @@
 """The annular Couette cell: solve it, and calibrate A and mu_s from velocity profiles and
 a measured torque.
 
-Tutorial of the docs site (docs/how-to/couette.md). Run it as it is,
-`python docs/tutorials/couette.py`; figures go to the folder it runs in. The cell is Henann & Kamrin's (PNAS 110, 6730, 2013): the inner
-wall r = R_in moves at V, the outer one is fixed, tau = tau_in (R_in / r)^2.
+Tutorial of the docs site (docs/how-to/couette.md). Run it as it is, `python
+docs/tutorials/couette.py`; figures go to the folder it runs in. The cell is Henann &
+Kamrin's (PNAS 110, 6730, 2013): the inner wall r = R_in moves at V, the outer one is
+fixed, tau = tau_in (R_in / r)^2.
 """
 
 # --8<-- [start:setup]
+import pathlib
+
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
@@ -69,5 +72,5 @@ fit = calib.fit([plain, torqued], infer=("A", "mu_s"), known={"b": glass["b"]},
 print(fit.summary())
 print("verdict:", fit.diagnostics["verdict"])
 plain.to_csv("cell.csv", overwrite=True)
-print(("cell.toml").read_text())
+print(pathlib.Path("cell.toml").read_text())
 # --8<-- [end:fit]

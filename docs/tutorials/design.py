@@ -1,9 +1,9 @@
 """Experiment design: which experiment to run next, ranked by what it would teach.
 
-Tutorial of the docs site (docs/how-to/design.md). Run it as it is,
-`python docs/tutorials/design.py`; figures go to the folder it runs in. Start: one steady shear profile, from which A, mu_s and b cannot
-all be learned (docs/model.md, "Four things", identifiability); the question is which
-experiment to add.
+Tutorial of the docs site (docs/how-to/design.md). Run it as it is, `python
+docs/tutorials/design.py`; figures go to the folder it runs in. Start: one steady shear
+profile, from which A, mu_s and b cannot all be learned (docs/model.md, "Four things",
+identifiability); the question is which experiment to add.
 """
 
 # --8<-- [start:setup]

@@ -1,10 +1,11 @@
 """Read a fit's diagnostics, and see them fail: noise declared too small, a wrong known
 mu_s, a comparison of models, simulation-based calibration.
 
-Tutorial of the docs site (docs/how-to/diagnostics.md). Run it as it is,
-`python docs/tutorials/diagnostics.py`; figures go to the folder it runs in. References: posterior-predictive checks, Gelman, Meng &
-Stern, Statistica Sinica 6 (1996); PSIS-LOO, Vehtari, Gelman & Gabry, Statistics and
-Computing 27 (2017); simulation-based calibration, Talts et al., arXiv:1804.06788.
+Tutorial of the docs site (docs/how-to/diagnostics.md). Run it as it is, `python
+docs/tutorials/diagnostics.py`; figures go to the folder it runs in. References:
+posterior-predictive checks, Gelman, Meng & Stern, Statistica Sinica 6 (1996); PSIS-LOO,
+Vehtari, Gelman & Gabry, Statistics and Computing 27 (2017); simulation-based
+calibration, Talts et al., arXiv:1804.06788.
 """
 
 # --8<-- [start:setup]

@@ -1,8 +1,9 @@
 """Solve the NGF model forward: the scenes, their fields, the models, failures, JAX.
 
 Tutorial of the docs site (docs/how-to/forward.md; its figures illustrate
-docs/model.md). Run it as it is, `python docs/tutorials/forward.py`; figures go to the folder it runs in. Physics: Henann & Kamrin,
-PNAS 110, 6730 (2013); the scenes are those of Zolfaghari & Jamali, arXiv 2602.16081.
+docs/model.md). Run it as it is, `python docs/tutorials/forward.py`; figures go to the
+folder it runs in. Physics: Henann & Kamrin, PNAS 110, 6730 (2013); the scenes are those
+of Zolfaghari & Jamali, arXiv 2602.16081.
 """
 
 # --8<-- [start:setup]

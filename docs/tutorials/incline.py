@@ -1,9 +1,10 @@
 """The inclined plane: solve a flowing layer, find where it stops (H_stop), and calibrate
 A and mu_s from H_stop measured at several angles.
 
-Tutorial of the docs site (docs/how-to/incline.md). Run it as it is,
-`python docs/tutorials/incline.py`; figures go to the folder it runs in. The scene is Kamrin & Henann's (Soft Matter 11, 179, 2015): a
-layer on a rough base at angle theta, free surface on top, mu = tan(theta) everywhere.
+Tutorial of the docs site (docs/how-to/incline.md). Run it as it is, `python
+docs/tutorials/incline.py`; figures go to the folder it runs in. The scene is Kamrin &
+Henann's (Soft Matter 11, 179, 2015): a layer on a rough base at angle theta, free
+surface on top, mu = tan(theta) everywhere.
 """
 
 # --8<-- [start:setup]

@@ -1,11 +1,12 @@
 """Joint calibration of A, mu_s and b from two kinds of experiment, and why one steady
 shear profile cannot do it.
 
-Tutorial of the docs site (docs/how-to/joint.md). Run it as it is,
-`python docs/tutorials/joint.py`; figures go to the folder it runs in. The identifiability argument is docs/model.md's ("Identifiability"):
-steady shear velocity depends on (A, mu_s, b) only through mu_s / A^2 and b / A^2;
-the channel, driven by a known stress, breaks that ridge (Henann & Kamrin, PNAS 110,
-6730, 2013, calibrate their glass beads on several geometries for the same reason).
+Tutorial of the docs site (docs/how-to/joint.md). Run it as it is, `python
+docs/tutorials/joint.py`; figures go to the folder it runs in. The identifiability
+argument is docs/model.md's ("Identifiability"): steady shear velocity depends on (A,
+mu_s, b) only through mu_s / A^2 and b / A^2; the channel, driven by a known stress,
+breaks that ridge (Henann & Kamrin, PNAS 110, 6730, 2013, calibrate their glass beads on
+several geometries for the same reason).
 """
 
 # --8<-- [start:setup]

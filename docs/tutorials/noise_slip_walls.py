@@ -9,6 +9,7 @@ Tutorial of the docs site (docs/how-to/noise-slip-walls.md). Run it as it is,
 
 # --8<-- [start:setup]
 import dataclasses
+import pathlib
 
 import jax
 import numpy as np
@@ -86,7 +87,7 @@ print(text, f"| slip s = {fit.estimate['slip']:.3f} (planted 0.85)")
 # The choices travel with the data file: [noise], [slip], and g_top in [scene].
 chosen = dataclasses.replace(pinned, noise=calib.StudentT(nu=4), slip=0.9)
 chosen.to_csv("choices.csv", overwrite=True)  # a rerun replaces its own files
-print(("choices.toml").read_text())
+print(pathlib.Path("choices.toml").read_text())
 back = calib.Data.read("choices.csv")
 print(type(back.noise).__name__, back.slip, type(back.scene.g_top).__name__)
 # --8<-- [end:files]

@@ -1,9 +1,10 @@
 """Real particle data: LAMMPS output into calib.Data, and what a fit of it says.
 
 Tutorial of the docs site (docs/how-to/particle-data.md). Run it as it is, from the
-repository root, `python docs/tutorials/particle_data.py`; figures go to the folder it runs in. The runs are those of
-examples/dem/ (2D planar shear with gravity, LAMMPS GRANULAR package, grain units);
-error bars are batch means (Flyvbjerg & Petersen, J. Chem. Phys. 91, 461, 1989).
+repository root, `python docs/tutorials/particle_data.py`; figures go to the folder it
+runs in. The runs are those of examples/dem/ (2D planar shear with gravity, LAMMPS
+GRANULAR package, grain units); error bars are batch means (Flyvbjerg & Petersen, J.
+Chem. Phys. 91, 461, 1989).
 """
 
 # --8<-- [start:setup]

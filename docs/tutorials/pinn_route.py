@@ -1,9 +1,10 @@
 """The PINN route: a physics-informed network that solves NGF and learns A, as in the
 paper, beside the spectral solver and the Bayesian fit.
 
-Tutorial of the docs site (docs/how-to/pinn.md). Run it as it is,
-`python docs/tutorials/pinn_route.py`; figures go to the folder it runs in. Reference: Zolfaghari & Jamali, "Non-local physics-informed neural
-networks for forward and inverse solutions of granular flows", arXiv 2602.16081.
+Tutorial of the docs site (docs/how-to/pinn.md). Run it as it is, `python
+docs/tutorials/pinn_route.py`; figures go to the folder it runs in. Reference:
+Zolfaghari & Jamali, "Non-local physics-informed neural networks for forward and inverse
+solutions of granular flows", arXiv 2602.16081.
 """
 
 # --8<-- [start:setup]

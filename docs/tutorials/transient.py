@@ -1,12 +1,15 @@
 """Calibrate from transient data: readings taken while the shear flow starts up.
 
-Tutorial of the docs site (docs/how-to/transient.md). Run it as it is,
-`python docs/tutorials/transient.py`; figures go to the folder it runs in. The start-up is docs/model.md's: g(y, 0) = g_init, the wall moving
-from t = 0; the quasi-static model suffices in shear (momentum relaxes in about 2 % of
-the fluidity time, `calib.choose_model`).
+Tutorial of the docs site (docs/how-to/transient.md). Run it as it is, `python
+docs/tutorials/transient.py`; figures go to the folder it runs in. The start-up is
+docs/model.md's: g(y, 0) = g_init, the wall moving from t = 0; the quasi-static model
+suffices in shear (momentum relaxes in about 2 % of the fluidity time,
+`calib.choose_model`).
 """
 
 # --8<-- [start:setup]
+import pathlib
+
 import jax
 import numpy as np
 
@@ -33,7 +36,7 @@ u = u + sigma * np.random.default_rng(5).standard_normal(u.size)
 data = calib.Data(scene, y, u, t=t, sigma=sigma)
 print(len(data), "readings at times", sorted(set(data.t.tolist())))
 data.to_csv("startup.csv", overwrite=True)  # columns y, u, t, sigma; startup.toml beside it
-print(("startup.csv").read_text().splitlines()[0])
+print(pathlib.Path("startup.csv").read_text().splitlines()[0])
 # --8<-- [end:data]
 
 # --8<-- [start:fit]
