@@ -35,6 +35,7 @@ hooks:
 
 # The build's own machinery is not part of the site (the tutorial scripts are).
 exclude_docs: |
+  /screenshots/
   /hooks.py
   /run_tutorials.py
   /griffe_units.py
