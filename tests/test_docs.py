@@ -4,10 +4,11 @@ Every tutorial in docs/tutorials/ runs here at the tiny budget (docs/run_tutoria
 `tiny_budget`: the same calls, few draws or training steps), through the runner the docs
 build uses, so a broken example fails the suite (tests/test_pages.py runs what each page
 shows, the same code as a reader pastes it). A fit's cost is its compilation (tens
-of CPU-seconds per design on these machines), so CI (`make test`) runs the two
-tutorials that share one design, own_data and diagnostics, in one test; the others,
-each with designs of its own, are `full_studies` smoke runs (`make test-all`, and
-`make docs` runs them all at their real budgets). The pages' includes are checked
+of CPU-seconds per design on these machines), and CI (`make test`) already runs every
+page's shown code (tests/test_pages.py), so these runs through the docs build's own
+runner, which also check that every section's output and every figure a page shows is
+written, are `full_studies` smoke runs (`make test-all`; `make docs` runs them all at
+their real budgets). The pages' includes are checked
 against the tutorials' sections without building the site, and the link checker
 against a small site with known broken links.
 """
@@ -45,6 +46,8 @@ def _check_outputs(name, out):
         assert path.is_file() and path.stat().st_size > 1000, (name, png)
 
 
+@pytest.mark.slow
+@pytest.mark.full_studies
 def test_tutorials_sharing_one_design(tmp_path):
     seconds = {}
     for name in IN_CI:
