@@ -33,14 +33,23 @@ def test_the_pages_with_code_are_found():
     assert len(PAGES) >= 15
 
 
+@pytest.fixture(scope="session")
+def compilation_cache(tmp_path_factory):
+    """One JAX compilation cache for every page's process (pages that fit the same kind
+    of experiment, as the front page, Getting started and Calibrate your own data do,
+    compile it once); the suite's own processes keep theirs off."""
+    return tmp_path_factory.getbasetemp().parent / "pages-jax-cache"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("page", PAGES)
-def test_every_block_a_reader_sees_runs_when_pasted(page, tmp_path):
+def test_every_block_a_reader_sees_runs_when_pasted(page, tmp_path, compilation_cache):
     run = subprocess.run(
         [sys.executable, str(ROOT / "docs" / "run_tutorials.py"), "--page", page,
          "--budget", "tiny", "--out", str(tmp_path)],
         cwd=ROOT, capture_output=True, text=True, timeout=900,
-        env={**os.environ, "MPLBACKEND": "Agg"})
+        env={**os.environ, "MPLBACKEND": "Agg",
+             "JAX_COMPILATION_CACHE_DIR": str(compilation_cache)})
     assert run.returncode == 0, run.stderr[-3000:]
 
 
