@@ -62,9 +62,11 @@ docs: $(VENV)/.docs-installed
 
 # A preview of the same site in a few CPU-minutes: the tutorials at the tiny budget (the
 # same code with capped draws and steps: every figure drawn, the numbers meaningless),
-# then the same strict build and link check.
+# then the same strict build and link check. JAX's compilation cache in build/jax-cache
+# (with calib's stored programs) makes every preview after the first cheaper.
 docs-quick: $(VENV)/.docs-installed
-	MPLBACKEND=Agg $(BIN)/python docs/run_tutorials.py --budget tiny --out build/docs-tutorials
+	MPLBACKEND=Agg JAX_COMPILATION_CACHE_DIR=build/jax-cache \
+		$(BIN)/python docs/run_tutorials.py --budget tiny --out build/docs-tutorials
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 	$(BIN)/python tools/check_links.py site
 
