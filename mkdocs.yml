@@ -85,6 +85,9 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.highlight:
       anchor_linenums: false
+      # A class per language (language-python, language-text): the site's styles mark
+      # the text blocks, which hold what the code above printed, as output.
+      pygments_lang_class: true
   - pymdownx.inlinehilite
   # Math: $...$ inline and $$...$$ display, typeset in the browser by KaTeX, which the
   # site carries itself (docs/assets/katex/: nothing is fetched from other sites).
