@@ -39,6 +39,7 @@ exclude_docs: |
   /hooks.py
   /run_tutorials.py
   /griffe_units.py
+  /api_links.py
   __pycache__/
 
 plugins:
@@ -52,6 +53,7 @@ plugins:
             extensions:
               - docs/griffe_units.py:UnitBrackets
               - docs/griffe_units.py:PublicSignatures
+              - docs/griffe_units.py:ApiLinks
             docstring_style: google
             docstring_options:
               # Docstrings document related arguments together ("adam_steps,
