@@ -28,5 +28,5 @@ for width in 1280 375; do
   shoot getting-started getting-started.html "$width" "$height"
   shoot how-to-own-data how-to/own-data.html "$width" "$height"
   shoot design how-to/design.html "$width" "$height"
-  shoot api-fit "reference/api/fit.html#calib.fit" "$width" "$height"
+  shoot api-fit reference/api/fit.html "$width" "$height"
 done
