@@ -178,6 +178,26 @@ def test_a_damaged_persistent_cache_entry_is_removed(tmp_path, shear):
         calib.clear_caches()
 
 
+def test_stored_programs_are_kept_apart_by_device_count(tmp_path, monkeypatch):
+    """A program exported split over two CPU devices (the command line's
+    --xla_force_host_platform_device_count) raised "exported for 2 devices and is called
+    in a context with 1 devices" when a one-device process loaded it from the same
+    store (found by the docs' page tests sharing a cache)."""
+    from calib._forward import aot
+
+    monkeypatch.setattr(aot, "_store", lambda: tmp_path / "ngf-calib-programs")
+    aot._environment_digest.cache_clear()
+    try:
+        one = aot._path("design/x")
+        monkeypatch.setattr(jax, "device_count", lambda *a: 2)
+        aot._environment_digest.cache_clear()
+        two = aot._path("design/x")
+    finally:
+        aot._environment_digest.cache_clear()
+    assert one is not None and two is not None and one != two
+    assert one.parent == two.parent == tmp_path / "ngf-calib-programs"
+
+
 # -- unclear errors ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("make, match", [

@@ -8,8 +8,10 @@ deserializes that instead of tracing, and its compilation then hits the cache.
 
 A stored program is found by a digest of everything it depends on: the design (see
 `calib._inference.programs.design_key`), the program's name and argument shapes, the versions of
-jax, numpyro, diffrax, equinox, lineax and optax, the backend, and the source of every
-module of the package (sub-folders included). Anything that cannot be exported (a host
+jax, numpyro, diffrax, equinox, lineax and optax, the backend and its device count (a
+program split over two CPU devices, `--xla_force_host_platform_device_count=2`, cannot
+run in a process with one), and the source of every module of the package (sub-folders
+included). Anything that cannot be exported (a host
 callback, as in the channel's eigenvalue check) or loaded (a missing `flatbuffers`, a
 corrupt file) is traced as usual.
 """
@@ -47,7 +49,7 @@ PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
 @functools.cache
 def _environment_digest() -> str:
     h = hashlib.sha256()
-    h.update(f"backend={jax.default_backend()};".encode())
+    h.update(f"backend={jax.default_backend()};devices={jax.device_count()};".encode())
     for dist in ("jax", "jaxlib", "numpyro", "diffrax", "equinox", "lineax", "optax"):
         try:
             h.update(f"{dist}={importlib.metadata.version(dist)};".encode())
