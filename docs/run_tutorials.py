@@ -16,7 +16,8 @@ The budget is outside the shown code: "docs" (the default) runs the code as show
 and "tiny" (the CI tests, `make docs-quick`) runs the same code with `tiny_budget()`'s
 caps on the public calls' costs (NUTS with 2 chains of 30 draws, MAP + Laplace with 200
 draws, few PINN steps, few SBC data sets and design draws, no tension check): seconds
-instead of minutes, numbers meaningless, every figure still drawn.
+instead of minutes, numbers meaningless, every figure still drawn; the command line also
+compiles with XLA's cheaper optimisation level then (`cheap_compilation`).
 
 `make docs` runs every tutorial in one process (a design compiled by one tutorial is
 reused by the next), then builds the site. A tutorial that raises stops the run with
@@ -295,6 +296,22 @@ def run_page(page, out_dir, *, budget="tiny") -> dict:
     return {"cpu": time.process_time() - cpu, "wall": time.perf_counter() - wall}
 
 
+# At the tiny budget compilation is nearly all the cost and the programs run for
+# milliseconds: XLA's CPU backend without its expensive optimisation passes compiles
+# them in about 0.6 of the time (measured: the Couette page, 24.9 against 15.6 CPU-s).
+CHEAP_XLA_FLAGS = ("--xla_backend_optimization_level=0",
+                   "--xla_llvm_disable_expensive_passes=true")
+
+
+def cheap_compilation():
+    """Add CHEAP_XLA_FLAGS to XLA_FLAGS; effective only before JAX starts its backend
+    (the command line calls it first thing)."""
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    flags += [f for f in CHEAP_XLA_FLAGS if f.split("=")[0] not in
+              {g.split("=")[0] for g in flags}]
+    os.environ["XLA_FLAGS"] = " ".join(flags)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("names", nargs="*", help="tutorials to run (default: all)")
@@ -305,6 +322,8 @@ def main(argv=None) -> int:
     parser.add_argument("--page", type=pathlib.Path,
                         help="instead: run this docs page's shown Python (run_page) in --out")
     args = parser.parse_args(argv)
+    if args.budget == "tiny":
+        cheap_compilation()
     if args.page is not None:
         seconds = run_page(args.page, args.out, budget=args.budget)
         print(f"[pages] {args.page}: {seconds['wall']:.1f} s wall, {seconds['cpu']:.1f} s "

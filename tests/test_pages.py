@@ -114,3 +114,14 @@ def test_the_tiny_budget_caps_costs_and_restores_calib():
         assert run_tutorials._tiny_method(calib, None).num_warmup == 30
         assert run_tutorials._tiny_method(calib, "map").num_draws == 200
     assert calib.fit is original
+
+
+def test_the_tiny_budget_compiles_cheaply_without_dropping_a_users_flags(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2 "
+                                    "--xla_backend_optimization_level=2")
+    run_tutorials.cheap_compilation()
+    flags = os.environ["XLA_FLAGS"].split()
+    assert "--xla_force_host_platform_device_count=2" in flags
+    assert "--xla_backend_optimization_level=2" in flags  # the user's choice stands
+    assert "--xla_llvm_disable_expensive_passes=true" in flags
+    assert sum(f.startswith("--xla_backend_optimization_level") for f in flags) == 1
