@@ -271,3 +271,35 @@ def test_design_study_smoke(tmp_path):
         rows = list(csv.DictReader(f))
     assert {r["strategy"] for r in rows} == {"designed", "grid", "random"}
     assert all(np.isfinite(float(r["log_volume"])) for r in rows)
+
+
+_SPLIT_DESIGN = """
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+import calib
+assert jax.local_device_count() == 2
+belief = calib.Belief.from_prior(("A",), known={"mu_s": 0.205, "b": 1.35})
+candidates = calib.design_grid("shear", U=[1e-4, 3e-2], noise=0.01)
+table = calib.design(candidates, belief, method=calib.Fisher(draws=8))
+print(table.rows[0]["label"])
+"""
+
+
+@pytest.mark.slow
+def test_a_design_split_over_two_devices_is_stored_and_loaded(tmp_path):
+    """Two CPU devices (the command line sets them) with the persistent cache on: the
+    sensitivity program, split over the devices, was exported for 2 and then compiled
+    in a one-device context, which JAX refuses ("exported for 2 devices and is called in
+    a context with 1 devices"). Now traced and stored, then loaded, in fresh processes."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    for _ in range(2):  # the first traces and stores, the second loads
+        run = subprocess.run([sys.executable, "-c", _SPLIT_DESIGN, str(tmp_path)], env=env,
+                             capture_output=True, text=True, timeout=600)
+        assert run.returncode == 0, run.stderr[-2000:]
+    assert list((tmp_path / "ngf-calib-programs").glob("*.jaxexport"))

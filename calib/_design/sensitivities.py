@@ -28,7 +28,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import PartitionSpec
+from jax.sharding import NamedSharding, PartitionSpec
 
 from .._forward.aot import compile_program
 from .._forward.caches import register_cache
@@ -90,7 +90,7 @@ class Evaluator:
         def over_draws(known, arrays, logs):
             return jax.lax.map(lambda x: one(known, arrays, x), logs)
 
-        fn = over_draws
+        fn, split = over_draws, {}
         if devices > 1:
             mesh = jax.make_mesh((devices,), ("draw",),
                                  axis_types=(jax.sharding.AxisType.Auto,),
@@ -98,8 +98,13 @@ class Evaluator:
             fn = jax.shard_map(over_draws, mesh=mesh,
                                in_specs=(PartitionSpec(),) * 2 + (PartitionSpec("draw"),),
                                out_specs=PartitionSpec("draw"), check_vma=False)
+            # Compiled (and, from the store, loaded) on the same mesh: an export made
+            # for several devices cannot run in a one-device context.
+            whole, draws = NamedSharding(mesh, PartitionSpec()), NamedSharding(
+                mesh, PartitionSpec("draw"))
+            split = dict(mesh=mesh, in_shardings=(whole, whole, draws), out_shardings=draws)
         tag = hashlib.sha256(repr(key).encode()).hexdigest()
-        compiled, _ = compile_program(fn, args, tag=f"design/{tag}")
+        compiled, _ = compile_program(fn, args, tag=f"design/{tag}", **split)
         if len(_PROGRAMS) >= _CACHE_SIZE:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
         _PROGRAMS[key] = compiled
