@@ -103,8 +103,9 @@ def test_mode_weights_are_laplace_evidence_and_an_indefinite_hessian_has_none():
     from calib._inference.results import _modes_message
 
     curvature = {0: np.eye(2), 1: 16 * np.eye(2), 2: np.diag([1.0, -1.0])}
-    programs = types.SimpleNamespace(hessian=lambda obs, x: (curvature[int(x[0])], 1))
-    modes = [(np.array([k, 0.0]), 3.0, 10, 0.0) for k in range(3)]
+    programs = types.SimpleNamespace(
+        hessian=lambda obs, x, natural: (curvature[int(x[0])], 1))
+    modes = [(np.array([k, 0.0]), 3.0, 10, 0.0, False) for k in range(3)]
     weights, hessians, solves = weigh_modes(programs, None, modes)
     assert weights[0] == pytest.approx(16 / 17) and weights[1] == pytest.approx(1 / 17)
     assert np.isnan(weights[2]) and solves == 3
@@ -196,7 +197,8 @@ class _AnalyticPrograms:
         w = float(natural)
         r = minimize(lambda x: float(self._u(jnp.asarray(x), w)), x0,
                      jac=lambda x: np.asarray(self._g(jnp.asarray(x), w)), method="BFGS",
-                     options={"maxiter": max_iter or self.max_iter, "gtol": 1e-9})
+                     options={"maxiter": self.max_iter if max_iter is None else max_iter,
+                              "gtol": 1e-9})
         return r.x, int(r.nit), float(r.fun), float(np.max(np.abs(r.jac))), int(r.nfev)
 
     def hessian(self, obs, x, natural=False):
@@ -253,6 +255,22 @@ def test_a_natural_maximum_that_is_a_known_mode_s_counterpart_is_not_listed():
     modes, _ = search_all(programs, None, programs.find_mode(None, start), priors,
                           ("A", "b"), start)
     assert [m[4] for m in modes] == [False] and programs.natural_searches >= 1
+
+
+def test_a_natural_search_out_of_its_budget_lists_no_maximum():
+    """The natural density's second maximum (found above with the full budget) is not
+    listed when its search runs out of steps before converging: a point on the way is
+    no maximum."""
+    from calib._inference.modes import search_all
+
+    programs = _AnalyticPrograms()
+    priors = {"A": dist.LogNormal(np.log(0.8), 0.5), "b": dist.LogNormal(np.log(0.3), 0.5)}
+    start = {"A": 0.8, "b": 0.3}
+    first = programs.find_mode(None, start)
+    full, _ = search_all(programs, None, first, priors, ("A", "b"), start)
+    assert any(m[4] for m in full)
+    short, _ = search_all(programs, None, first, priors, ("A", "b"), start, max_steps=3)
+    assert programs.natural_searches >= 2 and not any(m[4] for m in short)
 
 
 def test_the_verdict_says_which_mode_is_reported_and_why():

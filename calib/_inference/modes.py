@@ -175,13 +175,10 @@ def weigh_modes(programs, obs, modes) -> tuple[list[float], list, int]:
     mode whose Hessian is not positive definite), the Hessians (symmetrised; a
     natural-coordinate maximum's of minus the natural log density, see the module
     docstring), and the solves they took. `modes`: `search_all`'s entries (x, potential,
-    steps, gradient[, natural_only])."""
+    steps, gradient, natural_only)."""
     log_evidence, hessians, solves = [], [], 0
-    for mode in modes:
-        x, u = mode[0], mode[1]
-        natural = len(mode) > 4 and bool(mode[4])
-        hessian, n = (programs.hessian(obs, x, natural=True) if natural
-                      else programs.hessian(obs, x))
+    for x, u, _, _, natural in modes:
+        hessian, n = programs.hessian(obs, x, natural=natural)
         hessian = 0.5 * (hessian + hessian.T)
         hessians.append(hessian)
         solves += n
