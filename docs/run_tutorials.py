@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import functools
 import io
 import json
@@ -65,34 +64,34 @@ TINY_NUTS = (30, 30, 2)  # warm-up, draws, chains
 
 
 def _replaced(module, **changes):
-    """A copy of an equinox method object with some fields changed (frozen dataclass)."""
-    new = copy.copy(module)
-    for name, value in changes.items():
-        object.__setattr__(new, name, value)
-    return new
+    """`module` (an equinox method object) with some fields replaced (`eqx.tree_at`)."""
+    import equinox as eqx
+
+    names = tuple(changes)
+    return eqx.tree_at(lambda m: tuple(getattr(m, n) for n in names), module,
+                       tuple(changes.values()), is_leaf=lambda x: x is None)
 
 
-def _tiny_method(calib, method):
-    """The tiny budget's stand-in for a `calib.fit` method: NUTS (named or not) with 2
-    short chains, so that everything a NUTS fit draws (rank plots, chain diagnostics)
-    still exists; the MAP's draws and a PINN's steps capped."""
-    if method is None or method == "nuts":
-        method = calib.NUTS()
-    if method == "map":
-        method = calib.MAP()
+def _tiny_method(method):
+    """The tiny budget's stand-in for a `calib.fit` method (an object or a shorthand, as
+    calib resolves it): NUTS with 2 short chains, so that everything a NUTS fit draws
+    (rank plots, chain diagnostics) still exists; the MAP's draws and a PINN's steps
+    capped."""
+    import calib
+    from calib._inference.methods import as_method
+
+    method = as_method(method)
     if isinstance(method, calib.NUTS):
         return _replaced(method, num_warmup=min(method.num_warmup, TINY_NUTS[0]),
                          num_samples=min(method.num_samples, TINY_NUTS[1]),
                          num_chains=min(method.num_chains, TINY_NUTS[2]),
-                         start=_tiny_method(calib, method.start))
+                         start=_tiny_method(method.start))
     if isinstance(method, calib.MAP):
-        return _replaced(method, num_draws=min(method.num_draws, TINY_DRAWS),
-                         start=method.start and _tiny_method(calib, method.start),
+        start = None if method.start is None else _tiny_method(method.start)
+        return _replaced(method, num_draws=min(method.num_draws, TINY_DRAWS), start=start,
                          fallback="warn")
-    if isinstance(method, calib.PINN):
-        return _replaced(method, adam_steps=min(method.adam_steps, TINY_PINN_STEPS),
-                         lbfgs_steps=min(method.lbfgs_steps, TINY_PINN_STEPS))
-    return method
+    return _replaced(method, adam_steps=min(method.adam_steps, TINY_PINN_STEPS),
+                     lbfgs_steps=min(method.lbfgs_steps, TINY_PINN_STEPS))
 
 
 @contextlib.contextmanager
@@ -106,24 +105,25 @@ def tiny_budget():
 
     @functools.wraps(saved["fit"])
     def fit(data, *args, method="nuts", check_tension=False, **kwargs):
-        return saved["fit"](data, *args, method=_tiny_method(calib, method),
+        return saved["fit"](data, *args, method=_tiny_method(method),
                             check_tension=check_tension, **kwargs)
 
     @functools.wraps(saved["fit_many"])
     def fit_many(datasets, *args, method="map", **kwargs):
-        return saved["fit_many"](datasets, *args, method=_tiny_method(calib, method),
+        return saved["fit_many"](datasets, *args, method=_tiny_method(method),
                                  **kwargs)
 
     @functools.wraps(saved["sbc"])
     def sbc(*args, n_datasets=100, method="map", **kwargs):
         return saved["sbc"](*args, n_datasets=min(n_datasets, TINY_SBC_DATASETS),
-                            method=_tiny_method(calib, method), **kwargs)
+                            method=_tiny_method(method), **kwargs)
 
     @functools.wraps(saved["design"])
     def design(*args, method="fisher", **kwargs):
-        if isinstance(method, str):
-            method = {"fisher": calib.Fisher, "nmc": calib.NestedMC}[method]()
-        if getattr(method, "draws", None) is not None:
+        from calib._design.design import _as_method
+
+        method = _as_method(method)
+        if method.draws is not None:
             method = _replaced(method, draws=min(method.draws, TINY_DESIGN_DRAWS))
         return saved["design"](*args, method=method, **kwargs)
 

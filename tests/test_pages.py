@@ -105,14 +105,15 @@ def test_the_tiny_budget_caps_costs_and_restores_calib():
     original = calib.fit
     with run_tutorials.tiny_budget():
         assert calib.fit is not original
-        method = run_tutorials._tiny_method(calib, calib.NUTS(num_samples=5000))
+        method = run_tutorials._tiny_method(calib.NUTS(num_samples=5000))
         assert isinstance(method, calib.NUTS) and (method.num_samples, method.num_chains) == (
             30, 2)
-        assert run_tutorials._tiny_method(calib, calib.MAP(num_draws=4000)).num_draws == 200
-        staged = run_tutorials._tiny_method(calib, calib.MAP(start=calib.PINN()))
+        assert run_tutorials._tiny_method(calib.MAP(num_draws=4000)).num_draws == 200
+        staged = run_tutorials._tiny_method(calib.MAP(start=calib.PINN()))
         assert staged.start.adam_steps == 20 and staged.start.lbfgs_steps == 20
-        assert run_tutorials._tiny_method(calib, None).num_warmup == 30
-        assert run_tutorials._tiny_method(calib, "map").num_draws == 200
+        assert run_tutorials._tiny_method("nuts").num_warmup == 30
+        assert run_tutorials._tiny_method("pinn").lbfgs_steps == 20  # as calib reads it
+        assert run_tutorials._tiny_method("map").num_draws == 200
     assert calib.fit is original
 
 
