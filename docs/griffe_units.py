@@ -40,9 +40,8 @@ class UnitBrackets(griffe.Extension):
 
 
 def _private(parameter) -> bool:
-    return parameter.name.startswith("_") or (parameter.kind is not None and
-                                              parameter.kind.value == "variadic keyword"
-                                              and parameter.name == "moved")
+    return parameter.name.startswith("_") or (
+        parameter.kind is griffe.ParameterKind.var_keyword and parameter.name == "moved")
 
 
 class PublicSignatures(griffe.Extension):

@@ -24,7 +24,10 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "docs"))
 sys.path.insert(0, str(ROOT / "tools"))
 
+import api_links  # noqa: E402
 import check_links  # noqa: E402
+import griffe_units  # noqa: E402
+import hooks  # noqa: E402
 import run_tutorials  # noqa: E402
 
 TUTORIALS = {p.stem: p for p in run_tutorials.tutorials()}
@@ -133,3 +136,41 @@ def test_link_checker_reports_each_broken_link(tmp_path):
     assert all(b.startswith("a.html:") for b in broken)
     assert counts["external"] == 1 and counts["pages"] == 3
     assert check_links.main([str(site)]) == 1
+
+
+def test_calib_names_in_inline_code_link_to_their_api_entries():
+    names = {"calib.fit", "calib.MAP", "calib.Fit"}
+    text = ("Use `calib.fit(data)` with `calib.MAP(num_draws=3)`; `calib.Fit.summary` is a "
+            "method; [`calib.fit`][calib.fit] is linked already; `calib._inference.priors` "
+            "has no page; `fit.plot()` is no calib name.\n"
+            "```python\nfit = calib.fit(data)  # `calib.fit` in a fence\n```\n")
+    assert api_links.link_api_names(text, names) == (
+        "Use [`calib.fit(data)`][calib.fit] with [`calib.MAP(num_draws=3)`][calib.MAP]; "
+        "[`calib.Fit.summary`][calib.Fit] is a method; [`calib.fit`][calib.fit] is linked "
+        "already; `calib._inference.priors` has no page; `fit.plot()` is no calib name.\n"
+        "```python\nfit = calib.fit(data)  # `calib.fit` in a fence\n```\n")
+    # The API pages' own entries are what it links to.
+    assert {"calib.fit", "calib.Fit", "calib.Shear", "pinn.MLP"} <= api_links.documented_names()
+
+
+def test_each_figure_links_to_its_own_file():
+    html = ('<p><img alt="a" src="tutorials/x/design.png" /></p>'
+            '<a href="how-to/design.html"><img src="thumb.png"></a>'
+            '<img src="https://example.org/y.png"><img src="logo.svg">')
+    assert hooks.on_page_content(html, None, None, None) == (
+        '<p><a class="figure-link" href="tutorials/x/design.png"><img alt="a" '
+        'src="tutorials/x/design.png" /></a></p>'
+        '<a href="how-to/design.html"><img src="thumb.png"></a>'
+        '<img src="https://example.org/y.png"><img src="logo.svg">')
+
+
+def test_api_signatures_leave_out_private_parameters(tmp_path):
+    import griffe
+
+    (tmp_path / "toy.py").write_text("def fit(data, *, seed=0, _loo=None, **moved):\n"
+                                     "    pass\n\n\n"
+                                     "def plot(path, **options):\n    pass\n")
+    module = griffe.load("toy", search_paths=[str(tmp_path)],
+                         extensions=griffe.load_extensions(griffe_units.PublicSignatures))
+    assert [p.name for p in module["fit"].parameters] == ["data", "seed"]
+    assert [p.name for p in module["plot"].parameters] == ["path", "options"]
