@@ -139,6 +139,8 @@ def test_compare_ranks_fits_of_the_same_readings_by_elpd(wall_fits):
     assert list(table.index) == ["mu_s = 0.205", "mu_s = 0.25"]
     assert table["elpd"].iloc[0] > table["elpd"].iloc[1]
     assert table["elpd_diff"].iloc[1] < -10
+    # One free parameter each (A); a clear winner by elpd is the one to report.
+    assert list(table["free"]) == [1, 1] and table.attrs["preferred"] == "mu_s = 0.205"
     _, other = wall_fits["wrong mu_s"]  # other readings
     with pytest.raises(ValueError, match="same readings"):
         calib.compare([right, other])

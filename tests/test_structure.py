@@ -87,6 +87,8 @@ def test_a_pressure_trend_is_recovered_and_preferred_to_one_material():
     table = calib.compare({"trend": trend, "one material": one})
     assert table.index[0] == "trend"
     assert table.attrs["preferred"] == "trend" and table.loc["trend", "preferred"]
+    # The trend's free parameters are its A and exponent, not the A[k] they derive.
+    assert table.loc["trend", "free"] == 2 and table.loc["one material", "free"] == 1
     # One material disagrees with itself (tension); the trend has no shared parameter
     # left to compare.
     assert any(e.get("flagged") for e in one.diagnostics["tension"])
