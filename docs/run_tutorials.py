@@ -53,6 +53,7 @@ ORDER = ("forward", "own_data", "diagnostics", "joint", "transient", "noise_slip
          "pinn_route", "particle_data", "couette", "incline", "design")
 
 _MARKER = re.compile(r"^\s*#\s*--8<--\s*\[(start|end):([\w-]+)\]\s*$")
+_END_MARKER = re.compile(r"^\s*#\s*--8<--\s*\[end:[\w-]+\]\s*$", re.M)
 
 
 # What the pasted code reads from the repository: linked into the folder it runs in.
@@ -195,6 +196,25 @@ def in_folder(folder):
             link.unlink()
 
 
+@contextlib.contextmanager
+def running(out_dir, budget):
+    """What a tutorial or a page runs inside: in `out_dir` (`in_folder`), at the budget
+    ("tiny": `tiny_budget`), figures saved and never shown (the Agg backend unless one is
+    set), and every figure closed afterwards."""
+    saved_backend = os.environ.get("MPLBACKEND")
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    caps = tiny_budget() if budget == "tiny" else contextlib.nullcontext()
+    try:
+        with in_folder(out_dir), caps:
+            yield
+    finally:
+        if saved_backend is None:
+            os.environ.pop("MPLBACKEND", None)
+        import matplotlib.pyplot as plt
+
+        plt.close("all")
+
+
 def run_tutorial(path, out_dir, *, budget="docs") -> dict:
     """Run one tutorial section by section in `out_dir`; return its CPU and wall seconds.
 
@@ -208,28 +228,18 @@ def run_tutorial(path, out_dir, *, budget="docs") -> dict:
     for old in out_dir.glob("*.txt"):
         old.unlink()
     (out_dir / ".done").unlink(missing_ok=True)
-    saved_backend = os.environ.get("MPLBACKEND")
-    os.environ.setdefault("MPLBACKEND", "Agg")  # figures are saved, never shown
     namespace = {"__name__": "__main__", "__file__": str(path)}
     cpu, wall = time.process_time(), time.perf_counter()
     per_section = {}
-    budget_caps = tiny_budget() if budget == "tiny" else contextlib.nullcontext()
-    try:
-        with in_folder(out_dir), budget_caps:
-            for name, code in sections(path.read_text()):
-                buffer = io.StringIO()
-                started = time.process_time()
-                with contextlib.redirect_stdout(buffer):
-                    exec(compile(code, str(path), "exec"), namespace)
-                per_section[name] = round(time.process_time() - started, 2)
-                if name != "_setup":
-                    (out_dir / f"{name}.txt").write_text(buffer.getvalue().rstrip() + "\n")
-    finally:
-        if saved_backend is None:
-            os.environ.pop("MPLBACKEND", None)
-        import matplotlib.pyplot as plt
-
-        plt.close("all")
+    with running(out_dir, budget):
+        for name, code in sections(path.read_text()):
+            buffer = io.StringIO()
+            started = time.process_time()
+            with contextlib.redirect_stdout(buffer):
+                exec(compile(code, str(path), "exec"), namespace)
+            per_section[name] = round(time.process_time() - started, 2)
+            if name != "_setup":
+                (out_dir / f"{name}.txt").write_text(buffer.getvalue().rstrip() + "\n")
     seconds = {"cpu": time.process_time() - cpu, "wall": time.perf_counter() - wall,
                "sections_cpu": per_section}
     (out_dir / ".done").write_text(json.dumps(seconds) + "\n")
@@ -260,13 +270,8 @@ def shown_code(page) -> list[str]:
                     raise ValueError(f"{page}: no section {include.group('section')!r} in "
                                      f"{include.group('path')}")
                 # What the page shows: the lines up to the section's end marker.
-                shown = []
-                for code_line in found[include.group("section")].splitlines():
-                    marker = _MARKER.match(code_line)
-                    if marker and marker.group(1) == "end":
-                        break
-                    shown.append(code_line)
-                source = "\n".join(shown).lstrip("\n")
+                source = found[include.group("section")].lstrip("\n")
+                source = _END_MARKER.split(source, maxsplit=1)[0]
             lines.append(source)
         blocks.append("\n".join(lines))
     return blocks
@@ -274,25 +279,15 @@ def shown_code(page) -> list[str]:
 
 def run_page(page, out_dir, *, budget="tiny") -> dict:
     """Run a page's shown Python (`shown_code`) block by block in one fresh namespace, in
-    `out_dir` (as `in_folder`), at the given budget; return its CPU and wall seconds.
+    `out_dir` (as `running`), at the given budget; return its CPU and wall seconds.
     Raises whatever a block raises, its traceback naming the page and the block."""
     page = pathlib.Path(page).resolve()
     namespace = {"__name__": "__main__"}
     cpu, wall = time.process_time(), time.perf_counter()
-    saved_backend = os.environ.get("MPLBACKEND")
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    budget_caps = tiny_budget() if budget == "tiny" else contextlib.nullcontext()
-    try:
-        with in_folder(out_dir), budget_caps, contextlib.redirect_stdout(io.StringIO()):
-            for number, code in enumerate(shown_code(page), start=1):
-                name = f"{page.relative_to(ROOT)} (python block {number})"
-                exec(compile(code, name, "exec"), namespace)
-    finally:
-        if saved_backend is None:
-            os.environ.pop("MPLBACKEND", None)
-        import matplotlib.pyplot as plt
-
-        plt.close("all")
+    with running(out_dir, budget), contextlib.redirect_stdout(io.StringIO()):
+        for number, code in enumerate(shown_code(page), start=1):
+            name = f"{page.relative_to(ROOT)} (python block {number})"
+            exec(compile(code, name, "exec"), namespace)
     return {"cpu": time.process_time() - cpu, "wall": time.perf_counter() - wall}
 
 
