@@ -295,6 +295,12 @@ def test_the_verdict_says_which_mode_is_reported_and_why():
     checks = [{"kind": "misfit", "severity": "problem", "message": "misfit words"},
               {"kind": "reported mode", "severity": "info", "message": words}]
     assert _verdict(checks, False).startswith("Not ok: misfit. of the 2 modes found")
+    # With two others, each is "another", not "the other".
+    third = dict(modes[1], values={"A": 0.5, "b": 3.0}, natural_only=False, weight=1e-9)
+    words = _reported_mode_message([*modes, third])
+    assert "the other" not in words and words.count("; another (") == 2
+    assert "another (A = 0.5, b = 3; log posterior -3.1, weight 1e-09) is a local maximum" \
+        in words
 
 
 @pytest.mark.heavy

@@ -758,15 +758,16 @@ def _reported_mode_message(modes) -> str:
     words = [f"of the {len(modes)} modes found, the one reported ({_mode_values(best)}; log "
              f"posterior {best['log_posterior']:.1f}) holds {share} of the approximate "
              f"mass{_furthest_out(best)}"]
+    other = "the other" if len(others) == 1 else "another"
     for m in others:
         weight = (f"weight {m['weight']:.1g}" if m["weight"] == m["weight"]
                   else "weight unknown: its Hessian is not positive definite")
         if m.get("natural_only"):
-            words.append(f"the other ({_mode_values(m)}; log posterior "
+            words.append(f"{other} ({_mode_values(m)}; log posterior "
                          f"{m['log_posterior']:.1f}, {m['log_density_natural']:.1f} in the "
                          f"natural parameters, {weight}) is a maximum of the density in "
                          "the natural parameters only, not in the sampler's coordinates")
         else:
-            words.append(f"the other ({_mode_values(m)}; log posterior "
+            words.append(f"{other} ({_mode_values(m)}; log posterior "
                          f"{m['log_posterior']:.1f}, {weight}) is a local maximum")
     return "; ".join(words)
