@@ -334,3 +334,13 @@ def test_p30_slow_lists_both_modes_from_every_seed():
     assert "b = 1.28" in words and "natural parameters only" in words
     verdict = fit.diagnostics["verdict"]
     assert verdict.split(". ", 1)[1].startswith("of the 2 modes found, the one reported")
+
+
+def test_a_mode_s_distance_out_in_the_prior_is_in_prior_sd_of_the_log():
+    from calib._inference.fit import prior_sd_out
+
+    # The prior's log moments come from 4000 draws (any prior): about 1 % off here.
+    prior = dist.LogNormal(0.0, 0.5)
+    assert prior_sd_out(prior, np.exp(1.0)) == pytest.approx(2.0, rel=0.03)
+    assert prior_sd_out(prior, np.exp(-4.0)) == pytest.approx(-8.0, rel=0.03)
+    assert np.isnan(prior_sd_out(prior, 0.0))  # no logarithm: unknown, not 0
