@@ -198,12 +198,16 @@ def startup_forward(scene_name, params, formulation, model, adam, lbfgs, seed=0,
                            warm_start=warm_start)
     except PinnCollapseError as exc:
         return dict(status=f"PinnCollapseError: {str(exc)[:120]}")
-    e = np.max(np.abs(sol.u(y, t) - ref), axis=1) / peak
+    u = sol.u(y, t)
+    e = np.max(np.abs(u - ref), axis=1) / peak
     it, seconds = _first_below(sol.info.monitored, "err", 0.01)
     return dict(status=status, err=float(e.max()), err_figure=float(e[lin].max()),
+                peak_ratio=float(np.max(np.abs(u)) / peak),
                 t_worst=float(t[np.argmax(e)]), wall_s=sol.wall_time,
                 iterations=sol.iterations, rates=sol.info.steps_per_second,
                 to_target_iterations=it, to_target_s=seconds,
+                loss=float(sol.history[-1]) if len(sol.history) else None,
+                parts={k: float(v) for k, v in sol.info.parts.items()},
                 history=[(i, round(sec, 2), v) for i, sec, v in sol.info.monitored])
 
 
@@ -351,6 +355,59 @@ def startups_channel_inverse(args):
             row]
 
 
+def startups_channel_spectral(args):
+    """The channel start-up is inertial, so its seed should be too: the paper network
+    fitted to calib.solve(..., model="inertial") at the truth, then L-BFGS on the paper
+    loss, with the fluidity residual divided by g ("relative", the default) and by g_ref
+    ("absolute"). benchmarks/pinn_reference_loss.py: at the spectral reference itself
+    the relative residual's mean square is 0.21 (degree 128), all of it within 10 % of
+    H of the centre line, where g is orders of magnitude below its wall value; the
+    absolute one's is 4.5e-6."""
+    scene = calib.Channel()
+    T = STARTUP_WINDOW["channel"]
+    seed = calib.solve(scene, CHANNEL, np.linspace(0.0, float(scene.H), 81),
+                       np.linspace(0.0, T, 201)[1:], model="inertial")
+    rows = []
+    for norm in ("relative", "absolute"):
+        form = Paper(**PAPER_STARTUP, fluidity_norm=norm)
+        rows.append(dict(kind="forward", scene="channel", A=CHANNEL["A"],
+                         formulation="paper, seeded by the inertial spectral start-up, "
+                         f"fluidity residual {norm}", reference="inertial",
+                         **startup_forward("channel", CHANNEL, form, "inertial", 0,
+                                           args.warm_lbfgs, warm_start=seed)))
+        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    return rows
+
+
+# (key, label, Paper options, L-BFGS steps in units of --warm-lbfgs)
+SIZE_ROWS = [("base", "6 x 60 (the paper's)", {}, 1),
+             ("wide", "4 x 128", dict(width=128, depth=4), 1),
+             ("deep", "8 x 60", dict(depth=8), 1),
+             ("points", "1024 points a step", dict(n_collocation=1024), 1),
+             ("lbfgs", "6 x 60, 3x the L-BFGS steps", {}, 3)]
+
+
+def startups_size(args):
+    """One factor at a time on the seeded paper start-up (shear, A = 0.97; seed: the
+    reduced PINN, as `startups_warm`): the network's width x depth, the collocation
+    points a step, and L-BFGS run 3x longer. benchmarks/pinn_reference_loss.py shows
+    the formulation's minimum is the reference (its residuals there: 1e-8), so what is
+    left is the network's: capacity, collocation or optimisation."""
+    base = dict(PAPER_STARTUP)
+    rows = []
+    for key, label, change, steps in SIZE_ROWS:
+        if args.size_rows and key not in args.size_rows:
+            continue
+        steps *= args.warm_lbfgs
+        rows.append(dict(kind="forward", scene="shear", A=FORWARD[0]["A"],
+                         formulation=f"paper, seeded by the reduced PINN, {label}",
+                         reference="inertial",
+                         **startup_forward("shear", FORWARD[0], Paper(**base, **change),
+                                           "inertial", 0, steps, warm_start="reduced")))
+        print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
+    return rows
+
+
 def startups_reduced(args):
     """The reduced (quasi-static) formulation's inverse on the same start-up readings
     (inertial, t >= 0.01 s, where inertia moves u by < 1e-4 U), at its default budget."""
@@ -447,6 +504,8 @@ def markdown(result):
                                          + result.get("startups_inverse_guess", [])
                                          + result.get("startups_two_stage", [])
                                          + result.get("startups_channel_inverse", [])
+                                         + result.get("startups_channel_spectral", [])
+                                         + result.get("startups_size", [])
                                          + result.get("startups_reduced", []))
     return text
 
@@ -456,7 +515,9 @@ SECTIONS = {"speed": speed, "target": time_to_target, "accuracy": accuracy,
             "startups_warm": startups_warm, "startups_inverse_guess": startups_inverse_guess,
             "startups_two_stage": startups_two_stage,
             "startups_channel_inverse": startups_channel_inverse,
-            "startups_reduced": startups_reduced}
+            "startups_reduced": startups_reduced,
+            "startups_channel_spectral": startups_channel_spectral,
+            "startups_size": startups_size}
 
 
 def main(args):
@@ -502,6 +563,9 @@ if __name__ == "__main__":
     parser.add_argument("--paper-inverse-adam", type=int, default=10000)
     parser.add_argument("--warm-lbfgs", type=int, default=1000,
                         help="L-BFGS steps of the seeded paper start-ups (no Adam)")
+    parser.add_argument("--size-rows", nargs="*", default=[],
+                        choices=[r[0] for r in SIZE_ROWS],
+                        help="startups_size: only these rows (default all)")
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run)")
     a = parser.parse_args()
     if a.quick:

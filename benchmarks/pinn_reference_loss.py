@@ -1,0 +1,232 @@
+"""The paper formulation's loss at the spectral reference itself, not at a network.
+
+benchmarks/pinn_diagnosis.py judged the paper's loss at the reference *projected on
+the network* (fitted to it): 0.106, above the 0.0066 the network reaches descending
+from there, with the fluidity residual (0.328) dominant. That projection is only
+3.3 % of U accurate, and the fluidity residual holds third derivatives of the network,
+so it cannot say whether the formulation's minimum is off the reference or the network
+cannot hold the reference closely enough.
+
+This script removes the network. The paper's residuals (`PaperProblem._pde`: continuity,
+x- and y-momentum, the fluidity equation with its t0 dg/dt, the three closure
+components, in the formulation's own scalings) are evaluated on fields built from
+`calib.solve(..., model="inertial")`: u and sigma_xy = -tau as Chebyshev series (the
+interpolants in y through the solver's values at Chebyshev-Lobatto heights), quadratic
+in t through the times t_k - dt, t_k, t_k + dt; v = sigma_xx = sigma_yy = 0 and the
+lithostatic P. Derivatives are JAX's, as in training; g = P gamma_dot / tau_eq follows
+from the closure as it does for the network. If these residuals are near zero the
+formulation's minimum is the reference (within the spectral solver's accuracy) and a
+network that misses it is limited by its capacity or its optimisation, not by the loss.
+
+Collocation as in training: times stratified in the log time map over the window,
+random heights; shear start-up A = 0.97 (window 0.1 s) and channel A = 0.48 (0.5 s).
+
+Run: `python benchmarks/pinn_reference_loss.py [--out DIR]` (about a minute).
+Writes pinn_reference_loss.json and .md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import calib  # noqa: E402
+from calib._pinn import ngf  # noqa: E402
+from calib._pinn.problems import Paper  # noqa: E402
+
+CASES = {"shear": (calib.Shear(), dict(A=0.97, mu_s=0.145, b=1.20), 0.1),
+         "channel": (calib.Channel(), dict(A=0.48, mu_s=0.382, b=0.938), 0.5)}
+# Bands of |y / H - 1/2|.
+BANDS = [(0.0, 0.02), (0.02, 0.1), (0.1, 0.3), (0.3, 0.5)]
+COMPONENTS = ["continuity", "x-momentum", "y-momentum", "fluidity", "closure xx",
+              "closure yy", "closure xy"]
+
+
+def lobatto(H, n):
+    """Chebyshev-Lobatto heights on [0, H]."""
+    return 0.5 * H * (1 - np.cos(np.pi * np.arange(n + 1) / n))
+
+
+def chebyshev_coefficients(values):
+    """Coefficients c_k of the degree-n polynomial through values at the n + 1 Lobatto
+    nodes (last axis), in x = 1 - 2 y / H's Chebyshev basis: exact interpolation."""
+    n = values.shape[-1] - 1
+    x = np.cos(np.pi * np.arange(n + 1) / n)
+    V = np.polynomial.chebyshev.chebvander(x, n)
+    return np.linalg.solve(V, np.moveaxis(values, -1, 0)).T
+
+
+def chebyshev(c, y, H):
+    """sum_k c_k T_k(x) at x = 1 - 2 y / H by the three-term recurrence: stable, and
+    JAX's derivatives of it are the polynomial's (unlike the barycentric formula's,
+    which cancel near a node)."""
+    x = 1 - 2 * y / H
+
+    def step(carry, ck):
+        t_prev, t_k, total = carry
+        return (t_k, 2 * x * t_k - t_prev, total + ck * t_k), None
+
+    (_, _, total), _ = jax.lax.scan(step, (x, 1.0 + 0 * x, 0.0 * x), c)
+    return total
+
+
+def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, degree=None,
+               rtol=None, fluidity_norm="relative"):
+    scene, params, T = CASES[name]
+    H = float(scene.H)
+    material_ = calib.Material(**params, t0=1e-3)
+    form = Paper(hard_ic=True, time_map="log", fluidity_norm=fluidity_norm)
+    scales = ngf._scene_scales(scene, material_, T)
+    problem = ngf._problem(form, scene, scales)
+    model = ngf.NGFModel((problem.init(jax.random.key(0)),), {}, {
+        k: jnp.asarray(float(getattr(material_, k))) for k in ("A", "mu_s", "b", "t0")})
+    material = model.material()
+    rng = np.random.default_rng(seed)
+    # Times stratified in the mapped time, as the training batch (`PaperProblem.sample`),
+    # kept off the first 1e-4 of the window where the spectral start is resolved worst.
+    tmap = problem.time_map
+    tau = (np.arange(n_times) + rng.uniform(size=n_times)) / n_times
+    times = np.asarray(tmap.t_of(jnp.asarray(tau)))
+    times = np.sort(times[times > 1e-4 * T])
+    dt = rel_dt * times
+    t_all = np.sort(np.concatenate([times - dt, times, times + dt]))
+    nodes = lobatto(H, n_nodes)
+    model_ = calib.Inertial(**({} if degree is None else dict(n=degree)),
+                            **({} if rtol is None else dict(rtol=rtol, atol=rtol * 1e-3)))
+    sol = calib.solve(scene, params, jnp.asarray(nodes), jnp.asarray(t_all), model=model_)
+    u_all, tau_all, g_all = (np.asarray(a) for a in (sol.u, sol.tau, sol.g))
+    index = {float(t): i for i, t in enumerate(t_all)}
+
+    def residuals(U3, S3, tk, dtk, ys):
+        """The seven residuals at heights ys and time tk; U3, S3: u and tau at the nodes
+        at tk - dtk, tk, tk + dtk."""
+        def field(x):
+            s = (x[2] - tk) / dtk  # quadratic (Lagrange) in t through -1, 0, 1
+            lag = jnp.stack([0.5 * s * (s - 1), 1 - s**2, 0.5 * s * (s + 1)])
+            u = chebyshev(lag @ U3, x[1], H)
+            tau_ = chebyshev(lag @ S3, x[1], H)
+            P = scene.pressure(x[1])
+            zero = 0.0 * x[0]
+            return jnp.stack([u, zero, P, zero, zero, -tau_])
+
+        def one(y):
+            return problem._pde((field,), material, jnp.stack([0.37 * H, y, tk]))
+
+        def closure_g(y):
+            return problem._fluidity(field, jnp.stack([0.37 * H, y, tk]))
+
+        return jax.vmap(one)(ys), jax.vmap(closure_g)(ys)
+
+    residuals = jax.jit(residuals)
+    rows, g_mismatch, where = [], [], []
+    for tk, dtk in zip(times, dt, strict=True):
+        picks = [index[float(tk - dtk)], index[float(tk)], index[float(tk + dtk)]]
+        ys = rng.uniform(0.02 * H, 0.98 * H, n_heights)
+        r, g_closure = residuals(jnp.asarray(chebyshev_coefficients(u_all[picks])),
+                                 jnp.asarray(chebyshev_coefficients(tau_all[picks])),
+                                 tk, dtk, jnp.asarray(ys))
+        rows.append(np.asarray(r))
+        where += [(float(y), float(tk)) for y in ys]
+        # The closure's g against the solver's own g (interpolated at ys): a check that
+        # the fields handed to the residual are the solver's.
+        g_solver = np.asarray(jax.vmap(lambda y, c=chebyshev_coefficients(g_all[picks[1]]):
+                                       chebyshev(jnp.asarray(c), y, H))(jnp.asarray(ys)))
+        g_mismatch.append(np.abs(np.asarray(g_closure) / g_solver - 1))
+    r = np.concatenate(rows)
+    ms = np.mean(r**2, axis=0)
+    per_time = np.array([np.mean(x**2) for x in rows])
+    worst = np.argmax(np.abs(r[:, 3]))
+    # Where the fluidity residual lives: by distance from mid-height (the channel's
+    # centre line, where u_y = tau = 0 and the closure's g is a ratio of two zeros).
+    dist = np.abs(np.array([w[0] for w in where]) / H - 0.5)
+    bands = {}
+    for lo, hi in BANDS:
+        inside = (dist >= lo) & (dist < hi)
+        bands[f"{lo:g}-{hi:g}"] = (float(np.mean(r[inside, 3] ** 2)) if inside.any()
+                                   else float("nan"))
+    return dict(case=name, A=params["A"], window=T, points=int(len(r)),
+                mean_squares=dict(zip(COMPONENTS, map(float, ms), strict=True)),
+                pde=float(np.mean(r**2)),
+                fluidity_max_abs=float(np.max(np.abs(r[:, 3]))),
+                fluidity_worst_at=dict(zip(("y", "t"), where[worst], strict=True)),
+                fluidity_median_abs=float(np.median(np.abs(r[:, 3]))),
+                fluidity_by_distance=bands,
+                per_time=[(float(t), float(v)) for t, v in zip(times, per_time, strict=True)],
+                closure_g_vs_solver=float(np.max(np.concatenate(g_mismatch))),
+                nodes=n_nodes, rel_dt=rel_dt, degree=degree, fluidity_norm=fluidity_norm)
+
+
+def markdown(rows) -> str:
+    lines = ["# The paper formulation's residuals at the spectral reference", "",
+             "Fields from calib.solve(..., model=Inertial(n=degree)) (Chebyshev series in "
+             "y through the solver's values at the Lobatto heights, quadratic in t), put "
+             "through the paper's residual (PaperProblem._pde) in its own scalings, with "
+             "the fluidity residual divided by g ('relative', the default) or by g_ref "
+             "('absolute'); mean squares over 1000 collocation points (times stratified in "
+             "the log time map, random heights). 'pde' is the loss's residual term (mean "
+             "over the seven components; continuity, y-momentum and the closures are 0 or "
+             "< 1e-24, x-momentum < 1e-9); the walls and the start hold exactly. The "
+             "fluidity residual's mean square by distance from mid-height |y/H - 1/2|.",
+             "",
+             "| case | degree | fluidity residual | pde | fluidity | median abs | "
+             + " | ".join(f"{lo:g}-{hi:g}" for lo, hi in BANDS) + " | closure g vs solver g |",
+             "|---|---|---|---|---|---|" + "---|" * len(BANDS) + "---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} (A = {r['A']}) | {r['degree']} | {r['fluidity_norm']} | "
+                     f"{r['pde']:.2g} | {r['mean_squares']['fluidity']:.2g} | "
+                     f"{r['fluidity_median_abs']:.1e} | "
+                     + " | ".join(f"{v:.1e}" for v in r["fluidity_by_distance"].values())
+                     + f" | {r['closure_g_vs_solver']:.1e} |")
+    lines += ["", "For comparison (benchmarks/results/pinn_diagnosis.md, shear A = 0.97, "
+              "relative): the network fitted to the reference, pde 0.0536 (fluidity 0.328) "
+              "at 3.3 % of U; after L-BFGS on the paper loss from there, pde 0.00361 "
+              "(fluidity 0.00573) at 6.9 % of U.", ""]
+    for r in rows:
+        worst = max(r["per_time"], key=lambda p: p[1])
+        lines.append(f"- {r['case']}, degree {r['degree']}, {r['fluidity_norm']}: the "
+                     f"largest fluidity residual |r| = {r['fluidity_max_abs']:.3g} at "
+                     f"y = {r['fluidity_worst_at']['y']:.4g} m, t = "
+                     f"{r['fluidity_worst_at']['t']:.3g} s; the worst time's mean square "
+                     f"{worst[1]:.3g} at t = {worst[0]:.3g} s")
+    return "\n".join(lines) + "\n"
+
+
+DEGREES = {"shear": (32, 64, 96), "channel": (64, 128)}
+
+
+def main(args):
+    rows = []
+    for name in args.cases:
+        for degree in DEGREES[name]:
+            for norm in ("relative", "absolute"):
+                rows.append(case_terms(name, n_nodes=max(degree, 64), degree=degree,
+                                       rel_dt=args.rel_dt, fluidity_norm=norm))
+                print(json.dumps({k: v for k, v in rows[-1].items() if k != "per_time"}),
+                      flush=True)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "pinn_reference_loss.json"), "w") as f:
+        json.dump(rows, f, indent=1)
+    text = markdown(rows)
+    with open(os.path.join(args.out, "pinn_reference_loss.md"), "w") as f:
+        f.write(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=os.path.join(_HERE, "results"))
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--rel-dt", type=float, default=1e-3)
+    main(parser.parse_args())
