@@ -379,6 +379,34 @@ def startups_channel_spectral(args):
     return rows
 
 
+def startups_channel_inverse_spectral(args):
+    """The channel's A = 0.48 from its start-up readings (10 x 10 over 0.05-0.5 s) by the
+    paper formulation in one stage: seeded by the inertial spectral start-up at the guess
+    A = 0.3 (not the reduced PINN, whose quasi-static start-up is up to 14 % of the peak
+    off the inertial one), A free from there, w_data 100; the fluidity residual relative
+    and absolute."""
+    scene = calib.Channel()
+    T = STARTUP_WINDOW["channel"]
+    guess = 0.3
+    seed = calib.solve(scene, dict(CHANNEL, A=guess), np.linspace(0.0, float(scene.H), 81),
+                       np.linspace(0.0, T, 201)[1:], model="inertial")
+    rows = []
+    for norm in ("relative", "absolute"):
+        row = dict(kind="inverse", scene="channel",
+                   formulation=f"paper (channel), seeded by the inertial spectral start-up "
+                   f"at A = {guess:g}, fluidity residual {norm}, w_data 100")
+        try:
+            row.update(startup_inverse(
+                CHANNEL, Paper(**PAPER_STARTUP, w_data=100.0, fluidity_norm=norm), 0,
+                args.warm_lbfgs, 1e-3, warm_start=seed, init=dict(A=guess),
+                scene_name="channel"))
+        except PinnBranchError as exc:
+            row["status"] = f"PinnBranchError: {str(exc)[:160]}"
+        print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
+        rows.append(row)
+    return rows
+
+
 # (key, label, Paper options, L-BFGS steps in units of --warm-lbfgs)
 SIZE_ROWS = [("base", "6 x 60 (the paper's)", {}, 1),
              ("wide", "4 x 128", dict(width=128, depth=4), 1),
@@ -506,6 +534,8 @@ def markdown(result):
                                          + result.get("startups_channel_inverse", [])
                                          + result.get("startups_channel_spectral", [])
                                          + result.get("startups_size", [])
+                                         + result.get("startups_channel_inverse_spectral",
+                                                      [])
                                          + result.get("startups_reduced", []))
     return text
 
@@ -517,7 +547,8 @@ SECTIONS = {"speed": speed, "target": time_to_target, "accuracy": accuracy,
             "startups_channel_inverse": startups_channel_inverse,
             "startups_reduced": startups_reduced,
             "startups_channel_spectral": startups_channel_spectral,
-            "startups_size": startups_size}
+            "startups_size": startups_size,
+            "startups_channel_inverse_spectral": startups_channel_inverse_spectral}
 
 
 def main(args):

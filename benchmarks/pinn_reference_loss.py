@@ -21,7 +21,10 @@ network that misses it is limited by its capacity or its optimisation, not by th
 Collocation as in training: times stratified in the log time map over the window,
 random heights; shear start-up A = 0.97 (window 0.1 s) and channel A = 0.48 (0.5 s).
 
-Run: `python benchmarks/pinn_reference_loss.py [--out DIR]` (about a minute).
+It then multiplies u (and so g) by a factor under the same stresses and evaluates the
+later times: how much the loss cares about the flow's speed where no wall sets it.
+
+Run: `python benchmarks/pinn_reference_loss.py [--out DIR]` (about 6 CPU-minutes).
 Writes pinn_reference_loss.json and .md.
 """
 
@@ -83,7 +86,7 @@ def chebyshev(c, y, H):
 
 
 def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, degree=None,
-               rtol=None, fluidity_norm="relative"):
+               rtol=None, fluidity_norm="relative", speed_factor=1.0, t_min=1e-4):
     scene, params, T = CASES[name]
     H = float(scene.H)
     material_ = calib.Material(**params, t0=1e-3)
@@ -99,7 +102,7 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
     tmap = problem.time_map
     tau = (np.arange(n_times) + rng.uniform(size=n_times)) / n_times
     times = np.asarray(tmap.t_of(jnp.asarray(tau)))
-    times = np.sort(times[times > 1e-4 * T])
+    times = np.sort(times[times > t_min * T])
     dt = rel_dt * times
     t_all = np.sort(np.concatenate([times - dt, times, times + dt]))
     nodes = lobatto(H, n_nodes)
@@ -107,6 +110,8 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
                             **({} if rtol is None else dict(rtol=rtol, atol=rtol * 1e-3)))
     sol = calib.solve(scene, params, jnp.asarray(nodes), jnp.asarray(t_all), model=model_)
     u_all, tau_all, g_all = (np.asarray(a) for a in (sol.u, sol.tau, sol.g))
+    # A slower flow under the same stresses: u and (through the closure) g scaled.
+    u_all, g_all = speed_factor * u_all, speed_factor * g_all
     index = {float(t): i for i, t in enumerate(t_all)}
 
     def residuals(U3, S3, tk, dtk, ys):
@@ -165,7 +170,8 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
                 fluidity_by_distance=bands,
                 per_time=[(float(t), float(v)) for t, v in zip(times, per_time, strict=True)],
                 closure_g_vs_solver=float(np.max(np.concatenate(g_mismatch))),
-                nodes=n_nodes, rel_dt=rel_dt, degree=degree, fluidity_norm=fluidity_norm)
+                nodes=n_nodes, rel_dt=rel_dt, degree=degree, fluidity_norm=fluidity_norm,
+                speed_factor=speed_factor, t_min=t_min)
 
 
 def markdown(rows) -> str:
@@ -193,6 +199,23 @@ def markdown(rows) -> str:
               "relative): the network fitted to the reference, pde 0.0536 (fluidity 0.328) "
               "at 3.3 % of U; after L-BFGS on the paper loss from there, pde 0.00361 "
               "(fluidity 0.00573) at 6.9 % of U.", ""]
+    slow = [r for r in rows if r["t_min"] > 1e-3]
+    rows = [r for r in rows if r["t_min"] <= 1e-3]
+    if slow:
+        lines += ["## A slower flow under the same stresses", "",
+                  "u (and with it the closure's g = P gamma_dot / tau_eq) multiplied by a "
+                  "factor, tau and P kept: the residuals over the later times only (t >= "
+                  "0.1 of the window), where the start no longer holds the speed. The shear's "
+                  "moving wall adds (1 - factor)^2 x 20 to the loss through the wall term; "
+                  "the channel's walls (u = 0) add nothing.", "",
+                  "| case | degree | fluidity residual | speed factor | pde | fluidity | "
+                  "x-momentum |", "|---|---|---|---|---|---|---|"]
+        for r in slow:
+            ms = r["mean_squares"]
+            lines.append(f"| {r['case']} | {r['degree']} | {r['fluidity_norm']} | "
+                         f"{r['speed_factor']:g} | {r['pde']:.2g} | {ms['fluidity']:.2g} | "
+                         f"{ms['x-momentum']:.2g} |")
+        lines.append("")
     for r in rows:
         worst = max(r["per_time"], key=lambda p: p[1])
         lines.append(f"- {r['case']}, degree {r['degree']}, {r['fluidity_norm']}: the "
@@ -204,6 +227,7 @@ def markdown(rows) -> str:
 
 
 DEGREES = {"shear": (32, 64, 96), "channel": (64, 128)}
+SPEED_FACTORS = (1.0, 0.3, 0.1, 0.01)
 
 
 def main(args):
@@ -213,6 +237,13 @@ def main(args):
             for norm in ("relative", "absolute"):
                 rows.append(case_terms(name, n_nodes=max(degree, 64), degree=degree,
                                        rel_dt=args.rel_dt, fluidity_norm=norm))
+                print(json.dumps({k: v for k, v in rows[-1].items() if k != "per_time"}),
+                      flush=True)
+        for norm in ("relative", "absolute"):
+            for factor in SPEED_FACTORS:
+                rows.append(case_terms(name, n_nodes=max(DEGREES[name][-1], 64),
+                                       degree=DEGREES[name][-1], rel_dt=args.rel_dt,
+                                       fluidity_norm=norm, speed_factor=factor, t_min=0.1))
                 print(json.dumps({k: v for k, v in rows[-1].items() if k != "per_time"}),
                       flush=True)
     os.makedirs(args.out, exist_ok=True)

@@ -426,3 +426,64 @@ def test_reduced_transient_shear_startup_matches_quasistatic():
     g = sol.g(y, ts)
     assert np.all(g > 0)
     assert g[0] == pytest.approx(1e-2 * float(scene.g_scale()), rel=1e-12)
+
+
+def _chebyshev_field(scene, sol, n):
+    """The paper network's six outputs built from a steady spectral solution (u and
+    sigma_xy = -tau as their Chebyshev series through the solver's values at n + 1
+    Lobatto heights, v = sigma_xx = sigma_yy = 0, the lithostatic P): a function of
+    (x, y) that JAX differentiates as it does the network."""
+    import jax
+
+    H = float(scene.H)
+    x_nodes = np.cos(np.pi * np.arange(n + 1) / n)
+    V = np.polynomial.chebyshev.chebvander(x_nodes, n)
+    cu, ct = (jnp.asarray(np.linalg.solve(V, np.asarray(a))) for a in (sol.u, sol.tau))
+
+    def series(c, y):
+        x = 1 - 2 * y / H
+
+        def step(carry, ck):
+            t_prev, t_k, total = carry
+            return (t_k, 2 * x * t_k - t_prev, total + ck * t_k), None
+
+        return jax.lax.scan(step, (x, 1.0 + 0 * x, 0.0 * x), c)[0][2]
+
+    def field(z):
+        zero = 0.0 * z[0]
+        return jnp.stack([series(cu, z[1]), zero, scene.pressure(z[1]), zero, zero,
+                          -series(ct, z[1])])
+
+    return field
+
+
+def test_paper_residuals_vanish_at_the_spectral_steady_state():
+    """The paper formulation's equations (continuity, both momentum balances, the
+    closure, the fluidity equation: PaperProblem's residual, in its own scalings) hold
+    on the spectral solver's steady shear profile to round-off, an independent check of
+    the PINN's physics against calib.solve's; at a material 10 % off in A the fluidity
+    residual is O(0.1), so the check can fail. benchmarks/pinn_reference_loss.py does the
+    same for the start-ups."""
+    import jax
+
+    from calib._pinn import ngf
+
+    scene, params, n = calib.Shear(), FORWARD[0.97], 32
+    material = calib.Material(**params, t0=1e-3)
+    problem = ngf._problem(Paper(), scene, ngf._scene_scales(scene, material))
+    H = float(scene.H)
+    nodes = 0.5 * H * (1 - np.cos(np.pi * np.arange(n + 1) / n))
+    field = _chebyshev_field(scene, calib.solve(scene, params, jnp.asarray(nodes)), n)
+    points = jnp.stack([jnp.full(40, 0.3 * H),
+                        jnp.asarray(np.random.default_rng(0).uniform(0.02, 0.98, 40) * H)], 1)
+
+    def residuals(A):
+        model = ngf.NGFModel((field,), {}, {k: jnp.asarray(float(v)) for k, v in
+                                             dict(params, A=A, t0=1e-3).items()})
+        return np.asarray(jax.vmap(lambda z: problem._pde((field,), model.material(), z))(
+            points))
+
+    at_truth = residuals(params["A"])
+    assert np.max(np.abs(at_truth)) < 1e-6, np.max(np.abs(at_truth), axis=0)
+    wrong = residuals(1.1 * params["A"])
+    assert np.sqrt(np.mean(wrong[:, 3] ** 2)) > 1e-2  # the fluidity equation's component
