@@ -412,17 +412,22 @@ SIZE_ROWS = [("base", "6 x 60 (the paper's)", {}, 1),
              ("wide", "4 x 128", dict(width=128, depth=4), 1),
              ("deep", "8 x 60", dict(depth=8), 1),
              ("points", "1024 points a step", dict(n_collocation=1024), 1),
-             ("lbfgs", "6 x 60, 3x the L-BFGS steps", {}, 3)]
+             ("lbfgs", "6 x 60, 3x the L-BFGS steps", {}, 3),
+             ("ramp", "a quarter of the points in the 1 ms ramp (t <= 2 ms), half of "
+              "them by the moving wall", dict(ramp_fraction=0.25), 1)]
 
 
 def startups_size(args):
     """One factor at a time on the seeded paper start-up (shear, A = 0.97; seed: the
     reduced PINN, as `startups_warm`): the network's width x depth, the collocation
-    points a step, and L-BFGS run 3x longer. benchmarks/pinn_reference_loss.py shows
-    the formulation's minimum is the reference (its residuals there: 1e-8), so what is
-    left is the network's: capacity, collocation or optimisation."""
+    points a step, L-BFGS run 3x longer, and points gathered in the wall's ramp.
+    benchmarks/pinn_reference_loss.py shows the formulation's minimum is the reference
+    (its residuals there: 1e-8), so what is left is the network's: capacity, collocation
+    or optimisation."""
     base = dict(PAPER_STARTUP)
-    rows = []
+    rows = [r for r in _previous(args, "startups_size")
+            if args.size_rows and not r["formulation"].endswith(
+                tuple(label for key, label, _, _ in SIZE_ROWS if key in args.size_rows))]
     for key, label, change, steps in SIZE_ROWS:
         if args.size_rows and key not in args.size_rows:
             continue
@@ -450,6 +455,15 @@ def _inverse_rows(args, label, formulation, adam, lbfgs, learning_rate):
                          **startup_inverse(truth, formulation, adam, lbfgs, learning_rate)))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
     return rows
+
+
+def _previous(args, section):
+    """The rows `section` holds in pinn.json already (kept when only some are rerun)."""
+    path = os.path.join(args.out, "pinn.json")
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return json.load(f).get(section, [])
 
 
 def startup_markdown(rows):

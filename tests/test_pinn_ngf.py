@@ -271,6 +271,29 @@ def test_paper_log_time_map_and_causal_weights():
     np.testing.assert_allclose(r, r0 * np.sqrt(w[bins])[:, None], rtol=1e-12)
 
 
+def test_paper_ramp_fraction_puts_points_in_the_wall_ramp():
+    """Paper(ramp_fraction=f): a share f of the collocation points at t <= 2 t_r (the
+    shear's 1 ms wall ramp), half of those in the top quarter by the moving wall; the
+    rest stratified as before; out-of-range fractions are refused by name."""
+    import jax
+
+    scene, T, f = calib.Shear(), 0.1, 0.25
+    problem, _, _ = _paper_problem(scene, T, ramp_fraction=f)
+    plain, _, _ = _paper_problem(scene, T)
+    t_r = problem.start_time
+    x = np.asarray(problem.sample(jax.random.key(0))["pde"])
+    x0 = np.asarray(plain.sample(jax.random.key(0))["pde"])
+    m = round(f * 64)  # the helper's 64 points
+    assert np.all(x[:m, 2] <= 2 * t_r) and x[:m, 2].min() >= 0
+    assert np.mean(x[:m, 1] >= 0.75 * float(scene.H)) >= 0.5
+    ramp_share = np.mean(x[:, 2] <= 2 * t_r)
+    assert ramp_share >= f + 0.5 * np.mean(x0[:, 2] <= 2 * t_r)
+    np.testing.assert_array_equal(x[m:], x0[m:])
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="ramp_fraction"):
+            Paper(ramp_fraction=bad)
+
+
 def test_paper_time_features_widen_the_input():
     """Paper(time_features=n) appends sin / cos (k pi tau), k = 1..n, of the mapped time
     to the network's inputs of a transient (a steady problem has no time to expand)."""

@@ -167,6 +167,12 @@ class Paper(eqx.Module):
       Off by default: on the seeded shear start-up it ended further off the reference
       than without (benchmarks/results/pinn.md).
 
+    * ramp_fraction: the share of a transient's collocation points drawn inside the
+      moving wall's ramp (mapped times up to t = 2 t_r, `start_time`), half of them in
+      the quarter of the layer next to the moving wall, where the momentum layer forms;
+      the rest as usual. 0 by default (every point stratified over the window); its
+      effect on the seeded shear start-up: benchmarks/results/pinn.md, `startups_size`.
+
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: descent from a network fitted to the reference start-up
     reaches a far lower loss nearer the reference (benchmarks/pinn_diagnosis.py,
@@ -191,8 +197,12 @@ class Paper(eqx.Module):
     causal_bins: int = 16
     time_features: int = 0
     wall_flux: bool = False
+    ramp_fraction: float = 0.0
 
     def __check_init__(self):
+        if not 0.0 <= self.ramp_fraction < 1.0:
+            raise ValueError("calib.pinn: `Paper(ramp_fraction=...)` must be in [0, 1), got "
+                             f"{self.ramp_fraction!r}")
         for name in ("width", "depth", "n_collocation", "causal_bins"):
             if getattr(self, name) < 1:
                 raise ValueError(f"calib.pinn: `Paper({name}=...)` must be positive")
@@ -914,6 +924,22 @@ class PaperProblem(eqx.Module):
         return jnp.concatenate([((f - outputs) / scale[None, :]).ravel(),
                                 0.3 * jnp.log(g / g_target)])
 
+    def _ramp_points(self, key, m):
+        """m points (x, y, t) inside the moving wall's ramp, t <= 2 t_r stratified in
+        the mapped time; every other one in the quarter of the layer by the moving
+        wall (the top unless only the bottom moves), the others anywhere in y."""
+        s, tmap = self.scales, self.time_map
+        assert tmap is not None and s.T is not None
+        kx, kt, ky = jax.random.split(jax.random.fold_in(key, 7), 3)
+        end = tmap.tau(jnp.minimum(2.0 * self.start_time, s.T))
+        tau = (jnp.arange(m) + jax.random.uniform(kt, (m,))) / m * end
+        unit = jax.random.uniform(ky, (m,))
+        bottom, top = self.scene.wall_speeds()
+        near = s.H * (1 - 0.25 * unit) if top != 0 or bottom == 0 else 0.25 * s.H * unit
+        y = jnp.where(jnp.arange(m) % 2 == 0, near, s.H * unit)
+        x = jax.random.uniform(kx, (m,)) * s.H
+        return jnp.stack([x, y, tmap.t_of(tau)], 1)
+
     def sample(self, key):
         s, o = self.scales, self.options
         k1, k2 = jax.random.split(key)
@@ -935,6 +961,9 @@ class PaperProblem(eqx.Module):
             tau = jax.random.permutation(k4, tau)
             pde = pde.at[:, 2].set(tmap.t_of(tau))
             wall = wall.at[:, 2].set(tmap.t_of(wall[:, 2] / s.T))
+            m = int(round(o.ramp_fraction * n))
+            if m:
+                pde = pde.at[:m].set(self._ramp_points(k3, m))
         batch = {"pde": pde, "bc": wall}
         if self.transient:
             batch["ic"] = wall.at[:, 1].set(jnp.linspace(0.0, s.H, 2 * nb)).at[:, 2].set(0.0)
