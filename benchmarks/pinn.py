@@ -414,13 +414,16 @@ SIZE_ROWS = [("base", "6 x 60 (the paper's)", {}, 1),
              ("points", "1024 points a step", dict(n_collocation=1024), 1),
              ("lbfgs", "6 x 60, 3x the L-BFGS steps", {}, 3),
              ("ramp", "a quarter of the points in the 1 ms ramp (t <= 2 ms), half of "
-              "them by the moving wall", dict(ramp_fraction=0.25), 1)]
+              "them by the moving wall", dict(ramp_fraction=0.25), 1),
+             ("rad", "RAD batches, L-BFGS in 4 rounds (Wu et al. 2023, k = c = 1)",
+              dict(rad_rounds=4), 1)]
 
 
 def startups_size(args):
     """One factor at a time on the seeded paper start-up (shear, A = 0.97; seed: the
     reduced PINN, as `startups_warm`): the network's width x depth, the collocation
-    points a step, L-BFGS run 3x longer, and points gathered in the wall's ramp.
+    points a step, L-BFGS run 3x longer, points gathered in the wall's ramp, and
+    residual-based adaptive batches (RAD).
     benchmarks/pinn_reference_loss.py shows the formulation's minimum is the reference
     (its residuals there: 1e-8), so what is left is the network's: capacity, collocation
     or optimisation."""

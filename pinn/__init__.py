@@ -5,7 +5,7 @@ It knows no granular physics; `calib` builds its NGF problems on it. The pieces:
 * networks: `MLP` (tanh, Glorot initialisation, optional `FourierFeatures`);
 * scaling and hard constraints: `Affine`, `Field` (input scaling, output transform);
 * trainable scalars: `Positive` (log-parameterised), `Real`;
-* collocation points: `uniform`, `stratified`, `grid`;
+* collocation points: `uniform`, `stratified`, `grid`, and `residual_adaptive` (RAD);
 * derivatives: `derivative`, `value_and_derivatives` (forward mode);
 * the loss: `Term`, `Loss` (weighted residual, IC, BC and data terms);
 * training: `train` (Adam then L-BFGS, compiled chunks, early stopping, progress);
@@ -28,6 +28,7 @@ from ._params import Positive as Positive
 from ._params import Real as Real
 from ._params import values as values
 from ._sampling import grid as grid
+from ._sampling import residual_adaptive as residual_adaptive
 from ._sampling import stratified as stratified
 from ._sampling import uniform as uniform
 from ._scaling import Affine as Affine

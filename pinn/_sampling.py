@@ -45,3 +45,29 @@ def grid(lower, upper, n) -> Float[Array, "m dim"]:
     axes = [jnp.linspace(lo, hi, k) for lo, hi, k in zip(lower, upper, n, strict=True)]
     mesh = jnp.meshgrid(*axes, indexing="ij")
     return jnp.stack([m.ravel() for m in mesh], axis=1)
+
+
+def residual_adaptive(key: PRNGKeyArray, points: Float[Array, "m dim"],
+                      residual: Float[Array, " m"], n: int, *, k: float = 1.0,
+                      c: float = 1.0) -> Float[Array, "n dim"]:
+    """n of the candidate `points` drawn (without replacement) with probability
+    proportional to residual^k / mean(residual^k) + c: residual-based adaptive
+    distribution, RAD (Wu, Zhu, Tan, Kartha & Lu, "A comprehensive study of non-adaptive
+    and residual-based adaptive sampling for physics-informed neural networks", CMAME
+    403, 115671 (2023); k = 1, c = 1 is their default). `residual`: a non-negative size
+    of the residual at each candidate (e.g. its norm). c -> infinity is uniform
+    sampling; c = 0 follows the residual alone."""
+    points, residual = jnp.asarray(points), jnp.asarray(residual)
+    if points.ndim != 2 or residual.shape != points.shape[:1]:
+        raise ValueError("pinn.residual_adaptive: `points` must be (m, dim) and `residual` "
+                         f"(m,), got shapes {points.shape} and {residual.shape}")
+    if not 0 < n <= points.shape[0]:
+        raise ValueError(f"pinn.residual_adaptive: `n` must be in [1, {points.shape[0]}] "
+                         f"(the candidates), got {n}")
+    if k < 0 or c < 0:
+        raise ValueError(f"pinn.residual_adaptive: `k` and `c` must be >= 0, got {k}, {c}")
+    weight = residual**k
+    density = weight / jnp.maximum(jnp.mean(weight), jnp.finfo(weight.dtype).tiny) + c
+    chosen = jax.random.choice(key, points.shape[0], (n,), replace=False,
+                               p=density / jnp.sum(density))
+    return points[chosen]

@@ -191,3 +191,28 @@ def test_bad_arguments():
         pinn.MLP(1, 1, width=0, key=jax.random.key(0))
     with pytest.raises(ValueError, match="kind"):
         pinn.Term(lambda m, x: x, kind="nonsense")
+
+
+def test_residual_adaptive_follows_the_residual():
+    """RAD draws candidates with p ~ r^k / mean(r^k) + c. A residual of 1 on 10 % of the
+    candidates and 0 elsewhere (mean 0.1) gives them the density 10 + 1 against 1, so
+    (k = 1, c = 1) they take 0.1 x 11 / (0.1 x 11 + 0.9) = 0.55 of the picks; a large c
+    is uniform (0.1). No candidate twice; bad arguments are refused by name."""
+    m = 10000
+    points = jnp.stack([jnp.arange(m, dtype=float), jnp.zeros(m)], 1)
+    hot = jnp.arange(m) < m // 10
+    residual = jnp.where(hot, 1.0, 0.0)
+    share = {}
+    for c in (1.0, 1e6):
+        # 2 % of the pool: drawing without replacement barely depletes the hot ones.
+        picked = pinn.residual_adaptive(jax.random.key(0), points, residual, 200, c=c)
+        index = np.asarray(picked[:, 0]).astype(int)
+        assert len(np.unique(index)) == 200
+        share[c] = float(np.mean(index < m // 10))
+    assert abs(share[1.0] - 0.55) < 0.1 and abs(share[1e6] - 0.1) < 0.06
+    with pytest.raises(ValueError, match="`n`"):
+        pinn.residual_adaptive(jax.random.key(0), points, residual, m + 1)
+    with pytest.raises(ValueError, match="shapes"):
+        pinn.residual_adaptive(jax.random.key(0), points, residual[:10], 5)
+    with pytest.raises(ValueError, match="`k` and `c`"):
+        pinn.residual_adaptive(jax.random.key(0), points, residual, 5, c=-1.0)

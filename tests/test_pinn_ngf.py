@@ -510,3 +510,35 @@ def test_paper_residuals_vanish_at_the_spectral_steady_state():
     assert np.max(np.abs(at_truth)) < 1e-6, np.max(np.abs(at_truth), axis=0)
     wrong = residuals(1.1 * params["A"])
     assert np.sqrt(np.mean(wrong[:, 3] ** 2)) > 1e-2  # the fluidity equation's component
+
+
+def test_paper_rad_rounds_draw_where_the_residual_is():
+    """Paper(rad_rounds=r): L-BFGS in r rounds, each on a batch drawn by RAD at the
+    network it starts from. The RAD batch's residual points carry a larger mean residual
+    than a plain batch at the same network; a run's steps and history add up over the
+    rounds; a bad count is refused by name."""
+    import jax
+
+    from calib._pinn import ngf
+
+    scene, T = calib.Shear(), 0.01
+    problem, part, material = _paper_problem(scene, T, rad_rounds=2)
+    model = ngf.NGFModel((part,), {}, {k: jnp.asarray(float(getattr(material, k)))
+                                        for k in ("A", "mu_s", "b", "t0")})
+    sample = ngf._sampler((problem,), (None,))
+    plain = sample(jax.random.key(5))["pde0"]
+    rad = ngf._rad_batch(model, (problem,), sample, jax.random.key(5))["pde0"]
+    size = lambda x: float(np.mean(np.asarray(  # noqa: E731
+        ngf._residual_sizes(problem, part, model.material(), x))))
+    # With k = c = 1 the expected ratio is 1 + CV^2 / 2 (CV: the residual sizes' coefficient
+    # of variation, about 0.6 for this untrained network): 1.20 measured.
+    assert rad.shape == plain.shape and size(rad) > 1.1 * size(plain)
+    small = Paper(width=8, depth=2, n_collocation=32, rad_rounds=2)
+    sol = pinn_forward(scene, FORWARD[0.97], formulation=small, t=T, adam_steps=0,
+                       lbfgs_steps=6, check_branch=False,
+                       monitor=lambda s: {"peak": float(np.max(np.abs(s.u(
+                           np.array([0.5 * float(scene.H)]), np.array([T])))))})
+    assert sol.info.lbfgs_steps == 6 and sol.history.size == 6
+    assert [i for i, _, _ in sol.info.monitored] == [3, 6]
+    with pytest.raises(ValueError, match="rad_rounds"):
+        Paper(rad_rounds=-1)

@@ -459,10 +459,84 @@ def _train(where, problems, formulation, g_inits, data, known, infer, init, adam
                 "trustworthy. Rescale (e.g. the default Reduced() scales g by the "
                 "flow's own shear rate).", pinn.NegligibleGradientWarning, stacklevel=3)
     report = lambda m: pinn.values(m.scalars)  # noqa: E731
+    rounds = getattr(formulation, "rad_rounds", 0)
+    if rounds and lbfgs_steps:
+        model, info = _train_rad(model, problems, loss, sample, keys[0], adam_steps,
+                                 lbfgs_steps, rounds, learning_rate, tol, report, progress,
+                                 monitor)
+        return model, info, ratios
     model, info = pinn.train(model, loss, sample, key=keys[0], adam_steps=adam_steps,
                              lbfgs_steps=lbfgs_steps, learning_rate=learning_rate, tol=tol,
                              report=report, progress=progress, monitor=monitor)
     return model, info, ratios
+
+
+# Candidates per residual point of a RAD batch (`Paper(rad_rounds=...)`).
+_RAD_POOL = 8
+
+
+def _rad_batch(model, problems, sample, key):
+    """A fixed batch whose residual points ("pde{i}") are drawn by RAD from _RAD_POOL x
+    as many candidates, at the current network; the other terms' points as `sample`'s."""
+    keys = jax.random.split(key, _RAD_POOL + 1)
+    batch = sample(keys[0])
+    material = model.material()
+    for i, p in enumerate(problems):
+        name = f"pde{i}"
+        pool = jnp.concatenate([sample(k)[name] for k in keys[1:]])
+        r = _residual_sizes(p, model.parts[i], material, pool)
+        batch[name] = pinn.residual_adaptive(jax.random.fold_in(key, i), pool, r,
+                                             batch[name].shape[0])
+    return batch
+
+
+@eqx.filter_jit
+def _residual_sizes(problem, part, material, x):
+    return jnp.sqrt(jnp.mean(jnp.square(problem.residual(part, material, x)), axis=1))
+
+
+def _train_rad(model, problems, loss, sample, key, adam_steps, lbfgs_steps, rounds,
+               learning_rate, tol, report, progress, monitor):
+    """Adam as usual, then L-BFGS in `rounds` rounds, each on a RAD batch drawn at the
+    network it starts from; one `pinn.TrainInfo` for the whole run."""
+    keys = jax.random.split(key, rounds + 1)
+    infos = []
+    if adam_steps:
+        model, info = pinn.train(model, loss, sample, key=keys[0], adam_steps=adam_steps,
+                                 lbfgs_steps=0, learning_rate=learning_rate, tol=tol,
+                                 report=report, progress=progress, monitor=monitor)
+        infos.append(info)
+    per_round = [lbfgs_steps // rounds + (j < lbfgs_steps % rounds) for j in range(rounds)]
+    for j, steps in enumerate(per_round):
+        if not steps:
+            continue
+        batch = _rad_batch(model, problems, sample, keys[j + 1])
+        model, info = pinn.train(model, loss, sample, key=keys[j + 1], adam_steps=0,
+                                 lbfgs_steps=steps, tol=tol, report=report,
+                                 progress=progress, lbfgs_batch=batch, monitor=monitor)
+        infos.append(info)
+    return model, _merged(infos)
+
+
+def _merged(infos):
+    """One TrainInfo of consecutive `pinn.train` runs: histories and monitored values
+    joined (iterations counted over the whole run), the last run's terms and scalars."""
+    monitored, done, seconds = [], 0, 0.0
+    for info in infos:
+        monitored += [(done + i, seconds + s, v) for i, s, v in info.monitored]
+        done += info.iterations
+        # Monitored seconds leave the monitor's own time out: continue from the last.
+        seconds += info.monitored[-1][1] if info.monitored else info.wall_time
+    last = infos[-1]
+    rates = {}
+    for info in infos:
+        rates.update(info.steps_per_second)
+    return dataclasses.replace(
+        last, history=np.concatenate([info.history for info in infos]),
+        adam_steps=sum(info.adam_steps for info in infos),
+        lbfgs_steps=sum(info.lbfgs_steps for info in infos),
+        steps_per_second=rates, monitored=tuple(monitored),
+        wall_time=sum(info.wall_time for info in infos))
 
 
 _WARM = "'auto', 'spectral', 'local', 'none', None or a steady calib.Solution"

@@ -173,6 +173,12 @@ class Paper(eqx.Module):
       the rest as usual. 0 by default (every point stratified over the window); its
       effect on the seeded shear start-up: benchmarks/results/pinn.md, `startups_size`.
 
+    * rad_rounds: run L-BFGS in this many rounds, each on its own fixed batch whose
+      residual points are drawn by residual-based adaptive distribution from 8x as
+      many candidates at the network of the round's start (`pinn.residual_adaptive`,
+      k = 1, c = 1: Wu et al., CMAME 403, 115671 (2023)). 0 by default (one batch
+      drawn as usual); its effect: benchmarks/results/pinn.md, `startups_size`.
+
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: descent from a network fitted to the reference start-up
     reaches a far lower loss nearer the reference (benchmarks/pinn_diagnosis.py,
@@ -198,8 +204,12 @@ class Paper(eqx.Module):
     time_features: int = 0
     wall_flux: bool = False
     ramp_fraction: float = 0.0
+    rad_rounds: int = 0
 
     def __check_init__(self):
+        if not (isinstance(self.rad_rounds, int) and self.rad_rounds >= 0):
+            raise ValueError("calib.pinn: `Paper(rad_rounds=...)` must be a whole number "
+                             f">= 0, got {self.rad_rounds!r}")
         if not 0.0 <= self.ramp_fraction < 1.0:
             raise ValueError("calib.pinn: `Paper(ramp_fraction=...)` must be in [0, 1), got "
                              f"{self.ramp_fraction!r}")
