@@ -170,14 +170,16 @@ class Paper(eqx.Module):
     * ramp_fraction: the share of a transient's collocation points drawn inside the
       moving wall's ramp (mapped times up to t = 2 t_r, `start_time`), half of them in
       the quarter of the layer next to the moving wall, where the momentum layer forms;
-      the rest as usual. 0 by default (every point stratified over the window); its
-      effect on the seeded shear start-up: benchmarks/results/pinn.md, `startups_size`.
+      the rest as usual. 0 by default (every point stratified over the window): on the
+      seeded shear start-up 0.25 left the ramp 13 % of U off, as without it
+      (benchmarks/results/pinn.md, `startups_size`).
 
     * rad_rounds: run L-BFGS in this many rounds, each on its own fixed batch whose
       residual points are drawn by residual-based adaptive distribution from 8x as
       many candidates at the network of the round's start (`pinn.residual_adaptive`,
       k = 1, c = 1: Wu et al., CMAME 403, 115671 (2023)). 0 by default (one batch
-      drawn as usual); its effect: benchmarks/results/pinn.md, `startups_size`.
+      drawn as usual): on the seeded shear start-up 4 rounds changed neither the ramp's
+      13 % nor the figure's times' 3 % (benchmarks/results/pinn.md, `startups_size`).
 
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: descent from a network fitted to the reference start-up
