@@ -515,8 +515,9 @@ def test_paper_residuals_vanish_at_the_spectral_steady_state():
 def test_paper_rad_rounds_draw_where_the_residual_is():
     """Paper(rad_rounds=r): L-BFGS in r rounds, each on a batch drawn by RAD at the
     network it starts from. The RAD batch's residual points carry a larger mean residual
-    than a plain batch at the same network; a run's steps and history add up over the
-    rounds; a bad count is refused by name."""
+    than a plain batch at the same network; the rounds' TrainInfos join into one (steps,
+    history and monitored iterations counted over the whole run); a bad count is refused
+    by name."""
     import jax
 
     from calib._pinn import ngf
@@ -533,6 +534,28 @@ def test_paper_rad_rounds_draw_where_the_residual_is():
     # With k = c = 1 the expected ratio is 1 + CV^2 / 2 (CV: the residual sizes' coefficient
     # of variation, about 0.6 for this untrained network): 1.20 measured.
     assert rad.shape == plain.shape and size(rad) > 1.1 * size(plain)
+
+    def info(adam, lbfgs, start):
+        steps = adam + lbfgs
+        return pinn.TrainInfo(history=np.arange(start, start + steps, dtype=float),
+                              adam_steps=adam, lbfgs_steps=lbfgs, wall_time=2.0,
+                              steps_per_second={"lbfgs": 10.0 + start}, parts={"pde0": 1.0},
+                              scalars={}, stopped="budget",
+                              monitored=((steps, 1.5, {"e": float(start)}),))
+    joined = ngf._merged([info(4, 0, 0), info(0, 3, 4), info(0, 3, 7)])
+    assert (joined.adam_steps, joined.lbfgs_steps, joined.wall_time) == (4, 6, 6.0)
+    np.testing.assert_array_equal(joined.history, np.arange(10.0))
+    assert [(i, s) for i, s, _ in joined.monitored] == [(4, 1.5), (7, 3.0), (10, 4.5)]
+    assert joined.steps_per_second == {"lbfgs": 17.0}
+    with pytest.raises(ValueError, match="rad_rounds"):
+        Paper(rad_rounds=-1)
+
+
+@pytest.mark.heavy
+def test_paper_rad_rounds_train_in_rounds():
+    """A pinn_forward with Paper(rad_rounds=2) takes its L-BFGS steps over the two
+    rounds, with one history and the monitor's iterations counted over the run."""
+    scene, T = calib.Shear(), 0.01
     small = Paper(width=8, depth=2, n_collocation=32, rad_rounds=2)
     sol = pinn_forward(scene, FORWARD[0.97], formulation=small, t=T, adam_steps=0,
                        lbfgs_steps=6, check_branch=False,
@@ -540,5 +563,3 @@ def test_paper_rad_rounds_draw_where_the_residual_is():
                            np.array([0.5 * float(scene.H)]), np.array([T])))))})
     assert sol.info.lbfgs_steps == 6 and sol.history.size == 6
     assert [i for i, _, _ in sol.info.monitored] == [3, 6]
-    with pytest.raises(ValueError, match="rad_rounds"):
-        Paper(rad_rounds=-1)
