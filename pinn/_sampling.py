@@ -56,7 +56,7 @@ def residual_adaptive(key: PRNGKeyArray, points: Float[Array, "m dim"],
     and residual-based adaptive sampling for physics-informed neural networks", CMAME
     403, 115671 (2023); k = 1, c = 1 is their default). `residual`: a non-negative size
     of the residual at each candidate (e.g. its norm). c -> infinity is uniform
-    sampling; c = 0 follows the residual alone."""
+    sampling; c = 0 follows the residual alone (uniform where it is 0 everywhere)."""
     points, residual = jnp.asarray(points), jnp.asarray(residual)
     if points.ndim != 2 or residual.shape != points.shape[:1]:
         raise ValueError("pinn.residual_adaptive: `points` must be (m, dim) and `residual` "
@@ -68,6 +68,8 @@ def residual_adaptive(key: PRNGKeyArray, points: Float[Array, "m dim"],
         raise ValueError(f"pinn.residual_adaptive: `k` and `c` must be >= 0, got {k}, {c}")
     weight = residual**k
     density = weight / jnp.maximum(jnp.mean(weight), jnp.finfo(weight.dtype).tiny) + c
+    # c = 0 and a residual of 0 everywhere leave nothing to follow: draw uniformly.
+    density = jnp.where(jnp.sum(density) > 0, density, 1.0)
     chosen = jax.random.choice(key, points.shape[0], (n,), replace=False,
                                p=density / jnp.sum(density))
     return points[chosen]

@@ -210,6 +210,13 @@ def test_residual_adaptive_follows_the_residual():
         assert len(np.unique(index)) == 200
         share[c] = float(np.mean(index < m // 10))
     assert abs(share[1.0] - 0.55) < 0.1 and abs(share[1e6] - 0.1) < 0.06
+    # c = 0 follows the residual alone: only hot points; with no residual anywhere, uniform.
+    picked = pinn.residual_adaptive(jax.random.key(1), points, residual, 200, c=0.0)
+    assert np.all(np.asarray(picked[:, 0]) < m // 10)
+    flat = pinn.residual_adaptive(jax.random.key(1), points, 0 * residual, 200, c=0.0)
+    flat = np.asarray(flat[:, 0]).astype(int)
+    # (Without the fall-back JAX takes the first 200 candidates for NaN probabilities.)
+    assert len(np.unique(flat)) == 200 and abs(np.mean(flat < m // 10) - 0.1) < 0.06
     with pytest.raises(ValueError, match="`n`"):
         pinn.residual_adaptive(jax.random.key(0), points, residual, m + 1)
     with pytest.raises(ValueError, match="shapes"):
