@@ -459,7 +459,7 @@ def _train(where, problems, formulation, g_inits, data, known, infer, init, adam
                 "trustworthy. Rescale (e.g. the default Reduced() scales g by the "
                 "flow's own shear rate).", pinn.NegligibleGradientWarning, stacklevel=3)
     report = lambda m: pinn.values(m.scalars)  # noqa: E731
-    rounds = getattr(formulation, "rad_rounds", 0)
+    rounds = formulation.rad_rounds if isinstance(formulation, Paper) else 0
     if rounds and lbfgs_steps:
         model, info = _train_rad(model, problems, loss, sample, keys[0], adam_steps,
                                  lbfgs_steps, rounds, learning_rate, tol, report, progress,
