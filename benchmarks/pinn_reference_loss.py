@@ -135,7 +135,7 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
         return jax.vmap(one)(ys), jax.vmap(closure_g)(ys)
 
     residuals = jax.jit(residuals)
-    rows, g_mismatch, where = [], [], []
+    rows, g_mismatch, where, g_share = [], [], [], []
     for tk, dtk in zip(times, dt, strict=True):
         picks = [index[float(tk - dtk)], index[float(tk)], index[float(tk + dtk)]]
         ys = rng.uniform(0.02 * H, 0.98 * H, n_heights)
@@ -149,12 +149,13 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
         g_solver = np.asarray(jax.vmap(lambda y, c=chebyshev_coefficients(g_all[picks[1]]):
                                        chebyshev(jnp.asarray(c), y, H))(jnp.asarray(ys)))
         g_mismatch.append(np.abs(np.asarray(g_closure) / g_solver - 1))
+        g_share.append(g_solver / np.max(g_all[picks[1]]))  # g against its peak then
     r = np.concatenate(rows)
     ms = np.mean(r**2, axis=0)
     per_time = np.array([np.mean(x**2) for x in rows])
     worst = np.argmax(np.abs(r[:, 3]))
-    # Where the fluidity residual lives: by distance from mid-height (the channel's
-    # centre line, where u_y = tau = 0 and the closure's g is a ratio of two zeros).
+    # Where the fluidity residual lives: by distance from mid-height (near the channel's
+    # line of tau = 0, where u_y = tau = 0 and the closure's g is a ratio of two zeros).
     dist = np.abs(np.array([w[0] for w in where]) / H - 0.5)
     bands = {}
     for lo, hi in BANDS:
@@ -165,7 +166,8 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
                 mean_squares=dict(zip(COMPONENTS, map(float, ms), strict=True)),
                 pde=float(np.mean(r**2)),
                 fluidity_max_abs=float(np.max(np.abs(r[:, 3]))),
-                fluidity_worst_at=dict(zip(("y", "t"), where[worst], strict=True)),
+                fluidity_worst_at=dict(zip(("y", "t"), where[worst], strict=True),
+                                       g_over_peak=float(np.concatenate(g_share)[worst])),
                 fluidity_median_abs=float(np.median(np.abs(r[:, 3]))),
                 fluidity_by_distance=bands,
                 per_time=[(float(t), float(v)) for t, v in zip(times, per_time, strict=True)],
@@ -174,7 +176,7 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
                 speed_factor=speed_factor, t_min=t_min)
 
 
-def markdown(rows) -> str:
+def markdown(rows, grid=None) -> str:
     lines = ["# The paper formulation's residuals at the spectral reference", "",
              "Fields from calib.solve(..., model=Inertial(n=degree)) (Chebyshev series in "
              "y through the solver's values at the Lobatto heights, quadratic in t), put "
@@ -195,6 +197,9 @@ def markdown(rows) -> str:
                      f"{r['fluidity_median_abs']:.1e} | "
                      + " | ".join(f"{v:.1e}" for v in r["fluidity_by_distance"].values())
                      + f" | {r['closure_g_vs_solver']:.1e} |")
+    if grid is not None:
+        lines += ["", f"The shear reference at its default degree against degree 128 on "
+                  f"benchmarks/pinn.py's error grid (t >= 1e-4 s): {grid:.1e} of the peak."]
     lines += ["", "For comparison (benchmarks/results/pinn_diagnosis.md, shear A = 0.97, "
               "relative): the network fitted to the reference, pde 0.0536 (fluidity 0.328) "
               "at 3.3 % of U; after L-BFGS on the paper loss from there, pde 0.00361 "
@@ -221,12 +226,28 @@ def markdown(rows) -> str:
         lines.append(f"- {r['case']}, degree {r['degree']}, {r['fluidity_norm']}: the "
                      f"largest fluidity residual |r| = {r['fluidity_max_abs']:.3g} at "
                      f"y = {r['fluidity_worst_at']['y']:.4g} m, t = "
-                     f"{r['fluidity_worst_at']['t']:.3g} s; the worst time's mean square "
+                     f"{r['fluidity_worst_at']['t']:.3g} s, where g is "
+                     f"{r['fluidity_worst_at']['g_over_peak']:.1e} of its peak; the worst "
+                     f"time's mean square "
                      f"{worst[1]:.3g} at t = {worst[0]:.3g} s")
     return "\n".join(lines) + "\n"
 
 
 DEGREES = {"shear": (32, 64, 96), "channel": (64, 128)}
+
+
+def grid_accuracy(name="shear"):
+    """max |u_n - u_128| / max |u_128| of the default degree n against degree 128 on
+    benchmarks/pinn.py's error grid (41 heights; 40 times over the window and 10
+    log-spaced from 1e-4 s): is the reference the PINN errors are taken against
+    converged where they are taken?"""
+    scene, params, T = CASES[name]
+    y = np.linspace(0.0, float(scene.H), 41)
+    t = np.unique(np.concatenate([np.geomspace(1e-4, 0.02 * T, 10),
+                                  np.linspace(0.0, T, 41)[1:]]))
+    u = {n: np.asarray(calib.simulate(scene, params, jnp.asarray(y), jnp.asarray(t),
+                                      model=calib.Inertial(n=n))) for n in (None, 128)}
+    return float(np.max(np.abs(u[None] - u[128])) / np.max(np.abs(u[128])))
 SPEED_FACTORS = (1.0, 0.3, 0.1, 0.01)
 
 
@@ -249,7 +270,8 @@ def main(args):
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "pinn_reference_loss.json"), "w") as f:
         json.dump(rows, f, indent=1)
-    text = markdown(rows)
+    grid = grid_accuracy() if "shear" in args.cases else None
+    text = markdown(rows, grid)
     with open(os.path.join(args.out, "pinn_reference_loss.md"), "w") as f:
         f.write(text)
     print(text)
