@@ -357,24 +357,28 @@ def startups_channel_inverse(args):
 
 def startups_channel_spectral(args):
     """The channel start-up is inertial, so its seed should be too: the paper network
-    fitted to calib.solve(..., model="inertial") at the truth, then L-BFGS on the paper
-    loss, with the fluidity residual divided by g ("relative", the default) and by g_ref
-    ("absolute"). benchmarks/pinn_reference_loss.py: at the spectral reference itself
-    the relative residual's mean square is 0.21 (degree 128), all of it within 10 % of
-    H of the centre line, where g is orders of magnitude below its wall value; the
-    absolute one's is 4.5e-6."""
+    fitted to calib.solve(..., model="inertial") at the truth (a row for the fit alone),
+    then L-BFGS on the paper loss, with the fluidity residual divided by g ("relative",
+    the default) and by g_ref ("absolute"). benchmarks/pinn_reference_loss.py: at the
+    spectral reference itself the relative residual's mean square is 0.21 (degree 128),
+    nearly all of it within 10 % of H of the line where tau = 0 (y = 0.53 H), where g is
+    smallest; the absolute one's is 4.5e-6."""
     scene = calib.Channel()
     T = STARTUP_WINDOW["channel"]
     seed = calib.solve(scene, CHANNEL, np.linspace(0.0, float(scene.H), 81),
                        np.linspace(0.0, T, 201)[1:], model="inertial")
     rows = []
-    for norm in ("relative", "absolute"):
+    # The seed alone (no step on the paper loss; the fit to the seed does not involve
+    # the fluidity residual, so it is the same for both), then each residual's run.
+    for norm, steps in (("relative", 0), ("relative", args.warm_lbfgs),
+                        ("absolute", args.warm_lbfgs)):
         form = Paper(**PAPER_STARTUP, fluidity_norm=norm)
+        label = ("the seed alone" if steps == 0 else f"fluidity residual {norm}")
         rows.append(dict(kind="forward", scene="channel", A=CHANNEL["A"],
-                         formulation="paper, seeded by the inertial spectral start-up, "
-                         f"fluidity residual {norm}", reference="inertial",
-                         **startup_forward("channel", CHANNEL, form, "inertial", 0,
-                                           args.warm_lbfgs, warm_start=seed)))
+                         formulation=f"paper, seeded by the inertial spectral start-up, {label}",
+                         reference="inertial",
+                         **startup_forward("channel", CHANNEL, form, "inertial", 0, steps,
+                                           warm_start=seed)))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "history"}), flush=True)
     return rows
 
@@ -382,9 +386,9 @@ def startups_channel_spectral(args):
 def startups_channel_inverse_spectral(args):
     """The channel's A = 0.48 from its start-up readings (10 x 10 over 0.05-0.5 s) by the
     paper formulation in one stage: seeded by the inertial spectral start-up at the guess
-    A = 0.3 (not the reduced PINN, whose quasi-static start-up is up to 14 % of the peak
-    off the inertial one), A free from there, w_data 100; the fluidity residual relative
-    and absolute."""
+    A = 0.3 (not the reduced PINN, whose quasi-static start-up is 13 % of the peak off
+    the inertial one mid-window: studies/results/model_hierarchy), A free from there,
+    w_data 100; the fluidity residual relative and absolute."""
     scene = calib.Channel()
     T = STARTUP_WINDOW["channel"]
     guess = 0.3
@@ -426,8 +430,8 @@ def startups_size(args):
     points a step, L-BFGS run 3x longer, points gathered in the wall's ramp, and
     residual-based adaptive batches (RAD).
     benchmarks/pinn_reference_loss.py shows the formulation's minimum is the reference
-    (its residuals there: 1e-8), so what is left is the network's: capacity, collocation
-    or optimisation."""
+    (its residuals there: 2.3e-9 at degree 64), so what is left is the network's:
+    capacity, collocation or optimisation."""
     base = dict(PAPER_STARTUP)
     rows = [r for r in _previous(args, "startups_size")
             if args.size_rows and not r["formulation"].endswith(
