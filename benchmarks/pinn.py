@@ -579,14 +579,15 @@ def main(args):
     if os.path.exists(path):  # sections not rerun keep their earlier results
         with open(path) as f:
             result = json.load(f)
+    os.makedirs(args.out, exist_ok=True)
     for name in args.sections:
         result[name] = SECTIONS[name](args)
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "pinn.json"), "w") as f:
-        json.dump(result, f, indent=1)
-    text = markdown(result)
-    with open(os.path.join(args.out, "pinn.md"), "w") as f:
-        f.write(text)
+        # After every section: a run stopped part-way keeps the sections it finished.
+        with open(path, "w") as f:
+            json.dump(result, f, indent=1)
+        text = markdown(result)
+        with open(os.path.join(args.out, "pinn.md"), "w") as f:
+            f.write(text)
     print(text)
 
 
