@@ -231,9 +231,14 @@ def startup_inverse(truth, formulation, adam, lbfgs, learning_rate, seed=0,
                for i, sec, v in est.info.monitored]
     it, seconds = _first_below([(i, s_, dict(e=abs(v["error"]))) for i, s_, v in history],
                                "e", 5e-3)
+    # The loss terms at the end, the loss before and after, and |dL/d log A| against the
+    # network's gradients at the start: what held A where it ended.
     return dict(A_true=truth["A"], A=est.estimate["A"],
                 error=est.estimate["A"] / truth["A"] - 1, wall_s=est.wall_time,
                 iterations=est.iterations, to_target_iterations=it, to_target_s=seconds,
+                loss_start=float(est.history[0]), loss_end=float(est.history[-1]),
+                terms={k: float(v) for k, v in est.info.parts.items()},
+                gradient_ratio=float(est.gradient_ratios.get("A", float("nan"))),
                 history=history)
 
 

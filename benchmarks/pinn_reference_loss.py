@@ -22,15 +22,18 @@ Collocation as in training: times stratified in the log time map over the window
 random heights; shear start-up A = 0.97 (window 0.1 s) and channel A = 0.48 (0.5 s).
 
 It then multiplies u (and so g) by a factor under the same stresses and evaluates the
-later times: how much the loss cares about the flow's speed where no wall sets it.
+later times: how much the loss cares about the flow's speed where no wall sets it; and
+evaluates the true fields with A multiplied by a factor: how sharply the loss at the
+truth's fields picks out the truth's A (the inverse's signal).
 
-Run: `python benchmarks/pinn_reference_loss.py [--out DIR]` (about 6 CPU-minutes).
+Run: `python benchmarks/pinn_reference_loss.py [--out DIR]` (about 10 CPU-minutes).
 Writes pinn_reference_loss.json and .md.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -85,11 +88,26 @@ def chebyshev(c, y, H):
     return total
 
 
+@functools.lru_cache(maxsize=4)
+def _reference(name, nodes, t_all, degree, rtol):
+    """The inertial start-up's u, tau, g at the heights `nodes` and times `t_all` (tuples),
+    solved once for every residual evaluated on it."""
+    scene, params, _ = CASES[name]
+    model_ = calib.Inertial(**({} if degree is None else dict(n=degree)),
+                            **({} if rtol is None else dict(rtol=rtol, atol=rtol * 1e-3)))
+    sol = calib.solve(scene, params, jnp.asarray(nodes), jnp.asarray(t_all), model=model_)
+    return tuple(np.asarray(a) for a in (sol.u, sol.tau, sol.g))
+
+
 def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, degree=None,
-               rtol=None, fluidity_norm="relative", speed_factor=1.0, t_min=1e-4):
+               rtol=None, fluidity_norm="relative", speed_factor=1.0, t_min=1e-4,
+               a_factor=1.0):
+    """The residuals on the reference start-up (`_reference`); `a_factor` multiplies the
+    A the residual is evaluated with (the fields stay the truth's): how sharply the loss
+    at the true fields picks out the true A."""
     scene, params, T = CASES[name]
     H = float(scene.H)
-    material_ = calib.Material(**params, t0=1e-3)
+    material_ = calib.Material(**dict(params, A=a_factor * params["A"]), t0=1e-3)
     form = Paper(hard_ic=True, time_map="log", fluidity_norm=fluidity_norm)
     scales = ngf._scene_scales(scene, material_, T)
     problem = ngf._problem(form, scene, scales)
@@ -106,10 +124,7 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
     dt = rel_dt * times
     t_all = np.sort(np.concatenate([times - dt, times, times + dt]))
     nodes = lobatto(H, n_nodes)
-    model_ = calib.Inertial(**({} if degree is None else dict(n=degree)),
-                            **({} if rtol is None else dict(rtol=rtol, atol=rtol * 1e-3)))
-    sol = calib.solve(scene, params, jnp.asarray(nodes), jnp.asarray(t_all), model=model_)
-    u_all, tau_all, g_all = (np.asarray(a) for a in (sol.u, sol.tau, sol.g))
+    u_all, tau_all, g_all = _reference(name, tuple(nodes), tuple(t_all), degree, rtol)
     # A slower flow under the same stresses: u and (through the closure) g scaled.
     u_all, g_all = speed_factor * u_all, speed_factor * g_all
     index = {float(t): i for i, t in enumerate(t_all)}
@@ -173,7 +188,7 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
                 per_time=[(float(t), float(v)) for t, v in zip(times, per_time, strict=True)],
                 closure_g_vs_solver=float(np.max(np.concatenate(g_mismatch))),
                 nodes=n_nodes, rel_dt=rel_dt, degree=degree, fluidity_norm=fluidity_norm,
-                speed_factor=speed_factor, t_min=t_min)
+                speed_factor=speed_factor, t_min=t_min, a_factor=a_factor)
 
 
 def markdown(rows, grid=None) -> str:
@@ -204,8 +219,30 @@ def markdown(rows, grid=None) -> str:
               "relative): the network fitted to the reference, pde 0.0536 (fluidity 0.328) "
               "at 3.3 % of U; after L-BFGS on the paper loss from there, pde 0.00361 "
               "(fluidity 0.00573) at 6.9 % of U.", ""]
+    profile = [r for r in rows if r.get("a_factor", 1.0) != 1.0]
+    rows = [r for r in rows if r.get("a_factor", 1.0) == 1.0]
     slow = [r for r in rows if r["t_min"] > 1e-3]
     rows = [r for r in rows if r["t_min"] <= 1e-3]
+    if profile:
+        lines += ["## The loss at the true fields against the A it is evaluated with", "",
+                  "The reference start-up's fields (the truth's A) put through the residual "
+                  "with A multiplied by a factor: the part of the loss that tells A apart, "
+                  "if the network held the true fields. 0.625 is the channel inverse's "
+                  "guess (0.3 / 0.48). An inverse can resolve A only where this difference "
+                  "stands above the residual the network itself leaves (benchmarks/"
+                  "results/pinn.md: channel losses 0.011-0.021, shear 4e-4 to 1.5e-3).", "",
+                  "| case | degree | fluidity residual | "
+                  + " | ".join(f"A x {f:g}" for f in A_FACTORS) + " |",
+                  "|---|---|---|" + "---|" * len(A_FACTORS)]
+        for case in dict.fromkeys(r["case"] for r in profile):
+            for norm in ("relative", "absolute"):
+                by = {r["a_factor"]: r for r in profile + rows
+                      if r["case"] == case and r["fluidity_norm"] == norm
+                      and r["degree"] == DEGREES[case][-1] and r["speed_factor"] == 1.0
+                      and r["t_min"] <= 1e-3}
+                lines.append(f"| {case} | {DEGREES[case][-1]} | {norm} | " + " | ".join(
+                    f"{by[f]['pde']:.2g}" if f in by else "-" for f in A_FACTORS) + " |")
+        lines.append("")
     if slow:
         lines += ["## A slower flow under the same stresses", "",
                   "u (and with it the closure's g = P gamma_dot / tau_eq) multiplied by a "
@@ -249,6 +286,9 @@ def grid_accuracy(name="shear"):
                                       model=calib.Inertial(n=n))) for n in (None, 128)}
     return float(np.max(np.abs(u[None] - u[128])) / np.max(np.abs(u[128])))
 SPEED_FACTORS = (1.0, 0.3, 0.1, 0.01)
+# A in the residual, against the truth's, on the true fields: the inverse's guess for the
+# channel (0.3 / 0.48) and steps of 1 % and 10 %.
+A_FACTORS = (0.625, 0.9, 0.99, 1.0, 1.01, 1.1)
 
 
 def main(args):
@@ -265,6 +305,13 @@ def main(args):
                 rows.append(case_terms(name, n_nodes=max(DEGREES[name][-1], 64),
                                        degree=DEGREES[name][-1], rel_dt=args.rel_dt,
                                        fluidity_norm=norm, speed_factor=factor, t_min=0.1))
+                print(json.dumps({k: v for k, v in rows[-1].items() if k != "per_time"}),
+                      flush=True)
+        for norm in ("relative", "absolute"):
+            for factor in (f for f in A_FACTORS if f != 1.0):  # 1.0: the rows above
+                rows.append(case_terms(name, n_nodes=max(DEGREES[name][-1], 64),
+                                       degree=DEGREES[name][-1], rel_dt=args.rel_dt,
+                                       fluidity_norm=norm, a_factor=factor))
                 print(json.dumps({k: v for k, v in rows[-1].items() if k != "per_time"}),
                       flush=True)
     os.makedirs(args.out, exist_ok=True)
