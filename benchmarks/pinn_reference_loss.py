@@ -192,6 +192,9 @@ def case_terms(name, n_times=40, n_heights=25, n_nodes=64, rel_dt=1e-3, seed=0, 
 
 
 def markdown(rows, grid=None) -> str:
+    every = rows
+    # The first table: the reference as it is (its speed, its A).
+    rows = [r for r in every if r.get("a_factor", 1.0) == 1.0 and r["t_min"] <= 1e-3]
     lines = ["# The paper formulation's residuals at the spectral reference", "",
              "Fields from calib.solve(..., model=Inertial(n=degree)) (Chebyshev series in "
              "y through the solver's values at the Lobatto heights, quadratic in t), put "
@@ -219,10 +222,8 @@ def markdown(rows, grid=None) -> str:
               "relative): the network fitted to the reference, pde 0.0536 (fluidity 0.328) "
               "at 3.3 % of U; after L-BFGS on the paper loss from there, pde 0.00361 "
               "(fluidity 0.00573) at 6.9 % of U.", ""]
-    profile = [r for r in rows if r.get("a_factor", 1.0) != 1.0]
-    rows = [r for r in rows if r.get("a_factor", 1.0) == 1.0]
-    slow = [r for r in rows if r["t_min"] > 1e-3]
-    rows = [r for r in rows if r["t_min"] <= 1e-3]
+    profile = [r for r in every if r.get("a_factor", 1.0) != 1.0]
+    slow = [r for r in every if r["t_min"] > 1e-3]
     if profile:
         lines += ["## The loss at the true fields against the A it is evaluated with", "",
                   "The reference start-up's fields (the truth's A) put through the residual "
