@@ -399,7 +399,7 @@ def startups_channel_inverse_spectral(args):
     guess = 0.3
     seed = calib.solve(scene, dict(CHANNEL, A=guess), np.linspace(0.0, float(scene.H), 81),
                        np.linspace(0.0, T, 201)[1:], model="inertial")
-    rows = []
+    rows = [_channel_late_two_stage(args)]
     for norm in ("relative", "absolute"):
         row = dict(kind="inverse", scene="channel",
                    formulation=f"paper (channel), seeded by the inertial spectral start-up "
@@ -414,6 +414,47 @@ def startups_channel_inverse_spectral(args):
         print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
         rows.append(row)
     return rows
+
+
+def _channel_late_two_stage(args):
+    """The channel's A in two stages, each formulation where it holds: the reduced PINN's
+    steady inverse (its defaults) on the 10 readings of the last time, 0.5 s, where the
+    start-up is within 5e-5 of the peak of its steady state (0.4 % at 0.3 s), then the
+    paper network on all 100 readings, seeded by the inertial spectral start-up at that A
+    (the first stage's estimate, not the truth), with the absolute fluidity residual (on
+    the true fields its minimum in A is the truth; the relative one's lies below it:
+    results/pinn_reference_loss.md), A free, w_data 100. Wall time: both stages'
+    training."""
+    scene = calib.Channel()
+    T = STARTUP_WINDOW["channel"]
+    yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
+    u_last = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(yd), jnp.asarray([T]),
+                                       model="inertial"))[0]
+    est = pinn_estimate([calib.Data(scene, yd, u_last)], ("A",),
+                        dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]))
+    first = dict(A=est.estimate["A"], error=est.estimate["A"] / CHANNEL["A"] - 1,
+                 wall_s=est.wall_time)
+    print(json.dumps(first), flush=True)
+    seed = calib.solve(scene, dict(CHANNEL, A=first["A"]),
+                       np.linspace(0.0, float(scene.H), 81), np.linspace(0.0, T, 201)[1:],
+                       model="inertial")
+    row = dict(kind="inverse", scene="channel",
+               formulation=f"paper (channel), from the reduced steady inverse on the "
+               f"readings at t = {T:g} s (A = {first['A']:.4f}, {first['error']:+.2%}), "
+               "seeded by the inertial spectral start-up there, fluidity residual "
+               "absolute, w_data 100")
+    try:
+        second = startup_inverse(CHANNEL, Paper(**PAPER_STARTUP, w_data=100.0,
+                                                fluidity_norm="absolute"),
+                                 0, args.warm_lbfgs, 1e-3, warm_start=seed,
+                                 init=dict(A=first["A"]), scene_name="channel")
+    except PinnBranchError as exc:
+        row["status"] = f"PinnBranchError: {str(exc)[:160]}"
+    else:
+        row.update(second, wall_s=second["wall_s"] + first["wall_s"],
+                   first_stage_A=first["A"])
+    print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
+    return row
 
 
 # (key, label, Paper options, L-BFGS steps in units of --warm-lbfgs)

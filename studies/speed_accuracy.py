@@ -85,9 +85,15 @@ def main(argv=None):
 
     import calib
 
-    args = C.parser(__doc__, "studies/results/speed_accuracy").parse_args(argv)
+    parser = C.parser(__doc__, "studies/results/speed_accuracy")
+    parser.add_argument("--only", nargs="+", metavar="BUDGET_LABEL",
+                        help="rerun only the rows whose budget label starts so (e.g. "
+                        "'paper 2D'); the others are read back from --out's table, which "
+                        "must be of the same --budget")
+    args = parser.parse_args(argv)
     C.setup()
     b = BUDGET[args.budget]
+    kept = _previous_rows(args.out, args.budget) if args.only else {}
     scene = calib.Shear()
     known = C.known_of(CASE, ("A",))
     sets = [C.synthetic(scene, CASE, n=30, noise=0.01, seed=args.seed + r)
@@ -108,9 +114,39 @@ def main(argv=None):
     rows = []
     with C.executor(args.scheduler) as client:
         for method, label, kw in configs:
+            if args.only and not label.startswith(tuple(args.only)):
+                if label not in kept:
+                    raise SystemExit(f"speed_accuracy: --only: no row {label!r} in "
+                                     f"{args.out}/speed_accuracy.csv to keep")
+                rows.append(kept[label])
+                continue
             rows.append(_replicates(method, label, kw, sets, known, b, args, client))
     finish(rows, spectral(b), args.out, args.budget)
     return rows
+
+
+def _previous_rows(out, budget):
+    """The rows of an earlier run's table in `out` ({budget label: row}), which must have
+    been run at `budget` (its title says which)."""
+    import csv
+    import os
+
+    path = os.path.join(out, "speed_accuracy.csv")
+    try:
+        with open(os.path.join(out, "speed_accuracy.md")) as f:
+            title = f.readline()
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError as exc:
+        raise SystemExit(f"speed_accuracy: --only needs an earlier run's table: {exc}") from None
+    if f"budget {budget};" not in title:
+        raise SystemExit(f"speed_accuracy: --only: {path} is not of budget {budget!r} "
+                         f"({title.strip()})")
+    for r in rows:
+        for k in ("first_s", "median_s", "mean_abs_err", "coverage94"):
+            r[k] = float(r[k])
+        r["replicates"] = int(r["replicates"])
+    return {r["budget"]: r for r in rows}
 
 
 def _replicates(method, label, kw, sets, known, b, args, client):

@@ -94,6 +94,34 @@ def test_speed_accuracy_fans_its_replicates_out_to_a_cluster(tmp_path):
             assert float(b["median_s"]) > 0
 
 
+@pytest.mark.full_studies
+def test_speed_accuracy_reruns_only_the_rows_asked_for(tmp_path):
+    """--only reruns the named rows and keeps the others as the earlier run wrote them."""
+    speed_accuracy.main(["--budget", "tiny", "--out", str(tmp_path)])
+    before = {r["budget"]: r for r in _rows(tmp_path / "speed_accuracy.csv")}
+    speed_accuracy.main(["--budget", "tiny", "--out", str(tmp_path), "--only", "MAP"])
+    after = {r["budget"]: r for r in _rows(tmp_path / "speed_accuracy.csv")}
+    assert list(after) == list(before)
+    for label, row in after.items():
+        same = row["first_s"] == before[label]["first_s"]
+        assert same != label.startswith("MAP"), label  # rerun: a new wall time
+
+
+def test_speed_accuracy_only_reads_back_an_earlier_table_of_its_budget(tmp_path):
+    (tmp_path / "speed_accuracy.md").write_text(
+        "## Speed against accuracy (budget full; machine)\n")
+    (tmp_path / "speed_accuracy.csv").write_text(
+        "method,budget,first_s,median_s,mean_abs_err,coverage94,replicates,pareto,status\n"
+        "map,MAP + Laplace,1.5,0.25,0.01,0.9,20,yes,ok\n")
+    kept = speed_accuracy._previous_rows(str(tmp_path), "full")
+    assert kept["MAP + Laplace"]["median_s"] == 0.25
+    assert kept["MAP + Laplace"]["replicates"] == 20
+    with pytest.raises(SystemExit, match="not of budget 'small'"):
+        speed_accuracy._previous_rows(str(tmp_path), "small")
+    with pytest.raises(SystemExit, match="needs an earlier run"):
+        speed_accuracy._previous_rows(str(tmp_path / "none"), "full")
+
+
 def test_pareto():
     assert speed_accuracy.pareto([(1, 1), (2, 0.5), (3, 2), (0.5, 3)]) == [0, 1, 3]
 
