@@ -393,7 +393,9 @@ def startups_channel_inverse_spectral(args):
     paper formulation in one stage: seeded by the inertial spectral start-up at the guess
     A = 0.3 (not the reduced PINN, whose quasi-static start-up is 13 % of the peak off
     the inertial one mid-window: studies/results/model_hierarchy), A free from there,
-    w_data 100; the fluidity residual relative and absolute."""
+    w_data 100; the fluidity residual relative and absolute. First, a row for the two
+    stages of `_channel_late_two_stage` (the reduced steady inverse on the last readings,
+    then this paper stage from its A)."""
     scene = calib.Channel()
     T = STARTUP_WINDOW["channel"]
     guess = 0.3
