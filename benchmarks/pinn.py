@@ -570,7 +570,7 @@ def startup_markdown(rows):
         pts = [f"{i}: {v[key]:.3g}" for i, _, v in r["history"] if i % 1000 == 0]
         name = (f"{r['kind']} {r['scene']} A = {r.get('A_true', r.get('A'))}, "
                 f"{r['formulation']}")
-        lines.append(f"- {name}: " + ", ".join(pts))
+        lines.append(f"- {name}: " + (", ".join(pts) if pts else r.get("note", "-")))
     return "\n".join(lines) + "\n"
 
 
