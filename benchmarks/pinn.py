@@ -360,6 +360,14 @@ def startups_channel_inverse(args):
             row]
 
 
+def channel_seed(A):
+    """The inertial spectral channel start-up at A (81 heights x 200 times over the
+    window): the paper network's seed for the channel."""
+    scene, T = calib.Channel(), STARTUP_WINDOW["channel"]
+    return calib.solve(scene, dict(CHANNEL, A=A), np.linspace(0.0, float(scene.H), 81),
+                       np.linspace(0.0, T, 201)[1:], model="inertial")
+
+
 def startups_channel_spectral(args):
     """The channel start-up is inertial, so its seed should be too: the paper network
     fitted to calib.solve(..., model="inertial") at the truth (a row for the fit alone),
@@ -368,10 +376,7 @@ def startups_channel_spectral(args):
     spectral reference itself the relative residual's mean square is 0.21 (degree 128),
     nearly all of it within 10 % of H of the line where tau = 0 (y = 0.53 H), where g is
     smallest; the absolute one's is 4.5e-6."""
-    scene = calib.Channel()
-    T = STARTUP_WINDOW["channel"]
-    seed = calib.solve(scene, CHANNEL, np.linspace(0.0, float(scene.H), 81),
-                       np.linspace(0.0, T, 201)[1:], model="inertial")
+    seed = channel_seed(CHANNEL["A"])
     rows = []
     # The seed alone (no step on the paper loss; the fit to the seed does not involve
     # the fluidity residual, so it is the same for both), then each residual's run.
@@ -396,11 +401,8 @@ def startups_channel_inverse_spectral(args):
     w_data 100; the fluidity residual relative and absolute. First, a row for the two
     stages of `_channel_late_two_stage` (the reduced steady inverse on the last readings,
     then this paper stage from its A)."""
-    scene = calib.Channel()
-    T = STARTUP_WINDOW["channel"]
     guess = 0.3
-    seed = calib.solve(scene, dict(CHANNEL, A=guess), np.linspace(0.0, float(scene.H), 81),
-                       np.linspace(0.0, T, 201)[1:], model="inertial")
+    seed = channel_seed(guess)
     rows = [_channel_late_two_stage(args)]
     for norm in ("relative", "absolute"):
         row = dict(kind="inverse", scene="channel",
@@ -421,7 +423,7 @@ def startups_channel_inverse_spectral(args):
 def _channel_late_two_stage(args):
     """The channel's A in two stages, each formulation where it holds: the reduced PINN's
     steady inverse (its defaults) on the 10 readings of the last time, 0.5 s, where the
-    start-up is within 5e-5 of the peak of its steady state (0.4 % at 0.3 s), then the
+    start-up is 5.1e-5 of the peak off its steady state (`steady_gap`), then the
     paper network on all 100 readings, seeded by the inertial spectral start-up at that A
     (the first stage's estimate, not the truth), with the absolute fluidity residual (on
     the true fields its minimum in A is the truth; the relative one's lies below it:
@@ -432,14 +434,15 @@ def _channel_late_two_stage(args):
     yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
     u_last = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(yd), jnp.asarray([T]),
                                        model="inertial"))[0]
+    # How far the last readings are from the steady state the first stage assumes.
+    u_steady = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(yd), model="steady"))
+    steady_gap = float(np.max(np.abs(u_last - u_steady)) / np.max(np.abs(u_steady)))
     est = pinn_estimate([calib.Data(scene, yd, u_last)], ("A",),
                         dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]))
     first = dict(A=est.estimate["A"], error=est.estimate["A"] / CHANNEL["A"] - 1,
-                 wall_s=est.wall_time)
+                 wall_s=est.wall_time, steady_gap=steady_gap)
     print(json.dumps(first), flush=True)
-    seed = calib.solve(scene, dict(CHANNEL, A=first["A"]),
-                       np.linspace(0.0, float(scene.H), 81), np.linspace(0.0, T, 201)[1:],
-                       model="inertial")
+    seed = channel_seed(first["A"])
     row = dict(kind="inverse", scene="channel",
                formulation=f"paper (channel), from the reduced steady inverse on the "
                f"readings at t = {T:g} s (A = {first['A']:.4f}, {first['error']:+.2%}), "
@@ -454,7 +457,7 @@ def _channel_late_two_stage(args):
         row["status"] = f"PinnBranchError: {str(exc)[:160]}"
     else:
         row.update(second, wall_s=second["wall_s"] + first["wall_s"],
-                   first_stage_A=first["A"])
+                   first_stage_A=first["A"], steady_gap=steady_gap)
     print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
     return row
 
