@@ -84,7 +84,7 @@ def test_noisy_data_weigh_less_than_clean_data():
 @pytest.mark.parametrize("truth", [PAPER_SHEAR_CASES[4]], ids=lambda c: f"A={c['A']}")
 def test_reduced_inverse_paper_case_at_the_default_budget(truth):
     """One of the paper's five cases (A = 1.05, mu_s = 0.106: the farthest from the case
-    above) in CI; all five are benchmarks/pinn.py's accuracy table (errors 0.002-0.04 %)."""
+    above) in CI; all five are benchmarks/pinn.py's accuracy table (errors 0.003-0.050 %)."""
     # The default budget (2000 Adam at 3e-3, then 10 000 L-BFGS) and data weight (100).
     est = pinn_estimate([_shear_data(truth)], ("A",), dict(mu_s=truth["mu_s"], b=truth["b"]))
     assert abs(est.estimate["A"] / truth["A"] - 1) <= 5e-3, est.estimate
