@@ -307,6 +307,17 @@ def cheap_compilation():
     os.environ["XLA_FLAGS"] = " ".join(flags)
 
 
+def absolute_cache_folder():
+    """Make a relative JAX_COMPILATION_CACHE_DIR absolute (from the folder the runner was
+    started in), before JAX reads it. JAX resolves it where each program is first
+    cached, and the tutorials run in folders of their own: `build/jax-cache` became one
+    cache per tutorial (OUT/<tutorial>/build/jax-cache), which no other tutorial read
+    and which a new OUT did not clear."""
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if folder and not os.path.isabs(folder):
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(folder)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("names", nargs="*", help="tutorials to run (default: all)")
@@ -319,6 +330,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.budget == "tiny":
         cheap_compilation()
+    absolute_cache_folder()
     if args.page is not None:
         seconds = run_page(args.page, args.out, budget=args.budget)
         print(f"[pages] {args.page}: {seconds['wall']:.1f} s wall, {seconds['cpu']:.1f} s "

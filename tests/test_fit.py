@@ -315,14 +315,15 @@ def test_importance_corrected_map_agrees_with_laplace_on_a_gaussian_posterior(sh
     assert a.size == b.size == 400
     assert np.mean(a) == pytest.approx(np.mean(b), abs=0.1 * np.std(b))
     assert np.std(a) == pytest.approx(np.std(b), rel=0.15)
-    assert "importance sampling" in corrected.diagnostics["verdict"]
+    # The method's caveat is stated once, in the summary (not in the verdict).
+    assert "importance sampling" in corrected.summary().attrs["method"]
     assert corrected.diagnostics["ok"]
     solves = corrected.diagnostics["solves"]
     assert set(solves) >= {"mode", "hessian", "importance", "inference",
                            "posterior_predictive"}
     assert all(isinstance(v, int) and v > 0 for k, v in solves.items()
                if k != "posterior_predictive"), solves
-    assert solves["hessian"] == 1 and solves["importance"] == 400
+    assert solves["hessian"] == 4 and solves["importance"] == 400  # 4 dim, dim 1
     # The start, and at least one line-search trial and one step per L-BFGS step.
     assert solves["mode"] > 2
     assert solves["inference"] == sum(v for k, v in solves.items()
@@ -513,29 +514,13 @@ def test_the_mode_search_program_with_no_steps_is_a_value_and_gradient(shear):
                                rtol=1e-9)
 
 
-@pytest.mark.heavy
-def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(shear):
-    """A transient design's Hessian (central differences of the mode search's exact
-    forward-mode gradients, `Programs.hessian`) against forward-over-forward mode at the
-    mode of 9 start-up readings with 1 % noise, A and mu_s: within 1e-3 (measured for A
-    alone: 8e-5), from 8 solves."""
-    import jax
-    import jax.numpy as jnp
-
+def _hessian_against_forward_over_forward(data, infer, known):
+    """`Programs.hessian` at the mode of `data` (central differences of the mode search's
+    exact gradients) and forward over forward mode there, with the programs it ran."""
     from calib._inference.fit import make_job, plan_for
 
-    start_up = np.array([0.002, 0.01, 0.05, 0.2])
-    y = np.linspace(0, float(shear.H), 11)[1:-1]
-    t = start_up[np.arange(y.size) % start_up.size]
-    grid = np.asarray(calib.simulate(shear, dict(A=0.83, mu_s=0.205, b=1.35), jnp.asarray(y),
-                                     jnp.asarray(start_up), model="quasistatic"))
-    u = grid[np.arange(y.size) % start_up.size, np.arange(y.size)]
-    sigma = 0.01 * float(np.abs(u).max())
-    noisy = u + sigma * np.random.default_rng(0).standard_normal(u.shape)
-    data = calib.Data(shear, y, noisy, t=t, sigma=sigma)
-    job = make_job(data, ("A", "mu_s"), {"b": 1.35}, None, plan_for("map"), 0)
+    job = make_job(data, infer, known, None, plan_for("map"), 0)
     programs = job.programs
-    assert programs.forward_mode
     x, *_ = programs.find_mode(job.obs, job.start_values)
     calls, run = [], programs._run
 
@@ -549,6 +534,39 @@ def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(sh
     finally:
         programs._run = run
     exact = np.asarray(jax.jit(jax.jacfwd(jax.jacfwd(programs._flat_potential(job.obs))))(x))
+    return programs, got, exact, solves, calls
+
+
+def test_a_steady_fits_hessian_by_differences_matches_forward_over_forward(shear):
+    """A steady design's Hessian (no program of its own: 8 value-and-gradient calls of
+    the compiled mode search) against forward-over-forward mode at the mode of 20
+    readings with 1 % noise, A and mu_s: within 1e-3."""
+    data = synthetic(shear, SHEAR_CASE, seed=3)
+    programs, got, exact, solves, calls = _hessian_against_forward_over_forward(
+        data, ("A", "mu_s"), {"b": SHEAR_CASE["b"]})
+    assert not programs.forward_mode
+    assert solves == 8 and calls == ["map"] * 8
+    np.testing.assert_allclose(got, exact, rtol=1e-3, atol=1e-3 * np.abs(exact).max())
+
+
+@pytest.mark.heavy
+def test_a_transient_fits_hessian_by_differences_matches_forward_over_forward(shear):
+    """A transient design's Hessian (central differences of the mode search's exact
+    forward-mode gradients, `Programs.hessian`) against forward-over-forward mode at the
+    mode of 9 start-up readings with 1 % noise, A and mu_s: within 1e-3 (measured for A
+    alone: 8e-5), from 8 solves."""
+    start_up = np.array([0.002, 0.01, 0.05, 0.2])
+    y = np.linspace(0, float(shear.H), 11)[1:-1]
+    t = start_up[np.arange(y.size) % start_up.size]
+    grid = np.asarray(calib.simulate(shear, dict(A=0.83, mu_s=0.205, b=1.35), jnp.asarray(y),
+                                     jnp.asarray(start_up), model="quasistatic"))
+    u = grid[np.arange(y.size) % start_up.size, np.arange(y.size)]
+    sigma = 0.01 * float(np.abs(u).max())
+    noisy = u + sigma * np.random.default_rng(0).standard_normal(u.shape)
+    data = calib.Data(shear, y, noisy, t=t, sigma=sigma)
+    programs, got, exact, solves, calls = _hessian_against_forward_over_forward(
+        data, ("A", "mu_s"), {"b": 1.35})
+    assert programs.forward_mode
     assert solves == 8 and calls == ["map"] * 8  # value-and-gradient calls, nothing compiled
     np.testing.assert_allclose(got, exact, rtol=1e-3, atol=1e-3 * np.abs(exact).max())
 

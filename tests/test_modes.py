@@ -45,7 +45,8 @@ def test_a_second_mode_is_found_weighed_and_reported(shear):
     diag = fit.diagnostics
     assert not diag["ok"] and diag["verdict"].startswith("Not ok: several modes. ")
     assert "the posterior has 2 modes" in diag["verdict"]
-    assert diag["solves"]["modes_hessian"] == 2
+    # Each mode's Hessian: central differences of 4 dim exact gradients (dim 2).
+    assert diag["solves"]["modes_hessian"] == 2 * 4 * 2
 
 
 @pytest.mark.heavy

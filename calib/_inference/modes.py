@@ -47,7 +47,7 @@ from numpyro.distributions.transforms import biject_to
 
 # Points of the screen, searches in all (the first, from the starting values, included),
 # and the distance (unconstrained coordinates) within which two searches found one mode.
-SCREEN = 64
+SCREEN = 64  # one batch of the potential (`calib._inference.programs.POTENTIAL_CHUNK`)
 MAX_SEARCHES = 3
 SAME_MODE = 0.05
 # L-BFGS steps of an extra search before it is checked for heading to a known mode.

@@ -20,8 +20,8 @@ run time):
 
 * `map`: L-BFGS (optax) on NumPyro's potential in the unconstrained space (or, the
   log-Jacobian's weight an argument, on minus the log density in the natural parameters).
-* `hessian`: the Hessian there, for the Laplace approximation (forward over forward mode;
-  a transient design's by central differences of the `map` program's gradients).
+* `hessian`: the Hessian there, for the Laplace approximation: central differences of
+  the `map` program's exact gradients (that program with 0 steps), no program of its own.
 * `nuts_init` / `nuts_chunk`: NumPyro's functional NUTS (`numpyro.infer.hmc.hmc`),
   chains split over the devices when there are several, advanced a chunk of
   transitions per call so that long runs report progress. Warm-up and sampling are the
@@ -376,7 +376,7 @@ class Programs:
     def _map(self, obs, x0, max_iter, natural):
         """L-BFGS from x0 for at most `max_iter` steps: (x, steps, potential, gradient,
         potential evaluations). `max_iter` is an argument, so that 0 makes the same
-        compiled program a value-and-gradient evaluation (`hessian`, transient designs).
+        compiled program a value-and-gradient evaluation (`hessian`).
         `natural` (an argument too, so the same program serves both): the weight of the
         log-Jacobian taken back out of the potential (`_flat_potential`), 0 for NumPyro's
         potential, 1 for minus the log density in the natural parameters."""
@@ -498,28 +498,24 @@ class Programs:
         return x, int(it), float(value), float(jnp.max(jnp.abs(g))), int(evaluations)
 
     def hessian(self, obs, x, natural=False):
-        """The potential's Hessian at x, and the solves it took: exact (forward over
-        forward mode, one solve) for steady designs; for transient ones by central
+        """The potential's Hessian at x, and the solves it took (4 dim): by central
         differences of the mode search's exact gradients (`_hessian_by_differences`),
-        whose program is compiled already, where a forward-over-forward program through the
-        time stepper costs a large share of a cold transient fit's compilation
-        (docs/benchmarks.md, "Transient posteriors"). `natural`: the Hessian of minus the
-        log density in the natural parameters (as a function of x; an argument of the
-        same program)."""
+        steady and transient designs alike. The mode search's program is compiled
+        already (with 0 steps it is a value-and-gradient evaluation), where a
+        forward-over-forward program through the solver is one more compilation per
+        kind of experiment: 2.4 of a cold steady MAP fit's 6.3 s of compilation
+        (docs/benchmarks.md, "Cold fits"), and a large share of a transient one's. The
+        differences are within 1e-3 of forward over forward mode (tests/test_fit.py).
+        `natural`: the Hessian of minus the log density in the natural parameters (as a
+        function of x; an argument of the same program)."""
         weight = jnp.asarray(float(natural))
-        if self.forward_mode:
-            def gradients(points):
-                return np.stack([np.asarray(self._run(
-                    "map", self._map, obs, jnp.asarray(p), jnp.asarray(0), weight)[3])
-                    for p in points])
 
-            return _hessian_by_differences(gradients, np.asarray(x))
+        def gradients(points):
+            return np.stack([np.asarray(self._run(
+                "map", self._map, obs, jnp.asarray(p), jnp.asarray(0), weight)[3])
+                for p in points])
 
-        def hess(obs, x, natural):
-            potential = self._flat_potential(obs, natural)
-            return jax.jacfwd(jax.jacfwd(potential))(x)
-
-        return np.asarray(self._run("hessian", hess, obs, x, weight)), 1
+        return _hessian_by_differences(gradients, np.asarray(x))
 
     def _potential_and_forward(self, obs):
         """Flat unconstrained point -> (potential, the forward solves behind it: per
@@ -550,8 +546,7 @@ class Programs:
         def many(obs, xs):
             return jax.vmap(self._potential_and_forward(obs))(xs)
 
-        value, forward = self._run("potentials", many, obs, jnp.asarray(xs))
-        return np.asarray(value), forward
+        return _in_chunks(lambda chunk: self._run("potentials", many, obs, chunk), xs, 0)
 
     def values(self, x) -> dict:
         """A flat unconstrained point (or a batch of them) -> parameter values."""
@@ -588,24 +583,17 @@ class Programs:
         """`hessian` at each of a batch of modes x (B, dim): (B, dim, dim), and the
         solves each took."""
         x = np.asarray(x)
-        if self.forward_mode:
-            batch = x.shape[0]
+        batch = x.shape[0]
 
-            def gradients(points):  # (m, B, dim) -> (m, B, dim): one batched call each
-                return np.stack([np.asarray(self._run(
-                    "map_batch", jax.vmap(self._map), obs_batch, jnp.asarray(p),
-                    jnp.zeros(batch, int), jnp.zeros(batch))[3]) for p in points])
+        def gradients(points):  # (m, B, dim) -> (m, B, dim): one batched call each
+            return np.stack([np.asarray(self._run(
+                "map_batch", jax.vmap(self._map), obs_batch, jnp.asarray(p),
+                jnp.zeros(batch, int), jnp.zeros(batch))[3]) for p in points])
 
-            hessian, solves = _hessian_by_differences(gradients, x)
-            # Batched, each gradient also runs the step's line search, zero-length: one
-            # trial value (see `_map`'s step; counted, not measured).
-            return hessian, 2 * solves
-
-        def hess(obs, x):
-            return jax.jacfwd(jax.jacfwd(self._flat_potential(obs)))(x)
-
-        return np.asarray(self._run("hessian_batch", jax.vmap(hess), obs_batch,
-                                    jnp.asarray(x))), 1
+        hessian, solves = _hessian_by_differences(gradients, x)
+        # Batched, each gradient also runs the step's line search, zero-length: one
+        # trial value (see `_map`'s step; counted, not measured).
+        return hessian, 2 * solves
 
     def potentials_batch(self, obs_batch, xs):
         """`potentials` of a batch: xs (B, draws, dim) -> (B, draws), and the forward
@@ -613,9 +601,8 @@ class Programs:
         def many(obs, xs):
             return jax.vmap(self._potential_and_forward(obs))(xs)
 
-        value, forward = self._run("potentials_batch", jax.vmap(many), obs_batch,
-                                   jnp.asarray(xs))
-        return np.asarray(value), forward
+        return _in_chunks(lambda chunk: self._run("potentials_batch", jax.vmap(many),
+                                                  obs_batch, chunk), xs, 1)
 
     def predict_batch(self, obs_batch, draws: dict):
         """`predict` of a batch: `draws` by site, each (B, draws); every output gains the
@@ -816,6 +803,36 @@ register_cache(_CACHE.clear)
 _CACHE_SIZE = 8  # each design holds ~6 executables; processes have a memory-map limit
 
 
+# The potential is evaluated in batches of this many points: one compiled program for
+# every batch (the mode hunt's screen, `calib._inference.modes.SCREEN` points, and the
+# importance rounds' proposals), where each size of batch compiled one of its own (1.4 s
+# of a cold MAP fit's compilation, measured on the shear case).
+POTENTIAL_CHUNK = 64
+
+
+def _in_chunks(run, xs, axis):
+    """`run` (a compiled program of a POTENTIAL_CHUNK-long batch of points along `axis`)
+    over every point of `xs`: xs split into chunks, the last padded with copies of its
+    last point (a point the other chunks' solves handle already); the outputs (a pytree
+    of arrays with the points along `axis`) joined, the padding dropped."""
+    xs = np.asarray(xs)
+    n = xs.shape[axis]
+    if n == 0:
+        raise ValueError("potentials: no points to evaluate")
+    pieces = []
+    for start in range(0, n, POTENTIAL_CHUNK):
+        chunk = np.take(xs, np.arange(start, min(start + POTENTIAL_CHUNK, n)), axis=axis)
+        kept = chunk.shape[axis]
+        if kept < POTENTIAL_CHUNK:
+            last = np.take(chunk, [kept - 1], axis=axis)
+            chunk = np.concatenate(
+                [chunk, np.repeat(last, POTENTIAL_CHUNK - kept, axis=axis)], axis=axis)
+        out = run(jnp.asarray(chunk))
+        pieces.append(jax.tree.map(
+            lambda a, kept=kept: np.take(np.asarray(a), np.arange(kept), axis=axis), out))
+    return jax.tree.map(lambda *parts: np.concatenate(parts, axis=axis), *pieces)
+
+
 def _hessian_by_differences(gradients, x):
     """The Hessian at x (dim,) or at each of a batch (B, dim), by central differences of
     exact gradients: `gradients(points)` maps m points shaped like x to their gradients
@@ -848,7 +865,7 @@ def _hessian_by_differences(gradients, x):
     return columns(np.clip(steps, 1e-7, 0.2)), 4 * dim
 
 
-# Finite-difference steps of the transient Hessian, in posterior sd (see above).
+# Finite-difference steps of the Hessian, in posterior sd (see above).
 _DIFFERENCE_SD = 0.25
 
 

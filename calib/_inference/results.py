@@ -98,10 +98,9 @@ class Fit:
             (its start, every line-search trial point, every step; with two or more
             parameters also the hunt for other modes: the screen's points and the extra
             searches); "modes_hessian": the Hessians that weigh
-            several modes (the best one's then serves the later stages); "hessian": 1 (the
-            Hessian at the mode, one forward-over-forward pass: the solve carries dim^2
-            tangents), or for transient data 4 dim (central differences of exact gradients;
-            8 dim in a batch of `calib.fit_many`); "identifiability": 1 (the forward-mode
+            several modes (the best one's then serves the later stages); "hessian": 4 dim
+            (the Hessian at the mode, by central differences of exact gradients; 8 dim in
+            a batch of `calib.fit_many`); "identifiability": 1 (the forward-mode
             Jacobian of the predictions; two or more inferred parameters); "importance": the
             Laplace proposals weighed against the exact posterior (the plain Laplace check
             weighs every draw); "nuts_warmup", "nuts": leapfrog steps (value and gradient)
