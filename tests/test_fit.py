@@ -537,6 +537,28 @@ def _hessian_against_forward_over_forward(data, infer, known):
     return programs, got, exact, solves, calls
 
 
+def test_a_samplers_predictive_by_the_potentials_program_equals_predict(shear):
+    """`Programs.predict_draws` (a sampler's draws through the `potentials` program, in
+    batches of 64 with the last padded) equals `predict` on the same draws: 70 draws of
+    A and an unknown noise level, to 1e-10 of the peak velocity."""
+    from calib._inference.fit import make_job, plan_for
+
+    data = synthetic(shear, SHEAR_CASE, seed=5)
+    data = calib.Data(shear, data.y, data.u)  # the noise level unknown: a latent site
+    job = make_job(data, ("A",), known_of(SHEAR_CASE), None, plan_for("nuts"), 0)
+    programs = job.programs
+    rng = np.random.default_rng(0)
+    draws = {name: np.exp(rng.normal(np.log(v), 0.05, 70))
+             for name, v in (("A", SHEAR_CASE["A"]),
+                             (next(n for n in programs.supports if n != "A"), 1e-6))}
+    got = programs.predict_draws(job.obs, draws)
+    want = programs.predict(job.obs, draws)
+    u_got, u_want = np.asarray(got[0][0]), np.asarray(want[0][0])
+    assert u_got.shape == u_want.shape and u_got.shape[0] == 70
+    np.testing.assert_allclose(u_got, u_want, rtol=0, atol=1e-10 * np.abs(u_want).max())
+    np.testing.assert_array_equal(np.asarray(got[0][3]), np.asarray(want[0][3]))
+
+
 def test_a_steady_fits_hessian_by_differences_matches_forward_over_forward(shear):
     """A steady design's Hessian (no program of its own: 8 value-and-gradient calls of
     the compiled mode search) against forward-over-forward mode at the mode of 20

@@ -747,7 +747,7 @@ class Stages:
                            for i in range(len(jobs))]
         else:  # one fit, or fits whose draws differ in number (a MAP that fell back)
             for i in unsolved:
-                predictions[i] = programs.predict(jobs[i].obs, flat[i])
+                predictions[i] = programs.predict_draws(jobs[i].obs, flat[i])
         for i, (job, f) in enumerate(zip(jobs, flat, strict=True)):
             job.solves["posterior_predictive"] = len(f[infer[0]]) if i in unsolved else 0
         _share(jobs, "posterior_predictive", time.perf_counter() - t)

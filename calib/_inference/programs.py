@@ -756,6 +756,18 @@ class Programs:
                          obs["known"], _solve_inputs(obs["data"]), values,
                          self._slip_draws(draws))
 
+    def predict_draws(self, obs, draws: dict):
+        """`predict` of a sampler's draws, which hold every latent site: by the
+        `potentials` program (the forward solves its trace carries), so that a design
+        whose mode hunt compiled that program compiles no `predict` of its own (4.7 s of
+        compilation in the joint tutorial's cold run). Draws of a design with a structure's sites
+        (their draws are reweighted apart from the model's) go through `predict`."""
+        if self.structure_sites or any(name not in draws for name in self.supports):
+            return self.predict(obs, draws)
+        z = self.unconstrain({name: draws[name] for name in self.supports})
+        xs = jax.vmap(lambda z: jax.flatten_util.ravel_pytree(z)[0])(z)
+        return self.potentials(obs, np.asarray(xs))[1]
+
     def fisher_jacobian(self, obs, scales, log_values, at):
         """d(whitened predictions)/d(log parameters): velocities over their noise, wall
         stresses over their sd, stacked over experiments; inferred slips held at their
