@@ -28,13 +28,16 @@ TRUTH = dict(A=0.83, mu_s=0.205, b=1.35)
 
 # Each job: the code a user would run (after the readings), in a fresh process.
 JOBS = {
-    "shear_map_A": "calib.fit(data, infer='A', known={'mu_s': 0.205, 'b': 1.35}, "
+    "shear_map_A": "calib.fit(shear, infer='A', known={'mu_s': 0.205, 'b': 1.35}, "
                    "method='map', check_tension=False, progress=False)",
-    "shear_map_A_mu_s": "calib.fit(data, infer=('A', 'mu_s'), known={'b': 1.35}, "
-                        "method='map', check_tension=False, progress=False)",
-    "shear_nuts_A": "calib.fit(data, infer='A', known={'mu_s': 0.205, 'b': 1.35}, "
+    "joint_map_A_mu_s_b": "calib.fit([shear, channel], infer=('A', 'mu_s', 'b'), "
+                          "method='map', check_tension=False, progress=False)",
+    "shear_nuts_A": "calib.fit(shear, infer='A', known={'mu_s': 0.205, 'b': 1.35}, "
                     "method=calib.NUTS(num_warmup=200, num_samples=200, num_chains=2), "
                     "check_tension=False, progress=False)",
+    "joint_nuts_A_mu_s_b": "calib.fit([shear, channel], infer=('A', 'mu_s', 'b'), "
+                           "method=calib.NUTS(num_warmup=200, num_samples=200, "
+                           "num_chains=2), check_tension=False, progress=False)",
 }
 
 _CHILD = """
@@ -44,12 +47,13 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 import calib
 from calib._inference import programs as P
-scene = calib.Shear(U=8.8589e-05)
-y = np.linspace(0.0, scene.H, 22)[1:-1]
-u = np.asarray(calib.simulate(scene, {truth}, y))
-sigma = 0.01 * u.max()
-data = calib.Data(scene, y, u + sigma * np.random.default_rng(1).standard_normal(u.size),
-                  sigma=sigma)
+def readings(scene, seed):  # 20 readings with 1 % noise
+    y = np.linspace(*scene.domain, 22)[1:-1]
+    u = np.asarray(calib.simulate(scene, {truth}, y))
+    sigma = 0.01 * np.abs(u).max()
+    rng = np.random.default_rng(seed)
+    return calib.Data(scene, y, u + sigma * rng.standard_normal(u.size), sigma=sigma)
+shear, channel = readings(calib.Shear(U=8.8589e-05), 1), readings(calib.Channel(), 2)
 start = time.perf_counter()
 fit = {job}
 wall = time.perf_counter() - start
@@ -69,8 +73,10 @@ def run_once(job: str, source: str) -> dict:
     env["PYTHONPATH"] = source
     env["MPLBACKEND"] = "Agg"
     code = _CHILD.format(truth=TRUTH, job=JOBS[job])
-    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=source, check=True,
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=source,
                          capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(f"cold_fit: job {job!r} failed in {source}:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
