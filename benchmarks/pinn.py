@@ -398,12 +398,16 @@ def startups_channel_inverse_spectral(args):
     paper formulation in one stage: seeded by the inertial spectral start-up at the guess
     A = 0.3 (not the reduced PINN, whose quasi-static start-up is 13 % of the peak off
     the inertial one mid-window: studies/results/model_hierarchy), A free from there,
-    w_data 100; the fluidity residual relative and absolute. First, a row for the two
-    stages of `_channel_late_two_stage` (the reduced steady inverse on the last readings,
-    then this paper stage from its A)."""
+    w_data 100; the fluidity residual relative and absolute. First, the rows of
+    `_channel_late_two_stage` (the reduced steady inverse on the last readings, then
+    this paper stage from its A), one per data weight of `--channel-data-weights`.
+    `--channel-two-stage-only` reruns those and keeps the one-stage rows."""
+    rows = _channel_late_two_stage(args, args.channel_data_weights)
+    if args.channel_two_stage_only:
+        return rows + [r for r in _previous(args, "startups_channel_inverse_spectral")
+                       if "from the reduced steady inverse" not in r["formulation"]]
     guess = 0.3
     seed = channel_seed(guess)
-    rows = [_channel_late_two_stage(args)]
     for norm in ("relative", "absolute"):
         row = dict(kind="inverse", scene="channel",
                    formulation=f"paper (channel), seeded by the inertial spectral start-up "
@@ -420,15 +424,16 @@ def startups_channel_inverse_spectral(args):
     return rows
 
 
-def _channel_late_two_stage(args):
+def _channel_late_two_stage(args, weights):
     """The channel's A in two stages, each formulation where it holds: the reduced PINN's
     steady inverse (its defaults) on the 10 readings of the last time, 0.5 s, where the
     start-up is 5.1e-5 of the peak off its steady state (`steady_gap`), then the
     paper network on all 100 readings, seeded by the inertial spectral start-up at that A
     (the first stage's estimate, not the truth), with the absolute fluidity residual (on
     the true fields its minimum in A is the truth; the relative one's lies below it:
-    results/pinn_reference_loss.md), A free, w_data 100. Wall time: both stages'
-    training."""
+    results/pinn_reference_loss.md), A free; one row per data weight in `weights` (the
+    data term's weight, w_data: a heavier one pins the fields to the readings). Wall
+    time: both stages' training."""
     scene = calib.Channel()
     T = STARTUP_WINDOW["channel"]
     yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
@@ -443,23 +448,26 @@ def _channel_late_two_stage(args):
                  wall_s=est.wall_time, steady_gap=steady_gap)
     print(json.dumps(first), flush=True)
     seed = channel_seed(first["A"])
-    row = dict(kind="inverse", scene="channel",
-               formulation=f"paper (channel), from the reduced steady inverse on the "
-               f"readings at t = {T:g} s (A = {first['A']:.4f}, {first['error']:+.2%}), "
-               "seeded by the inertial spectral start-up there, fluidity residual "
-               "absolute, w_data 100")
-    try:
-        second = startup_inverse(CHANNEL, Paper(**PAPER_STARTUP, w_data=100.0,
-                                                fluidity_norm="absolute"),
-                                 0, args.warm_lbfgs, 1e-3, warm_start=seed,
-                                 init=dict(A=first["A"]), scene_name="channel")
-    except PinnBranchError as exc:
-        row["status"] = f"PinnBranchError: {str(exc)[:160]}"
-    else:
-        row.update(second, wall_s=second["wall_s"] + first["wall_s"],
-                   first_stage_A=first["A"], steady_gap=steady_gap)
-    print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
-    return row
+    rows = []
+    for w_data in weights:
+        row = dict(kind="inverse", scene="channel",
+                   formulation=f"paper (channel), from the reduced steady inverse on the "
+                   f"readings at t = {T:g} s (A = {first['A']:.4f}, {first['error']:+.2%}), "
+                   "seeded by the inertial spectral start-up there, fluidity residual "
+                   f"absolute, w_data {w_data:g}")
+        try:
+            second = startup_inverse(CHANNEL, Paper(**PAPER_STARTUP, w_data=w_data,
+                                                    fluidity_norm="absolute"),
+                                     0, args.warm_lbfgs, 1e-3, warm_start=seed,
+                                     init=dict(A=first["A"]), scene_name="channel")
+        except PinnBranchError as exc:
+            row["status"] = f"PinnBranchError: {str(exc)[:160]}"
+        else:
+            row.update(second, wall_s=second["wall_s"] + first["wall_s"],
+                       first_stage_A=first["A"], steady_gap=steady_gap)
+        print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
+        rows.append(row)
+    return rows
 
 
 # (key, label, Paper options, L-BFGS steps in units of --warm-lbfgs)
@@ -671,6 +679,12 @@ if __name__ == "__main__":
     parser.add_argument("--size-rows", nargs="*", default=[],
                         choices=[r[0] for r in SIZE_ROWS],
                         help="startups_size: only these rows (default all)")
+    parser.add_argument("--channel-data-weights", type=float, nargs="+",
+                        default=[100.0, 1e4],
+                        help="startups_channel_inverse_spectral: w_data of its two-stage rows")
+    parser.add_argument("--channel-two-stage-only", action="store_true",
+                        help="startups_channel_inverse_spectral: rerun only the two-stage "
+                        "rows, keep the others in pinn.json")
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run)")
     a = parser.parse_args()
     if a.quick:
