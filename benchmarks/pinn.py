@@ -322,6 +322,20 @@ def startups_inverse_guess(args):
     return rows
 
 
+def _paper_stage_row(row, run, **extra):
+    """`row` with the paper stage's result (`run()`, a `startup_inverse` dict, updated by
+    `extra`: each a value, or a function of that result), or with the status of a stage
+    that the fit's misfit check refused (`PinnBranchError`); printed, less its history."""
+    try:
+        result = run()
+    except PinnBranchError as exc:
+        row["status"] = f"PinnBranchError: {str(exc)[:160]}"
+    else:
+        row.update(result, **{k: v(result) if callable(v) else v for k, v in extra.items()})
+    print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
+    return row
+
+
 def _two_stage(args, truth, scene_name):
     """A in two stages: the reduced PINN's inverse (its defaults), then the paper
     network, seeded by the reduced forward PINN at that A, on its own loss with A free
@@ -332,16 +346,12 @@ def _two_stage(args, truth, scene_name):
     first = startup_inverse(truth, "reduced", 2000, 10000, 3e-3, scene_name=scene_name)
     label = (f"paper{' (channel)' if scene_name == 'channel' else ''}, from the reduced "
              f"inverse's A = {first['A']:.4f} ({first['error']:+.2%}), w_data 100")
-    row = dict(kind="inverse", scene=scene_name, formulation=label)
-    try:
-        second = startup_inverse(truth, Paper(**PAPER_STARTUP, w_data=100.0), 0,
-                                 args.warm_lbfgs, 1e-3, warm_start="reduced",
-                                 init=dict(A=first["A"]), scene_name=scene_name)
-    except PinnBranchError as exc:
-        row["status"] = f"PinnBranchError: {str(exc)[:160]}"
-    else:
-        row.update(second, wall_s=second["wall_s"] + first["wall_s"])
-    print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
+    row = _paper_stage_row(
+        dict(kind="inverse", scene=scene_name, formulation=label),
+        lambda: startup_inverse(truth, Paper(**PAPER_STARTUP, w_data=100.0), 0,
+                                args.warm_lbfgs, 1e-3, warm_start="reduced",
+                                init=dict(A=first["A"]), scene_name=scene_name),
+        wall_s=lambda second: second["wall_s"] + first["wall_s"])
     return first, row
 
 
@@ -409,18 +419,14 @@ def startups_channel_inverse_spectral(args):
     guess = 0.3
     seed = channel_seed(guess)
     for norm in ("relative", "absolute"):
-        row = dict(kind="inverse", scene="channel",
-                   formulation=f"paper (channel), seeded by the inertial spectral start-up "
-                   f"at A = {guess:g}, fluidity residual {norm}, w_data 100")
-        try:
-            row.update(startup_inverse(
+        rows.append(_paper_stage_row(
+            dict(kind="inverse", scene="channel",
+                 formulation=f"paper (channel), seeded by the inertial spectral start-up "
+                 f"at A = {guess:g}, fluidity residual {norm}, w_data 100"),
+            lambda norm=norm: startup_inverse(
                 CHANNEL, Paper(**PAPER_STARTUP, w_data=100.0, fluidity_norm=norm), 0,
                 args.warm_lbfgs, 1e-3, warm_start=seed, init=dict(A=guess),
-                scene_name="channel"))
-        except PinnBranchError as exc:
-            row["status"] = f"PinnBranchError: {str(exc)[:160]}"
-        print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
-        rows.append(row)
+                scene_name="channel")))
     return rows
 
 
@@ -450,23 +456,18 @@ def _channel_late_two_stage(args, weights):
     seed = channel_seed(first["A"])
     rows = []
     for w_data in weights:
-        row = dict(kind="inverse", scene="channel",
-                   formulation=f"paper (channel), from the reduced steady inverse on the "
-                   f"readings at t = {T:g} s (A = {first['A']:.4f}, {first['error']:+.2%}), "
-                   "seeded by the inertial spectral start-up there, fluidity residual "
-                   f"absolute, w_data {w_data:g}")
-        try:
-            second = startup_inverse(CHANNEL, Paper(**PAPER_STARTUP, w_data=w_data,
-                                                    fluidity_norm="absolute"),
-                                     0, args.warm_lbfgs, 1e-3, warm_start=seed,
-                                     init=dict(A=first["A"]), scene_name="channel")
-        except PinnBranchError as exc:
-            row["status"] = f"PinnBranchError: {str(exc)[:160]}"
-        else:
-            row.update(second, wall_s=second["wall_s"] + first["wall_s"],
-                       first_stage_A=first["A"], steady_gap=steady_gap)
-        print(json.dumps({k: v for k, v in row.items() if k != "history"}), flush=True)
-        rows.append(row)
+        rows.append(_paper_stage_row(
+            dict(kind="inverse", scene="channel",
+                 formulation=f"paper (channel), from the reduced steady inverse on the "
+                 f"readings at t = {T:g} s (A = {first['A']:.4f}, {first['error']:+.2%}), "
+                 "seeded by the inertial spectral start-up there, fluidity residual "
+                 f"absolute, w_data {w_data:g}"),
+            lambda w_data=w_data: startup_inverse(
+                CHANNEL, Paper(**PAPER_STARTUP, w_data=w_data, fluidity_norm="absolute"),
+                0, args.warm_lbfgs, 1e-3, warm_start=seed, init=dict(A=first["A"]),
+                scene_name="channel"),
+            wall_s=lambda second: second["wall_s"] + first["wall_s"],
+            first_stage_A=first["A"], steady_gap=steady_gap))
     return rows
 
 
