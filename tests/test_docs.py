@@ -174,3 +174,20 @@ def test_api_signatures_leave_out_private_parameters(tmp_path):
                          extensions=griffe.load_extensions(griffe_units.PublicSignatures))
     assert [p.name for p in module["fit"].parameters] == ["data", "seed"]
     assert [p.name for p in module["plot"].parameters] == ["path", "options"]
+
+
+def test_a_relative_compilation_cache_folder_is_made_absolute(tmp_path, monkeypatch):
+    """`make docs-quick` passes build/jax-cache, relative; the tutorials run in folders of
+    their own, so the runner makes it absolute from where it started (an absolute one
+    and none are left as they are)."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "build/jax-cache")
+    run_tutorials.absolute_cache_folder()
+    assert run_tutorials.os.environ["JAX_COMPILATION_CACHE_DIR"] == str(
+        tmp_path / "build" / "jax-cache")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/elsewhere/cache")
+    run_tutorials.absolute_cache_folder()
+    assert run_tutorials.os.environ["JAX_COMPILATION_CACHE_DIR"] == "/elsewhere/cache"
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+    run_tutorials.absolute_cache_folder()
+    assert "JAX_COMPILATION_CACHE_DIR" not in run_tutorials.os.environ

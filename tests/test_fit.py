@@ -537,6 +537,30 @@ def _hessian_against_forward_over_forward(data, infer, known):
     return programs, got, exact, solves, calls
 
 
+def test_points_in_fixed_batches_give_each_point_its_own_output():
+    """`_in_chunks`: 150 points along axis 0 and, batched, along axis 1 run as batches of
+    exactly POTENTIAL_CHUNK (the last padded), each output the point's own, the padding
+    dropped; no points is an error."""
+    from calib._inference.programs import POTENTIAL_CHUNK, _in_chunks
+
+    sizes = []
+
+    def run(chunk, axis):
+        sizes.append(chunk.shape[axis])
+        return {"sum": np.sum(chunk, axis=-1), "first": (chunk[..., 0],)}
+
+    xs = np.arange(150 * 3, dtype=float).reshape(150, 3)
+    out = _in_chunks(lambda c: run(c, 0), xs, 0)
+    np.testing.assert_array_equal(out["sum"], xs.sum(axis=1))
+    np.testing.assert_array_equal(out["first"][0], xs[:, 0])
+    assert sizes == [POTENTIAL_CHUNK] * 3
+    batch = np.stack([xs, -xs])
+    out = _in_chunks(lambda c: run(c, 1), batch, 1)
+    np.testing.assert_array_equal(out["sum"], batch.sum(axis=-1))
+    with pytest.raises(ValueError, match="no points"):
+        _in_chunks(lambda c: run(c, 0), np.zeros((0, 3)), 0)
+
+
 def test_a_samplers_predictive_by_the_potentials_program_equals_predict(shear):
     """`Programs.predict_draws` (a sampler's draws through the `potentials` program, in
     batches of 64 with the last padded) equals `predict` on the same draws: 70 draws of

@@ -503,8 +503,9 @@ class Programs:
         steady and transient designs alike. The mode search's program is compiled
         already (with 0 steps it is a value-and-gradient evaluation), where a
         forward-over-forward program through the solver is one more compilation per
-        kind of experiment: 2.4 of a cold steady MAP fit's 6.3 s of compilation
-        (docs/benchmarks.md, "Cold fits"), and a large share of a transient one's. The
+        kind of experiment: 1.7 of a cold steady MAP fit's 4.6 s of compilation, 5.4 of a
+        joint (A, mu_s, b) one's 17.4 s (benchmarks/cold_fit.py; docs/benchmarks.md, "A
+        first fit, cold"), and a large share of a transient one's. The
         differences are within 1e-3 of forward over forward mode (tests/test_fit.py).
         `natural`: the Hessian of minus the log density in the natural parameters (as a
         function of x; an argument of the same program)."""
@@ -759,9 +760,10 @@ class Programs:
     def predict_draws(self, obs, draws: dict):
         """`predict` of a sampler's draws, which hold every latent site: by the
         `potentials` program (the forward solves its trace carries), so that a design
-        whose mode hunt compiled that program compiles no `predict` of its own (4.7 s of
-        compilation in the joint tutorial's cold run). Draws of a design with a structure's sites
-        (their draws are reweighted apart from the model's) go through `predict`."""
+        whose mode hunt compiled that program compiles no `predict` of its own (2.6 s of
+        a cold joint NUTS fit's compilation, benchmarks/cold_fit.py). Draws of a design
+        with a structure's sites (their draws are reweighted apart from the model's) go
+        through `predict`."""
         if self.structure_sites or any(name not in draws for name in self.supports):
             return self.predict(obs, draws)
         z = self.unconstrain({name: draws[name] for name in self.supports})
@@ -817,32 +819,27 @@ _CACHE_SIZE = 8  # each design holds ~6 executables; processes have a memory-map
 
 # The potential is evaluated in batches of this many points: one compiled program for
 # every batch (the mode hunt's screen, `calib._inference.modes.SCREEN` points, and the
-# importance rounds' proposals), where each size of batch compiled one of its own (1.4 s
-# of a cold MAP fit's compilation, measured on the shear case).
+# importance rounds' proposals), where each size of batch compiled one of its own (a cold
+# joint MAP fit's `potentials` compiled in 5.3 s before, 2.7 s now: benchmarks/cold_fit.py).
 POTENTIAL_CHUNK = 64
 
 
 def _in_chunks(run, xs, axis):
     """`run` (a compiled program of a POTENTIAL_CHUNK-long batch of points along `axis`)
-    over every point of `xs`: xs split into chunks, the last padded with copies of its
-    last point (a point the other chunks' solves handle already); the outputs (a pytree
-    of arrays with the points along `axis`) joined, the padding dropped."""
+    over every point of `xs`: xs padded with copies of its last point (a point the
+    other chunks' solves handle already) to a whole number of chunks; the outputs (a
+    pytree of arrays with the points along `axis`) joined, the padding dropped."""
     xs = np.asarray(xs)
     n = xs.shape[axis]
     if n == 0:
         raise ValueError("potentials: no points to evaluate")
-    pieces = []
-    for start in range(0, n, POTENTIAL_CHUNK):
-        chunk = np.take(xs, np.arange(start, min(start + POTENTIAL_CHUNK, n)), axis=axis)
-        kept = chunk.shape[axis]
-        if kept < POTENTIAL_CHUNK:
-            last = np.take(chunk, [kept - 1], axis=axis)
-            chunk = np.concatenate(
-                [chunk, np.repeat(last, POTENTIAL_CHUNK - kept, axis=axis)], axis=axis)
-        out = run(jnp.asarray(chunk))
-        pieces.append(jax.tree.map(
-            lambda a, kept=kept: np.take(np.asarray(a), np.arange(kept), axis=axis), out))
-    return jax.tree.map(lambda *parts: np.concatenate(parts, axis=axis), *pieces)
+    padding = np.repeat(np.take(xs, [n - 1], axis=axis), -n % POTENTIAL_CHUNK, axis=axis)
+    padded = np.concatenate([xs, padding], axis=axis)
+    pieces = [run(jnp.asarray(chunk)) for chunk in
+              np.split(padded, padded.shape[axis] // POTENTIAL_CHUNK, axis=axis)]
+    return jax.tree.map(lambda *parts: np.take(
+        np.concatenate([np.asarray(a) for a in parts], axis=axis), np.arange(n), axis=axis),
+        *pieces)
 
 
 def _hessian_by_differences(gradients, x):
