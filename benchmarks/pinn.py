@@ -481,7 +481,8 @@ SIZE_ROWS = [("base", "6 x 60 (the paper's)", {}, 1),
               "them by the moving wall", dict(ramp_fraction=0.25), 1),
              ("rad", "RAD batches, L-BFGS in 4 rounds (Wu et al. 2023, k = c = 1)",
               dict(rad_rounds=4), 1),
-             ("wide_deep", "8 x 128", dict(width=128, depth=8), 1)]
+             ("wide_deep", "8 x 128", dict(width=128, depth=8), 1),
+             ("widest", "4 x 256", dict(width=256, depth=4), 1)]
 
 
 def startups_size(args):
