@@ -294,6 +294,32 @@ def test_paper_ramp_fraction_puts_points_in_the_wall_ramp():
             Paper(ramp_fraction=bad)
 
 
+def test_paper_seed_fluidity_weight_scales_only_the_fluidity_part():
+    """Paper(seed_fluidity_weight=w): the warm start's misfit is the six outputs in their
+    scales, then w log(g / g_target); doubling w doubles that part alone, w = 0 drops it;
+    a negative weight, or L-BFGS steps that are not a whole number >= 0, are refused."""
+    import jax
+
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), 9)
+    u, g, tau = 0.5 * y / float(scene.H), 1.0 + y / float(scene.H), np.full_like(y, 50.0)
+    parts = {}
+    for w in (0.3, 0.6, 0.0):
+        problem, part, _ = _paper_problem(scene, None, seed_fluidity_weight=w)
+        target = problem.seed_target(y, None, u, g, tau, jax.random.key(1))
+        parts[w] = np.asarray(problem.seed_residual(part, target))
+    n = 6 * len(y)
+    np.testing.assert_array_equal(parts[0.3][:n], parts[0.6][:n])
+    assert np.abs(parts[0.3][n:]).max() > 1e-3  # the untrained g is off the target's
+    np.testing.assert_allclose(parts[0.6][n:], 2 * parts[0.3][n:], rtol=1e-12)
+    np.testing.assert_array_equal(parts[0.0][n:], 0.0)
+    with pytest.raises(ValueError, match="seed_fluidity_weight"):
+        Paper(seed_fluidity_weight=-0.1)
+    for bad in (-1, 2.5):
+        with pytest.raises(ValueError, match="seed_lbfgs"):
+            Paper(seed_lbfgs=bad)
+
+
 def test_paper_time_features_widen_the_input():
     """Paper(time_features=n) appends sin / cos (k pi tau), k = 1..n, of the mapped time
     to the network's inputs of a transient (a steady problem has no time to expand)."""

@@ -415,10 +415,11 @@ def _pretrain(model, problems, targets, key, steps, progress):
         batch[f"seed{i}"] = tuple(jnp.asarray(a) for a in target)
     if not terms:
         return model
-    if any(isinstance(p, PaperProblem) for p in problems):
+    paper = [p for p in problems if isinstance(p, PaperProblem)]
+    if paper:
         # The paper network's g holds derivatives of its u: a fit to the guess needs
         # Adam at the paper's rate and a polish (benchmarks/pinn_diagnosis.py).
-        adam, lbfgs, rate = 2000, 500, 1e-3
+        adam, lbfgs, rate = 2000, paper[0].options.seed_lbfgs, 1e-3
     else:
         adam, lbfgs, rate = steps, 0, 1e-2
     model, _ = pinn.train(model, pinn.Loss(terms), lambda k: batch, key=key,

@@ -181,6 +181,14 @@ class Paper(eqx.Module):
       drawn as usual): on the seeded shear start-up 4 rounds changed neither the ramp's
       13 % nor the figure's times' 3 % (benchmarks/results/pinn.md, `startups_size`).
 
+    * seed_fluidity_weight, seed_lbfgs: the warm start's fit to a guess of the fields
+      (`seed_residual`) weighs the log of the closure's g by this (0.3, default: a 30 %
+      error in g counts as a 10 % error of U in u) and polishes with this many L-BFGS
+      steps after 2000 Adam (500, default). g = P gamma_dot / tau_eq holds u's
+      derivatives, so the two pull apart: on the steady channel (81 heights) 0.3 leaves
+      u 4.1 % of the peak off and 0.03 0.8 %, with the fitted fields' PDE residual 0.16
+      and 576 (benchmarks/pinn_channel_seed.py).
+
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: descent from a network fitted to the reference start-up
     reaches a far lower loss nearer the reference (benchmarks/pinn_diagnosis.py,
@@ -207,8 +215,16 @@ class Paper(eqx.Module):
     wall_flux: bool = False
     ramp_fraction: float = 0.0
     rad_rounds: int = 0
+    seed_fluidity_weight: float = 0.3
+    seed_lbfgs: int = 500
 
     def __check_init__(self):
+        if not self.seed_fluidity_weight >= 0:
+            raise ValueError("calib.pinn: `Paper(seed_fluidity_weight=...)` must be >= 0, "
+                             f"got {self.seed_fluidity_weight!r}")
+        if not (isinstance(self.seed_lbfgs, int) and self.seed_lbfgs >= 0):
+            raise ValueError("calib.pinn: `Paper(seed_lbfgs=...)` must be a whole number "
+                             f">= 0, got {self.seed_lbfgs!r}")
         if not (isinstance(self.rad_rounds, int) and self.rad_rounds >= 0):
             raise ValueError("calib.pinn: `Paper(rad_rounds=...)` must be a whole number "
                              f">= 0, got {self.rad_rounds!r}")
@@ -926,15 +942,15 @@ class PaperProblem(eqx.Module):
     def seed_residual(self, part, target, material=None):
         """Misfit to a guess of the fields (`seed_target`): each output in its scale, and
         the log of the fluidity the closure derives from them, g = P gamma_dot / tau_eq,
-        which holds the derivatives of u (weight 0.3: a 30 % error in g counts as a
-        10 % error of U in u)."""
+        which holds the derivatives of u (weight `Paper(seed_fluidity_weight=...)`, 0.3 by
+        default: a 30 % error in g counts as a 10 % error of U in u)."""
         x, outputs, g_target = target
         field, s = part[0], self.scales
         scale = jnp.array([s.U, s.U, self.P_scale, s.tau, s.tau, s.tau])
         f = jax.vmap(field)(x)
         g = jax.vmap(lambda z: self._fluidity(field, z))(x)
         return jnp.concatenate([((f - outputs) / scale[None, :]).ravel(),
-                                0.3 * jnp.log(g / g_target)])
+                                self.options.seed_fluidity_weight * jnp.log(g / g_target)])
 
     def _ramp_points(self, key, m):
         """m points (x, y, t) inside the moving wall's ramp, t <= 2 t_r stratified in

@@ -1,0 +1,162 @@
+"""How closely the paper network holds the channel it is seeded with, and what that does
+to the channel inverse.
+
+benchmarks/pinn.py seeds the paper network (`Paper()`, six outputs) with the inertial
+spectral channel start-up, and the network fitted to it ("the seed alone") is 27 % of
+the peak off the start-up it was fitted to, 10 % off even once the flow is steady. The
+fit (`PaperProblem.seed_residual`) matches the six outputs in their scales and the log
+of the closure's fluidity g = P gamma_dot / tau_eq, weighted `Paper(seed_fluidity_weight=
+...)` (0.3), with 2000 Adam steps and `Paper(seed_lbfgs=...)` (500) L-BFGS steps. g holds
+u's derivatives, so the two parts can pull apart.
+
+1. steady: the steady channel (A = 0.48, 81 heights), the network fitted to
+   calib.solve's solution and nothing else (no step on the paper loss), for several
+   weights, L-BFGS budgets and sizes: u's error against the solution (max over 161
+   heights, of the peak) and the paper loss's terms at the fitted network (its PDE
+   residual with the absolute fluidity residual). A projection that holds u but not the
+   equations (or the reverse) shows there.
+2. inverse: the late two-stage channel inverse of benchmarks/pinn.py
+   (`_channel_late_two_stage`: the reduced steady inverse on the readings at 0.5 s gives
+   A = 0.4815, +0.32 %; the paper network seeded by the inertial spectral start-up at
+   that A, absolute fluidity residual, w_data 1e4, 2000 L-BFGS, A free) with the seed's
+   fluidity weight of `--weights`: A's error every 250 steps. Also started (A and the
+   seed) 5 % above the first stage's A (`--starts`): whether the paper stage itself
+   pulls A to the readings' value or only keeps it where it started.
+
+Run: `python benchmarks/pinn_channel_seed.py [--parts steady inverse] [--weights 0.03]`
+(steady ~5 CPU-minutes, inverse ~8 a row). Writes pinn_channel_seed.json and .md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import calib  # noqa: E402
+from calib._pinn.ngf import Paper, pinn_estimate, pinn_forward  # noqa: E402
+
+CHANNEL = dict(A=0.48, mu_s=0.382, b=0.938)
+T = 0.5
+# The reduced PINN's steady inverse on the readings at t = T (benchmarks/pinn.py,
+# `_channel_late_two_stage`; reproduced exactly run to run).
+FIRST_STAGE_A = 0.4815284529900396
+
+# (weight, L-BFGS steps, width, depth)
+STEADY_ROWS = [(0.3, 500, 60, 6), (0.03, 500, 60, 6), (0.0, 500, 60, 6),
+               (0.3, 5000, 60, 6), (0.3, 500, 128, 8), (0.3, 5000, 128, 8)]
+
+
+def steady(args):
+    scene = calib.Channel()
+    seed = calib.solve(scene, CHANNEL, np.linspace(0.0, float(scene.H), 81))
+    y = np.linspace(0.0, float(scene.H), 161)
+    ref = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(y)))
+    peak = float(np.max(np.abs(ref)))
+    rows = []
+    for weight, lbfgs, width, depth in STEADY_ROWS:
+        form = Paper(fluidity_norm="absolute", seed_fluidity_weight=weight,
+                     seed_lbfgs=lbfgs, width=width, depth=depth)
+        sol = pinn_forward(scene, CHANNEL, formulation=form, adam_steps=0, lbfgs_steps=0,
+                           warm_start=seed, check_branch=False)
+        e = np.abs(sol.u(y) - ref) / peak
+        rows.append(dict(weight=weight, seed_lbfgs=lbfgs, size=f"{depth} x {width}",
+                         err=float(e.max()), y_worst=float(y[np.argmax(e)] / scene.H),
+                         wall_s=sol.wall_time,
+                         terms={k: float(v) for k, v in sol.info.parts.items()}))
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def inverse(args):
+    scene = calib.Channel()
+    yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
+    td = np.linspace(0.0, T, 11)[1:]
+    u = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(yd), jnp.asarray(td),
+                                  model="inertial"))
+    Y, Tt = np.meshgrid(yd, td)
+    data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
+    rows = []
+    for weight, factor in ((w, f) for w in args.weights for f in args.starts):
+        start = FIRST_STAGE_A * factor
+        seed = calib.solve(scene, dict(CHANNEL, A=start),
+                           np.linspace(0.0, float(scene.H), 81),
+                           np.linspace(0.0, T, 201)[1:], model="inertial")
+        form = Paper(hard_ic=True, time_map="log", w_data=1e4, fluidity_norm="absolute",
+                     seed_fluidity_weight=weight)
+        est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]),
+                            formulation=form, adam_steps=0, lbfgs_steps=args.lbfgs,
+                            learning_rate=1e-3, warm_start=seed, init=dict(A=start))
+        rows.append(dict(weight=weight, A_start=start, A=est.estimate["A"],
+                         error=est.estimate["A"] / CHANNEL["A"] - 1, wall_s=est.wall_time,
+                         history=[(i, v["A"] / CHANNEL["A"] - 1)
+                                  for i, _, v in est.info.monitored],
+                         terms={k: float(v) for k, v in est.info.parts.items()}))
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def markdown(result):
+    lines = ["# The paper network's fit to the channel it is seeded with", "",
+             "benchmarks/pinn_channel_seed.py. u's error of the peak; terms of the paper "
+             "loss (absolute fluidity residual) at the fitted network.", ""]
+    if result.get("steady"):
+        lines += ["## The steady channel (A = 0.48), the fit alone", "",
+                  "| fluidity weight | L-BFGS | size | u error | worst at y/H | PDE term | "
+                  "wall term | fit (s) |", "|---|---|---|---|---|---|---|---|"]
+        for r in result["steady"]:
+            lines.append(f"| {r['weight']:g} | {r['seed_lbfgs']} | {r['size']} | "
+                         f"{r['err']:.4f} | {r['y_worst']:.3f} | {r['terms']['pde0']:.3g} | "
+                         f"{r['terms']['bc0']:.2g} | {r['wall_s']:.0f} |")
+        lines.append("")
+    if result.get("inverse"):
+        lines += ["## The late two-stage channel inverse (w_data 1e4, from A = 0.4815)", "",
+                  "| fluidity weight | from A = | A's error every 250 L-BFGS steps | A | "
+                  "data term | PDE term | training (s) |", "|---|---|---|---|---|---|---|"]
+        for r in result["inverse"]:
+            hist = ", ".join(f"{e:+.2%}" for _, e in r["history"])
+            lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
+                         f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {hist} | "
+                         f"{r['A']:.4f} ({r['error']:+.2%}) | "
+                         f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | "
+                         f"{r['wall_s']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(args):
+    path = os.path.join(args.out, "pinn_channel_seed.json")
+    result = {}
+    if os.path.exists(path):  # parts not rerun keep their earlier results
+        with open(path) as f:
+            result = json.load(f)
+    for part in args.parts:
+        result[part] = {"steady": steady, "inverse": inverse}[part](args)
+        with open(path, "w") as f:
+            json.dump(result, f, indent=1)
+        with open(os.path.join(args.out, "pinn_channel_seed.md"), "w") as f:
+            f.write(markdown(result))
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=os.path.join(_HERE, "results"))
+    parser.add_argument("--parts", nargs="+", default=["steady", "inverse"],
+                        choices=["steady", "inverse"])
+    parser.add_argument("--weights", type=float, nargs="+", default=[0.03])
+    parser.add_argument("--starts", type=float, nargs="+", default=[1.0, 1.05],
+                        help="inverse: A's starting values (and the seed's A), as factors "
+                        "of the first stage's A")
+    parser.add_argument("--lbfgs", type=int, default=2000)
+    main(parser.parse_args())
