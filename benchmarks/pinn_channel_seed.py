@@ -23,7 +23,9 @@ u's derivatives, so the two parts can pull apart.
    seed) 5 % above the first stage's A (`--starts`): whether the paper stage itself
    pulls A to the readings' value or only keeps it where it started.
 
-Run: `python benchmarks/pinn_channel_seed.py [--parts steady inverse] [--weights 0.03]`
+Run: `python benchmarks/pinn_channel_seed.py [--parts steady inverse] [--weights 0.03]`;
+the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000` (inverse rows
+of other starts and budgets are kept)
 (steady ~5 CPU-minutes, inverse ~8 a row). Writes pinn_channel_seed.json and .md.
 """
 
@@ -33,6 +35,7 @@ import argparse
 import json
 import os
 import sys
+import time
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
@@ -68,12 +71,14 @@ def steady(args):
     for weight, lbfgs, width, depth in STEADY_ROWS:
         form = Paper(fluidity_norm="absolute", seed_fluidity_weight=weight,
                      seed_lbfgs=lbfgs, width=width, depth=depth)
+        start = time.perf_counter()
         sol = pinn_forward(scene, CHANNEL, formulation=form, adam_steps=0, lbfgs_steps=0,
                            warm_start=seed, check_branch=False)
+        seconds = time.perf_counter() - start  # the fit (and its compilation) alone
         e = np.abs(sol.u(y) - ref) / peak
         rows.append(dict(weight=weight, seed_lbfgs=lbfgs, size=f"{depth} x {width}",
                          err=float(e.max()), y_worst=float(y[np.argmax(e)] / scene.H),
-                         wall_s=sol.wall_time,
+                         fit_s=seconds,
                          terms={k: float(v) for k, v in sol.info.parts.items()}))
         print(json.dumps(rows[-1]), flush=True)
     return rows
@@ -98,7 +103,7 @@ def inverse(args):
         est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]),
                             formulation=form, adam_steps=0, lbfgs_steps=args.lbfgs,
                             learning_rate=1e-3, warm_start=seed, init=dict(A=start))
-        rows.append(dict(weight=weight, A_start=start, A=est.estimate["A"],
+        rows.append(dict(weight=weight, A_start=start, lbfgs=args.lbfgs, A=est.estimate["A"],
                          error=est.estimate["A"] / CHANNEL["A"] - 1, wall_s=est.wall_time,
                          history=[(i, v["A"] / CHANNEL["A"] - 1)
                                   for i, _, v in est.info.monitored],
@@ -118,16 +123,18 @@ def markdown(result):
         for r in result["steady"]:
             lines.append(f"| {r['weight']:g} | {r['seed_lbfgs']} | {r['size']} | "
                          f"{r['err']:.4f} | {r['y_worst']:.3f} | {r['terms']['pde0']:.3g} | "
-                         f"{r['terms']['bc0']:.2g} | {r['wall_s']:.0f} |")
+                         f"{r['terms']['bc0']:.2g} | "
+                         f"{format(r['fit_s'], '.0f') if 'fit_s' in r else '—'} |")
         lines.append("")
     if result.get("inverse"):
-        lines += ["## The late two-stage channel inverse (w_data 1e4, from A = 0.4815)", "",
-                  "| fluidity weight | from A = | A's error every 250 L-BFGS steps | A | "
-                  "data term | PDE term | training (s) |", "|---|---|---|---|---|---|---|"]
+        lines += ["## The late two-stage channel inverse (w_data 1e4; the first stage gave A = 0.4815)", "",
+                  "| fluidity weight | from A = | L-BFGS | A's error every 250 steps | A | "
+                  "data term | PDE term | training (s) |", "|---|---|---|---|---|---|---|---|"]
         for r in result["inverse"]:
             hist = ", ".join(f"{e:+.2%}" for _, e in r["history"])
             lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
-                         f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {hist} | "
+                         f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {r.get('lbfgs', 2000)} | "
+                         f"{hist} | "
                          f"{r['A']:.4f} ({r['error']:+.2%}) | "
                          f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | "
                          f"{r['wall_s']:.0f} |")
@@ -141,7 +148,12 @@ def main(args):
         with open(path) as f:
             result = json.load(f)
     for part in args.parts:
-        result[part] = {"steady": steady, "inverse": inverse}[part](args)
+        rows = {"steady": steady, "inverse": inverse}[part](args)
+        if part == "inverse":  # earlier rows of other starts or budgets are kept
+            done = {(r["weight"], r["A_start"], r["lbfgs"]) for r in rows}
+            rows = [r for r in result.get("inverse", [])
+                    if (r["weight"], r["A_start"], r.get("lbfgs", 2000)) not in done] + rows
+        result[part] = rows
         with open(path, "w") as f:
             json.dump(result, f, indent=1)
         with open(os.path.join(args.out, "pinn_channel_seed.md"), "w") as f:

@@ -186,8 +186,11 @@ class Paper(eqx.Module):
       error in g counts as a 10 % error of U in u) and polishes with this many L-BFGS
       steps after 2000 Adam (500, default). g = P gamma_dot / tau_eq holds u's
       derivatives, so the two pull apart: on the steady channel (81 heights) 0.3 leaves
-      u 4.1 % of the peak off and 0.03 0.8 %, with the fitted fields' PDE residual 0.16
-      and 576 (benchmarks/pinn_channel_seed.py).
+      u 5.0 % of the peak off and 0.03 0.9 %, with the fitted fields' PDE residual 0.16
+      and 206. Seeded with 0.03, the paper stage of the two-stage channel inverse stalls
+      at A +0.05 % off for 2000 steps (with 0.3 it drifts to -5 %), but started 5 %
+      higher it runs on to -14 % (benchmarks/pinn_channel_seed.py,
+      results/pinn_channel_seed.md).
 
     From a random start every variant settles on the same state without a band. It is
     not the loss's minimum: descent from a network fitted to the reference start-up
