@@ -127,7 +127,8 @@ def markdown(result):
                          f"{format(r['fit_s'], '.0f') if 'fit_s' in r else '—'} |")
         lines.append("")
     if result.get("inverse"):
-        lines += ["## The late two-stage channel inverse (w_data 1e4; the first stage gave A = 0.4815)", "",
+        lines += ["## The late two-stage channel inverse (w_data 1e4; the first stage "
+                  "gave A = 0.4815)", "",
                   "| fluidity weight | from A = | L-BFGS | A's error every 250 steps | A | "
                   "data term | PDE term | training (s) |", "|---|---|---|---|---|---|---|---|"]
         for r in result["inverse"]:
