@@ -26,7 +26,8 @@ u's derivatives, so the two parts can pull apart.
 Run: `python benchmarks/pinn_channel_seed.py [--parts steady inverse] [--weights 0.03]`;
 the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000` (inverse rows
 of other starts and budgets are kept)
-(steady ~5 CPU-minutes, inverse ~8 a row). Writes pinn_channel_seed.json and .md.
+(steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
+training and the compilations). Writes pinn_channel_seed.json and .md.
 """
 
 from __future__ import annotations
@@ -94,6 +95,7 @@ def inverse(args):
     data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
     rows = []
     for weight, factor in ((w, f) for w in args.weights for f in args.starts):
+        began = time.perf_counter()
         start = FIRST_STAGE_A * factor
         seed = calib.solve(scene, dict(CHANNEL, A=start),
                            np.linspace(0.0, float(scene.H), 81),
@@ -107,7 +109,8 @@ def inverse(args):
                          error=est.estimate["A"] / CHANNEL["A"] - 1, wall_s=est.wall_time,
                          history=[(i, v["A"] / CHANNEL["A"] - 1)
                                   for i, _, v in est.info.monitored],
-                         terms={k: float(v) for k, v in est.info.parts.items()}))
+                         terms={k: float(v) for k, v in est.info.parts.items()},
+                         row_s=time.perf_counter() - began))
         print(json.dumps(rows[-1]), flush=True)
     return rows
 

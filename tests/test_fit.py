@@ -564,7 +564,8 @@ def test_points_in_fixed_batches_give_each_point_its_own_output():
 def test_a_samplers_predictive_by_the_potentials_program_equals_predict(shear):
     """`Programs.predict_draws` (a sampler's draws through the `potentials` program, in
     batches of 64 with the last padded) equals `predict` on the same draws: 70 draws of
-    A and an unknown noise level, to 1e-10 of the peak velocity."""
+    A and an unknown noise level, to 1e-10 of the peak velocity; draws lacking the noise
+    level go through `predict` itself."""
     from calib._inference.fit import make_job, plan_for
 
     data = synthetic(shear, SHEAR_CASE, seed=5)
@@ -581,6 +582,19 @@ def test_a_samplers_predictive_by_the_potentials_program_equals_predict(shear):
     assert u_got.shape == u_want.shape and u_got.shape[0] == 70
     np.testing.assert_allclose(u_got, u_want, rtol=0, atol=1e-10 * np.abs(u_want).max())
     np.testing.assert_array_equal(np.asarray(got[0][3]), np.asarray(want[0][3]))
+    # Draws that lack a latent site (here the noise level) cannot be put through the
+    # potential, which needs every site: they go through `predict`, as before.
+    only_A = {"A": draws["A"]}
+    calls = []
+    potentials = programs.potentials
+    object.__setattr__(programs, "potentials",
+                       lambda *a: calls.append(1) or potentials(*a))
+    try:
+        got = programs.predict_draws(job.obs, only_A)
+    finally:
+        object.__setattr__(programs, "potentials", potentials)
+    assert calls == []
+    np.testing.assert_array_equal(np.asarray(got[0][0]), u_want)
 
 
 def test_a_steady_fits_hessian_by_differences_matches_forward_over_forward(shear):

@@ -320,6 +320,31 @@ def test_paper_seed_fluidity_weight_scales_only_the_fluidity_part():
             Paper(seed_lbfgs=bad)
 
 
+def test_paper_seed_lbfgs_sets_the_warm_starts_polish(monkeypatch):
+    """Paper(seed_lbfgs=n): the fit to a warm start's guess runs 2000 Adam steps, then n
+    L-BFGS steps (500 by default), whatever `steps` the reduced formulation's fit takes."""
+    import jax
+
+    from calib._pinn import ngf
+
+    scene = calib.Shear()
+    y = np.linspace(0.0, float(scene.H), 9)
+    u, g, tau = 0.5 * y / float(scene.H), 1.0 + y / float(scene.H), np.full_like(y, 50.0)
+    budgets = []
+
+    def train(model, loss, sample, **options):
+        budgets.append((options["adam_steps"], options["lbfgs_steps"]))
+        return model, None
+
+    monkeypatch.setattr(ngf.pinn, "train", train)
+    for n in (None, 0, 37):
+        problem, _, _ = _paper_problem(scene, None, **({} if n is None else
+                                                       dict(seed_lbfgs=n)))
+        target = problem.seed_target(y, None, u, g, tau, jax.random.key(1))
+        ngf._pretrain("model", [problem], [target], jax.random.key(0), 123, None)
+    assert budgets == [(2000, 500), (2000, 0), (2000, 37)]
+
+
 def test_paper_time_features_widen_the_input():
     """Paper(time_features=n) appends sin / cos (k pi tau), k = 1..n, of the mapped time
     to the network's inputs of a transient (a steady problem has no time to expand)."""
