@@ -3,7 +3,7 @@ to the channel inverse.
 
 benchmarks/pinn.py seeds the paper network (`Paper()`, six outputs) with the inertial
 spectral channel start-up, and the network fitted to it ("the seed alone") is 27 % of
-the peak off the start-up it was fitted to, 10 % off even once the flow is steady. The
+the peak off the start-up it was fitted to (worst at 37.5 ms: results/pinn.md). The
 fit (`PaperProblem.seed_residual`) matches the six outputs in their scales and the log
 of the closure's fluidity g = P gamma_dot / tau_eq, weighted `Paper(seed_fluidity_weight=
 ...)` (0.3), with 2000 Adam steps and `Paper(seed_lbfgs=...)` (500) L-BFGS steps. g holds
