@@ -21,11 +21,17 @@ u's derivatives, so the two parts can pull apart.
    that A, absolute fluidity residual, w_data 1e4, 2000 L-BFGS, A free) with the seed's
    fluidity weight of `--weights`: A's error every 250 steps. Also started (A and the
    seed) 5 % above the first stage's A (`--starts`): whether the paper stage itself
-   pulls A to the readings' value or only keeps it where it started.
+   pulls A to the readings' value or only keeps it where it started. `--collocation`
+   sets the residual points of the one batch L-BFGS trains on (`Paper(n_collocation=
+   ...)`, 256); each row also measures the PDE term at the trained network on 4096
+   points it never saw (`fresh_residual`), so a network fitted to its collocation
+   points rather than to the equations shows.
 
 Run: `python benchmarks/pinn_channel_seed.py [--parts steady inverse] [--weights 0.03]`;
-the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000` (inverse rows
-of other starts and budgets are kept)
+the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collocation
+256 1024]`, `--starts 1.0 --lbfgs 6000` and `--weights 0.1 --starts 1.05 --lbfgs 4000`
+(inverse rows of other weights, starts, budgets and densities are kept, also those
+another run of the script writes meanwhile)
 (steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
 training and the compilations). Writes pinn_channel_seed.json and .md.
 """
@@ -94,25 +100,52 @@ def inverse(args):
     Y, Tt = np.meshgrid(yd, td)
     data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
     rows = []
-    for weight, factor in ((w, f) for w in args.weights for f in args.starts):
+    for weight, factor, n_col in ((w, f, n) for w in args.weights for f in args.starts
+                                  for n in args.collocation):
         began = time.perf_counter()
         start = FIRST_STAGE_A * factor
         seed = calib.solve(scene, dict(CHANNEL, A=start),
                            np.linspace(0.0, float(scene.H), 81),
                            np.linspace(0.0, T, 201)[1:], model="inertial")
         form = Paper(hard_ic=True, time_map="log", w_data=1e4, fluidity_norm="absolute",
-                     seed_fluidity_weight=weight)
+                     seed_fluidity_weight=weight, n_collocation=n_col)
         est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]),
                             formulation=form, adam_steps=0, lbfgs_steps=args.lbfgs,
                             learning_rate=1e-3, warm_start=seed, init=dict(A=start))
-        rows.append(dict(weight=weight, A_start=start, lbfgs=args.lbfgs, A=est.estimate["A"],
+        rows.append(dict(weight=weight, A_start=start, lbfgs=args.lbfgs, collocation=n_col,
+                         A=est.estimate["A"],
                          error=est.estimate["A"] / CHANNEL["A"] - 1, wall_s=est.wall_time,
                          history=[(i, v["A"] / CHANNEL["A"] - 1)
                                   for i, _, v in est.info.monitored],
                          terms={k: float(v) for k, v in est.info.parts.items()},
+                         fresh=fresh_residual(est.solutions[0]),
                          row_s=time.perf_counter() - began))
         print(json.dumps(rows[-1]), flush=True)
     return rows
+
+
+# The paper residual's columns (PaperProblem._pde): continuity, x- and y-momentum, the
+# fluidity equation, the closure's xx, yy and xy components.
+EQUATIONS = ("cont", "mom_x", "mom_y", "fluidity", "clo_xx", "clo_yy", "clo_xy")
+
+
+def fresh_residual(solution, n_batches=16):
+    """The PDE term (mean square over every column, as the loss takes it) at the trained
+    network on points L-BFGS never saw: `n_batches` fresh draws of the problem's own
+    sampler (seeds apart from the training's), and each equation's share. L-BFGS trains
+    on one fixed batch (`pinn.train`): a term far lower on that batch than here is a
+    network fitted to its collocation points, not to the equations."""
+    problem, part = solution.problem, solution.model.parts[0]
+    material = solution.model.material()
+    x = jnp.concatenate([problem.sample(jax.random.key(10_000 + k))["pde"]
+                         for k in range(n_batches)])
+    r = np.asarray(problem.residual(part, material, x))
+    return dict(total=float(np.mean(r**2)), points=int(len(x)),
+                **{name: float(np.mean(r[:, j] ** 2)) for j, name in enumerate(EQUATIONS)})
+
+
+def _key(row):
+    return (row["weight"], row["A_start"], row.get("lbfgs", 2000), row.get("collocation", 256))
 
 
 def markdown(result):
@@ -132,15 +165,24 @@ def markdown(result):
     if result.get("inverse"):
         lines += ["## The late two-stage channel inverse (w_data 1e4; the first stage "
                   "gave A = 0.4815)", "",
-                  "| fluidity weight | from A = | L-BFGS | A's error every 250 steps | A | "
-                  "data term | PDE term | training (s) |", "|---|---|---|---|---|---|---|---|"]
+                  "PDE term on fresh points: the term at the trained network on 16 new "
+                  "draws of the sampler (—: not measured in that run), its largest "
+                  "equation in brackets.", "",
+                  "| fluidity weight | from A = | collocation | L-BFGS | "
+                  "A's error every 250 steps | A | data term | PDE term | "
+                  "PDE term on fresh points | training (s) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for r in result["inverse"]:
             hist = ", ".join(f"{e:+.2%}" for _, e in r["history"])
+            fresh = "—"
+            if "fresh" in r:
+                worst = max(EQUATIONS, key=lambda k: r["fresh"][k])
+                fresh = f"{r['fresh']['total']:.2g} ({worst} {r['fresh'][worst]:.2g})"
             lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
-                         f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {r.get('lbfgs', 2000)} | "
-                         f"{hist} | "
+                         f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | "
+                         f"{r.get('collocation', 256)} | {r.get('lbfgs', 2000)} | {hist} | "
                          f"{r['A']:.4f} ({r['error']:+.2%}) | "
-                         f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | "
+                         f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | {fresh} | "
                          f"{r['wall_s']:.0f} |")
     return "\n".join(lines) + "\n"
 
@@ -148,15 +190,17 @@ def markdown(result):
 def main(args):
     path = os.path.join(args.out, "pinn_channel_seed.json")
     result = {}
-    if os.path.exists(path):  # parts not rerun keep their earlier results
-        with open(path) as f:
-            result = json.load(f)
     for part in args.parts:
         rows = {"steady": steady, "inverse": inverse}[part](args)
-        if part == "inverse":  # earlier rows of other starts or budgets are kept
-            done = {(r["weight"], r["A_start"], r["lbfgs"]) for r in rows}
-            rows = [r for r in result.get("inverse", [])
-                    if (r["weight"], r["A_start"], r.get("lbfgs", 2000)) not in done] + rows
+        # Read only now, so that rows another run wrote meanwhile are kept: parts not
+        # rerun keep their results, and so do inverse rows of other starts, budgets or
+        # densities.
+        if os.path.exists(path):
+            with open(path) as f:
+                result = json.load(f)
+        if part == "inverse":
+            done = {_key(r) for r in rows}
+            rows = [r for r in result.get("inverse", []) if _key(r) not in done] + rows
         result[part] = rows
         with open(path, "w") as f:
             json.dump(result, f, indent=1)
@@ -175,4 +219,7 @@ if __name__ == "__main__":
                         help="inverse: A's starting values (and the seed's A), as factors "
                         "of the first stage's A")
     parser.add_argument("--lbfgs", type=int, default=2000)
+    parser.add_argument("--collocation", type=int, nargs="+", default=[256],
+                        help="inverse: the paper's residual points per batch "
+                        "(`Paper(n_collocation=...)`)")
     main(parser.parse_args())
