@@ -29,7 +29,9 @@ u's derivatives, so the two parts can pull apart.
 
 Run: `python benchmarks/pinn_channel_seed.py [--parts steady inverse] [--weights 0.03]`;
 the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collocation
-256 1024]`, `--starts 1.0 --lbfgs 6000` and `--weights 0.1 --starts 1.05 --lbfgs 4000`
+256 1024]`, `--starts 1.0 --lbfgs 6000`, `--weights 0.1 --starts 1.05 --lbfgs 4000`,
+`--weights 0.1 --starts 1.0 --lbfgs 4000`, `--weights 0.2 --starts 1.0 --lbfgs 4000` and
+`--starts 1.0 --lbfgs 4000 --collocation 1024`
 (inverse rows of other weights, starts, budgets and densities are kept, also those
 another run of the script writes meanwhile)
 (steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
