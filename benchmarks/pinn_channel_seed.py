@@ -26,8 +26,12 @@ u's derivatives, so the two parts can pull apart.
    ...)`, 256); each row also measures the PDE term at the trained network on 4096
    points it never saw (`fresh_residual`), so a network fitted to its collocation
    points rather than to the equations shows.
+3. symmetry: whether a network built symmetric about the centre line could hold the
+   channel: the pressure at the two walls and the steady profile's distance from its
+   mirror image.
 
-Run: `python benchmarks/pinn_channel_seed.py [--parts steady inverse] [--weights 0.03]`;
+Run: `python benchmarks/pinn_channel_seed.py [--parts steady symmetry inverse] [--weights
+0.03]`;
 the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collocation
 256 1024]`, `--starts 1.0 --lbfgs 6000`, `--weights 0.1 --starts 1.05 --lbfgs 4000`,
 `--weights 0.1 --starts 1.0 --lbfgs 4000`, `--weights 0.2 --starts 1.0 --lbfgs 4000` and
@@ -93,6 +97,20 @@ def steady(args):
     return rows
 
 
+def symmetry(args):
+    """Whether a network built symmetric about the centre line could hold the channel:
+    the lithostatic pressure at the two walls and how far the steady profile (A = 0.48,
+    161 heights) is from its mirror image u(H - y), of its peak."""
+    scene = calib.Channel()
+    y = np.linspace(0.0, float(scene.H), 161)
+    u = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(y)))
+    row = dict(P_bottom=float(scene.pressure(0.0)), P_top=float(scene.pressure(scene.H)),
+               mirror_off=float(np.max(np.abs(u - u[::-1])) / np.max(u)),
+               y_peak=float(y[np.argmax(u)] / scene.H))
+    print(json.dumps(row), flush=True)
+    return row
+
+
 def inverse(args):
     scene = calib.Channel()
     yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
@@ -147,7 +165,7 @@ def fresh_residual(solution, n_batches=16):
 
 
 def _key(row):
-    return (row["weight"], row["A_start"], row.get("lbfgs", 2000), row.get("collocation", 256))
+    return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"])
 
 
 def markdown(result):
@@ -164,6 +182,13 @@ def markdown(result):
                          f"{r['terms']['bc0']:.2g} | "
                          f"{format(r['fit_s'], '.0f') if 'fit_s' in r else '—'} |")
         lines.append("")
+    if result.get("symmetry"):
+        r = result["symmetry"]
+        lines += ["## Is the channel symmetric? (steady, A = 0.48)", "",
+                  f"Lithostatic pressure {r['P_bottom']:.0f} Pa at the bottom, "
+                  f"{r['P_top']:.0f} Pa at the top ({1 - r['P_top'] / r['P_bottom']:.1%} "
+                  f"less); u is {r['mirror_off']:.2%} of its peak off its mirror image "
+                  f"u(H - y), its peak at y/H = {r['y_peak']:.3f}.", ""]
     if result.get("inverse"):
         lines += ["## The late two-stage channel inverse (w_data 1e4; the first stage "
                   "gave A = 0.4815)", "",
@@ -182,7 +207,7 @@ def markdown(result):
                 fresh = f"{r['fresh']['total']:.2g} ({worst} {r['fresh'][worst]:.2g})"
             lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
                          f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | "
-                         f"{r.get('collocation', 256)} | {r.get('lbfgs', 2000)} | {hist} | "
+                         f"{r['collocation']} | {r['lbfgs']} | {hist} | "
                          f"{r['A']:.4f} ({r['error']:+.2%}) | "
                          f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | {fresh} | "
                          f"{r['wall_s']:.0f} |")
@@ -193,7 +218,7 @@ def main(args):
     path = os.path.join(args.out, "pinn_channel_seed.json")
     result = {}
     for part in args.parts:
-        rows = {"steady": steady, "inverse": inverse}[part](args)
+        rows = {"steady": steady, "symmetry": symmetry, "inverse": inverse}[part](args)
         # Read only now, so that rows another run wrote meanwhile are kept: parts not
         # rerun keep their results, and so do inverse rows of other starts, budgets or
         # densities.
@@ -214,8 +239,8 @@ def main(args):
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.path.join(_HERE, "results"))
-    parser.add_argument("--parts", nargs="+", default=["steady", "inverse"],
-                        choices=["steady", "inverse"])
+    parser.add_argument("--parts", nargs="+", default=["steady", "symmetry", "inverse"],
+                        choices=["steady", "symmetry", "inverse"])
     parser.add_argument("--weights", type=float, nargs="+", default=[0.03])
     parser.add_argument("--starts", type=float, nargs="+", default=[1.0, 1.05],
                         help="inverse: A's starting values (and the seed's A), as factors "
