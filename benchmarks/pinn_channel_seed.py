@@ -120,6 +120,7 @@ def inverse(args):
     Y, Tt = np.meshgrid(yd, td)
     data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
     rows = []
+    width, depth = args.size
     for weight, factor, n_col in ((w, f, n) for w in args.weights for f in args.starts
                                   for n in args.collocation):
         began = time.perf_counter()
@@ -128,11 +129,13 @@ def inverse(args):
                            np.linspace(0.0, float(scene.H), 81),
                            np.linspace(0.0, T, 201)[1:], model="inertial")
         form = Paper(hard_ic=True, time_map="log", w_data=1e4, fluidity_norm="absolute",
-                     seed_fluidity_weight=weight, n_collocation=n_col)
+                     seed_fluidity_weight=weight, n_collocation=n_col, width=width,
+                     depth=depth)
         est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]),
                             formulation=form, adam_steps=0, lbfgs_steps=args.lbfgs,
                             learning_rate=1e-3, warm_start=seed, init=dict(A=start))
         rows.append(dict(weight=weight, A_start=start, lbfgs=args.lbfgs, collocation=n_col,
+                         size=f"{depth} x {width}",
                          A=est.estimate["A"],
                          error=est.estimate["A"] / CHANNEL["A"] - 1, wall_s=est.wall_time,
                          history=[(i, v["A"] / CHANNEL["A"] - 1)
@@ -142,11 +145,6 @@ def inverse(args):
                          row_s=time.perf_counter() - began))
         print(json.dumps(rows[-1]), flush=True)
     return rows
-
-
-# The paper residual's columns (PaperProblem._pde): continuity, x- and y-momentum, the
-# fluidity equation, the closure's xx, yy and xy components.
-EQUATIONS = ("cont", "mom_x", "mom_y", "fluidity", "clo_xx", "clo_yy", "clo_xy")
 
 
 def fresh_residual(solution, n_batches=16):
@@ -161,11 +159,12 @@ def fresh_residual(solution, n_batches=16):
                          for k in range(n_batches)])
     r = np.asarray(problem.residual(part, material, x))
     return dict(total=float(np.mean(r**2)), points=int(len(x)),
-                **{name: float(np.mean(r[:, j] ** 2)) for j, name in enumerate(EQUATIONS)})
+                **{name: float(np.mean(r[:, j] ** 2))
+                   for j, name in enumerate(problem.equations)})
 
 
 def _key(row):
-    return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"])
+    return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"], row["size"])
 
 
 def markdown(result):
@@ -195,18 +194,19 @@ def markdown(result):
                   "PDE term on fresh points: the term at the trained network on 16 new "
                   "draws of the sampler (—: not measured in that run), its largest "
                   "equation in brackets.", "",
-                  "| fluidity weight | from A = | collocation | L-BFGS | "
+                  "| fluidity weight | from A = | size | collocation | L-BFGS | "
                   "A's error every 250 steps | A | data term | PDE term | "
                   "PDE term on fresh points | training (s) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in result["inverse"]:
             hist = ", ".join(f"{e:+.2%}" for _, e in r["history"])
             fresh = "—"
             if "fresh" in r:
-                worst = max(EQUATIONS, key=lambda k: r["fresh"][k])
+                worst = max((k for k in r["fresh"] if k not in ("total", "points")),
+                            key=lambda k: r["fresh"][k])
                 fresh = f"{r['fresh']['total']:.2g} ({worst} {r['fresh'][worst]:.2g})"
             lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
-                         f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | "
+                         f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {r['size']} | "
                          f"{r['collocation']} | {r['lbfgs']} | {hist} | "
                          f"{r['A']:.4f} ({r['error']:+.2%}) | "
                          f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | {fresh} | "
@@ -249,4 +249,8 @@ if __name__ == "__main__":
     parser.add_argument("--collocation", type=int, nargs="+", default=[256],
                         help="inverse: the paper's residual points per batch "
                         "(`Paper(n_collocation=...)`)")
+    parser.add_argument("--size", type=int, nargs=2, default=[60, 6],
+                        metavar=("WIDTH", "DEPTH"),
+                        help="inverse: the paper network's width and depth (`Paper(width=..., "
+                        "depth=...)`)")
     main(parser.parse_args())

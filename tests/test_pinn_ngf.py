@@ -558,9 +558,12 @@ def test_paper_residuals_vanish_at_the_spectral_steady_state():
             points))
 
     at_truth = residuals(params["A"])
-    assert np.max(np.abs(at_truth)) < 1e-6, np.max(np.abs(at_truth), axis=0)
+    assert at_truth.shape[1] == len(problem.equations)  # one name per column
+    assert np.max(np.abs(at_truth)) < 1e-6, dict(zip(problem.equations,
+                                                     np.max(np.abs(at_truth), axis=0)))
     wrong = residuals(1.1 * params["A"])
-    assert np.sqrt(np.mean(wrong[:, 3] ** 2)) > 1e-2  # the fluidity equation's component
+    fluidity = problem.equations.index("fluidity")
+    assert np.sqrt(np.mean(wrong[:, fluidity] ** 2)) > 1e-2
 
 
 def test_paper_rad_rounds_draw_where_the_residual_is():

@@ -39,6 +39,7 @@ the shear band, and keeps g > 0 without a kink.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -720,6 +721,10 @@ class PaperProblem(eqx.Module):
     scene: Scene
     scales: Scales = eqx.field(static=True)
     options: Paper = eqx.field(static=True)
+    # The columns of `residual`, in `_pde`'s order: continuity, x- and y-momentum, the
+    # fluidity equation, the closure's xx, yy and xy components.
+    equations: ClassVar[tuple[str, ...]] = ("cont", "mom_x", "mom_y", "fluidity",
+                                            "clo_xx", "clo_yy", "clo_xy")
 
     @property
     def transient(self) -> bool:
