@@ -23,9 +23,10 @@ u's derivatives, so the two parts can pull apart.
    seed) 5 % above the first stage's A (`--starts`): whether the paper stage itself
    pulls A to the readings' value or only keeps it where it started. `--collocation`
    sets the residual points of the one batch L-BFGS trains on (`Paper(n_collocation=
-   ...)`, 256); each row also measures the PDE term at the trained network on 4096
-   points it never saw (`fresh_residual`), so a network fitted to its collocation
-   points rather than to the equations shows.
+   ...)`, 256) and `--size` the network's width and depth (60 x 6); each row also
+   measures the PDE term at the trained network on 4096 points it never saw
+   (`fresh_residual`), so a network fitted to its collocation points rather than to
+   the equations shows.
 3. symmetry: whether a network built symmetric about the centre line could hold the
    channel: the pressure at the two walls and the steady profile's distance from its
    mirror image.
@@ -35,8 +36,9 @@ Run: `python benchmarks/pinn_channel_seed.py [--parts steady symmetry inverse] [
 the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collocation
 256 1024]`, `--starts 1.0 --lbfgs 6000`, `--weights 0.1 --starts 1.05 --lbfgs 4000`,
 `--weights 0.1 --starts 1.0 --lbfgs 4000`, `--weights 0.2 --starts 1.0 --lbfgs 4000` and
-`--starts 1.0 --lbfgs 4000 --collocation 1024`
-(inverse rows of other weights, starts, budgets and densities are kept, also those
+`--starts 1.0 --lbfgs 4000 --collocation 1024`, and `--weights 0.1 --starts 1.0 --lbfgs 4000
+--size 128 8` (and `--starts 1.05`)
+(inverse rows of other weights, starts, budgets, densities and sizes are kept, also those
 another run of the script writes meanwhile)
 (steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
 training and the compilations). Writes pinn_channel_seed.json and .md.
