@@ -35,9 +35,9 @@ Run: `python benchmarks/pinn_channel_seed.py [--parts steady symmetry inverse] [
 0.03]`;
 the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collocation
 256 1024]`, `--starts 1.0 --lbfgs 6000`, `--weights 0.1 --starts 1.05 --lbfgs 4000`,
-`--weights 0.1 --starts 1.0 --lbfgs 4000`, `--weights 0.2 --starts 1.0 --lbfgs 4000` and
-`--starts 1.0 --lbfgs 4000 --collocation 1024`, and `--weights 0.1 --starts 1.0 --lbfgs 4000
---size 128 8` (and `--starts 1.05`)
+`--weights 0.1 --starts 1.0 --lbfgs 4000`, `--weights 0.2 --starts 1.0 --lbfgs 4000`,
+`--starts 1.0 --lbfgs 4000 --collocation 1024` and `--weights 0.1 --starts 1.0 --lbfgs 4000
+--size 128 8` (also with `--starts 1.05`, and `--starts 1.05 --lbfgs 6000`)
 (inverse rows of other weights, starts, budgets, densities and sizes are kept, also those
 another run of the script writes meanwhile)
 (steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
