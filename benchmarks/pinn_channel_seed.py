@@ -23,7 +23,9 @@ u's derivatives, so the two parts can pull apart.
    seed) 5 % above the first stage's A (`--starts`): whether the paper stage itself
    pulls A to the readings' value or only keeps it where it started. `--collocation`
    sets the residual points of the one batch L-BFGS trains on (`Paper(n_collocation=
-   ...)`, 256) and `--size` the network's width and depth (60 x 6); each row also
+   ...)`, 256), `--size` the network's width and depth (60 x 6) and `--rad-rounds`
+   L-BFGS's rounds on batches drawn by residual-based adaptive sampling (0: one batch,
+   `Paper(rad_rounds=...)`); each row also
    measures the PDE term at the trained network on 4096 points it never saw
    (`fresh_residual`), so a network fitted to its collocation points rather than to
    the equations shows.
@@ -132,12 +134,12 @@ def inverse(args):
                            np.linspace(0.0, T, 201)[1:], model="inertial")
         form = Paper(hard_ic=True, time_map="log", w_data=1e4, fluidity_norm="absolute",
                      seed_fluidity_weight=weight, n_collocation=n_col, width=width,
-                     depth=depth)
+                     depth=depth, rad_rounds=args.rad_rounds)
         est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]),
                             formulation=form, adam_steps=0, lbfgs_steps=args.lbfgs,
                             learning_rate=1e-3, warm_start=seed, init=dict(A=start))
         rows.append(dict(weight=weight, A_start=start, lbfgs=args.lbfgs, collocation=n_col,
-                         size=f"{depth} x {width}",
+                         size=f"{depth} x {width}", rad_rounds=args.rad_rounds,
                          A=est.estimate["A"],
                          error=est.estimate["A"] / CHANNEL["A"] - 1, wall_s=est.wall_time,
                          history=[(i, v["A"] / CHANNEL["A"] - 1)
@@ -166,7 +168,9 @@ def fresh_residual(solution, n_batches=16):
 
 
 def _key(row):
-    return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"], row["size"])
+    # Rows from before `--rad-rounds` ran without RAD.
+    return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"], row["size"],
+            row.get("rad_rounds", 0))
 
 
 def markdown(result):
@@ -207,9 +211,11 @@ def markdown(result):
                 worst = max((k for k in r["fresh"] if k not in ("total", "points")),
                             key=lambda k: r["fresh"][k])
                 fresh = f"{r['fresh']['total']:.2g} ({worst} {r['fresh'][worst]:.2g})"
+            rounds = r.get("rad_rounds", 0)
+            rad = f", RAD {rounds} rounds" if rounds else ""
             lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
                          f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {r['size']} | "
-                         f"{r['collocation']} | {r['lbfgs']} | {hist} | "
+                         f"{r['collocation']}{rad} | {r['lbfgs']} | {hist} | "
                          f"{r['A']:.4f} ({r['error']:+.2%}) | "
                          f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | {fresh} | "
                          f"{r['wall_s']:.0f} |")
@@ -255,4 +261,8 @@ if __name__ == "__main__":
                         metavar=("WIDTH", "DEPTH"),
                         help="inverse: the paper network's width and depth (`Paper(width=..., "
                         "depth=...)`)")
+    parser.add_argument("--rad-rounds", type=int, default=0,
+                        help="inverse: L-BFGS in this many rounds, each on a batch drawn by "
+                        "residual-based adaptive sampling (`Paper(rad_rounds=...)`; 0: one "
+                        "fixed batch)")
     main(parser.parse_args())
