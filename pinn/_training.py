@@ -34,7 +34,11 @@ class TrainInfo:
         wall_time: seconds spent in `train`, compilation (and any `monitor`) included.
         steps_per_second: {"adam": ..., "lbfgs": ...}, excluding each stage's first
             (compiling) chunk when there was more than one.
-        parts: the loss terms at the end, {name: mean square}.
+        parts: the loss terms at the end, {name: mean square}, on L-BFGS's fixed batch.
+        parts_unseen: the same terms at the end on a batch no stage trained on (`sample`
+            at a key of its own). L-BFGS fits one fixed set of points: a residual term
+            far above its `parts` value here is a network that fits its collocation
+            points, not the equations between them (raise the points per batch).
         scalars: the reported scalars at the end ({} without a `report`).
         stopped: why training stopped.
         monitored: (iteration, seconds, {name: value}) after every chunk, from the
@@ -51,6 +55,7 @@ class TrainInfo:
     scalars: dict
     stopped: str
     monitored: tuple = ()
+    parts_unseen: dict = dataclasses.field(default_factory=dict)
 
     @property
     def iterations(self) -> int:
@@ -174,6 +179,9 @@ def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
     start = time.perf_counter()
     params, static = eqx.partition(model, eqx.is_inexact_array)
     adam_key, lbfgs_key = jax.random.split(key)
+    # Folded in rather than split off, so the two stages keep the keys they always had;
+    # a large number, as fold_in(key, i) is split(key)'s i-th key for small i.
+    unseen_key = jax.random.fold_in(key, 2**31 - 1)
     history, rates, monitored = [], {}, []
     monitor_time = [0.0]
     stopped = "budget exhausted"
@@ -261,13 +269,14 @@ def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
 
     model = eqx.combine(params, static)
     _, parts = _parts(model, loss, batch)
+    _, unseen = _parts(model, loss, sample(unseen_key))
     info = TrainInfo(
         history=np.concatenate(history) if history else np.zeros(0),
         adam_steps=done["adam"], lbfgs_steps=done["lbfgs"],
         wall_time=time.perf_counter() - start, steps_per_second=rates,
         parts={k: float(v) for k, v in parts.items()},
         scalars={k: float(v) for k, v in report(model).items()}, stopped=stopped,
-        monitored=tuple(monitored))
+        monitored=tuple(monitored), parts_unseen={k: float(v) for k, v in unseen.items()})
     return model, info
 
 

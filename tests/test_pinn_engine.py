@@ -33,7 +33,7 @@ def make_model(key, k=None, hard=True, **kwargs):
 
 
 @functools.cache  # one loss object per setting, so its compiled steps are reused
-def poisson_loss(k_true=2.0, data=False, hard=True):
+def poisson_loss(k_true=2.0, data=False, hard=True, n=64):
     def coefficient(model):
         return model.scalars["k"]() if "k" in model.scalars else k_true
 
@@ -55,7 +55,7 @@ def poisson_loss(k_true=2.0, data=False, hard=True):
     ud = jnp.sin(jnp.pi * xd[:, 0]) / k_true
 
     def sample(key):
-        batch = {"pde": pinn.stratified(key, 0.0, 1.0, 64)}
+        batch = {"pde": pinn.stratified(key, 0.0, 1.0, n)}
         if not hard:
             batch["bc"] = jnp.array([[0.0], [1.0]])
         if data:
@@ -80,6 +80,21 @@ def test_forward_poisson_reaches_known_solution():
     assert info.history.size == info.iterations
     assert info.history[-1] < 1e-3 * info.history[0]
     assert info.steps_per_second["adam"] > 0 and info.steps_per_second["lbfgs"] > 0
+
+
+def test_unseen_points_tell_a_network_fitted_to_its_batch():
+    """L-BFGS alone on 3 residual points fits them and not the equation between them:
+    the term on points it never saw is orders above the batch's. On 64 points, trained
+    as above, the two agree."""
+    loss, sample = poisson_loss(n=3)
+    _, info = pinn.train(make_model(jax.random.key(0)), loss, sample, key=jax.random.key(1),
+                         adam_steps=0, lbfgs_steps=500)
+    assert set(info.parts_unseen) == {"pde"}
+    assert info.parts_unseen["pde"] > 100 * info.parts["pde"]
+    loss, sample = poisson_loss()
+    _, info = pinn.train(make_model(jax.random.key(0)), loss, sample, key=jax.random.key(1),
+                         adam_steps=500, lbfgs_steps=500, learning_rate=1e-2)
+    assert info.parts_unseen["pde"] < 10 * info.parts["pde"]
 
 
 def test_soft_boundary_terms_and_fourier_features():

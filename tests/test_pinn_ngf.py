@@ -617,3 +617,23 @@ def test_paper_rad_rounds_train_in_rounds():
                            np.array([0.5 * float(scene.H)]), np.array([T])))))})
     assert sol.info.lbfgs_steps == 6 and sol.history.size == 6
     assert [i for i, _, _ in sol.info.monitored] == [3, 6]
+
+
+def test_a_residual_far_larger_off_the_batch_is_named_and_not_converged():
+    """`pinn_estimate`'s verdict on a network fitted to its collocation points: a
+    residual term on unseen points above 1e-4 and 10x its batch's value is named (data
+    terms, judged against the noise elsewhere, are not); `pinn_estimate` counts a named
+    term against `converged`."""
+    from calib._pinn import ngf
+
+    def info(unseen):
+        return pinn.TrainInfo(history=np.zeros(1), adam_steps=0, lbfgs_steps=1,
+                              wall_time=1.0, steps_per_second={},
+                              parts={"pde0": 1e-6, "bc0": 1e-6, "data0": 1e-6}, scalars={},
+                              stopped="budget", parts_unseen=unseen)
+    note = ngf._fitted_to_batch(info({"pde0": 0.5, "bc0": 1e-6, "data0": 0.3}))
+    assert "pde0 0.5 (on its batch 1e-06)" in note and "n_collocation" in note
+    assert "data0" not in note and "bc0" not in note
+    assert ngf._fitted_to_batch(info({"pde0": 5e-6, "bc0": 1e-6, "data0": 1e-6})) == ""
+    assert ngf._fitted_to_batch(info({"pde0": 5e-5, "bc0": 1e-6, "data0": 1e-6})) == ""
+    assert ngf._fitted_to_batch(info({})) == ""

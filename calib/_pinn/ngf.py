@@ -271,8 +271,11 @@ class PinnEstimate:
         history: total loss at every step (NumPy array).
         formulation: "reduced" or "paper".
         converged: True when training ended with finite, small residuals (every term
-            below `1e-4`, i.e. ~1 % of its scale in root-mean-square).
-        message: why training stopped, and what the final loss was.
+            below `1e-4`, i.e. ~1 % of its scale in root-mean-square), and none of them,
+            on points no stage trained on (`info.parts_unseen`), above 1e-4 and 10x its
+            value on the batch (a network fitted to its collocation points).
+        message: why training stopped, and what the final loss was (and which terms
+            are far larger on unseen points).
         gradient_ratios: {name: |dL/d log theta| / rms(network gradients)} at the start;
             a ratio below 1e-5 means the loss barely constrains that parameter.
         info: the engine's `pinn.TrainInfo`.
@@ -876,9 +879,11 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
     # The data terms are judged by `_check_data` against the noise; a perfect fit of noisy
     # data leaves them near (sigma / U)^2, which may exceed 1e-4.
     residuals = [v for k, v in info.parts.items() if not k.startswith(("data", "stress"))]
-    converged = bool(finite and max(residuals, default=0.0) < 1e-4 and not misfit)
+    fitted_to_batch = _fitted_to_batch(info)
+    converged = bool(finite and max(residuals, default=0.0) < 1e-4 and not misfit
+                     and not fitted_to_batch)
     message = (f"{info.stopped}; final loss {info.loss:.3e} after {info.adam_steps} Adam + "
-               f"{info.lbfgs_steps} L-BFGS steps" + misfit
+               f"{info.lbfgs_steps} L-BFGS steps" + misfit + fitted_to_batch
                + ("" if converged else " (not converged: a residual term is above 1e-4; "
                   "raise the budgets)"))
     params = {**known, **estimate}
@@ -886,6 +891,23 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                       for i, (d, p) in enumerate(zip(data, problems, strict=True)))
     return PinnEstimate(estimate, info.wall_time, info.iterations, info.history, form.name,
                         converged, message, ratios, info, solutions)
+
+
+def _fitted_to_batch(info, factor=10.0, floor=1e-4):
+    """A note on every residual term that, on points no stage trained on
+    (`TrainInfo.parts_unseen`), is above `floor` and `factor` x its value on L-BFGS's
+    fixed batch: a network that fits its collocation points, not the equations between
+    them (benchmarks/results/pinn_channel_seed.md: the paper network's channel, 0.037
+    on its 256 points against 1.4e4 on fresh ones). "" when there is none."""
+    worse = {k: (v, info.parts[k]) for k, v in info.parts_unseen.items()
+             if not k.startswith(("data", "stress", "seed")) and k in info.parts
+             and v > max(floor, factor * info.parts[k])}
+    if not worse:
+        return ""
+    listing = ", ".join(f"{k} {v:.2g} (on its batch {b:.2g})" for k, (v, b) in worse.items())
+    return (f"; on points it never trained on, the residual is far larger: {listing}. The "
+            "network fits its collocation points, not the equations between them: raise "
+            "the formulation's `n_collocation`")
 
 
 def _single(model, i):
