@@ -39,7 +39,8 @@ the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collo
 256 1024]`, `--starts 1.0 --lbfgs 6000`, `--weights 0.1 --starts 1.05 --lbfgs 4000`,
 `--weights 0.1 --starts 1.0 --lbfgs 4000`, `--weights 0.2 --starts 1.0 --lbfgs 4000`,
 `--starts 1.0 --lbfgs 4000 --collocation 1024` and `--weights 0.1 --starts 1.0 --lbfgs 4000
---size 128 8` (also with `--starts 1.05`, and `--starts 1.05 --lbfgs 6000`)
+--size 128 8` (also with `--starts 1.05`, and `--starts 1.05 --lbfgs 6000`), and both
+starts with `--collocation 1024` at that size
 (inverse rows of other weights, starts, budgets, densities and sizes are kept, also those
 another run of the script writes meanwhile)
 (steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
