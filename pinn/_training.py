@@ -180,7 +180,7 @@ def train(model, loss: Loss, sample: Callable, *, key, adam_steps: int = 2000,
     params, static = eqx.partition(model, eqx.is_inexact_array)
     adam_key, lbfgs_key = jax.random.split(key)
     # Folded in rather than split off, so the two stages keep the keys they always had;
-    # a large number, as fold_in(key, i) is split(key)'s i-th key for small i.
+    # a large number, as fold_in(key, 1) gave split(key)[1] exactly: L-BFGS's own batch.
     unseen_key = jax.random.fold_in(key, 2**31 - 1)
     history, rates, monitored = [], {}, []
     monitor_time = [0.0]

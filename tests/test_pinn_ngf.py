@@ -622,8 +622,8 @@ def test_paper_rad_rounds_train_in_rounds():
 def test_a_residual_far_larger_off_the_batch_is_named_and_not_converged():
     """`pinn_estimate`'s verdict on a network fitted to its collocation points: a
     residual term on unseen points above 1e-4 and 10x its batch's value is named (data
-    terms, judged against the noise elsewhere, are not); `pinn_estimate` counts a named
-    term against `converged`."""
+    terms, judged against the noise elsewhere, are not), and `pinn_estimate`'s verdict
+    is not converged for it."""
     from calib._pinn import ngf
 
     def info(unseen):
@@ -637,3 +637,9 @@ def test_a_residual_far_larger_off_the_batch_is_named_and_not_converged():
     assert ngf._fitted_to_batch(info({"pde0": 5e-6, "bc0": 1e-6, "data0": 1e-6})) == ""
     assert ngf._fitted_to_batch(info({"pde0": 5e-5, "bc0": 1e-6, "data0": 1e-6})) == ""
     assert ngf._fitted_to_batch(info({})) == ""
+    # The verdict: not converged, for that reason alone (its batch terms are small).
+    converged, message = ngf._verdict(info({"pde0": 0.5, "bc0": 1e-6, "data0": 1e-6}),
+                                      True, "")
+    assert not converged and note in message and "raise the budgets" not in message
+    assert ngf._verdict(info({"pde0": 2e-6, "bc0": 1e-6, "data0": 1e-6}), True, "") == \
+        (True, "budget; final loss 0.000e+00 after 0 Adam + 1 L-BFGS steps")

@@ -876,21 +876,28 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         misfit += _check_data(p, part, d, where)
     estimate = {k: float(v) for k, v in pinn.values(model.scalars).items()}
     finite = np.isfinite(info.loss) and all(np.isfinite(v) for v in estimate.values())
-    # The data terms are judged by `_check_data` against the noise; a perfect fit of noisy
-    # data leaves them near (sigma / U)^2, which may exceed 1e-4.
-    residuals = [v for k, v in info.parts.items() if not k.startswith(("data", "stress"))]
-    fitted_to_batch = _fitted_to_batch(info)
-    converged = bool(finite and max(residuals, default=0.0) < 1e-4 and not misfit
-                     and not fitted_to_batch)
-    message = (f"{info.stopped}; final loss {info.loss:.3e} after {info.adam_steps} Adam + "
-               f"{info.lbfgs_steps} L-BFGS steps" + misfit + fitted_to_batch
-               + ("" if converged else " (not converged: a residual term is above 1e-4; "
-                  "raise the budgets)"))
+    converged, message = _verdict(info, finite, misfit)
     params = {**known, **estimate}
     solutions = tuple(PinnSolution(d.scene, params, form.name, _single(model, i), p, info)
                       for i, (d, p) in enumerate(zip(data, problems, strict=True)))
     return PinnEstimate(estimate, info.wall_time, info.iterations, info.history, form.name,
                         converged, message, ratios, info, solutions)
+
+
+def _verdict(info, finite, misfit):
+    """(converged, message) of a trained estimate: finite, every residual term on its
+    batch below 1e-4, no misfit to the readings, and none far larger off the batch."""
+    # The data terms are judged by `_check_data` against the noise; a perfect fit of noisy
+    # data leaves them near (sigma / U)^2, which may exceed 1e-4.
+    residuals = [v for k, v in info.parts.items() if not k.startswith(("data", "stress"))]
+    on_batch = bool(finite and max(residuals, default=0.0) < 1e-4 and not misfit)
+    fitted_to_batch = _fitted_to_batch(info)
+    message = (f"{info.stopped}; final loss {info.loss:.3e} after {info.adam_steps} Adam + "
+               f"{info.lbfgs_steps} L-BFGS steps" + misfit + fitted_to_batch
+               # A network fitted to its batch has its own advice (more points), not this.
+               + ("" if on_batch else " (not converged: a residual term is above 1e-4; "
+                  "raise the budgets)"))
+    return on_batch and not fitted_to_batch, message
 
 
 def _fitted_to_batch(info, factor=10.0, floor=1e-4):
