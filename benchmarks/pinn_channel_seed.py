@@ -28,7 +28,12 @@ u's derivatives, so the two parts can pull apart.
    `Paper(rad_rounds=...)`); each row also
    measures the PDE term at the trained network on 4096 points it never saw
    (`fresh_residual`), so a network fitted to its collocation points rather than to
-   the equations shows.
+   the equations shows. `--save PATH` writes a row's trained network and A (PATH,
+   PATH.json); `--go-on PATH` trains on from them for `--lbfgs` more steps, with no seed
+   and no fit to it (pinn_estimate's `warm_start` = a paper `PinnSolution`; L-BFGS's
+   memory starts afresh): an hour-long row need not be run again from the start. On a
+   4 x 24 network with 32 points, 50 + 50 steps gave A +0.41 %, PDE term 0.62, where 100
+   steps at once gave +0.42 %, 0.59.
 3. symmetry: whether a network built symmetric about the centre line could hold the
    channel: the pressure at the two walls and the steady profile's distance from its
    mirror image.
@@ -40,7 +45,8 @@ the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collo
 `--weights 0.1 --starts 1.0 --lbfgs 4000`, `--weights 0.2 --starts 1.0 --lbfgs 4000`,
 `--starts 1.0 --lbfgs 4000 --collocation 1024` and `--weights 0.1 --starts 1.0 --lbfgs 4000
 --size 128 8` (also with `--starts 1.05`, and `--starts 1.05 --lbfgs 6000`), and both
-starts with `--collocation 1024` at that size
+starts with `--collocation 1024` at that size, and from the first stage with `--lbfgs
+8000` there
 (inverse rows of other weights, starts, budgets, densities and sizes are kept, also those
 another run of the script writes meanwhile)
 (steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
@@ -62,11 +68,22 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import calib  # noqa: E402
-from calib._pinn.ngf import Paper, pinn_estimate, pinn_forward  # noqa: E402
+import pinn  # noqa: E402
+from calib._forward.params import DEFAULT_T0, as_material  # noqa: E402
+from calib._pinn.ngf import (  # noqa: E402
+    NGFModel,
+    Paper,
+    PinnSolution,
+    _problem,
+    pinn_estimate,
+    pinn_forward,
+)
+from calib._pinn.problems import scene_scales  # noqa: E402
 
 CHANNEL = dict(A=0.48, mu_s=0.382, b=0.938)
 T = 0.5
@@ -126,30 +143,91 @@ def inverse(args):
     data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
     rows = []
     width, depth = args.size
-    for weight, factor, n_col in ((w, f, n) for w in args.weights for f in args.starts
-                                  for n in args.collocation):
+    combos = [(w, f, n) for w in args.weights for f in args.starts for n in args.collocation]
+    if (args.save or args.go_on) and len(combos) != 1:
+        raise SystemExit("--save and --go-on take one row: one weight, start and density")
+    for weight, factor, n_col in combos:
         began = time.perf_counter()
         start = FIRST_STAGE_A * factor
-        seed = calib.solve(scene, dict(CHANNEL, A=start),
-                           np.linspace(0.0, float(scene.H), 81),
-                           np.linspace(0.0, T, 201)[1:], model="inertial")
         form = Paper(hard_ic=True, time_map="log", w_data=1e4, fluidity_norm="absolute",
                      seed_fluidity_weight=weight, n_collocation=n_col, width=width,
                      depth=depth, rad_rounds=args.rad_rounds)
+        row = dict(weight=weight, A_start=start, lbfgs=args.lbfgs, collocation=n_col,
+                   size=f"{depth} x {width}", rad_rounds=args.rad_rounds)
+        before = dict(lbfgs=0, history=[], wall_s=0.0, row_s=0.0)
+        if args.go_on:
+            warm, before = _saved_solution(args.go_on, data, form, start, row)
+            init = None  # the saved A
+        else:
+            warm = calib.solve(scene, dict(CHANNEL, A=start),
+                               np.linspace(0.0, float(scene.H), 81),
+                               np.linspace(0.0, T, 201)[1:], model="inertial")
+            init = dict(A=start)
         est = pinn_estimate([data], ("A",), dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"]),
                             formulation=form, adam_steps=0, lbfgs_steps=args.lbfgs,
-                            learning_rate=1e-3, warm_start=seed, init=dict(A=start))
-        rows.append(dict(weight=weight, A_start=start, lbfgs=args.lbfgs, collocation=n_col,
-                         size=f"{depth} x {width}", rad_rounds=args.rad_rounds,
-                         A=est.estimate["A"],
-                         error=est.estimate["A"] / CHANNEL["A"] - 1, wall_s=est.wall_time,
-                         history=[(i, v["A"] / CHANNEL["A"] - 1)
-                                  for i, _, v in est.info.monitored],
-                         terms={k: float(v) for k, v in est.info.parts.items()},
-                         fresh=fresh_residual(est.solutions[0]),
-                         row_s=time.perf_counter() - began))
+                            learning_rate=1e-3, warm_start=warm, init=init)
+        done = before["lbfgs"]
+        row.update(lbfgs=done + args.lbfgs, A=est.estimate["A"],
+                   error=est.estimate["A"] / CHANNEL["A"] - 1,
+                   wall_s=before["wall_s"] + est.wall_time,
+                   history=before["history"] + [(done + i, v["A"] / CHANNEL["A"] - 1)
+                                                for i, _, v in est.info.monitored],
+                   terms={k: float(v) for k, v in est.info.parts.items()},
+                   fresh=fresh_residual(est.solutions[0]),
+                   row_s=before["row_s"] + time.perf_counter() - began)
+        if done:
+            row["went_on_at"] = done
+        if args.save:
+            _save(args.save, est.solutions[0], row, data)
+        rows.append(row)
         print(json.dumps(rows[-1]), flush=True)
     return rows
+
+
+# What a saved row must share with the run that goes on from it.
+_SAME = ("weight", "A_start", "collocation", "size", "rad_rounds")
+
+
+def _save(path, solution, row, data):
+    """The trained model (network and A) to `path` (equinox's leaves), and beside it,
+    in `path`.json, the row so far and the velocities at the readings: what `--go-on`
+    needs to go on from it, and to check that it got the same network back."""
+    eqx.tree_serialise_leaves(path, solution.model)
+    with open(path + ".json", "w") as f:
+        json.dump(dict(row, u_readings=_at_readings(solution, data).tolist()), f)
+
+
+def _saved_solution(path, data, form, start, row):
+    """The solution `--save` wrote to `path`, as a paper `PinnSolution` that
+    pinn_estimate's `warm_start` goes on training (its A included), and the row so far.
+    The model is read into one built as pinn_estimate builds it from the same readings,
+    formulation and starting A (so with the same scales), and checked: its velocities
+    at the readings must be the saved ones."""
+    with open(path + ".json") as f:
+        saved = json.load(f)
+    differ = [k for k in _SAME if saved.get(k, 0) != row[k]]
+    if differ:
+        raise SystemExit(f"--go-on {path}: its row has other {differ}: "
+                         f"{ {k: saved.get(k) for k in differ} }")
+    known = dict(mu_s=CHANNEL["mu_s"], b=CHANNEL["b"], t0=DEFAULT_T0)
+    scales = scene_scales(data.scene, as_material(dict(known, A=start)), float(np.max(data.t)),
+                          u_data=data.u)
+    problem = _problem(form, data.scene, scales)
+    like = NGFModel((problem.init(jax.random.key(0)),), {"A": pinn.Positive(start)},
+                    {k: jnp.asarray(v, float) for k, v in known.items()})
+    model = eqx.tree_deserialise_leaves(path, like)
+    A = float(pinn.values(model.scalars)["A"])
+    solution = PinnSolution(data.scene, dict(known, A=A), "paper", model, problem, None)
+    if not np.allclose(_at_readings(solution, data), saved["u_readings"], rtol=1e-12,
+                       atol=0.0):
+        raise SystemExit(f"--go-on {path}: the network read back does not give the "
+                         "velocities saved with it")
+    return solution, saved
+
+
+def _at_readings(solution, data):
+    return np.array([solution.u(np.array([y]), np.array([t]))[0, 0]
+                     for y, t in zip(data.y, data.t, strict=True)])
 
 
 def fresh_residual(solution, n_batches=16):
@@ -171,7 +249,7 @@ def fresh_residual(solution, n_batches=16):
 def _key(row):
     # Rows from before `--rad-rounds` ran without RAD.
     return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"], row["size"],
-            row.get("rad_rounds", 0))
+            row.get("rad_rounds", 0), row.get("went_on_at", 0))
 
 
 def markdown(result):
@@ -214,9 +292,10 @@ def markdown(result):
                 fresh = f"{r['fresh']['total']:.2g} ({worst} {r['fresh'][worst]:.2g})"
             rounds = r.get("rad_rounds", 0)
             rad = f", RAD {rounds} rounds" if rounds else ""
+            went_on = f" (went on at {r['went_on_at']})" if r.get("went_on_at") else ""
             lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
                          f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {r['size']} | "
-                         f"{r['collocation']}{rad} | {r['lbfgs']} | {hist} | "
+                         f"{r['collocation']}{rad} | {r['lbfgs']}{went_on} | {hist} | "
                          f"{r['A']:.4f} ({r['error']:+.2%}) | "
                          f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | {fresh} | "
                          f"{r['wall_s']:.0f} |")
@@ -266,4 +345,11 @@ if __name__ == "__main__":
                         help="inverse: L-BFGS in this many rounds, each on a batch drawn by "
                         "residual-based adaptive sampling (`Paper(rad_rounds=...)`; 0: one "
                         "fixed batch)")
+    parser.add_argument("--save", metavar="PATH",
+                        help="inverse: write the trained network and A to PATH (and the row "
+                        "so far to PATH.json), for a later --go-on")
+    parser.add_argument("--go-on", metavar="PATH",
+                        help="inverse: go on training, `--lbfgs` more steps, from the network "
+                        "and A that --save wrote to PATH (no seed, no fit to it); the row "
+                        "counts the steps before")
     main(parser.parse_args())

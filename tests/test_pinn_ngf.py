@@ -167,6 +167,36 @@ def test_paper_formulation_runs_and_its_loss_decreases():
     assert sol.u(np.linspace(0, float(calib.Shear().H), 5)).shape == (5,)
 
 
+def test_a_paper_estimate_goes_on_from_its_own_solution():
+    """warm_start = a paper-formulation PinnSolution trains on from its network and its
+    scalars (no fresh network, no fit to a guess): with no steps, and another seed, it
+    returns the same fields and A bit for bit (a fresh network of that seed differs);
+    and it names the mismatch when the formulation's network is another size, or the
+    window another."""
+    truth = PAPER_SHEAR_CASES[0]
+    data, known = _shear_data(truth, n=8), dict(mu_s=truth["mu_s"], b=truth["b"])
+    small = Paper(width=8, depth=2, n_collocation=32)
+    y = np.linspace(0.0, float(data.scene.H), 7)
+
+    def estimate(**options):
+        return pinn_estimate([data], ("A",), known, formulation=small, adam_steps=0,
+                             lbfgs_steps=0, **options)
+
+    first = estimate(init=dict(A=0.7), seed=0)
+    again = estimate(warm_start=first.solutions[0], seed=1)
+    assert again.estimate == first.estimate
+    np.testing.assert_array_equal(again.solutions[0].u(y), first.solutions[0].u(y))
+    fresh = estimate(seed=1)
+    assert fresh.estimate["A"] == 1.0 and np.max(np.abs(
+        fresh.solutions[0].u(y) - first.solutions[0].u(y))) > 1e-3 * float(np.max(data.u))
+    with pytest.raises(ValueError, match="same width, depth"):
+        pinn_estimate([data], ("A",), known, formulation=Paper(width=16, depth=2),
+                      adam_steps=0, lbfgs_steps=1, warm_start=first.solutions[0])
+    with pytest.raises(ValueError, match="same kind of scene and window"):
+        pinn_forward(data.scene, truth, formulation=small, t=0.01, adam_steps=0,
+                     lbfgs_steps=1, warm_start=first.solutions[0], check_branch=False)
+
+
 @pytest.mark.heavy
 def test_paper_fields_are_periodic_in_the_dummy_direction():
     """Paper(periodic_x=True) (default): x enters through (cos, sin)(2 pi x / H), so no

@@ -445,7 +445,13 @@ def _train(where, problems, formulation, g_inits, data, known, infer, init, adam
         if tau0 is not None and isinstance(p, ReducedProblem) and not p.transient:
             model = eqx.tree_at(lambda m, i=i: m.parts[i][1], model,
                                 pinn.Real(tau0, scale=p.scales.tau))
-    if targets is not None and any(t is not None for t in targets):
+    targets = tuple(targets or [None] * len(problems))
+    for i, target in enumerate(targets):
+        if isinstance(target, _TrainedPart):
+            model = eqx.tree_at(lambda m, i=i: m.parts[i], model,
+                                _go_on_from(where, model.parts[i], target.part))
+    targets = tuple(None if isinstance(t, _TrainedPart) else t for t in targets)
+    if any(t is not None for t in targets):
         model = _pretrain(model, problems, targets, keys[0], 500, progress)
     loss = _loss(problems, formulation, g_inits, data)
     sample = _sampler(problems, data)
@@ -544,8 +550,30 @@ def _merged(infos):
 
 
 _WARM = "'auto', 'spectral', 'local', 'none', None or a steady calib.Solution"
-_WARM_PAPER = ("'auto', 'none', None, 'reduced', a reduced-formulation PinnSolution or a "
-               "calib.Solution")
+_WARM_PAPER = ("'auto', 'none', None, 'reduced', a reduced-formulation PinnSolution, a "
+               "calib.Solution or a paper-formulation PinnSolution to train on from")
+
+
+@dataclasses.dataclass(frozen=True)
+class _TrainedPart:
+    """A trained paper network to go on training from (`warm_start` = a paper
+    `PinnSolution`): taken as it is, with its own output scales and constraints, in place
+    of a fresh network and its fit to a guess."""
+
+    part: tuple
+
+
+def _go_on_from(where, fresh, trained):
+    """`trained` in place of the freshly initialised `fresh`, once their arrays agree in
+    number and shape (the same width, depth and inputs)."""
+    shapes = lambda part: [x.shape for x in jax.tree.leaves(eqx.filter(part, eqx.is_array))]  # noqa: E731
+    if shapes(fresh) != shapes(trained):
+        raise ValueError(f"{where}: a paper `warm_start` PinnSolution goes on training its "
+                         "own network, so the formulation's network must have the same "
+                         "width, depth and inputs (`Paper(width=..., depth=..., "
+                         "periodic_x=..., time_features=...)`) as the one it was trained "
+                         "with")
+    return trained
 
 
 def _describe(warm_start):
@@ -568,6 +596,15 @@ def _paper_target(where, warm_start, problem, material):
                                   adam_steps=2000, lbfgs_steps=8000 if T else 3000,
                                   warm_start="auto", check_branch=False)
     key = jax.random.key(1)
+    if isinstance(warm_start, PinnSolution) and warm_start.formulation == "paper":
+        # Going on from a trained paper network (e.g. a fit stopped at its budget).
+        if warm_start.problem.scales.T != T or type(warm_start.scene) is not type(
+                problem.scene):
+            raise ValueError(f"{where}: a paper-formulation PinnSolution goes on training "
+                             f"only in the same kind of scene and window (t = {T}), got a "
+                             f"{type(warm_start.scene).__name__}'s at t = "
+                             f"{warm_start.problem.scales.T}")
+        return _TrainedPart(warm_start.model.parts[0])
     if isinstance(warm_start, PinnSolution):
         if warm_start.formulation != "reduced" or warm_start.problem.scales.T != T:
             raise ValueError(f"{where}: a PinnSolution seeds the paper formulation only "
@@ -685,6 +722,10 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             lithostatic P, sigma_xy = -tau and log g over 2000 Adam + 500 L-BFGS
             steps), a reduced `PinnSolution` of the same window or a `calib.Solution`
             (steady, or a transient that covers the window); "auto" is no seed there.
+            A paper-formulation `PinnSolution` of the same kind of scene and window is
+            trained on from its network as it is (no fit to a guess; the formulation's
+            width, depth and inputs must be its own): a run stopped at its budget goes
+            on, with Adam's moments and L-BFGS's memory afresh.
             From a random start the paper's start-up settles far from the reference;
             the reduced seed puts it in the basin of the true start-up
             (benchmarks/pinn_diagnosis.py, benchmarks/results/pinn.md).
@@ -773,7 +814,10 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
             the data pull the fields to their own branch, and a fit that still misses
             the data raises `PinnBranchError`. The paper formulation takes "reduced"
             (the reduced forward PINN at the starting guess, see `pinn_forward`) or
-            one seed per dataset as there; "auto" is no seed.
+            one seed per dataset as there; "auto" is no seed. A paper-formulation
+            `PinnSolution` (e.g. an earlier estimate's `solutions[i]`, stopped at its
+            budget) goes on training from its network, and from its scalars unless
+            `init` gives them (Adam's moments and L-BFGS's memory start afresh).
 
     Returns:
         `PinnEstimate`.
@@ -819,6 +863,12 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         raise ValueError(f"{where}: `init` has keys {sorted(set(init) - set(infer))} that "
                          "are not inferred")
     start = {k: float(init.get(k, _DEFAULT_INIT[k])) for k in infer}
+    # Going on from a trained paper network: from its scalars too, unless `init` says.
+    carried = [w for w in (warm_start if isinstance(warm_start, list | tuple)
+                           else [warm_start])
+               if isinstance(w, PinnSolution) and w.formulation == "paper"]
+    if carried:
+        start.update({k: float(carried[0].params[k]) for k in infer if k not in init})
     for k, v in start.items():
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{where}: `init[{k!r}]` must be a finite positive number")
