@@ -189,12 +189,26 @@ def test_a_paper_estimate_goes_on_from_its_own_solution():
     fresh = estimate(seed=1)
     assert fresh.estimate["A"] == 1.0 and np.max(np.abs(
         fresh.solutions[0].u(y) - first.solutions[0].u(y))) > 1e-3 * float(np.max(data.u))
+    # `init` still says where the scalars start.
+    assert estimate(warm_start=first.solutions[0], init=dict(A=0.9)).estimate["A"] == \
+        pytest.approx(0.9, rel=1e-12)
     with pytest.raises(ValueError, match="same width, depth"):
         pinn_estimate([data], ("A",), known, formulation=Paper(width=16, depth=2),
                       adam_steps=0, lbfgs_steps=1, warm_start=first.solutions[0])
-    with pytest.raises(ValueError, match="same kind of scene and window"):
+    with pytest.raises(ValueError, match="`hard_bc` must be its own: hard_bc=False"):
+        pinn_estimate([data], ("A",), known, formulation=Paper(width=8, depth=2,
+                                                                hard_bc=True),
+                      adam_steps=0, lbfgs_steps=1, warm_start=first.solutions[0])
+    with pytest.raises(ValueError, match="same scene and window"):
         pinn_forward(data.scene, truth, formulation=small, t=0.01, adam_steps=0,
                      lbfgs_steps=1, warm_start=first.solutions[0], check_branch=False)
+    taller = calib.Shear(H=1.5 * float(data.scene.H))
+    with pytest.raises(ValueError, match="other scene values"):
+        pinn_forward(taller, truth, formulation=small, adam_steps=0, lbfgs_steps=1,
+                     warm_start=first.solutions[0], check_branch=False)
+    with pytest.raises(ValueError, match="give a list, one per dataset"):
+        pinn_estimate([data, data], ("A",), known, formulation=small, adam_steps=0,
+                      lbfgs_steps=1, warm_start=first.solutions[0])
 
 
 @pytest.mark.heavy

@@ -558,9 +558,35 @@ _WARM_PAPER = ("'auto', 'none', None, 'reduced', a reduced-formulation PinnSolut
 class _TrainedPart:
     """A trained paper network to go on training from (`warm_start` = a paper
     `PinnSolution`): taken as it is, with its own output scales and constraints, in place
-    of a fresh network and its fit to a guess."""
+    of a fresh network and its fit to a guess, and trained under the scales it was
+    trained under (`_with_own_scales`)."""
 
     part: tuple
+    scales: object
+
+
+# The options that shape a paper network's inputs and outputs (its width and depth are
+# checked through its arrays' shapes).
+_NETWORK_FORM = ("periodic_x", "time_features", "time_map", "hard_ic", "hard_bc")
+
+
+def _is_paper_solution(warm_start):
+    return isinstance(warm_start, PinnSolution) and warm_start.formulation == "paper"
+
+
+def _same_scene(a, b):
+    leaves = lambda s: jax.tree.leaves(s)  # noqa: E731
+    return (type(a) is type(b) and jax.tree.structure(a) == jax.tree.structure(b)
+            and all(np.array_equal(np.asarray(x), np.asarray(y))
+                    for x, y in zip(leaves(a), leaves(b), strict=True)))
+
+
+def _with_own_scales(form, problems, targets):
+    """Each problem whose network goes on training (`_TrainedPart`) rebuilt with the
+    scales that network was trained under: a new guess of mu_s, say, would otherwise
+    reweight its loss."""
+    return tuple(_problem(form, p.scene, t.scales) if isinstance(t, _TrainedPart) else p
+                 for p, t in zip(problems, targets, strict=True))
 
 
 def _go_on_from(where, fresh, trained):
@@ -596,15 +622,24 @@ def _paper_target(where, warm_start, problem, material):
                                   adam_steps=2000, lbfgs_steps=8000 if T else 3000,
                                   warm_start="auto", check_branch=False)
     key = jax.random.key(1)
-    if isinstance(warm_start, PinnSolution) and warm_start.formulation == "paper":
-        # Going on from a trained paper network (e.g. a fit stopped at its budget).
-        if warm_start.problem.scales.T != T or type(warm_start.scene) is not type(
-                problem.scene):
+    if _is_paper_solution(warm_start):
+        # Going on from a trained paper network (e.g. a fit stopped at its budget). Its
+        # output carries its scene (walls, pressure, scales) and its constraints.
+        if warm_start.problem.scales.T != T or not _same_scene(warm_start.scene,
+                                                               problem.scene):
             raise ValueError(f"{where}: a paper-formulation PinnSolution goes on training "
-                             f"only in the same kind of scene and window (t = {T}), got a "
-                             f"{type(warm_start.scene).__name__}'s at t = "
-                             f"{warm_start.problem.scales.T}")
-        return _TrainedPart(warm_start.model.parts[0])
+                             f"only in the same scene and window (t = {T}), got one of a "
+                             f"{type(warm_start.scene).__name__} at t = "
+                             f"{warm_start.problem.scales.T}, or of other scene values")
+        differ = [k for k in _NETWORK_FORM if getattr(warm_start.problem.options, k)
+                  != getattr(problem.options, k)]
+        if differ:
+            raise ValueError(f"{where}: a paper-formulation PinnSolution goes on training "
+                             "its own network, so the formulation's "
+                             + ", ".join(f"`{k}`" for k in differ) + " must be its own: "
+                             + ", ".join(f"{k}={getattr(warm_start.problem.options, k)!r}"
+                                         for k in differ))
+        return _TrainedPart(warm_start.model.parts[0], warm_start.problem.scales)
     if isinstance(warm_start, PinnSolution):
         if warm_start.formulation != "reduced" or warm_start.problem.scales.T != T:
             raise ValueError(f"{where}: a PinnSolution seeds the paper formulation only "
@@ -722,10 +757,11 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
             lithostatic P, sigma_xy = -tau and log g over 2000 Adam + 500 L-BFGS
             steps), a reduced `PinnSolution` of the same window or a `calib.Solution`
             (steady, or a transient that covers the window); "auto" is no seed there.
-            A paper-formulation `PinnSolution` of the same kind of scene and window is
-            trained on from its network as it is (no fit to a guess; the formulation's
-            width, depth and inputs must be its own): a run stopped at its budget goes
-            on, with Adam's moments and L-BFGS's memory afresh.
+            A paper-formulation `PinnSolution` of the same scene and window is trained
+            on from its network as it is, under its own scales (no fit to a guess; the
+            formulation's width, depth, inputs and hard constraints must be its own): a
+            run stopped at its budget goes on, with Adam's moments and L-BFGS's memory
+            afresh.
             From a random start the paper's start-up settles far from the reference;
             the reduced seed puts it in the basin of the true start-up
             (benchmarks/pinn_diagnosis.py, benchmarks/results/pinn.md).
@@ -764,6 +800,7 @@ def pinn_forward(scene, params, *, formulation="reduced", t=None, adam_steps: in
     problem = _problem(form, scene, scales)
     g_init = float(1e-2 * scene.g_scale())
     target, tau0 = _warm_target(where, warm_start, problem, material)
+    (problem,) = _with_own_scales(form, (problem,), (target,))
     if monitor is not None and not callable(monitor):
         raise ValueError(f"{where}: `monitor` must be a function of a PinnSolution, got "
                          f"{type(monitor).__name__}")
@@ -816,8 +853,10 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
             (the reduced forward PINN at the starting guess, see `pinn_forward`) or
             one seed per dataset as there; "auto" is no seed. A paper-formulation
             `PinnSolution` (e.g. an earlier estimate's `solutions[i]`, stopped at its
-            budget) goes on training from its network, and from its scalars unless
-            `init` gives them (Adam's moments and L-BFGS's memory start afresh).
+            budget; in a list, one per dataset, for several) goes on training from its
+            network, under the scales it was trained under, and from its scalars
+            unless `init` gives them (Adam's moments and L-BFGS's memory start afresh;
+            its scene, window and network form must be this problem's).
 
     Returns:
         `PinnEstimate`.
@@ -863,15 +902,24 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         raise ValueError(f"{where}: `init` has keys {sorted(set(init) - set(infer))} that "
                          "are not inferred")
     start = {k: float(init.get(k, _DEFAULT_INIT[k])) for k in infer}
-    # Going on from a trained paper network: from its scalars too, unless `init` says.
-    carried = [w for w in (warm_start if isinstance(warm_start, list | tuple)
-                           else [warm_start])
-               if isinstance(w, PinnSolution) and w.formulation == "paper"]
-    if carried:
-        start.update({k: float(carried[0].params[k]) for k in infer if k not in init})
     for k, v in start.items():
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{where}: `init[{k!r}]` must be a finite positive number")
+    seeds = warm_start if isinstance(warm_start, list | tuple) else [warm_start] * len(data)
+    if len(seeds) != len(data):
+        raise ValueError(f"{where}: `warm_start` lists {len(seeds)} seeds for {len(data)} "
+                         "datasets")
+    # Going on from trained paper networks: from their scalars too, unless `init` says.
+    carried = [w for w in seeds if isinstance(w, PinnSolution) and w.formulation == "paper"]
+    if carried and not isinstance(warm_start, list | tuple) and len(data) > 1:
+        raise ValueError(f"{where}: a paper PinnSolution as `warm_start` is one dataset's "
+                         f"network; for {len(data)} datasets give a list, one per dataset")
+    for k in (k for k in infer if k not in init and carried):
+        values = {float(w.params[k]) for w in carried}
+        if len(values) > 1:
+            raise ValueError(f"{where}: the PinnSolutions in `warm_start` disagree on {k} "
+                             f"({sorted(values)}); say where it starts with `init`")
+        start[k] = values.pop()
     form = as_formulation(formulation)
     adam_steps = _check_budget(where, "adam_steps", adam_steps)
     lbfgs_steps = _check_budget(where, "lbfgs_steps", lbfgs_steps)
@@ -897,11 +945,7 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                 "every A, so it bounds A (e.g. above a channel's critical A_c) but gives a "
                 "point estimate nothing to fit. Use calib.fit, whose likelihood handles "
                 "no-flow data.")
-    seeds = warm_start if isinstance(warm_start, list | tuple) else [warm_start] * len(data)
-    if len(seeds) != len(data):
-        raise ValueError(f"{where}: `warm_start` lists {len(seeds)} seeds for {len(data)} "
-                         "datasets")
-    if "A" in infer and "A" not in init:
+    if "A" in infer and "A" not in init and not carried:
         # A default start above a channel's critical A_c is a rigid state (a scene that
         # can stop): start A where the seed flows (lowered by 0.8 until it does), so
         # fields and A agree.
@@ -913,6 +957,7 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
                     start["A"] = A_flow
                     guess = as_material({**known, **start})
     warm = [_warm_target(where, w, p, guess) for w, p in zip(seeds, problems, strict=True)]
+    problems = list(_with_own_scales(form, problems, [w[0] for w in warm]))
     model, info, ratios = _train(where, tuple(problems), form, tuple(g_inits), tuple(data),
                                  known, infer, start, adam_steps, lbfgs_steps, seed,
                                  progress, learning_rate, tol,
