@@ -193,8 +193,9 @@ class Paper(eqx.Module):
       higher it runs on to -14 %; the stall is a network fitted to its 256 residual
       points (PDE term 0.037 on them, 1.4e4 on fresh ones; with 1024 it falls to -22 %),
       and with 0.1 it ends -2 to -3 % from both starts, -0.93 % at width 128 and depth 8
-      (with 1024 points it turns at -0.83 % and rises again, -0.61 % at 4000 steps,
-      and from +5 % it is at +1.11 % and falling;
+      (with 1024 points it turns at -0.83 % and rises again, through the truth at
+      4750 steps to +4.54 % at 8000 and still rising, and from +5 % it is at +1.11 %
+      at 4000 and falling: A wanders by ~5 % as the network trains;
       benchmarks/pinn_channel_seed.py, results/pinn_channel_seed.md).
 
     From a random start every variant settles on the same state without a band. It is
