@@ -192,7 +192,7 @@ def test_a_paper_estimate_goes_on_from_its_own_solution():
     # `init` still says where the scalars start.
     assert estimate(warm_start=first.solutions[0], init=dict(A=0.9)).estimate["A"] == \
         pytest.approx(0.9, rel=1e-12)
-    with pytest.raises(ValueError, match="same width, depth"):
+    with pytest.raises(ValueError, match="same width and depth"):
         pinn_estimate([data], ("A",), known, formulation=Paper(width=16, depth=2),
                       adam_steps=0, lbfgs_steps=1, warm_start=first.solutions[0])
     with pytest.raises(ValueError, match="`hard_bc` must be its own: hard_bc=False"):
@@ -209,6 +209,46 @@ def test_a_paper_estimate_goes_on_from_its_own_solution():
     with pytest.raises(ValueError, match="give a list, one per dataset"):
         pinn_estimate([data, data], ("A",), known, formulation=small, adam_steps=0,
                       lbfgs_steps=1, warm_start=first.solutions[0])
+    other = estimate(init=dict(A=0.9), seed=0)
+    with pytest.raises(ValueError, match="disagree on A"):
+        pinn_estimate([data, data], ("A",), known, formulation=small, adam_steps=0,
+                      lbfgs_steps=1, warm_start=[first.solutions[0], other.solutions[0]])
+
+
+def test_going_on_keeps_the_carried_a_and_the_networks_own_scales(monkeypatch):
+    """With a paper PinnSolution in a `warm_start` list, A starts at its value even where
+    another dataset (a steady channel, which can stop) would have it lowered to where
+    the spectral seed flows; and the loss keeps the scales the network was trained
+    under, though another known mu_s would give others. Stopped before training."""
+    from calib._pinn import ngf
+
+    truth = PAPER_SHEAR_CASES[0]
+    data, known = _shear_data(truth, n=8), dict(mu_s=truth["mu_s"], b=truth["b"])
+    small = Paper(width=8, depth=2, n_collocation=32)
+    scene = calib.Channel()
+    channel = calib.Data(scene, np.linspace(0.1, 0.9, 5) * float(scene.H), np.ones(5) * 1e-2)
+    trained = pinn_estimate([data], ("A",), known, formulation=small, adam_steps=0,
+                            lbfgs_steps=0, init=dict(A=0.7)).solutions[0]
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def train(where, problems, formulation, g_inits, data, known, infer, init, *rest,
+              **options):
+        seen.update(A=init["A"], scales=problems[0].scales)
+        raise Stop
+
+    monkeypatch.setattr(ngf, "_spectral_seed", lambda scene, material: ("flows", 0.1))
+    monkeypatch.setattr(ngf, "_train", train)
+    with pytest.raises(Stop):
+        pinn_estimate([data, channel], ("A",), dict(known, mu_s=1.5 * known["mu_s"]),
+                      formulation=small, warm_start=[trained, "auto"])
+    assert seen["A"] == trained.params["A"]
+    assert seen["scales"] is trained.problem.scales
+    fresh = ngf._scene_scales(data.scene, ngf.as_material(dict(
+        known, mu_s=1.5 * known["mu_s"], A=0.7, t0=ngf.DEFAULT_T0)), None, u_data=data.u)
+    assert fresh != trained.problem.scales  # what the loss would have had
 
 
 @pytest.mark.heavy

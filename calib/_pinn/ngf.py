@@ -16,6 +16,7 @@ import dataclasses
 import math
 import warnings
 from collections.abc import Mapping
+from typing import TypeGuard
 
 import equinox as eqx
 import jax
@@ -570,15 +571,8 @@ class _TrainedPart:
 _NETWORK_FORM = ("periodic_x", "time_features", "time_map", "hard_ic", "hard_bc")
 
 
-def _is_paper_solution(warm_start):
+def _is_paper_solution(warm_start) -> TypeGuard[PinnSolution]:
     return isinstance(warm_start, PinnSolution) and warm_start.formulation == "paper"
-
-
-def _same_scene(a, b):
-    leaves = lambda s: jax.tree.leaves(s)  # noqa: E731
-    return (type(a) is type(b) and jax.tree.structure(a) == jax.tree.structure(b)
-            and all(np.array_equal(np.asarray(x), np.asarray(y))
-                    for x, y in zip(leaves(a), leaves(b), strict=True)))
 
 
 def _with_own_scales(form, problems, targets):
@@ -591,14 +585,13 @@ def _with_own_scales(form, problems, targets):
 
 def _go_on_from(where, fresh, trained):
     """`trained` in place of the freshly initialised `fresh`, once their arrays agree in
-    number and shape (the same width, depth and inputs)."""
+    number and shape (the same width and depth; the inputs are `_NETWORK_FORM`'s)."""
     shapes = lambda part: [x.shape for x in jax.tree.leaves(eqx.filter(part, eqx.is_array))]  # noqa: E731
     if shapes(fresh) != shapes(trained):
         raise ValueError(f"{where}: a paper `warm_start` PinnSolution goes on training its "
                          "own network, so the formulation's network must have the same "
-                         "width, depth and inputs (`Paper(width=..., depth=..., "
-                         "periodic_x=..., time_features=...)`) as the one it was trained "
-                         "with")
+                         "width and depth (`Paper(width=..., depth=...)`) as the one it "
+                         "was trained with")
     return trained
 
 
@@ -625,8 +618,8 @@ def _paper_target(where, warm_start, problem, material):
     if _is_paper_solution(warm_start):
         # Going on from a trained paper network (e.g. a fit stopped at its budget). Its
         # output carries its scene (walls, pressure, scales) and its constraints.
-        if warm_start.problem.scales.T != T or not _same_scene(warm_start.scene,
-                                                               problem.scene):
+        if warm_start.problem.scales.T != T or eqx.tree_equal(warm_start.scene,
+                                                              problem.scene) is not True:
             raise ValueError(f"{where}: a paper-formulation PinnSolution goes on training "
                              f"only in the same scene and window (t = {T}), got one of a "
                              f"{type(warm_start.scene).__name__} at t = "
@@ -910,7 +903,7 @@ def pinn_estimate(datasets, infer=("A",), known: Mapping | None = None, *,
         raise ValueError(f"{where}: `warm_start` lists {len(seeds)} seeds for {len(data)} "
                          "datasets")
     # Going on from trained paper networks: from their scalars too, unless `init` says.
-    carried = [w for w in seeds if isinstance(w, PinnSolution) and w.formulation == "paper"]
+    carried = [w for w in seeds if _is_paper_solution(w)]
     if carried and not isinstance(warm_start, list | tuple) and len(data) > 1:
         raise ValueError(f"{where}: a paper PinnSolution as `warm_start` is one dataset's "
                          f"network; for {len(data)} datasets give a list, one per dataset")
