@@ -34,9 +34,17 @@ u's derivatives, so the two parts can pull apart.
    memory starts afresh): an hour-long row need not be run again from the start. On a
    4 x 24 network with 32 points, 50 + 50 steps gave A +0.41 %, PDE term 0.62, where 100
    steps at once gave +0.42 %, 0.59.
+   `--w-data` sets the data term's weight (1e4). Each row also holds the network as
+   L-BFGS left it and sets A to 0.48 x (1 + d), d from -5 % to +5 %
+   (`residual_in_a`): the PDE term on the fresh points against its value at the
+   trained A, i.e. how sharply the equations alone tell A's values apart there.
 3. symmetry: whether a network built symmetric about the centre line could hold the
    channel: the pressure at the two walls and the steady profile's distance from its
    mirror image.
+4. sensitivity: what the readings tell of A: the inertial start-up at the inverse's
+   100 readings with A = 0.48 x (1 + d) against A = 0.48, of the peak (12 s). A 0.5 %
+   change of A moves the readings by 0.52 % of the peak (rms): a network that is to
+   hold A within 0.5 % must tell fields that far apart.
 
 Run: `python benchmarks/pinn_channel_seed.py [--parts steady symmetry inverse] [--weights
 0.03]`;
@@ -133,14 +141,20 @@ def symmetry(args):
     return row
 
 
-def inverse(args):
-    scene = calib.Channel()
+def _readings(scene):
+    """The inverse's readings: the inertial start-up (A = 0.48) at 10 heights and 10
+    times up to T, noise-free."""
     yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
     td = np.linspace(0.0, T, 11)[1:]
     u = np.asarray(calib.simulate(scene, CHANNEL, jnp.asarray(yd), jnp.asarray(td),
                                   model="inertial"))
     Y, Tt = np.meshgrid(yd, td)
-    data = calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
+    return calib.Data(scene, Y.ravel(), u.ravel(), t=Tt.ravel())
+
+
+def inverse(args):
+    scene = calib.Channel()
+    data = _readings(scene)
     rows = []
     width, depth = args.size
     combos = [(w, f, n) for w in args.weights for f in args.starts for n in args.collocation]
@@ -149,11 +163,12 @@ def inverse(args):
     for weight, factor, n_col in combos:
         began = time.perf_counter()
         start = FIRST_STAGE_A * factor
-        form = Paper(hard_ic=True, time_map="log", w_data=1e4, fluidity_norm="absolute",
+        form = Paper(hard_ic=True, time_map="log", w_data=args.w_data, fluidity_norm="absolute",
                      seed_fluidity_weight=weight, n_collocation=n_col, width=width,
                      depth=depth, rad_rounds=args.rad_rounds)
         row = dict(weight=weight, A_start=start, lbfgs=args.lbfgs, collocation=n_col,
-                   size=f"{depth} x {width}", rad_rounds=args.rad_rounds)
+                   size=f"{depth} x {width}", rad_rounds=args.rad_rounds,
+                   w_data=args.w_data)
         before = dict(lbfgs=0, history=[], wall_s=0.0, row_s=0.0)
         if args.go_on:
             warm, before = _saved_solution(args.go_on, data, form, start, row)
@@ -174,6 +189,7 @@ def inverse(args):
                                                 for i, _, v in est.info.monitored],
                    terms={k: float(v) for k, v in est.info.parts.items()},
                    fresh=fresh_residual(est.solutions[0]),
+                   a_profile=residual_in_a(est.solutions[0]),
                    row_s=before["row_s"] + time.perf_counter() - began)
         if done:
             row["went_on_at"] = done
@@ -185,7 +201,9 @@ def inverse(args):
 
 
 # What a saved row must share with the run that goes on from it.
-_SAME = ("weight", "A_start", "collocation", "size", "rad_rounds")
+_SAME = ("weight", "A_start", "collocation", "size", "rad_rounds", "w_data")
+# Rows from before `--w-data` ran with this data weight.
+_W_DATA = 1e4
 
 
 def _save(path, solution, row, data):
@@ -205,7 +223,7 @@ def _saved_solution(path, data, form, start, row):
     at the readings must be the saved ones."""
     with open(path + ".json") as f:
         saved = json.load(f)
-    differ = [k for k in _SAME if saved.get(k, 0) != row[k]]
+    differ = [k for k in _SAME if saved.get(k, _W_DATA if k == "w_data" else 0) != row[k]]
     if differ:
         raise SystemExit(f"--go-on {path}: its row has other {differ}: "
                          f"{ {k: saved.get(k) for k in differ} }")
@@ -246,10 +264,50 @@ def fresh_residual(solution, n_batches=16):
                    for j, name in enumerate(problem.equations)})
 
 
+# A's offsets from the truth at which `residual_in_a` holds the trained network.
+PROFILE = (-0.05, -0.02, -0.01, -0.005, 0.0, 0.005, 0.01, 0.02, 0.05)
+
+
+def residual_in_a(solution, n_batches=16):
+    """The PDE term on `fresh_residual`'s points at the trained network held as it is,
+    with A set to the truth times 1 + each of `PROFILE` and to the trained A: how much
+    the equations alone, at the network L-BFGS ended on, tell A's values apart. A term
+    that rises by a small fraction of itself from the trained A to the truth is a loss
+    that cannot hold A there (the data term does not see A)."""
+    problem, part = solution.problem, solution.model.parts[0]
+    material = solution.model.material()
+    x = jnp.concatenate([problem.sample(jax.random.key(10_000 + k))["pde"]
+                         for k in range(n_batches)])
+    term = eqx.filter_jit(lambda A: jnp.mean(jnp.square(problem.residual(
+        part, eqx.tree_at(lambda m: m.A, material, A), x))))
+    trained = float(material.A)
+    return dict(trained=float(term(jnp.asarray(trained))),
+                at=[(d, float(term(jnp.asarray(CHANNEL["A"] * (1 + d))))) for d in PROFILE])
+
+
+def sensitivity(args):
+    """How much the readings themselves tell A's values apart: the inertial start-up at
+    the 100 readings (`inverse`'s) with A = 0.48 times 1 + d, against A = 0.48, of the
+    peak (max and root mean square over the readings)."""
+    scene = calib.Channel()
+    data = _readings(scene)
+    y, t = jnp.asarray(np.unique(data.y)), jnp.asarray(np.unique(data.t))
+    at = lambda A: np.asarray(calib.simulate(scene, dict(CHANNEL, A=A), y, t,  # noqa: E731
+                                             model="inertial"))
+    u = at(CHANNEL["A"])
+    peak = float(np.max(np.abs(u)))
+    rows = []
+    for d in (-0.05, -0.01, -0.005, 0.005, 0.01, 0.05):
+        du = np.abs(at(CHANNEL["A"] * (1 + d)) - u) / peak
+        rows.append(dict(d=d, max=float(du.max()), rms=float(np.sqrt(np.mean(du**2)))))
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
 def _key(row):
     # Rows from before `--rad-rounds` ran without RAD.
     return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"], row["size"],
-            row.get("rad_rounds", 0), row.get("went_on_at", 0))
+            row.get("rad_rounds", 0), row.get("went_on_at", 0), row.get("w_data", _W_DATA))
 
 
 def markdown(result):
@@ -275,7 +333,7 @@ def markdown(result):
                   f"u(H - y), its peak at y/H = {r['y_peak']:.3f}.", ""]
     if result.get("inverse"):
         lines += ["## The late two-stage channel inverse (w_data 1e4; the first stage "
-                  "gave A = 0.4815)", "",
+                  "gave A = 0.4815; rows of another w_data say so)", "",
                   "PDE term on fresh points: the term at the trained network on 16 new "
                   "draws of the sampler (—: not measured in that run), its largest "
                   "equation in brackets.", "",
@@ -293,12 +351,39 @@ def markdown(result):
             rounds = r.get("rad_rounds", 0)
             rad = f", RAD {rounds} rounds" if rounds else ""
             went_on = f" (went on at {r['went_on_at']})" if r.get("went_on_at") else ""
-            lines.append(f"| {r['weight']:g} | {r['A_start']:.4f} "
+            w_data = r.get("w_data", _W_DATA)
+            weight = f"{r['weight']:g}" + (f" (w_data {w_data:g})" if w_data != _W_DATA
+                                          else "")
+            lines.append(f"| {weight} | {r['A_start']:.4f} "
                          f"({r['A_start'] / CHANNEL['A'] - 1:+.2%}) | {r['size']} | "
                          f"{r['collocation']}{rad} | {r['lbfgs']}{went_on} | {hist} | "
                          f"{r['A']:.4f} ({r['error']:+.2%}) | "
                          f"{r['terms']['data0']:.2g} | {r['terms']['pde0']:.2g} | {fresh} | "
                          f"{r['wall_s']:.0f} |")
+        profiled = [r for r in result["inverse"] if "a_profile" in r]
+        if profiled:
+            lines += ["", "### The PDE term at the trained network, A moved", "",
+                      "The term on the fresh points with the network held as L-BFGS left "
+                      "it and A set to 0.48 times 1 + each offset (`residual_in_a`), as a "
+                      "ratio to the term at the trained A.", "",
+                      "| row (weight, from, size, points, L-BFGS) | trained A's error | "
+                      + " | ".join(f"{d:+.1%}" for d in PROFILE) + " |",
+                      "|---|---|" + "---|" * len(PROFILE)]
+            for r in profiled:
+                p = r["a_profile"]
+                lines.append(
+                    f"| {r['weight']:g}, {r['A_start']:.4f}, {r['size']}, "
+                    f"{r['collocation']}, {r['lbfgs']} | {r['error']:+.2%} | "
+                    + " | ".join(f"{v / p['trained']:.3f}" for _, v in p["at"]) + " |")
+        lines.append("")
+    if result.get("sensitivity"):
+        lines += ["## What the readings tell of A", "",
+                  "The inertial start-up at the inverse's 100 readings with A = 0.48 "
+                  "times 1 + d, against A = 0.48, of the peak (`sensitivity`).", "",
+                  "| d | max | rms |", "|---|---|---|"]
+        lines += [f"| {r['d']:+.1%} | {r['max']:.2e} | {r['rms']:.2e} |"
+                  for r in result["sensitivity"]]
+        lines.append("")
     return "\n".join(lines) + "\n"
 
 
@@ -306,7 +391,8 @@ def main(args):
     path = os.path.join(args.out, "pinn_channel_seed.json")
     result = {}
     for part in args.parts:
-        rows = {"steady": steady, "symmetry": symmetry, "inverse": inverse}[part](args)
+        rows = {"steady": steady, "symmetry": symmetry, "inverse": inverse,
+                "sensitivity": sensitivity}[part](args)
         # Read only now, so that rows another run wrote meanwhile are kept: parts not
         # rerun keep their results, and so do inverse rows of other starts, budgets or
         # densities.
@@ -328,7 +414,7 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.path.join(_HERE, "results"))
     parser.add_argument("--parts", nargs="+", default=["steady", "symmetry", "inverse"],
-                        choices=["steady", "symmetry", "inverse"])
+                        choices=["steady", "symmetry", "inverse", "sensitivity"])
     parser.add_argument("--weights", type=float, nargs="+", default=[0.03])
     parser.add_argument("--starts", type=float, nargs="+", default=[1.0, 1.05],
                         help="inverse: A's starting values (and the seed's A), as factors "
@@ -345,6 +431,8 @@ if __name__ == "__main__":
                         help="inverse: L-BFGS in this many rounds, each on a batch drawn by "
                         "residual-based adaptive sampling (`Paper(rad_rounds=...)`; 0: one "
                         "fixed batch)")
+    parser.add_argument("--w-data", type=float, default=_W_DATA,
+                        help="inverse: the data term's weight (`Paper(w_data=...)`)")
     parser.add_argument("--save", metavar="PATH",
                         help="inverse: write the trained network and A to PATH (and the row "
                         "so far to PATH.json), for a later --go-on")
