@@ -310,6 +310,12 @@ def _key(row):
             row.get("rad_rounds", 0), row.get("went_on_at", 0), row.get("w_data", _W_DATA))
 
 
+def _table(header, rows):
+    """A markdown table's lines: the header, its rule and one line per row of cells."""
+    return (["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            + ["| " + " | ".join(row) + " |" for row in rows])
+
+
 def markdown(result):
     lines = ["# The paper network's fit to the channel it is seeded with", "",
              "benchmarks/pinn_channel_seed.py. u's error of the peak; terms of the paper "
@@ -365,24 +371,22 @@ def markdown(result):
             lines += ["", "### The PDE term at the trained network, A moved", "",
                       "The term on the fresh points with the network held as L-BFGS left "
                       "it and A set to 0.48 times 1 + each offset (`residual_in_a`), as a "
-                      "ratio to the term at the trained A.", "",
-                      "| row (weight, from, size, points, L-BFGS) | trained A's error | "
-                      + " | ".join(f"{d:+.1%}" for d in PROFILE) + " |",
-                      "|---|---|" + "---|" * len(PROFILE)]
-            for r in profiled:
-                p = r["a_profile"]
-                lines.append(
-                    f"| {r['weight']:g}, {r['A_start']:.4f}, {r['size']}, "
-                    f"{r['collocation']}, {r['lbfgs']} | {r['error']:+.2%} | "
-                    + " | ".join(f"{v / p['trained']:.3f}" for _, v in p["at"]) + " |")
+                      "ratio to the term at the trained A.", ""]
+            lines += _table(
+                ["row (weight, from, size, points, L-BFGS)", "trained A's error"]
+                + [f"{d:+.1%}" for d in PROFILE],
+                [[f"{r['weight']:g}, {r['A_start']:.4f}, {r['size']}, {r['collocation']}, "
+                  f"{r['lbfgs']}", f"{r['error']:+.2%}"]
+                 + [f"{v / r['a_profile']['trained']:.3f}" for _, v in r["a_profile"]["at"]]
+                 for r in profiled])
         lines.append("")
     if result.get("sensitivity"):
         lines += ["## What the readings tell of A", "",
                   "The inertial start-up at the inverse's 100 readings with A = 0.48 "
-                  "times 1 + d, against A = 0.48, of the peak (`sensitivity`).", "",
-                  "| d | max | rms |", "|---|---|---|"]
-        lines += [f"| {r['d']:+.1%} | {r['max']:.2e} | {r['rms']:.2e} |"
-                  for r in result["sensitivity"]]
+                  "times 1 + d, against A = 0.48, of the peak (`sensitivity`).", ""]
+        lines += _table(["d", "max", "rms"],
+                        [[f"{r['d']:+.1%}", f"{r['max']:.2e}", f"{r['rms']:.2e}"]
+                         for r in result["sensitivity"]])
         lines.append("")
     return "\n".join(lines) + "\n"
 
