@@ -204,8 +204,9 @@ def inverse(args):
 
 # What a saved row must share with the run that goes on from it.
 _SAME = ("weight", "A_start", "collocation", "size", "rad_rounds", "w_data")
-# Rows from before `--w-data` ran with this data weight.
 _W_DATA = 1e4
+# What rows from before an option ran with (`--rad-rounds`: none; `--w-data`: 1e4).
+_OLDER = dict(rad_rounds=0, went_on_at=0, w_data=_W_DATA)
 
 
 def _save(path, solution, row, data):
@@ -225,7 +226,7 @@ def _saved_solution(path, data, form, start, row):
     at the readings must be the saved ones."""
     with open(path + ".json") as f:
         saved = json.load(f)
-    differ = [k for k in _SAME if saved.get(k, _W_DATA if k == "w_data" else 0) != row[k]]
+    differ = [k for k in _SAME if saved.get(k, _OLDER.get(k)) != row[k]]
     if differ:
         raise SystemExit(f"--go-on {path}: its row has other {differ}: "
                          f"{ {k: saved.get(k) for k in differ} }")
@@ -258,12 +259,18 @@ def fresh_residual(solution, n_batches=16):
     network fitted to its collocation points, not to the equations."""
     problem, part = solution.problem, solution.model.parts[0]
     material = solution.model.material()
-    x = jnp.concatenate([problem.sample(jax.random.key(10_000 + k))["pde"]
-                         for k in range(n_batches)])
+    x = _fresh_points(problem, n_batches)
     r = np.asarray(problem.residual(part, material, x))
     return dict(total=float(np.mean(r**2)), points=int(len(x)),
                 **{name: float(np.mean(r[:, j] ** 2))
                    for j, name in enumerate(problem.equations)})
+
+
+def _fresh_points(problem, n_batches):
+    """`n_batches` draws of the problem's own residual sampler, with seeds apart from
+    the training's."""
+    return jnp.concatenate([problem.sample(jax.random.key(10_000 + k))["pde"]
+                            for k in range(n_batches)])
 
 
 # A's offsets from the truth at which `residual_in_a` holds the trained network.
@@ -278,8 +285,7 @@ def residual_in_a(solution, n_batches=16):
     that cannot hold A there (the data term does not see A)."""
     problem, part = solution.problem, solution.model.parts[0]
     material = solution.model.material()
-    x = jnp.concatenate([problem.sample(jax.random.key(10_000 + k))["pde"]
-                         for k in range(n_batches)])
+    x = _fresh_points(problem, n_batches)
     term = eqx.filter_jit(lambda A: jnp.mean(jnp.square(problem.residual(
         part, eqx.tree_at(lambda m: m.A, material, A), x))))
     trained = float(material.A)
@@ -307,9 +313,8 @@ def sensitivity(args):
 
 
 def _key(row):
-    # Rows from before `--rad-rounds` ran without RAD.
     return (row["weight"], row["A_start"], row["lbfgs"], row["collocation"], row["size"],
-            row.get("rad_rounds", 0), row.get("went_on_at", 0), row.get("w_data", _W_DATA))
+            *(row.get(k, v) for k, v in _OLDER.items()))
 
 
 def _table(header, rows):
@@ -356,10 +361,10 @@ def markdown(result):
                 worst = max((k for k in r["fresh"] if k not in ("total", "points")),
                             key=lambda k: r["fresh"][k])
                 fresh = f"{r['fresh']['total']:.2g} ({worst} {r['fresh'][worst]:.2g})"
-            rounds = r.get("rad_rounds", 0)
+            rounds = r.get("rad_rounds", _OLDER["rad_rounds"])
             rad = f", RAD {rounds} rounds" if rounds else ""
             went_on = f" (went on at {r['went_on_at']})" if r.get("went_on_at") else ""
-            w_data = r.get("w_data", _W_DATA)
+            w_data = r.get("w_data", _OLDER["w_data"])
             weight = f"{r['weight']:g}" + (f" (w_data {w_data:g})" if w_data != _W_DATA
                                           else "")
             lines.append(f"| {weight} | {r['A_start']:.4f} "
