@@ -411,11 +411,15 @@ def startups_channel_inverse_spectral(args):
     w_data 100; the fluidity residual relative and absolute. First, the rows of
     `_channel_late_two_stage` (the reduced steady inverse on the last readings, then
     this paper stage from its A), one per data weight of `--channel-data-weights`.
-    `--channel-two-stage-only` reruns those and keeps the one-stage rows."""
+    `--channel-two-stage-only` reruns those and keeps the one-stage rows and the
+    two-stage rows of other settings (the 6 x 60 one-batch rows among them)."""
     rows = _channel_late_two_stage(args, args.channel_data_weights)
     if args.channel_two_stage_only:
+        # By setting, not by label: the label holds the first stage's A, which a rerun
+        # may change in its last digits.
+        rerun = [r.get("setting") for r in rows]
         return rows + [r for r in _previous(args, "startups_channel_inverse_spectral")
-                       if "from the reduced steady inverse" not in r["formulation"]]
+                       if r.get("setting") is None or r["setting"] not in rerun]
     guess = 0.3
     seed = channel_seed(guess)
     for norm in ("relative", "absolute"):
@@ -430,6 +434,10 @@ def startups_channel_inverse_spectral(args):
     return rows
 
 
+# The channel inverse's paper network (`_channel_late_two_stage`).
+CHANNEL_PAPER = dict(width=128, depth=8, rad_rounds=8, seed_fluidity_weight=0.1)
+
+
 def _channel_late_two_stage(args, weights):
     """The channel's A in two stages, each formulation where it holds: the reduced PINN's
     steady inverse (its defaults) on the 10 readings of the last time, 0.5 s, where the
@@ -439,7 +447,14 @@ def _channel_late_two_stage(args, weights):
     the true fields its minimum in A is the truth; the relative one's lies below it:
     results/pinn_reference_loss.md), A free; one row per data weight in `weights` (the
     data term's weight, w_data: a heavier one pins the fields to the readings). Wall
-    time: both stages' training."""
+    time: both stages' training.
+
+    The paper network is `CHANNEL_PAPER` (8 x 128, L-BFGS in 8 rounds of RAD batches,
+    the seed's fluidity weight 0.1) for `--channel-lbfgs` steps (4000; `--quick`: a
+    2 x 16 network): on 6 x 60 with one fixed batch and the seed's default weight 0.3
+    A drifts 5-7 % low by 2000 steps, and the 8 x 128 RAD network keeps the first
+    stage's A (benchmarks/pinn_channel_seed.py, results/pinn_channel_seed.md). Each
+    row's `setting` (w_data, the network, L-BFGS steps) is what a rerun replaces."""
     scene = calib.Channel()
     T = STARTUP_WINDOW["channel"]
     yd = np.linspace(0.0, float(scene.H), 12)[1:-1]
@@ -454,17 +469,22 @@ def _channel_late_two_stage(args, weights):
                  wall_s=est.wall_time, steady_gap=steady_gap)
     print(json.dumps(first), flush=True)
     seed = channel_seed(first["A"])
+    paper = dict(CHANNEL_PAPER, width=16, depth=2) if args.quick else CHANNEL_PAPER
     rows = []
     for w_data in weights:
         rows.append(_paper_stage_row(
             dict(kind="inverse", scene="channel",
+                 setting=dict(w_data=w_data, lbfgs=args.channel_lbfgs, **paper),
                  formulation=f"paper (channel), from the reduced steady inverse on the "
                  f"readings at t = {T:g} s (A = {first['A']:.4f}, {first['error']:+.2%}), "
                  "seeded by the inertial spectral start-up there, fluidity residual "
-                 f"absolute, w_data {w_data:g}"),
+                 f"absolute, w_data {w_data:g}, {paper['depth']} x {paper['width']}, "
+                 f"RAD {paper['rad_rounds']} rounds, seed fluidity weight "
+                 f"{paper['seed_fluidity_weight']:g}"),
             lambda w_data=w_data: startup_inverse(
-                CHANNEL, Paper(**PAPER_STARTUP, w_data=w_data, fluidity_norm="absolute"),
-                0, args.warm_lbfgs, 1e-3, warm_start=seed, init=dict(A=first["A"]),
+                CHANNEL, Paper(**PAPER_STARTUP, **paper, w_data=w_data,
+                               fluidity_norm="absolute"),
+                0, args.channel_lbfgs, 1e-3, warm_start=seed, init=dict(A=first["A"]),
                 scene_name="channel"),
             wall_s=lambda second: second["wall_s"] + first["wall_s"],
             first_stage_A=first["A"], steady_gap=steady_gap))
@@ -684,6 +704,9 @@ if __name__ == "__main__":
     parser.add_argument("--channel-data-weights", type=float, nargs="+",
                         default=[100.0, 1e4],
                         help="startups_channel_inverse_spectral: w_data of its two-stage rows")
+    parser.add_argument("--channel-lbfgs", type=int, default=4000,
+                        help="startups_channel_inverse_spectral: L-BFGS steps of the "
+                        "two-stage rows' paper stage")
     parser.add_argument("--channel-two-stage-only", action="store_true",
                         help="startups_channel_inverse_spectral: rerun only the two-stage "
                         "rows, keep the others in pinn.json")
@@ -692,5 +715,5 @@ if __name__ == "__main__":
     if a.quick:
         a.lbfgs, a.paper_steps, a.ladder, a.paper_forward = 200, 20, [200], 0
         a.paper_adam, a.paper_lbfgs, a.reduced_lbfgs, a.paper_inverse_adam = 20, 0, 20, 20
-        a.warm_lbfgs = 20
+        a.warm_lbfgs = a.channel_lbfgs = 20
     main(a)

@@ -55,10 +55,11 @@ the results hold that, then `--parts inverse --starts 1.05 --lbfgs 4000 [--collo
 --size 128 8` (also with `--starts 1.05`, and `--starts 1.05 --lbfgs 6000`), and both
 starts with `--collocation 1024` at that size, and from the first stage with `--lbfgs
 8000` there; `--weights 0.03 0.1 --lbfgs 4000 --rad-rounds 8` (both starts), the same
-from the first stage with `--weights 0.1 --size 128 8`, `--weights 0.1 --starts 1.0
---lbfgs 4000 --w-data W` for W = 100 and 1e6, and `--parts sensitivity`
-(inverse rows of other weights, starts, budgets, densities and sizes are kept, also those
-another run of the script writes meanwhile)
+from the first stage with `--weights 0.1 --size 128 8` (also with `--starts 1.05`, gone
+on to 8000 steps with `--go-on`), and
+`--parts sensitivity` (inverse rows of other weights, starts, budgets, densities and
+sizes are kept, also those another run of the script writes meanwhile). Not yet run:
+`--weights 0.1 --starts 1.0 --lbfgs 4000 --w-data W` for W = 100 and 1e6
 (steady: the six fits 157 s here; an inverse row's `row_s`: the seed's fit, its
 training and the compilations). Writes pinn_channel_seed.json and .md.
 """

@@ -181,6 +181,13 @@ class Paper(eqx.Module):
       k = 1, c = 1: Wu et al., CMAME 403, 115671 (2023)). 0 by default (one batch
       drawn as usual): on the seeded shear start-up 4 rounds changed neither the ramp's
       13 % nor the figure's times' 3 % (benchmarks/results/pinn.md, `startups_size`).
+      On the channel inverse, at width 128 and depth 8, 8 rounds and the seed's fluidity
+      weight 0.1 keep the reduced steady inverse's A = 0.4815 within -0.20 / +0.33 % of
+      the truth over 8000 L-BFGS steps, with the equations held off the batch (PDE term
+      0.0091 on fresh points at 4000 steps, 0.016 on the batch); one fixed batch at that
+      size ends -0.93 %, and 6 x 60 with RAD -3.5 % (seed weight 0.1) and -7.1 % (0.03)
+      (results/pinn_channel_seed.md). It keeps A rather than finds it: started at
+      +5.3 %, it is at +3.95 % after 4000 steps and +3.88 % after 8000.
 
     * seed_fluidity_weight, seed_lbfgs: the warm start's fit to a guess of the fields
       (`seed_residual`) weighs the log of the closure's g by this (0.3, default: a 30 %
