@@ -16,7 +16,8 @@ Measures:
   * the paper-faithful formulation's forward accuracy on the shear case A = 0.97 at a
     moderate budget (`--paper-forward` Adam steps; 0 skips it).
 
-Run: `python benchmarks/pinn.py [--out DIR] [--quick]`. Writes pinn.md and pinn.json.
+Run: `python benchmarks/pinn.py [--out DIR] [--quick]`. Writes pinn.md and pinn.json (into
+benchmarks/results; `--quick` into a new temporary folder unless `--out` is given).
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import sys
+import tempfile
 
 # This script is named like the `pinn` package: keep its folder off the import path.
 _HERE = os.path.dirname(os.path.abspath(__file__))
@@ -674,7 +677,10 @@ def main(args):
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    parser.add_argument("--out", default=None,
+                        help="folder for pinn.json / pinn.md (default benchmarks/results; "
+                        "with --quick a new temporary folder holding a copy of its "
+                        "pinn.json, so a smoke run never overwrites the measured results)")
     parser.add_argument("--lbfgs", type=int, default=10000, help="L-BFGS budget of the table")
     parser.add_argument("--paper-steps", type=int, default=500,
                         help="Adam steps of the paper formulation's speed runs (two chunks"
@@ -716,4 +722,13 @@ if __name__ == "__main__":
         a.lbfgs, a.paper_steps, a.ladder, a.paper_forward = 200, 20, [200], 0
         a.paper_adam, a.paper_lbfgs, a.reduced_lbfgs, a.paper_inverse_adam = 20, 0, 20, 20
         a.warm_lbfgs = a.channel_lbfgs = 20
+    results = os.path.join(os.path.dirname(__file__), "results")
+    if a.out is None and a.quick:
+        # A smoke run writes beside a copy of the measured results (the sections it does
+        # not run keep theirs, as the tables need), never over them.
+        a.out = tempfile.mkdtemp(prefix="ngf-pinn-quick-")
+        if os.path.exists(os.path.join(results, "pinn.json")):
+            shutil.copy(os.path.join(results, "pinn.json"), a.out)
+        print(f"writing to {a.out}", flush=True)
+    a.out = a.out or results
     main(a)
