@@ -420,7 +420,7 @@ def startups_channel_inverse_spectral(args):
     if args.channel_two_stage_only:
         # By setting, not by label: the label holds the first stage's A, which a rerun
         # may change in its last digits.
-        rerun = [r.get("setting") for r in rows]
+        rerun = [r["setting"] for r in rows]
         return rows + [r for r in _previous(args, "startups_channel_inverse_spectral")
                        if r.get("setting") is None or r["setting"] not in rerun]
     guess = 0.3
